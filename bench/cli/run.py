@@ -1,0 +1,44 @@
+"""hil-bench run PLAN: one HIL session, a verdict table, exit 0 only when every criterion passes."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from bench import plan as plan_mod
+from bench.cli.show import print_summary
+from bench.errors import PlanError
+
+DEFAULT_RUNS = Path("runs")
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("run", help="run a test plan (a TOML file, a plan name, or a run's record.json)")
+    p.add_argument("plan", help="plans/NAME.toml, NAME (from plans/), or runs/<id>/record.json to repeat a run")
+    p.add_argument("--runs-dir", type=Path, default=DEFAULT_RUNS, help="where run folders go (default: runs/)")
+    p.add_argument("--duration", type=float, help="override the plan's duration in seconds")
+    p.add_argument("--transport", help="override the plan's transport (auto, socketcan[:CH], isolated, virtual, can:...)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    from protocols import transport
+    from protocols.transport import netns
+
+    plan = plan_mod.load(args.plan)
+    if args.duration is not None or args.transport:
+        plan = plan.with_overrides(args.duration, args.transport)
+    spec, why = transport.resolve_auto(transport.parse(plan.transport))
+    if spec.kind == "isolated" and not netns.in_private_namespace():
+        # before any thread exists: this process and its children move into a fresh namespace
+        netns.reexec_in_private_namespace()
+    elif spec.kind == "isolated":
+        netns.reexec_in_private_namespace()  # inside already: set up the loopback route once
+    from bench.session import Session
+
+    if plan.duration_s <= 0:
+        raise PlanError("duration_s: expected > 0")
+    print(f"hil-bench: plan {plan.name}: {plan.mode}, {plan.duration_s:g} s, transport {spec} ({why})")
+    record = Session(plan, args.runs_dir, progress=not args.quiet).run()
+    print_summary(record.run_dir)
+    return 0 if record.verdict in ("PASS", "MARGINAL") else 1

@@ -1,0 +1,28 @@
+"""hil-bench view RUN: open the run's recording in the Rerun viewer."""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+from bench.cli.show import resolve_run
+from bench.errors import BenchError
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("view", help="open recording.rrd in the Rerun viewer")
+    p.add_argument("run")
+    p.add_argument("--runs-dir", type=Path, default=Path("runs"))
+
+
+def run(args: argparse.Namespace) -> int:
+    rrd = resolve_run(args.run, args.runs_dir) / "recording.rrd"
+    if not rrd.is_file():
+        raise BenchError(f"{rrd}: no recording in this run")
+    exe = shutil.which("rerun")
+    cmd = [exe, str(rrd)] if exe else [sys.executable, "-m", "rerun", str(rrd)]
+    print(" ".join(cmd))
+    return subprocess.call(cmd)

@@ -1,0 +1,13 @@
+"""The bench's exception tree."""
+
+
+class BenchError(Exception):
+    """Base of every error the bench raises on purpose."""
+
+
+class PlanError(BenchError, ValueError):
+    """A plan or record is invalid; the message names the field path, expected and got."""
+
+
+class SessionError(BenchError):
+    """A session could not start or ended abnormally (a child crashed, timed out...)."""

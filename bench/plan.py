@@ -1,0 +1,183 @@
+"""Test plans: TOML files validated completely before anything starts.
+
+Every error names the field path, what was expected and what came. A plan resolves into a
+frozen `Plan` whose `to_dict` is what record.json stores; `hil-bench run record.json` reads
+that back, so a run is repeatable from its record alone.
+"""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from bench.criteria import Criterion
+from bench.errors import PlanError
+from controller_target.config import ControllerConfig
+from controller_target.config import from_dict as controller_from_dict
+from controller_target.errors import ControllerError
+from controller_target.references import make_reference
+from plant_emulator.errors import PlantError
+from plant_emulator.params import PlantParams, load_preset
+from protocols import transport
+from protocols.errors import ProtocolError
+
+PLAN_DIR = Path(__file__).resolve().parent.parent / "plans"
+
+_TOP = {
+    "name": str, "description": str, "duration_s": float, "mode": str, "transport": str, "seed": int,
+    "transient_s": float, "plant": dict, "controller": dict, "reference": dict, "criteria": list,
+    "timeout_s": float,
+}  # fmt: skip
+_PLANT = {"preset": str, "perturbation": dict, "io_hz": float, "substeps": int, "speed_hz": float,
+          "pressure_hz": float, "status_hz": float, "watchdog_s": float}
+_CRITERION = {"metric": str, "min": float, "max": float, "marginal": float, "units": str, "description": str}
+
+
+@dataclass(frozen=True)
+class PlantSection:
+    preset: str = "seed-table1"
+    perturbation: dict[str, float] = field(default_factory=dict)
+    io_hz: float = 1000.0
+    substeps: int = 10
+    speed_hz: float = 100.0
+    pressure_hz: float = 100.0
+    status_hz: float = 10.0
+    watchdog_s: float = 0.05
+
+    def params(self) -> PlantParams:
+        return load_preset(self.preset).perturbed(self.perturbation)
+
+
+@dataclass(frozen=True)
+class Plan:
+    name: str
+    description: str
+    duration_s: float
+    mode: str
+    transport: str
+    seed: int
+    transient_s: float
+    plant: PlantSection
+    controller: dict[str, Any]  # as given (preset names kept); `controller_config` resolves it
+    reference: dict[str, Any]
+    criteria: tuple[Criterion, ...]
+    timeout_s: float = 0.0  # wall-clock limit; 0 = derived from the duration
+
+    def controller_config(self) -> ControllerConfig:
+        return controller_from_dict(dict(self.controller))
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["criteria"] = [asdict(c) for c in self.criteria]
+        d["resolved"] = {"plant_params": self.plant.params().to_dict(),
+                         "controller_config": self.controller_config().to_dict()}
+        return d
+
+    def with_overrides(self, duration_s: float | None = None, transport_text: str | None = None) -> Plan:
+        d = self.to_dict()
+        d.pop("resolved")
+        if duration_s is not None:
+            d["duration_s"] = duration_s
+        if transport_text is not None:
+            d["transport"] = transport_text
+        return from_dict(d, source="override")
+
+
+def _check_table(data: dict[str, Any], schema: dict[str, type], where: str) -> None:
+    for key, value in data.items():
+        if key not in schema:
+            raise PlanError(f"{where}{key}: unknown key; expected one of {sorted(schema)}")
+        want = schema[key]
+        ok = isinstance(value, want) and not (want is int and isinstance(value, bool))
+        if want is float:
+            ok = isinstance(value, int | float) and not isinstance(value, bool)
+        if not ok:
+            raise PlanError(f"{where}{key}: expected {want.__name__}, got {type(value).__name__} {value!r}")
+
+
+def from_dict(data: dict[str, Any], source: str = "<plan>") -> Plan:
+    if not isinstance(data, dict):
+        raise PlanError(f"{source}: expected a table at the top level")
+    data = {k: v for k, v in data.items() if k != "resolved"}
+    _check_table(data, _TOP, "")
+    for req in ("name", "duration_s"):
+        if req not in data:
+            raise PlanError(f"{req}: missing; expected a {_TOP[req].__name__}")
+    if data["duration_s"] <= 0:
+        raise PlanError(f"duration_s: expected > 0, got {data['duration_s']!r}")
+    mode = data.get("mode", "lockstep")
+    if mode not in ("realtime", "lockstep"):
+        raise PlanError(f"mode: expected 'realtime' or 'lockstep', got {mode!r}")
+    tr = data.get("transport", "auto")
+    try:
+        transport.parse(tr)
+    except ProtocolError as exc:
+        raise PlanError(f"transport: {exc}") from exc
+    plant_data = data.get("plant", {})
+    _check_table(plant_data, _PLANT, "plant.")
+    pert = plant_data.get("perturbation", {})
+    plant = PlantSection(**{k: (float(v) if _PLANT[k] is float else v) for k, v in plant_data.items()})
+    try:
+        plant.params()
+    except PlantError as exc:
+        raise PlanError(f"plant: {exc}") from exc
+    for k, v in pert.items():
+        if not isinstance(v, int | float) or isinstance(v, bool):
+            raise PlanError(f"plant.perturbation.{k}: expected a number, got {v!r}")
+    ctrl = dict(data.get("controller", {}))
+    try:
+        config = controller_from_dict(ctrl)
+    except ControllerError as exc:
+        raise PlanError(str(exc)) from exc
+    if abs(config.rate_hz - plant.io_hz) > 1e-9:
+        raise PlanError(
+            f"plant.io_hz: expected the controller's rate {config.rate_hz:g} Hz (the controller steps on each "
+            f"LVDT frame), got {plant.io_hz:g}"
+        )
+    reference = data.get("reference", {"kind": "seed"})
+    try:
+        make_reference(reference)
+    except ControllerError as exc:
+        raise PlanError(str(exc)) from exc
+    criteria = []
+    for i, c in enumerate(data.get("criteria", [])):
+        if not isinstance(c, dict):
+            raise PlanError(f"criteria[{i}]: expected a table, got {c!r}")
+        _check_table(c, _CRITERION, f"criteria[{i}].")
+        if "metric" not in c:
+            raise PlanError(f"criteria[{i}].metric: missing; expected a metric name")
+        if "min" not in c and "max" not in c:
+            raise PlanError(f"criteria[{i}]: expected a min or a max limit")
+        criteria.append(Criterion(**{k: (float(v) if _CRITERION[k] is float else v) for k, v in c.items()}))
+    return Plan(
+        name=data["name"], description=data.get("description", ""), duration_s=float(data["duration_s"]),
+        mode=mode, transport=tr, seed=int(data.get("seed", 0)), transient_s=float(data.get("transient_s", 2.0)),
+        plant=plant, controller=ctrl, reference=dict(reference), criteria=tuple(criteria),
+        timeout_s=float(data.get("timeout_s", 0.0)),
+    )  # fmt: skip
+
+
+def load(path: str | Path) -> Plan:
+    """A plan from TOML, from a run's record.json, or by name from plans/."""
+    p = Path(path)
+    if not p.exists() and not p.suffix:
+        p = PLAN_DIR / f"{path}.toml"
+    if not p.is_file():
+        raise PlanError(f"plan: expected a .toml file, a record.json or a name in {PLAN_DIR}, got {str(path)!r}")
+    text = p.read_text()
+    try:
+        if p.suffix == ".json":
+            record = json.loads(text)
+            return from_dict(record.get("plan", record), source=str(p))
+        return from_dict(tomllib.loads(text), source=str(p))
+    except tomllib.TOMLDecodeError as exc:
+        raise PlanError(f"{p}: invalid TOML: {exc}") from exc
+    except json.JSONDecodeError as exc:
+        raise PlanError(f"{p}: invalid JSON: {exc}") from exc
+
+
+def plan_files() -> list[Path]:
+    return sorted(PLAN_DIR.glob("*.toml"))

@@ -1,0 +1,216 @@
+"""What a session records while it runs: telemetry, every CAN frame, the Rerun stream.
+
+All of it happens in the supervisor, off the plant's and controller's loops. The ASC log is
+flushed every second and the .rrd is streamed in batches, so a killed supervisor leaves both
+readable up to about the kill.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+
+import can
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from controller_target.node import TELEMETRY_COLUMNS as CTRL_COLUMNS
+from plant_emulator.node import TELEMETRY_COLUMNS as PLANT_COLUMNS
+from protocols.codec import Codec
+
+
+class TelemetryStore:
+    """Rows by source ('plant', 'ctrl'), as they arrive from the ground station's thread."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self.chunks: dict[str, list[np.ndarray]] = {"plant": [], "ctrl": []}
+        self.batches: dict[str, int] = {"plant": 0, "ctrl": 0}
+        self.batch_gaps: dict[str, int] = {"plant": 0, "ctrl": 0}
+        self._last_seq: dict[str, int] = {}
+        self._flushed: dict[str, int] = {"plant": 0, "ctrl": 0}
+
+    def sink(self, sysid: int, name: str, seq: int, first: int, rows: np.ndarray) -> None:
+        if name not in self.chunks:
+            return
+        with self._lock:
+            last = self._last_seq.get(name)
+            if last is not None and (seq - last) % 65536 != 1:
+                self.batch_gaps[name] += (seq - last - 1) % 65536
+            self._last_seq[name] = seq
+            self.chunks[name].append(rows.copy())
+            self.batches[name] += 1
+
+    def new_rows(self, name: str) -> np.ndarray | None:
+        """Rows not yet handed out by this method (for streaming to Rerun)."""
+        with self._lock:
+            chunks = self.chunks[name][self._flushed[name]:]
+            self._flushed[name] = len(self.chunks[name])
+        return np.concatenate(chunks) if chunks else None
+
+    def table(self, name: str) -> np.ndarray:
+        """All rows, sorted by sample and de-duplicated, as float64."""
+        with self._lock:
+            chunks = list(self.chunks[name])
+        ncols = len(PLANT_COLUMNS if name == "plant" else CTRL_COLUMNS)
+        if not chunks:
+            return np.zeros((0, ncols))
+        data = np.concatenate(chunks).astype(np.float64)
+        _, idx = np.unique(data[:, 0], return_index=True)
+        return data[idx]
+
+
+class CanRecorder:
+    """Listens to the whole bus and writes ASC (flushed each second) and BLF."""
+
+    def __init__(self, bus: can.BusABC, run_dir: Path, write_blf: bool = True) -> None:
+        self.bus = bus
+        self.asc = can.ASCWriter(str(run_dir / "can.asc"))
+        self.blf = can.BLFWriter(str(run_dir / "can.blf")) if write_blf else None
+        self.codec = Codec()
+        self.frames = 0
+        self.by_id: dict[int, int] = {}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._serve, name="can-recorder", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def record(self, msg: can.Message) -> None:
+        self.frames += 1
+        self.by_id[msg.arbitration_id] = self.by_id.get(msg.arbitration_id, 0) + 1
+        self.asc.on_message_received(msg)
+        if self.blf is not None:
+            self.blf.on_message_received(msg)
+
+    def _serve(self) -> None:
+        last_flush = time.monotonic()
+        while not self._stop.is_set():
+            try:
+                msg = self.bus.recv(0.1)
+            except (can.CanError, OSError):
+                msg = None
+            if msg is not None:
+                self.record(msg)
+            now = time.monotonic()
+            if now - last_flush >= 1.0:
+                self.asc.file.flush()
+                last_flush = now
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=3.0)
+        self.asc.stop()
+        if self.blf is not None:
+            self.blf.stop()
+        self.bus.shutdown()
+
+    def counts_by_name(self) -> dict[str, int]:
+        out = {}
+        for fid, n in self.by_id.items():
+            spec = self.codec.by_id.get(fid)
+            out[spec.name if spec else f"0x{fid:03X}"] = n
+        return out
+
+
+def blueprint() -> rrb.Blueprint:
+    return rrb.Blueprint(
+        rrb.Vertical(
+            rrb.TimeSeriesView(origin="/tracking", name="Tracking (true, reference, LVDT)"),
+            rrb.TimeSeriesView(origin="/error", name="Tracking error"),
+            rrb.Horizontal(
+                rrb.TimeSeriesView(origin="/controller/command", name="Motor command and speed"),
+                rrb.TimeSeriesView(origin="/plant/pressures", name="Chamber pressures"),
+            ),
+            rrb.Horizontal(
+                rrb.TimeSeriesView(origin="/controller/internals", name="Controller internals"),
+                rrb.TimeSeriesView(origin="/timing", name="Cycle timing"),
+            ),
+            rrb.TextLogView(origin="/events", name="Events and verdicts"),
+        ),
+        collapse_panels=True,
+    )
+
+
+# entity path -> (source, columns, series names)
+ENTITIES = {
+    "plant/state": ("plant", ("x", "v", "friction", "z"), ("x [m]", "v [m/s]", "friction [N]", "z [m]")),
+    "plant/pressures": ("plant", ("p_a", "p_b"), ("P_A [Pa]", "P_B [Pa]")),
+    "plant/motor": ("plant", ("motor_speed", "motor_cmd"), ("motor speed [rad/s]", "applied command [rad/s]")),
+    "timing/plant": ("plant", ("lateness_us", "compute_us", "latency_us"),
+                     ("plant lateness [us]", "plant compute [us]", "sensor-to-command [us]")),
+    "controller/internals": ("ctrl", ("x_hat", "v_hat", "a_hat", "d_hat", "z1", "z2", "z3", "f_hat"),
+                             ("x_hat", "v_hat", "a_hat", "d_hat", "z1", "z2", "z3", "f_hat")),
+    "controller/command": ("ctrl", ("motor_cmd",), ("command [rad/s]",)),
+    "timing/controller": ("ctrl", ("lateness_us", "compute_us"), ("controller lateness [us]", "controller compute [us]")),
+}
+
+
+class RerunWriter:
+    """Streams decoded signals to recording.rrd in batches (send_columns), never per sample."""
+
+    def __init__(self, path: Path, run_id: str, period: float) -> None:
+        self.rec = rr.RecordingStream("eha-hil-bench", recording_id=run_id)
+        self.rec.save(str(path), default_blueprint=blueprint())
+        self.period = period
+        self.rec.log("tracking", rr.SeriesLines(names=["x true [m]", "x_ref [m]", "LVDT [m]"]), static=True)
+        self.rec.log("error", rr.SeriesLines(names=["true - ref [m]", "LVDT - ref [m]"]), static=True)
+        for path_, (_, _, names) in ENTITIES.items():
+            self.rec.log(path_, rr.SeriesLines(names=list(names)), static=True)
+        self._plant_cols = {c: i for i, c in enumerate(PLANT_COLUMNS)}
+        self._ctrl_cols = {c: i for i, c in enumerate(CTRL_COLUMNS)}
+        self._pending_plant = np.zeros((0, len(PLANT_COLUMNS)))
+        self._pending_ctrl = np.zeros((0, len(CTRL_COLUMNS)))
+
+    def _send(self, entity: str, k: np.ndarray, values: np.ndarray) -> None:
+        if k.size == 0:
+            return
+        self.rec.send_columns(
+            entity,
+            indexes=[rr.TimeColumn("sample", sequence=k.astype(np.int64)),
+                     rr.TimeColumn("time", duration=k * self.period)],
+            columns=rr.Scalars.columns(scalars=np.ascontiguousarray(values, dtype=np.float64)),
+        )
+
+    def push(self, plant_rows: np.ndarray | None, ctrl_rows: np.ndarray | None) -> None:
+        if plant_rows is not None:
+            plant_rows = plant_rows.astype(np.float64)
+            for entity, (src, cols, _) in ENTITIES.items():
+                if src == "plant":
+                    self._send(entity, plant_rows[:, 0], plant_rows[:, [self._plant_cols[c] for c in cols]])
+            self._pending_plant = np.concatenate([self._pending_plant, plant_rows])
+        if ctrl_rows is not None:
+            ctrl_rows = ctrl_rows.astype(np.float64)
+            for entity, (src, cols, _) in ENTITIES.items():
+                if src == "ctrl":
+                    self._send(entity, ctrl_rows[:, 0], ctrl_rows[:, [self._ctrl_cols[c] for c in cols]])
+            self._pending_ctrl = np.concatenate([self._pending_ctrl, ctrl_rows])
+        self._push_joined()
+
+    def _push_joined(self) -> None:
+        """Tracking needs both sides of a sample: send what has both, keep the rest."""
+        p, c = self._pending_plant, self._pending_ctrl
+        if p.size == 0 or c.size == 0:
+            return
+        common, ip, ic = np.intersect1d(p[:, 0], c[:, 0], return_indices=True)
+        if common.size == 0:
+            return
+        x = p[ip, self._plant_cols["x"]]
+        ref = c[ic, self._ctrl_cols["x_ref"]]
+        y = c[ic, self._ctrl_cols["y_lvdt"]]
+        self._send("tracking", common, np.column_stack([x, ref, y]))
+        self._send("error", common, np.column_stack([x - ref, y - ref]))
+        last = common[-1]
+        self._pending_plant = p[p[:, 0] > last]
+        self._pending_ctrl = c[c[:, 0] > last]
+
+    def event(self, sample: int, text: str, level: str = "INFO") -> None:
+        self.rec.set_time("sample", sequence=int(sample))
+        self.rec.set_time("time", duration=sample * self.period)
+        self.rec.log("events", rr.TextLog(text, level=level))
+
+    def close(self) -> None:
+        self.rec.flush()
+        self.rec.disconnect()

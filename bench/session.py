@@ -1,0 +1,452 @@
+"""One HIL session: start the plant and the controller, run the plan, stop, judge, record.
+
+Children run as separate processes, each in its own process group (threads of this process
+on the `virtual` transport). Nothing is left behind: on the end of the run, Ctrl-C, a
+timeout or a crash, every child is stopped, then terminated, then killed.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import signal
+import subprocess
+import sys
+import threading
+import time
+import uuid
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import can
+
+from bench import metrics as metrics_mod
+from bench.criteria import Outcome, judge_all
+from bench.errors import SessionError
+from bench.plan import Plan
+from bench.recording import CanRecorder, RerunWriter, TelemetryStore
+from controller_target.node import PARAMS as CTRL_PARAMS
+from protocols import transport
+from protocols.mavlink import CONTROLLER_SYSID, PLANT_SYSID, GroundStation, free_udp_port
+from protocols.transport import TransportSpec
+
+HEARTBEAT_TIMEOUT_S = 60.0  # children compile their numba kernels before the first heartbeat
+
+
+@dataclass(frozen=True)
+class RunRecord:
+    """Everything a run produced, frozen; every output file is a function of it."""
+
+    run_id: str
+    run_dir: Path
+    plan: dict[str, Any]
+    transport: str
+    transport_reason: str
+    started_utc: str
+    wall_s: float
+    verdict: str
+    judgements: tuple[dict[str, Any], ...]
+    metrics: dict[str, Any]
+    processes: dict[str, Any]
+    events: tuple[tuple[float, str, str], ...]
+    error: str = ""
+
+
+def versions() -> dict[str, str]:
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {"python": platform.python_version()}
+    for pkg in ("eha-hil-bench", "python-can", "cantools", "pymavlink", "numpy", "numba", "rerun-sdk"):
+        try:
+            out[pkg] = version(pkg)
+        except PackageNotFoundError:
+            out[pkg] = "not installed"
+    return out
+
+
+def machine() -> dict[str, Any]:
+    return {"host": platform.node(), "platform": platform.platform(), "cpus": os.cpu_count(),
+            "loadavg": list(os.getloadavg())}
+
+
+@dataclass
+class _Child:
+    name: str
+    proc: subprocess.Popen | None = None
+    thread: threading.Thread | None = None
+    stop: Any = None
+    exit_code: int | None = None
+    exit_signal: str = ""
+    log: Path | None = None
+
+
+@dataclass
+class Session:
+    plan: Plan
+    runs_dir: Path
+    progress: bool = True
+    run_id: str = field(default="")
+
+    def __post_init__(self) -> None:
+        stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S.%fZ")
+        self.run_id = self.run_id or f"{stamp}-{self.plan.name}"
+        self.run_dir = self.runs_dir / self.run_id
+        self.children: dict[str, _Child] = {}
+        self.events: list[tuple[float, str, str]] = []
+        self._interrupted = False
+
+    # --- transport ---
+    def _transport(self) -> tuple[TransportSpec, str]:
+        spec, why = transport.resolve_auto(transport.parse(self.plan.transport))
+        if spec.kind == "isolated" and spec.port == transport.DEFAULT_PORT:
+            spec = spec.with_port(free_udp_port())  # one port per bus, per session
+        if spec.kind == "virtual":
+            spec = TransportSpec("virtual", channel=f"eha-{uuid.uuid4().hex[:8]}")
+        return spec, why
+
+    # --- children ---
+    def _plant_argv(self, spec: TransportSpec, port: int) -> list[str]:
+        ps = self.plan.plant
+        argv = [sys.executable, "-m", "plant_emulator", "run", "--transport", str(spec), "--preset", ps.preset,
+                "--mode", self.plan.mode, "--rate", repr(ps.io_hz), "--substeps", str(ps.substeps),
+                "--speed-hz", repr(ps.speed_hz), "--pressure-hz", repr(ps.pressure_hz),
+                "--status-hz", repr(ps.status_hz), "--watchdog", repr(ps.watchdog_s), "--seed", str(self.plan.seed),
+                "--duration", repr(self.plan.duration_s), "--mavlink", f"127.0.0.1:{port}",
+                "--sysid", str(PLANT_SYSID), "--wait-start", "--report", str(self.run_dir / "plant.report.json")]
+        for k, v in ps.perturbation.items():
+            argv += ["--perturb", f"{k}={v!r}"]
+        return argv
+
+    def _controller_argv(self, spec: TransportSpec, port: int) -> list[str]:
+        cfg = self.plan.controller_config().to_dict()
+        return [sys.executable, "-m", "controller_target", "run", "--transport", str(spec),
+                "--config", json.dumps(cfg), "--reference", json.dumps(self.plan.reference),
+                "--mavlink", f"127.0.0.1:{port}", "--sysid", str(CONTROLLER_SYSID),
+                "--report", str(self.run_dir / "controller.report.json")]
+
+    def _spawn(self, name: str, argv: list[str]) -> None:
+        log = self.run_dir / f"{name}.log"
+        fh = log.open("w")
+        env = dict(os.environ)
+        env.pop("HIL_BENCH_NETNS", None)
+        proc = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                start_new_session=True, env=env)
+        fh.close()
+        self.children[name] = _Child(name, proc=proc, log=log)
+
+    def _start_threads(self, spec: TransportSpec, port: int) -> None:
+        """The `virtual` transport: plant and controller as threads of this process."""
+        from controller_target.node import ControllerNode
+        from controller_target.runner import ControllerRunner
+        from controller_target.runner import RunOptions as CtrlOptions
+        from plant_emulator.node import PlantNode, PlantRates, WatchdogConfig
+        from plant_emulator.runner import PlantRunner
+        from plant_emulator.runner import RunOptions as PlantOptions
+        from protocols.mavlink import ComponentLink, ParamTable
+        from protocols.realtime import StopFlag
+        from protocols.transport.nodebus import NodeBus
+
+        ps = self.plan.plant
+        pnode = PlantNode(ps.params(), PlantRates(ps.io_hz, ps.substeps, ps.speed_hz, ps.pressure_hz, ps.status_hz),
+                          seed=self.plan.seed, watchdog=WatchdogConfig(ps.watchdog_s))
+        cnode = ControllerNode(self.plan.controller_config(), self.plan.reference)
+        addr = f"127.0.0.1:{port}"
+        plink = ComponentLink(addr, PLANT_SYSID, ParamTable())
+        clink = ComponentLink(addr, CONTROLLER_SYSID, cnode.params, command_handler=cnode.command)
+        pbus = NodeBus(transport.open_bus(spec), pnode.own_ids, pnode.listen_ids)
+        cbus = NodeBus(transport.open_bus(spec), cnode.own_ids, cnode.listen_ids)
+        pstop, cstop = StopFlag(), StopFlag()
+        prun = PlantRunner(pnode, pbus, PlantOptions(self.plan.mode, self.plan.duration_s, 5.0, 3.0), plink, pstop)
+        crun = ControllerRunner(cnode, cbus, CtrlOptions("trigger", 0.0, 3.0), clink, cstop)
+
+        def plant_main() -> None:
+            plink.start()
+            if prun.wait_start():
+                prun.run()
+            prun.write_report(self.run_dir / "plant.report.json")
+            plink.stop()
+            pbus.shutdown()
+
+        def ctrl_main() -> None:
+            clink.start()
+            crun.run()
+            crun.write_report(self.run_dir / "controller.report.json")
+            clink.stop()
+            cbus.shutdown()
+
+        for name, fn, stop in (("plant", plant_main, pstop), ("controller", ctrl_main, cstop)):
+            th = threading.Thread(target=fn, name=name, daemon=True)
+            self.children[name] = _Child(name, thread=th, stop=stop)
+            th.start()
+
+    def _alive(self, name: str) -> bool:
+        c = self.children[name]
+        if c.proc is not None:
+            return c.proc.poll() is None
+        return c.thread is not None and c.thread.is_alive()
+
+    def _reap(self, name: str) -> None:
+        c = self.children[name]
+        if c.proc is not None and c.proc.poll() is not None and c.exit_code is None:
+            rc = c.proc.returncode
+            c.exit_code = rc
+            if rc < 0:
+                c.exit_signal = signal.Signals(-rc).name
+
+    def _stop_children(self, gcs: GroundStation | None) -> None:
+        if gcs is not None:
+            for sysid in (CONTROLLER_SYSID, PLANT_SYSID):
+                try:
+                    gcs.command(sysid, "stop", timeout=0.6, retries=2)
+                except Exception:  # noqa: BLE001 - the child may already be gone
+                    pass
+        for c in self.children.values():
+            if c.stop is not None:
+                c.stop.set("session ended")
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline and any(self._alive(n) for n in self.children):
+            time.sleep(0.05)
+        for sig, wait in ((signal.SIGTERM, 2.0), (signal.SIGKILL, 2.0)):
+            pending = [c for c in self.children.values() if c.proc is not None and c.proc.poll() is None]
+            if not pending:
+                break
+            for c in pending:
+                try:
+                    os.killpg(c.proc.pid, sig)
+                except ProcessLookupError:
+                    pass
+                self.events.append((time.time(), "bench", f"{c.name} did not stop; sent {sig.name}"))
+            t_end = time.monotonic() + wait
+            while time.monotonic() < t_end and any(c.proc.poll() is None for c in pending):
+                time.sleep(0.05)
+        for c in self.children.values():
+            if c.proc is not None:
+                c.proc.wait(timeout=5.0)
+                # the process group may hold grandchildren: make sure none survive
+                try:
+                    os.killpg(c.proc.pid, signal.SIGKILL)
+                except (ProcessLookupError, PermissionError):
+                    pass
+            elif c.thread is not None:
+                c.thread.join(timeout=5.0)
+            self._reap(c.name)
+
+    # --- the run ---
+    def run(self) -> RunRecord:
+        plan = self.plan
+        spec, why = self._transport()
+        self.run_dir.mkdir(parents=True, exist_ok=False)
+        started = datetime.now(UTC).isoformat()
+        t_wall0 = time.monotonic()
+        record_head = {"run_id": self.run_id, "status": "running", "plan": plan.to_dict(), "transport": str(spec),
+                       "transport_reason": why, "started_utc": started, "versions": versions(), "machine": machine(),
+                       "command": sys.argv}
+        _atomic_write(self.run_dir / "record.json", json.dumps(record_head, indent=2, default=str))
+        store = TelemetryStore()
+        period = 1.0 / plan.plant.io_hz
+        rrd = RerunWriter(self.run_dir / "recording.rrd", self.run_id, period)
+        port = free_udp_port()
+        gcs = GroundStation(port, {PLANT_SYSID, CONTROLLER_SYSID}, telemetry_sink=store.sink)
+        rec_bus = (can.Bus(interface="virtual", channel=spec.channel) if spec.kind == "virtual"
+                   else transport.open_bus(spec, allow_lan=False))
+        recorder = CanRecorder(rec_bus, self.run_dir)
+        recorder.start()
+        error = ""
+        n_total = round(plan.duration_s * plan.plant.io_hz)
+        prev_sig = signal.getsignal(signal.SIGINT)
+        signal.signal(signal.SIGINT, self._on_sigint)
+        try:
+            if spec.kind == "virtual":
+                self._start_threads(spec, port)
+            else:
+                self._spawn("controller", self._controller_argv(spec, port))
+                self._spawn("plant", self._plant_argv(spec, port))
+            error = self._start(gcs)
+            if not error:
+                error = self._monitor(gcs, store, rrd, n_total)
+        except Exception as exc:  # noqa: BLE001 - record whatever happened; files stay readable
+            error = f"bench error: {type(exc).__name__}: {exc}"
+        finally:
+            signal.signal(signal.SIGINT, prev_sig)
+            self._stop_children(gcs)
+            time.sleep(0.3)  # last telemetry batches
+            recorder.stop()
+            gcs.close()
+        rrd.push(store.new_rows("plant"), store.new_rows("ctrl"))
+        for t, sysid, text in gcs.events:
+            who = {PLANT_SYSID: "plant", CONTROLLER_SYSID: "controller"}.get(sysid, str(sysid))
+            self.events.append((t, who, text))
+        record = self._finish(plan, spec, why, started, t_wall0, store, recorder, gcs, error)
+        for t, who, text in sorted(self.events):
+            rrd.event(0, f"[{who}] {text}")
+        rrd.event(n_total, f"verdict {record.verdict}", level="INFO" if record.verdict != "FAIL" else "ERROR")
+        for j in record.judgements:
+            rrd.event(n_total, f"{j['outcome']}: {j['metric']} = {j['value']} ({j['description']})")
+        rrd.close()
+        return record
+
+    def _on_sigint(self, signum: int, frame: object) -> None:
+        self._interrupted = True
+
+    def _start(self, gcs: GroundStation) -> str:
+        missing = gcs.wait_heartbeats({PLANT_SYSID, CONTROLLER_SYSID}, HEARTBEAT_TIMEOUT_S)
+        if missing:
+            for name in self.children:
+                self._reap(name)
+            crashed = [f"{c.name} exited {c.exit_code}" for c in self.children.values() if c.exit_code is not None]
+            return f"no heartbeat from system(s) {sorted(missing)} within {HEARTBEAT_TIMEOUT_S} s" + (
+                f" ({', '.join(crashed)})" if crashed else "")
+        cfg = self.plan.controller_config()
+        from controller_target import laws
+
+        # set every gain over MAVLink and check the echo (float32), then arm and start
+        for name, (fld, _, _) in CTRL_PARAMS.items():
+            value = laws.KIND_NAMES[cfg.kind] if fld == "kind" else getattr(cfg, fld)
+            gcs.set_param(CONTROLLER_SYSID, name, float(value))
+        self.events.append((time.time(), "bench", f"{len(CTRL_PARAMS)} controller parameters set and checked"))
+        if not gcs.command(CONTROLLER_SYSID, "arm", 1.0):
+            return "controller refused to arm"
+        if not gcs.command(CONTROLLER_SYSID, "start", 1.0 if self.plan.mode == "lockstep" else 0.0):
+            return "controller refused to start"
+        if not gcs.command(PLANT_SYSID, "start"):
+            return "plant refused to start"
+        self.events.append((time.time(), "bench", "started"))
+        return ""
+
+    def _monitor(self, gcs: GroundStation, store: TelemetryStore, rrd: RerunWriter, n_total: int) -> str:
+        plan = self.plan
+        limit = plan.timeout_s or (plan.duration_s * (1.5 if plan.mode == "realtime" else 40.0) + 30.0)
+        t0 = time.monotonic()
+        last_draw = 0.0
+        done_k = 0
+        while True:
+            time.sleep(0.2)
+            plant_rows = store.new_rows("plant")
+            ctrl_rows = store.new_rows("ctrl")
+            rrd.push(plant_rows, ctrl_rows)
+            if plant_rows is not None and plant_rows.size:
+                done_k = int(plant_rows[-1, 0])
+            now = time.monotonic()
+            if self.progress and now - last_draw > 0.5:
+                _progress(done_k, n_total, now - t0)
+                last_draw = now
+            for name in self.children:
+                self._reap(name)
+            if not self._alive("plant"):
+                c = self.children["plant"]
+                if self.progress:
+                    _progress(n_total if not c.exit_code else done_k, n_total, now - t0, end=True)
+                if c.exit_code not in (None, 0):
+                    how = f"signal {c.exit_signal}" if c.exit_signal else f"exit code {c.exit_code}"
+                    return f"plant ended abnormally ({how}); see plant.log"
+                return ""
+            if not self._alive("controller"):
+                c = self.children["controller"]
+                how = f"signal {c.exit_signal}" if c.exit_signal else f"exit code {c.exit_code}"
+                return f"controller ended abnormally ({how}); see controller.log"
+            if self._interrupted:
+                return "interrupted (Ctrl-C)"
+            if now - t0 > limit:
+                return f"timeout: the run took more than {limit:.0f} s of wall time"
+
+    def _finish(self, plan: Plan, spec: TransportSpec, why: str, started: str, t_wall0: float,
+                store: TelemetryStore, recorder: CanRecorder, gcs: GroundStation, error: str) -> RunRecord:
+        plant_t = store.table("plant")
+        ctrl_t = store.table("ctrl")
+        import numpy as np
+
+        np.save(self.run_dir / "telemetry_plant.npy", plant_t)
+        np.save(self.run_dir / "telemetry_controller.npy", ctrl_t)
+        cfg = plan.controller_config()
+        m = metrics_mod.compute(plant_t, ctrl_t, 1.0 / plan.plant.io_hz, plan.transient_s, plan.mode,
+                                cfg.model.omega_max, plan.reference.get("kind", "seed"))
+        m["telemetry_batch_gaps"] = dict(store.batch_gaps)
+        m["can_frames_recorded"] = recorder.counts_by_name()
+        processes: dict[str, Any] = {}
+        for name, c in self.children.items():
+            rep_path = self.run_dir / f"{name}.report.json"
+            rep = json.loads(rep_path.read_text()) if rep_path.is_file() else {}
+            processes[name] = {"exit_code": c.exit_code, "exit_signal": c.exit_signal, "report": rep}
+        m["frames"] = {name: p["report"].get("rx", {}).get("frames", {}) for name, p in processes.items()}
+        m["frames_sent"] = {name: p["report"].get("tx", {}) for name, p in processes.items()}
+        expected = round(plan.duration_s * plan.plant.io_hz)
+        if not error and m.get("joined_rows", 0) < expected * 0.99:
+            error = f"only {m.get('joined_rows', 0)} of {expected} samples recorded"
+        verdict, judgements = judge_all(plan.criteria, m)
+        if error:
+            verdict = Outcome.FAIL
+        record = RunRecord(
+            run_id=self.run_id, run_dir=self.run_dir, plan=plan.to_dict(), transport=str(spec),
+            transport_reason=why, started_utc=started, wall_s=time.monotonic() - t_wall0, verdict=verdict.value,
+            judgements=tuple(j.as_dict() for j in judgements), metrics=m, processes=processes,
+            events=tuple(sorted(self.events)), error=error,
+        )  # fmt: skip
+        for writer in WRITERS:
+            writer(record)
+        return record
+
+
+def _progress(k: int, n: int, elapsed: float, end: bool = False) -> None:
+    frac = min(1.0, k / n) if n else 1.0
+    bar = "#" * int(30 * frac)
+    sys.stderr.write(f"\r  [{bar:<30}] {100 * frac:5.1f}%  sample {k}/{n}  {elapsed:6.1f} s" + ("\n" if end else ""))
+    sys.stderr.flush()
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    tmp.replace(path)
+
+
+# --- outputs: callbacks over the immutable run record ---
+def write_record(rec: RunRecord) -> None:
+    head = json.loads((rec.run_dir / "record.json").read_text())
+    head["status"] = "finished"
+    head["wall_s"] = rec.wall_s
+    _atomic_write(rec.run_dir / "record.json", json.dumps(head, indent=2, default=str))
+
+
+def write_summary(rec: RunRecord) -> None:
+    summary = {"run_id": rec.run_id, "plan": rec.plan["name"], "verdict": rec.verdict, "error": rec.error,
+               "transport": rec.transport, "mode": rec.plan["mode"], "wall_s": rec.wall_s,
+               "criteria": list(rec.judgements), "metrics": rec.metrics,
+               "processes": {k: {"exit_code": v["exit_code"], "exit_signal": v["exit_signal"],
+                                 "exit_reason": v["report"].get("exit_reason", "")} for k, v in rec.processes.items()},
+               "events": [{"t": t, "source": who, "text": text} for t, who, text in rec.events]}
+    _atomic_write(rec.run_dir / "summary.json", json.dumps(summary, indent=2, default=str))
+
+
+def write_junit(rec: RunRecord) -> None:
+    from xml.sax.saxutils import quoteattr
+
+    cases = []
+    failures = 0
+    for j in rec.judgements:
+        body = ""
+        if j["outcome"] == "FAIL":
+            failures += 1
+            msg = f"{j['metric']} = {j['value']}, limits min={j['min']} max={j['max']}"
+            body = f"<failure message={quoteattr(msg)}/>"
+        elif j["outcome"] == "MARGINAL":
+            body = f"<system-out>MARGINAL: {j['value']}</system-out>"
+        cases.append(f'  <testcase classname={quoteattr(rec.plan["name"])} name={quoteattr(j["metric"])}>{body}</testcase>')
+    if rec.error:
+        failures += 1
+        cases.append(f'  <testcase classname={quoteattr(rec.plan["name"])} name="session">'
+                     f"<failure message={quoteattr(rec.error)}/></testcase>")
+    xml = (f'<?xml version="1.0" encoding="utf-8"?>\n<testsuite name={quoteattr(rec.plan["name"])} '
+           f'tests="{len(cases)}" failures="{failures}" time="{rec.wall_s:.3f}">\n' + "\n".join(cases) + "\n</testsuite>\n")
+    _atomic_write(rec.run_dir / "junit.xml", xml)
+
+
+WRITERS = (write_record, write_summary, write_junit)
+
+
+def running_children_count() -> int:
+    """For tests: processes of ours still alive (by command line)."""
+    out = subprocess.run(["pgrep", "-f", "-c", "plant_emulator run|controller_target run"], capture_output=True, text=True)
+    return int(out.stdout.strip() or 0)

@@ -1,0 +1,135 @@
+"""In-process simulation: plant and controller in one compiled loop, no bus.
+
+The same kernels as the processes, the same quantisation as the DBC, zero transport delay:
+a lockstep run over a bus reproduces it. Used by `hil-bench reproduce`, tuning and tests.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+from numba import njit
+
+from controller_target import laws
+from controller_target.config import ControllerConfig
+from controller_target.references import reference_table
+from plant_emulator import model, sensors
+from plant_emulator.params import PlantParams
+
+COLUMNS = (
+    "t", "x", "v", "p_a", "p_b", "z", "friction", "motor_speed", "motor_cmd", "x_ref", "y_lvdt",
+    "x_hat", "v_hat", "a_hat", "d_hat", "z1", "z2", "z3", "f_hat",
+)  # fmt: skip
+COL = {name: i for i, name in enumerate(COLUMNS)}
+
+_LOOP: Any = None
+
+
+def _build_loop() -> Any:
+    pk = model.jit_kernels()
+    ck = laws.jit_kernels()
+    rk4 = pk.rk4_substeps
+    fric = pk.friction
+    cstep = ck.step
+    lsb_x = sensors.LVDT_LSB
+    lsb_u = 1e-5
+
+    @njit
+    def loop(n, nsub, h, s, pp, cst, cp, cg, ref, fex, noise, sp, delay, rec):  # noqa: ANN001
+        cmds = np.zeros(nsub)
+        work = np.zeros((6, s.shape[0]))
+        internals = np.zeros(laws.N_INTERNALS)
+        hist = np.zeros(delay + 1)
+        period = nsub * h
+        for k in range(n):
+            t = k * period
+            y = s[0] + sp[2] + sp[0] * noise[k]
+            if sp[1] > 0.0:
+                y = math.floor(y / sp[1] + 0.5) * sp[1]
+            y = min(max(y, -sp[3]), sp[3])
+            y = math.floor(y / lsb_x + 0.5) * lsb_x
+            for j in range(delay):
+                hist[j] = hist[j + 1]
+            hist[delay] = y
+            if k >= delay:
+                y = hist[0]
+            u = cstep(cst, cp, cg, y, ref[k], internals)
+            u = math.floor(u / lsb_u + 0.5) * lsb_u
+            ff, _ = fric(s[1], s[4], pp)
+            rec[k, 0] = t
+            rec[k, 1] = s[0]
+            rec[k, 2] = s[1]
+            rec[k, 3] = s[2]
+            rec[k, 4] = s[3]
+            rec[k, 5] = s[4]
+            rec[k, 6] = ff
+            rec[k, 7] = s[5] if pp[14] > 0.0 else min(max(u, -pp[13]), pp[13])
+            rec[k, 8] = u
+            rec[k, 9] = ref[k, 0]
+            rec[k, 10] = y
+            for j in range(laws.N_INTERNALS):
+                rec[k, 11 + j] = internals[j]
+            for j in range(nsub):
+                cmds[j] = u
+            rk4(t, s, cmds, fex[k], h, pp, work)
+
+    return loop
+
+
+def compiled_loop() -> Any:
+    global _LOOP
+    if _LOOP is None:
+        _LOOP = _build_loop()
+    return _LOOP
+
+
+@dataclass(frozen=True)
+class SimResult:
+    data: np.ndarray  # rows per control period, COLUMNS
+    period: float
+
+    def col(self, name: str) -> np.ndarray:
+        return self.data[:, COL[name]]
+
+    def tracking_rms(self, after_s: float = 0.0) -> float:
+        m = self.col("t") >= after_s
+        e = self.col("x")[m] - self.col("x_ref")[m]
+        return float(np.sqrt(np.mean(e * e)))
+
+    def tracking_max(self, after_s: float = 0.0) -> float:
+        m = self.col("t") >= after_s
+        return float(np.max(np.abs(self.col("x")[m] - self.col("x_ref")[m])))
+
+
+def simulate(
+    plant: PlantParams,
+    controller: ControllerConfig,
+    reference: dict[str, Any],
+    duration_s: float,
+    seed: int = 0,
+    substeps: int = 10,
+    external_force: np.ndarray | None = None,
+) -> SimResult:
+    """Run plant and controller in lockstep at the controller's rate, no transport delay."""
+    period = controller.period
+    n = int(round(duration_s / period))
+    ref = reference_table(reference, n, period)
+    fex = np.zeros(n) if external_force is None else np.asarray(external_force, float)
+    noise = sensors.NoiseSource(seed, sensors.STREAM_LVDT).take(n)
+    s = model.initial_state(plant.p0)
+    cst = np.zeros(laws.N_STATE)
+    rec = np.zeros((n, len(COLUMNS)))
+    compiled_loop()(
+        n, substeps, period / substeps, s, plant.as_array(), cst, controller.params_array(),
+        controller.gains_array(), ref, fex, noise, sensors.sensor_array(plant.sensors),
+        int(plant.sensors.lvdt_delay_samples), rec,
+    )  # fmt: skip
+    return SimResult(rec, period)
+
+
+def namespace_of(result: SimResult) -> SimpleNamespace:
+    return SimpleNamespace(**{c: result.col(c) for c in COLUMNS})

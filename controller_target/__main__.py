@@ -1,0 +1,101 @@
+"""`python -m controller_target run`: the controller under test as a CAN node."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from controller_target.errors import ControllerError
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m controller_target", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("run", help="run a controller on a CAN bus")
+    p.add_argument("--transport", default="auto", help="auto | socketcan[:CH] | isolated[:GROUP[:PORT]] | "
+                   "can:INTERFACE:CHANNEL[:BITRATE] (default: auto)")
+    p.add_argument("--controller", default="absc", choices=["bsc", "absc", "rbsc", "pid"])
+    p.add_argument("--preset", default=None, help="gain preset (see controller_target/config.py)")
+    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                   help="override a config field, e.g. k1=45 or rate_hz=1000 (repeatable)")
+    p.add_argument("--config", default="", help="full controller config as JSON (as in a run record)")
+    p.add_argument("--reference", default='{"kind": "seed"}', help='reference as JSON, e.g. \'{"kind": "square"}\'')
+    p.add_argument("--clock", choices=["trigger", "internal"], default="trigger",
+                   help="step on each LVDT frame (default) or on the controller's own clock")
+    p.add_argument("--lvdt-timeout", type=float, default=0.05, help="s without a valid LVDT frame before zeroing")
+    p.add_argument("--duration", type=float, default=0.0, help="stop after this many s of samples (0 = never)")
+    p.add_argument("--mavlink", default="", help="ground station HOST:PORT (udpout); empty = none")
+    p.add_argument("--sysid", type=int, default=1)
+    p.add_argument("--arm", action="store_true", help="arm and start at once (standalone, no ground station)")
+    p.add_argument("--supervisor-timeout", type=float, default=3.0, help="disarm after this long without heartbeat")
+    p.add_argument("--report", type=Path, help="write counters as JSON here at exit")
+    p.add_argument("--allow-lan", action="store_true", help="let udp_multicast run outside a private namespace")
+    args = parser.parse_args(argv)
+    try:
+        return _run(args)
+    except ControllerError as exc:
+        print(f"controller_target: error: {exc}", file=sys.stderr)
+        return 2
+
+
+def _run(args: argparse.Namespace) -> int:
+    from controller_target.config import from_dict
+    from controller_target.errors import ConfigError
+    from controller_target.node import ControllerNode
+    from controller_target.runner import ControllerRunner, RunOptions
+    from protocols import transport
+    from protocols.errors import ProtocolError
+    from protocols.mavlink import ComponentLink
+    from protocols.realtime import StopFlag
+    from protocols.transport.nodebus import NodeBus
+
+    data: dict = json.loads(args.config) if args.config else {"kind": args.controller}
+    if args.preset:
+        data["preset"] = args.preset
+    for item in args.set:
+        name, _, value = item.partition("=")
+        try:
+            data[name] = float(value)
+        except ValueError:
+            raise ConfigError(f"--set: expected NAME=NUMBER, got {item!r}") from None
+    try:
+        reference = json.loads(args.reference)
+    except json.JSONDecodeError as exc:
+        raise ConfigError(f"--reference: expected JSON, got {args.reference!r} ({exc})") from None
+    config = from_dict(data)
+    node = ControllerNode(config, reference, lvdt_timeout_s=args.lvdt_timeout)
+    stop = StopFlag()
+    stop.install()
+    try:
+        spec, why = transport.resolve_auto(transport.parse(args.transport))
+        if spec.kind == "virtual":
+            raise ConfigError("transport virtual is in-process only; use it through hil-bench")
+        bus = NodeBus(transport.open_bus(spec, allow_lan=args.allow_lan), node.own_ids, node.listen_ids)
+    except ProtocolError as exc:
+        raise ControllerError(str(exc)) from exc
+    print(f"controller: transport {spec} ({why}); {config.kind} at {config.rate_hz:g} Hz", file=sys.stderr, flush=True)
+    link = None
+    if args.mavlink:
+        link = ComponentLink(args.mavlink, args.sysid, node.params, command_handler=node.command)
+        link.start()
+    if args.arm:
+        node.command("arm", [1.0])
+        node.command("start", [0.0])
+    runner = ControllerRunner(node, bus, RunOptions(args.clock, args.duration,
+                                                    args.supervisor_timeout if link else 0.0), link, stop)
+    reason = runner.run()
+    if args.report:
+        runner.write_report(args.report)
+    if link is not None:
+        time.sleep(0.05)
+        link.stop()
+    bus.shutdown()
+    print(f"controller: stopped ({reason})", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,252 @@
+"""The controller as a CAN node: frames in, one law step, a command out; safety around it.
+
+It behaves like an embedded board: it drives the motor only while armed and running, never
+acts on a stale, repeated or corrupted LVDT frame, zeroes the command after an LVDT timeout,
+and disarms on e-stop, soft-limit violation or loss of the supervisor's heartbeat.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from typing import Any
+
+import can
+import numpy as np
+
+from controller_target import laws
+from controller_target.config import ControllerConfig
+from controller_target.references import make_reference
+from protocols.codec import Codec, Receiver
+from protocols.mavlink import ParamTable
+
+MODE_IDLE, MODE_RUNNING, MODE_LOCKSTEP, MODE_FAULT = range(4)
+R_NONE, R_LVDT_TIMEOUT, R_SOFT_LIMIT, R_SUPERVISOR_LOST, R_ESTOP, R_DISARMED, R_BAD_INPUT = range(7)
+REASONS = ("none", "lvdt_timeout", "soft_limit", "supervisor_lost", "estop", "disarmed", "bad_input")
+
+TELEMETRY_COLUMNS = (
+    "k", "x_ref", "y_lvdt", "x_hat", "v_hat", "a_hat", "d_hat", "z1", "z2", "z3", "f_hat", "motor_cmd",
+    "lateness_us", "compute_us",
+)  # fmt: skip
+
+# parameters exposed over MAVLink: name -> (config field, lo, hi)
+PARAMS = {
+    "CTRL_KIND": ("kind", 0, 3), "CTRL_K1": ("k1", 0, 1e5), "CTRL_K2": ("k2", 0, 1e5),
+    "CTRL_K3": ("k3", 0, 1e5), "CTRL_GAMMA": ("gamma", -1e9, 1e9), "CTRL_DOB": ("dob", 0, 1),
+    "CTRL_KP": ("kp", 0, 1e9), "CTRL_KI": ("ki", 0, 1e12), "CTRL_KD": ("kd", 0, 1e9),
+    "CTRL_FFV": ("ff_velocity", 0, 2), "CTRL_KR": ("kr", 0, 1e5), "CTRL_KRI": ("kri", 0, 1e8),
+    "EST_QA": ("est_q_a", 0, 1e30), "EST_QD": ("est_q_d", 0, 1e30), "EST_DAMP": ("est_damping", 0, 1e5),
+    "SAFE_XLIM": ("soft_limit_m", 0, 1.0),
+}  # fmt: skip
+REF_KINDS = ("seed", "sine", "square", "step", "trapezoid", "chirp")
+REF_PARAMS = {"REF_KIND": (0, len(REF_KINDS) - 1), "REF_AMP": (0, 0.1), "REF_FREQ": (0, 100), "REF_TAU": (0, 10)}
+
+
+def reference_spec_from_params(kind: int, amp: float, freq: float, tau: float) -> dict[str, Any]:
+    name = REF_KINDS[int(kind)]
+    if name == "seed":
+        return {"kind": "seed", "amplitude_m": amp}
+    if name in ("sine",):
+        return {"kind": name, "amplitude_m": amp, "frequency_hz": freq}
+    if name == "square":
+        return {"kind": name, "amplitude_m": amp, "period_s": 1.0 / freq if freq > 0 else 8.0, "tau_s": tau or 0.05}
+    if name == "chirp":
+        return {"kind": name, "amplitude_m": amp}
+    return {"kind": name, "amplitude_m": amp, "tau_s": tau or 0.02}
+
+
+class ControllerNode:
+    def __init__(self, config: ControllerConfig, reference: dict[str, Any], lvdt_timeout_s: float = 0.05) -> None:
+        self.codec = Codec()
+        listen = ("EHA_LVDT", "EHA_MotorSpeed", "EHA_Pressures", "EHA_PlantStatus", "EHA_PositionDemand")
+        self.receiver = Receiver(self.codec, accept=frozenset(listen))
+        self.own_ids = self.codec.ids_sent_by("Controller")
+        self.listen_ids = frozenset(self.codec.spec(n).frame_id for n in listen)
+        self.kernels = laws.jit_kernels()
+        self.lvdt_timeout_s = lvdt_timeout_s
+        self._lock = threading.Lock()
+        self.config = config
+        self.reference_spec = dict(reference)
+        self._apply(config, reference)
+        self.state = np.zeros(laws.N_STATE)
+        self.internals = np.zeros(laws.N_INTERNALS)
+        self.armed = False
+        self.estop = False
+        self.mode = MODE_IDLE
+        self.reason = R_DISARMED
+        self.last_lvdt_time: float | None = None
+        self.k0: int | None = None
+        self.k = 0  # unwrapped plant sample
+        self._last_raw_sample: int | None = None
+        self.last_cmd = 0.0
+        self.last_ref = 0.0
+        self.saturated = False
+        self.events: list[str] = []
+        self.pressures = (0.0, 0.0)
+        self.plant_status: dict[str, float] = {}
+        self.commands_sent = 0
+        self.params = self._param_table()
+        # compile the law now, not on the first LVDT frame
+        self.kernels.step(self.state.copy(), self.p, self.g, 0.0, np.zeros(4), self.internals.copy())
+
+    # --- configuration (off the real-time path) ---
+    def _apply(self, config: ControllerConfig, reference: dict[str, Any]) -> None:
+        p = config.params_array()
+        g = config.gains_array()
+        ref = make_reference(reference)
+        with self._lock:
+            self.config, self.p, self.g = config, p, g
+            self.reference = ref
+            self.reference_spec = dict(reference)
+            self._ref_block = np.zeros((0, 4))
+            self._ref_start = 0
+
+    def _param_table(self) -> ParamTable:
+        t = ParamTable()
+        c = self.config
+        for name, (fld, lo, hi) in PARAMS.items():
+            value = laws.KIND_NAMES[c.kind] if fld == "kind" else getattr(c, fld)
+            t.add(name, value, lo, hi)
+        ref = self.reference_spec
+        kind = REF_KINDS.index(ref.get("kind", "seed")) if ref.get("kind", "seed") in REF_KINDS else 0
+        t.add("REF_KIND", kind, *REF_PARAMS["REF_KIND"])
+        t.add("REF_AMP", ref.get("amplitude_m", 0.01), *REF_PARAMS["REF_AMP"])
+        freq = ref.get("frequency_hz", 1.0 / ref["period_s"] if "period_s" in ref else 0.125)
+        t.add("REF_FREQ", freq, *REF_PARAMS["REF_FREQ"])
+        t.add("REF_TAU", ref.get("tau_s", 0.05), *REF_PARAMS["REF_TAU"])
+        t.add("CTRL_LVDT_TO", self.lvdt_timeout_s, 0.001, 10.0)
+        t.on_change = self._on_param
+        return t
+
+    def _on_param(self, name: str) -> None:
+        t = self.params
+        if name == "CTRL_LVDT_TO":
+            self.lvdt_timeout_s = t.get(name)
+            return
+        if name.startswith("REF_"):
+            spec = reference_spec_from_params(t.get("REF_KIND"), t.get("REF_AMP"), t.get("REF_FREQ"), t.get("REF_TAU"))
+            self._apply(self.config, spec)
+            return
+        fld = PARAMS[name][0]
+        value: Any = t.get(name)
+        if fld == "kind":
+            value = {v: k for k, v in laws.KIND_NAMES.items()}[int(value)]
+        self._apply(self.config.replace(**{fld: value}), self.reference_spec)
+
+    # --- commands from the supervisor ---
+    def command(self, name: str, args: list[float]) -> tuple[bool, str]:
+        if name == "arm":
+            if args[0] >= 0.5:
+                if self.estop:
+                    return False, "arm refused: e-stop latched (reset first)"
+                self.armed = True
+                self.reason = R_NONE
+                return True, "armed"
+            self.disarm(R_DISARMED)
+            return True, "disarmed"
+        if name == "estop":
+            self.estop = True
+            self.disarm(R_ESTOP)
+            return True, "emergency stop"
+        if name == "reset":
+            self.estop = False
+            self.state[:] = 0.0
+            self.k0 = None
+            return True, "reset"
+        if name == "start":
+            self.mode = MODE_LOCKSTEP if args[0] >= 0.5 else MODE_RUNNING
+            return True, "started"
+        if name == "stop":
+            self.mode = MODE_IDLE
+            self.disarm(R_DISARMED)
+            return True, "stopped"
+        return False, f"unsupported command {name}"
+
+    def disarm(self, reason: int) -> None:
+        if self.armed:
+            self.events.append(f"disarmed: {REASONS[reason]} at sample {self.k}")
+        self.armed = False
+        self.reason = reason
+
+    # --- real-time path ---
+    def _ref(self, n: int) -> np.ndarray:
+        blk = self._ref_block
+        if not self._ref_start <= n < self._ref_start + blk.shape[0]:
+            start = self._ref_start + blk.shape[0] if blk.shape[0] else 0
+            if n >= start + 4096 or n < start:  # a jump: restart generation there
+                start = n
+            count = n - start + 1024
+            period = self.config.period
+            self._ref_block = self.reference.block((start + np.arange(count)) * period)
+            self._ref_start = start
+            blk = self._ref_block
+        return blk[n - self._ref_start]
+
+    def on_lvdt(self, values: dict[str, float], now: float) -> can.Message:
+        """One control step for an accepted LVDT frame; returns the command frame."""
+        raw = int(values["Sample"])
+        if self._last_raw_sample is None:
+            self.k = raw
+        else:
+            self.k += (raw - self._last_raw_sample) % 65536
+        self._last_raw_sample = raw
+        self.last_lvdt_time = now
+        y = float(values["Position"])
+        if self.k0 is None:
+            self.k0 = self.k
+        with self._lock:
+            p, g = self.p, self.g
+            ref = self._ref(self.k - self.k0)
+        self.last_ref = float(ref[0])
+        u = self.kernels.step(self.state, p, g, y, ref, self.internals)
+        self.saturated = self.state[laws.S_SAT] > 0.0
+        if abs(self.internals[0]) > self.config.soft_limit_m and self.armed:
+            self.disarm(R_SOFT_LIMIT)
+        drive = self.armed and self.mode != MODE_IDLE and not self.estop and values.get("SensorOK", 1) == 1
+        if not drive or not math.isfinite(u):
+            u = 0.0
+        self.last_cmd = u
+        self.commands_sent += 1
+        return self.codec.encode("EHA_MotorSpeedCmd", {"EchoSample": raw, "SpeedCmd": u, "Enable": 1 if drive else 0})
+
+    def zero_command(self) -> can.Message:
+        """Sent after an LVDT timeout: nothing fresh to act on, so the motor is told to stop."""
+        return self.codec.encode("EHA_MotorSpeedCmd", {"EchoSample": (self._last_raw_sample or 0),
+                                                       "SpeedCmd": 0.0, "Enable": 0})
+
+    def check_lvdt_timeout(self, now: float) -> bool:
+        if self.armed and self.mode == MODE_RUNNING and self.last_lvdt_time is not None:
+            if now - self.last_lvdt_time > self.lvdt_timeout_s:
+                if self.reason != R_LVDT_TIMEOUT:
+                    self.events.append(f"LVDT timeout after sample {self.k}")
+                self.reason = R_LVDT_TIMEOUT
+                return True
+        if self.reason == R_LVDT_TIMEOUT and self.last_lvdt_time is not None and now - self.last_lvdt_time <= self.lvdt_timeout_s:
+            self.reason = R_NONE
+        return False
+
+    def on_other(self, name: str, values: dict[str, float]) -> None:
+        if name == "EHA_Pressures":
+            self.pressures = (values["PressureA"], values["PressureB"])
+        elif name == "EHA_PlantStatus":
+            self.plant_status = values
+
+    def status_frame(self) -> can.Message:
+        rejected = sum(s.bad_crc + s.bad_length + s.duplicate + s.reordered + s.decode_error
+                       for s in self.receiver.stats.values())
+        return self.codec.encode("EHA_ControllerStatus", {
+            "Mode": self.mode, "Armed": int(self.armed), "Saturated": int(self.saturated),
+            "EstimatorHealthy": int(self.state[laws.S_NAN] == 0), "EStop": int(self.estop),
+            "Reason": self.reason, "ControllerType": laws.KIND_NAMES[self.config.kind],
+            "Rejected": rejected & 0xFFFF,
+        })
+
+    def counters(self) -> dict[str, Any]:
+        return {"rx": self.receiver.summary(), "commands_sent": self.commands_sent,
+                "nonfinite_commands": int(self.state[laws.S_NAN]), "reason": REASONS[self.reason],
+                "armed": self.armed, "estop": self.estop, "samples": self.k}
+
+
+def now() -> float:
+    return time.monotonic()

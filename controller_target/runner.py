@@ -1,0 +1,154 @@
+"""The controller's loop: triggered by each LVDT frame (default) or on its own clock.
+
+Housekeeping (status frame, LVDT timeout, supervisor commands, heartbeat loss) runs every
+10 ms between frames; nothing in the loop logs or touches MAVLink directly.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from controller_target.node import (
+    MODE_IDLE,
+    R_SUPERVISOR_LOST,
+    TELEMETRY_COLUMNS,
+    ControllerNode,
+)
+from protocols.mavlink import ComponentLink, TelemetryRing
+from protocols.realtime import StopFlag, gc_quiet, set_timer_slack_ns
+from protocols.transport.nodebus import NodeBus
+
+HOUSEKEEPING_S = 0.01
+STATUS_S = 0.1
+
+
+@dataclass
+class RunOptions:
+    clock: str = "trigger"  # "trigger": one step per LVDT frame; "internal": own 1 kHz deadlines
+    duration_s: float = 0.0
+    supervisor_timeout_s: float = 3.0
+    exit_on_supervisor_loss_s: float = 6.0
+
+
+class ControllerRunner:
+    def __init__(self, node: ControllerNode, bus: NodeBus, options: RunOptions, link: ComponentLink | None = None,
+                 stop: StopFlag | None = None) -> None:
+        self.node = node
+        self.bus = bus
+        self.opt = options
+        self.link = link
+        self.stop = stop or StopFlag()
+        self.ring: TelemetryRing | None = link.ring("ctrl", len(TELEMETRY_COLUMNS)) if link else None
+        self.exit_reason = ""
+        self._t_first: float | None = None
+        self._k_first = 0
+        self._next_status = 0.0
+        self._started = time.monotonic()
+
+    def _telemetry(self, lateness: float, compute: float) -> None:
+        if self.ring is None:
+            return
+        n = self.node
+        r = self.ring.row()
+        r[0] = n.k
+        r[1] = n.last_ref
+        r[2] = self._last_y
+        r[3:11] = n.internals
+        r[11] = n.last_cmd
+        r[12] = lateness * 1e6
+        r[13] = compute * 1e6
+        self.ring.commit()
+
+    def _handle(self, msg: object, now: float) -> bool:
+        """True when a command was sent for a fresh LVDT sample."""
+        got = self.node.receiver.receive(msg)  # type: ignore[arg-type]
+        if got is None:
+            return False
+        name, values, _ = got
+        if name != "EHA_LVDT":
+            self.node.on_other(name, values)
+            return False
+        if self.opt.clock == "internal":
+            self._latest = values
+            return False
+        c0 = time.perf_counter()
+        self._last_y = float(values["Position"])
+        cmd = self.node.on_lvdt(values, now)
+        self.bus.send(cmd)
+        compute = time.perf_counter() - c0
+        if self._t_first is None:
+            self._t_first, self._k_first = now, self.node.k
+        expected = self._t_first + (self.node.k - self._k_first) * self.node.config.period
+        self._telemetry(now - expected, compute)
+        return True
+
+    def _housekeeping(self, now: float) -> None:
+        node, link = self.node, self.link
+        if node.check_lvdt_timeout(now):
+            self.bus.send(node.zero_command())
+        if now >= self._next_status:
+            self.bus.send(node.status_frame())
+            self._next_status = now + STATUS_S
+        if link is not None:
+            while link.pending_commands:
+                link.pending_commands.popleft()  # already applied by the handler
+            for ev in node.events:
+                link.statustext(ev)
+            node.events.clear()
+            age = link.gcs_age(now)
+            if self.opt.supervisor_timeout_s > 0 and age > self.opt.supervisor_timeout_s:
+                if node.armed:
+                    node.disarm(R_SUPERVISOR_LOST)
+                    self.bus.send(node.zero_command())
+                if age > self.opt.exit_on_supervisor_loss_s and now - self._started > self.opt.exit_on_supervisor_loss_s:
+                    self.stop.set("supervisor heartbeat lost")
+        if self.opt.duration_s > 0 and node.k0 is not None and (node.k - node.k0) * node.config.period >= self.opt.duration_s:
+            self.stop.set("duration reached")
+
+    def run(self) -> str:
+        set_timer_slack_ns(1000)
+        self._last_y = 0.0
+        self._latest: dict[str, float] | None = None
+        with gc_quiet():
+            next_hk = time.monotonic()
+            period = self.node.config.period
+            next_tick = time.monotonic() + period
+            while not self.stop:
+                now = time.monotonic()
+                wait = max(0.0, next_hk - now)
+                if self.opt.clock == "internal":
+                    wait = min(wait, max(0.0, next_tick - now))
+                msg = self.bus.recv(wait)
+                now = time.monotonic()
+                if msg is not None:
+                    self._handle(msg, now)
+                if self.opt.clock == "internal" and now >= next_tick:
+                    if self._latest is not None and self.node.mode != MODE_IDLE:
+                        c0 = time.perf_counter()
+                        self._last_y = float(self._latest["Position"])
+                        self.bus.send(self.node.on_lvdt(self._latest, now))
+                        self._latest = None
+                        self._telemetry(now - next_tick, time.perf_counter() - c0)
+                    next_tick += period
+                    if now - next_tick > period:  # after a stall: skip, never burst
+                        next_tick = now + period
+                if now >= next_hk:
+                    self._housekeeping(now)
+                    next_hk = now + HOUSEKEEPING_S
+        self.exit_reason = self.stop.reason
+        self.node.disarm(self.node.reason)
+        self.bus.send(self.node.zero_command())
+        if self.link is not None:
+            self.link.statustext(f"controller stopped: {self.exit_reason}")
+        return self.exit_reason
+
+    def write_report(self, path: Path) -> None:
+        report = {"exit_reason": self.exit_reason, "tx": self.bus.tx.as_dict(), **self.node.counters()}
+        if self.ring is not None:
+            report["telemetry_overflow"] = self.ring.overflow
+        tmp = path.with_suffix(".tmp")
+        tmp.write_text(json.dumps(report, indent=2))
+        tmp.replace(path)

@@ -1,0 +1,123 @@
+"""`python -m plant_emulator run|replay`: the EHA plant on any python-can bus, or offline."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from plant_emulator.errors import PlantError
+
+
+def _add_run(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("run", help="run the plant as a CAN node (real time or lockstep)")
+    p.add_argument("--transport", default="auto", help="auto | socketcan[:CH] | isolated[:GROUP[:PORT]] | "
+                   "virtual[:CH] | can:INTERFACE:CHANNEL[:BITRATE] (default: auto)")
+    p.add_argument("--preset", default="seed-table1", help="plant preset name or TOML path (default: seed-table1)")
+    p.add_argument("--perturb", action="append", default=[], metavar="NAME=FACTOR",
+                   help="scale a parameter, e.g. fc=1.5 (repeatable)")
+    p.add_argument("--mode", choices=["realtime", "lockstep"], default="realtime")
+    p.add_argument("--rate", type=float, default=1000.0, help="I/O rate in Hz (default 1000)")
+    p.add_argument("--substeps", type=int, default=10, help="RK4 substeps per I/O period (default 10)")
+    p.add_argument("--speed-hz", type=float, default=100.0, help="motor speed frame rate (default 100)")
+    p.add_argument("--pressure-hz", type=float, default=100.0, help="pressure frame rate (default 100)")
+    p.add_argument("--status-hz", type=float, default=10.0, help="status frame rate (default 10)")
+    p.add_argument("--watchdog", type=float, default=0.05, help="command watchdog timeout in s (default 0.05)")
+    p.add_argument("--watchdog-recovery", choices=["auto", "latch"], default="auto")
+    p.add_argument("--seed", type=int, default=0, help="sensor noise seed")
+    p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds of plant time (0 = never)")
+    p.add_argument("--mavlink", default="", help="ground station address HOST:PORT (udpout); empty = none")
+    p.add_argument("--sysid", type=int, default=2, help="MAVLink system id (default 2)")
+    p.add_argument("--wait-start", action="store_true", help="wait for the ground station's start command")
+    p.add_argument("--lockstep-timeout", type=float, default=2.0, help="s to wait for an answer in lockstep")
+    p.add_argument("--supervisor-timeout", type=float, default=3.0,
+                   help="stop when the ground station's heartbeat is lost this long (0 = ignore)")
+    p.add_argument("--report", type=Path, help="write counters as JSON here at exit")
+    p.add_argument("--allow-lan", action="store_true", help="let udp_multicast run outside a private namespace")
+    p.add_argument("--fifo", type=int, default=0, help="SCHED_FIFO priority (needs privileges; default off)")
+
+
+def _add_replay(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("replay", help="offline: integrate a recorded motor-speed command (CSV in, CSV out)")
+    p.add_argument("--input", type=Path, required=True, help="CSV with columns t (s), motor_speed_cmd (rad/s)")
+    p.add_argument("--output", type=Path, required=True, help="CSV out: t, x, v, p_a, p_b, friction, motor_speed")
+    p.add_argument("--preset", default="seed-table1")
+    p.add_argument("--step", type=float, default=1e-4, help="max integration step in s (default 1e-4)")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m plant_emulator", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    _add_run(sub)
+    _add_replay(sub)
+    args = parser.parse_args(argv)
+    try:
+        if args.command == "replay":
+            from plant_emulator.replay import replay
+
+            n = replay(args.input, args.output, args.preset, args.step)
+            print(f"replayed {n} rows -> {args.output}")
+            return 0
+        return _run(args)
+    except PlantError as exc:
+        print(f"plant_emulator: error: {exc}", file=sys.stderr)
+        return 2
+
+
+def _run(args: argparse.Namespace) -> int:
+    from plant_emulator.node import PlantNode, PlantRates, WatchdogConfig
+    from plant_emulator.params import load_preset
+    from plant_emulator.runner import PlantRunner, RunOptions
+    from protocols import transport
+    from protocols.errors import ProtocolError
+    from protocols.mavlink import PLANT_SYSID, ComponentLink, ParamTable
+    from protocols.realtime import StopFlag, try_realtime
+    from protocols.transport.nodebus import NodeBus
+
+    factors = {}
+    for item in args.perturb:
+        name, _, value = item.partition("=")
+        try:
+            factors[name] = float(value)
+        except ValueError:
+            raise PlantError(f"--perturb: expected NAME=FACTOR, got {item!r}") from None
+    params = load_preset(args.preset).perturbed(factors)
+    rates = PlantRates(args.rate, args.substeps, args.speed_hz, args.pressure_hz, args.status_hz)
+    node = PlantNode(params, rates, seed=args.seed, watchdog=WatchdogConfig(args.watchdog, args.watchdog_recovery))
+    stop = StopFlag()
+    stop.install()
+    try:
+        spec = transport.parse(args.transport)
+        spec, why = transport.resolve_auto(spec)
+        if spec.kind == "virtual":
+            raise PlantError("transport virtual is in-process only; use it through hil-bench")
+        bus = NodeBus(transport.open_bus(spec, allow_lan=args.allow_lan), node.own_ids, node.listen_ids)
+    except ProtocolError as exc:
+        raise PlantError(str(exc)) from exc
+    print(f"plant: transport {spec} ({why}); preset {args.preset}; mode {args.mode}", file=sys.stderr, flush=True)
+    link = None
+    if args.mavlink:
+        table = ParamTable()
+        table.add("PLANT_WD_TIMEOUT", args.watchdog, 0.001, 10.0, "command watchdog timeout, s")
+        link = ComponentLink(args.mavlink, args.sysid or PLANT_SYSID, table)
+        link.start()
+    for line in try_realtime(args.fifo):
+        print(f"plant: {line}", file=sys.stderr)
+    runner = PlantRunner(node, bus, RunOptions(args.mode, args.duration, args.lockstep_timeout,
+                                               args.supervisor_timeout if link else 0.0), link, stop)
+    if args.wait_start and link is not None:
+        runner.wait_start()
+    reason = runner.run() if not stop else stop.reason
+    runner.exit_reason = reason
+    if args.report:
+        runner.write_report(args.report)
+    if link is not None:
+        link.stop()
+    bus.shutdown()
+    print(f"plant: stopped ({reason}); {json.dumps(node.counters()['commands'])}", file=sys.stderr)
+    return 0 if not reason.startswith("lockstep") else 3
+
+
+if __name__ == "__main__":
+    sys.exit(main())

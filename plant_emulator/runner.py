@@ -1,0 +1,211 @@
+"""The plant's loops: real time on absolute deadlines, and lockstep paced by the controller.
+
+Real time: a command is applied from the substep it arrived in (so sensor-to-command latency
+is physical); after a stall the missed periods are integrated with the held command and
+counted as overruns, simulated time follows wall time, and the sample counter shows the gap.
+Lockstep: publish sample k, wait for the command echoing k, advance exactly one period.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from plant_emulator.node import MODE_LOCKSTEP, MODE_REALTIME, TELEMETRY_COLUMNS, PlantNode
+from protocols.mavlink import ComponentLink, TelemetryRing
+from protocols.realtime import StopFlag, gc_quiet, set_timer_slack_ns
+from protocols.transport.nodebus import NodeBus
+
+
+@dataclass
+class RunOptions:
+    mode: str = "realtime"  # or "lockstep"
+    duration_s: float = 0.0  # 0 = until stopped
+    lockstep_timeout_s: float = 2.0
+    supervisor_timeout_s: float = 3.0  # no GCS heartbeat for this long: stop (0 = ignore)
+
+
+class PlantRunner:
+    def __init__(self, node: PlantNode, bus: NodeBus, options: RunOptions, link: ComponentLink | None = None,
+                 stop: StopFlag | None = None) -> None:
+        self.node = node
+        self.bus = bus
+        self.opt = options
+        self.link = link
+        self.stop = stop or StopFlag()
+        self.ring: TelemetryRing | None = link.ring("plant", len(TELEMETRY_COLUMNS)) if link else None
+        self.period = 1.0 / node.rates.io_hz
+        self._publish_time = np.zeros(1024)
+        self.exit_reason = ""
+        self.lateness: list[float] = []
+
+    # --- shared per-cycle work ---
+    def _publish(self) -> None:
+        for msg in self.node.frames():
+            self.bus.send(msg)
+        self._publish_time[self.node.sample & 1023] = time.monotonic()
+
+    def _telemetry(self, cmd: float, lateness: float, compute: float, latency: float) -> None:
+        if self.ring is None:
+            return
+        r = self.ring.row()
+        s = self.node.state
+        r[0] = self.node.sample
+        r[1] = s[0]
+        r[2] = s[1]
+        r[3] = s[2]
+        r[4] = s[3]
+        r[5] = self.node.friction()
+        r[6] = s[4]
+        r[7] = self.node.motor_speed()
+        r[8] = cmd
+        r[9] = lateness * 1e6
+        r[10] = compute * 1e6
+        r[11] = latency * 1e6
+        self.ring.commit()
+
+    def _housekeeping(self) -> bool:
+        """Commands from the supervisor, heartbeat loss, duration. False = stop."""
+        link = self.link
+        node = self.node
+        if link is not None:
+            while link.pending_commands:
+                name, args = link.pending_commands.popleft()
+                if name == "stop":
+                    self.stop.set("stop command")
+                elif name == "reset":
+                    node.reset_watchdog()
+                elif name == "estop":
+                    node.held_cmd = 0.0
+                    node.overrides["stall"] = 1.0
+            for ev in node.events:
+                link.statustext(ev)
+            node.events.clear()
+            if self.opt.supervisor_timeout_s > 0 and link.gcs_age(time.monotonic()) > self.opt.supervisor_timeout_s:
+                self.stop.set("supervisor heartbeat lost")
+        if self.opt.duration_s > 0 and node.sample >= round(self.opt.duration_s * node.rates.io_hz):
+            self.stop.set("duration reached")
+        return not self.stop
+
+    def wait_start(self, timeout_s: float = 60.0) -> bool:
+        """Heartbeat only, until the ground station says start. False when stopped instead."""
+        link = self.link
+        if link is None:
+            return True
+        t0 = time.monotonic()
+        while not self.stop:
+            if any(c[0] == "start" for c in link.pending_commands):
+                link.pending_commands.clear()
+                return True
+            now = time.monotonic()
+            if now - t0 > timeout_s:
+                self.stop.set("no start command from the ground station")
+            elif now - t0 > 10 and link.gcs_age(now) > max(self.opt.supervisor_timeout_s, 10):
+                self.stop.set("ground station lost before start")
+            time.sleep(0.005)
+        return False
+
+    def run(self) -> str:
+        set_timer_slack_ns(1000)
+        with gc_quiet():
+            if self.opt.mode == "lockstep":
+                self._run_lockstep()
+            else:
+                self._run_realtime()
+        self.exit_reason = self.stop.reason
+        if self.link is not None:
+            self.link.statustext(f"plant stopped: {self.exit_reason}")
+        return self.exit_reason
+
+    def _run_realtime(self) -> None:
+        node, bus = self.node, self.bus
+        node.mode = MODE_REALTIME
+        period = self.period
+        nsub = node.rates.substeps
+        h = period / nsub
+        cmds = node.cmds
+        deadline = time.monotonic()
+        self._publish()
+        while True:
+            period_start = deadline
+            deadline += period
+            cmds[:] = node.held_cmd
+            latency = -1.0
+            while True:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    break
+                msg = bus.recv(left)
+                if msg is None:
+                    continue
+                now = time.monotonic()
+                w = node.on_frame(msg, now)
+                if w is not None:
+                    j = min(max(int((now - period_start) / h), 0), nsub - 1)
+                    cmds[j:] = w
+                    latency = now - self._publish_time[node.last_echo & 1023]
+            now = time.monotonic()
+            lateness = now - deadline
+            c0 = time.perf_counter()
+            if node.check_watchdog(now):
+                cmds[:] = 0.0
+            applied = float(cmds[-1])
+            node.advance(cmds)
+            missed = int(lateness / period)
+            if missed > 0:  # a stall: integrate what the rig lived through, do not burst frames
+                node.overruns += missed
+                for _ in range(missed):
+                    cmds[:] = node.held_cmd
+                    node.advance(cmds)
+                deadline += missed * period
+            elif lateness > 0.5 * period:
+                node.overruns += 1
+            self._publish()
+            self._telemetry(applied, lateness, time.perf_counter() - c0, latency)
+            if node.sample % 50 == 0 and not self._housekeeping():
+                break
+
+    def _run_lockstep(self) -> None:
+        node, bus = self.node, self.bus
+        node.mode = MODE_LOCKSTEP
+        cmds = node.cmds
+        timeout = self.opt.lockstep_timeout_s
+        self._publish()
+        while True:
+            k = node.sample
+            deadline = time.monotonic() + timeout
+            answered = False
+            latency = 0.0
+            while not answered:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    break
+                msg = bus.recv(left)
+                if msg is None:
+                    continue
+                now = time.monotonic()
+                if node.on_frame(msg, now) is not None and node.last_echo == k:
+                    answered = True
+                    latency = now - self._publish_time[k & 1023]
+            if not answered:
+                self.stop.set(f"lockstep: controller silent, no command echoing sample {k} within {timeout} s")
+                break
+            c0 = time.perf_counter()
+            cmds[:] = node.held_cmd
+            node.advance(cmds)
+            self._publish()
+            self._telemetry(float(cmds[-1]), 0.0, time.perf_counter() - c0, latency)
+            if node.sample % 50 == 0 and not self._housekeeping():
+                break
+
+    def write_report(self, path: Path) -> None:
+        report = {"exit_reason": self.exit_reason, "tx": self.bus.tx.as_dict(), **self.node.counters()}
+        if self.ring is not None:
+            report["telemetry_overflow"] = self.ring.overflow
+        tmp = path.with_suffix(".tmp")
+        tmp.write_text(json.dumps(report, indent=2))
+        tmp.replace(path)

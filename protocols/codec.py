@@ -1,0 +1,148 @@
+"""Encode and decode the bench's frames through cantools, with E2E counters and CRC.
+
+The DBC (protocols/eha.dbc) is the only definition of every frame. Measured on this machine:
+cantools encode 7 us (strict=False), decode 4.7 us per 8-byte frame; three frames per 1 kHz
+cycle cost about 2% of a core, so no generated codec is needed (see `hil-bench bench`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import can
+import cantools
+
+from protocols.e2e import ACCEPTED, SequenceChecker, SequenceStats, Verdict, frame_crc
+from protocols.errors import FrameError
+
+DBC_PATH = Path(str(resources.files("protocols") / "eha.dbc"))
+
+
+def load_database(path: Path = DBC_PATH) -> cantools.database.can.Database:
+    return cantools.database.load_file(str(path))
+
+
+@dataclass
+class _FrameSpec:
+    name: str
+    frame_id: int
+    length: int
+    message: Any  # cantools Message
+    signals: tuple[str, ...]
+    sequence_signal: str  # "Sample" where present, else the 4-bit counter
+    sender: str
+    cycle_ms: int
+
+
+class Codec:
+    """One per node: keeps its own transmit counters."""
+
+    def __init__(self, path: Path = DBC_PATH) -> None:
+        self.db = load_database(path)
+        self.frames: dict[str, _FrameSpec] = {}
+        self.by_id: dict[int, _FrameSpec] = {}
+        for m in self.db.messages:
+            names = tuple(s.name for s in m.signals)
+            spec = _FrameSpec(
+                name=m.name, frame_id=m.frame_id, length=m.length, message=m, signals=names,
+                sequence_signal="Sample" if "Sample" in names else "E2E_Counter",
+                sender=m.senders[0] if m.senders else "", cycle_ms=int(m.cycle_time or 0),
+            )  # fmt: skip
+            self.frames[m.name] = spec
+            self.by_id[m.frame_id] = spec
+        self._tx_counter = {name: 0 for name in self.frames}
+
+    def spec(self, name: str) -> _FrameSpec:
+        try:
+            return self.frames[name]
+        except KeyError:
+            raise FrameError(f"frame: expected one of {sorted(self.frames)}, got {name!r}") from None
+
+    def ids_sent_by(self, node: str) -> frozenset[int]:
+        return frozenset(s.frame_id for s in self.frames.values() if s.sender == node)
+
+    def encode(self, name: str, signals: dict[str, float], counter: int | None = None) -> can.Message:
+        """A frame with its alive counter advanced and its CRC computed."""
+        spec = self.spec(name)
+        if counter is None:
+            counter = self._tx_counter[name]
+            self._tx_counter[name] = (counter + 1) & 0x0F
+        values = dict(signals)
+        values["E2E_Counter"] = counter
+        values["E2E_CRC"] = 0
+        for sig in spec.signals:
+            values.setdefault(sig, 0)
+        data = bytearray(spec.message.encode(values, strict=False, scaling=True))
+        data[0] = frame_crc(spec.frame_id, data)
+        return can.Message(arbitration_id=spec.frame_id, data=data, is_extended_id=False)
+
+    def decode_raw(self, frame_id: int, data: bytes | bytearray) -> dict[str, float]:
+        spec = self.by_id[frame_id]
+        return spec.message.decode(bytes(data), decode_choices=False, scaling=True)
+
+    def scale(self, name: str, signal: str) -> float:
+        return float(self.spec(name).message.get_signal_by_name(signal).scale)
+
+
+@dataclass
+class Receiver:
+    """Checks and decodes frames for one node; counts every rejection by frame and reason."""
+
+    codec: Codec
+    accept: frozenset[str] | None = None  # frame names this node listens to; None = all
+    stats: dict[str, SequenceStats] = field(default_factory=dict)
+    unknown_id: int = 0
+    ignored: int = 0
+    _checkers: dict[int, SequenceChecker] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        for spec in self.codec.frames.values():
+            if self.accept is None or spec.name in self.accept:
+                mod = 65536 if spec.sequence_signal == "Sample" else 16
+                checker = SequenceChecker(modulus=mod)
+                self._checkers[spec.frame_id] = checker
+                self.stats[spec.name] = checker.stats
+
+    def receive(self, msg: can.Message) -> tuple[str, dict[str, float], Verdict] | None:
+        """(frame name, signals, verdict) for an accepted frame; None for anything rejected.
+
+        Never raises on bad input: that is counted instead."""
+        fid = msg.arbitration_id
+        spec = self.codec.by_id.get(fid)
+        if spec is None or msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
+            self.unknown_id += 1
+            return None
+        checker = self._checkers.get(fid)
+        if checker is None:
+            self.ignored += 1
+            return None
+        st = checker.stats
+        data = msg.data
+        if len(data) != spec.length:
+            st.received += 1
+            st.bad_length += 1
+            return None
+        if frame_crc(fid, data) != data[0]:
+            st.received += 1
+            st.bad_crc += 1
+            return None
+        try:
+            values = spec.message.decode(bytes(data), decode_choices=False, scaling=True)
+        except Exception:  # noqa: BLE001 - a corrupt payload must never escape a receive loop
+            st.received += 1
+            st.decode_error += 1
+            return None
+        verdict = checker.check(int(values[spec.sequence_signal]))
+        if verdict not in ACCEPTED:
+            return None
+        return spec.name, values, verdict
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "frames": {name: s.as_dict() for name, s in self.stats.items()},
+            "unknown_id": self.unknown_id,
+            "ignored": self.ignored,
+        }

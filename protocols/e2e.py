@@ -1,0 +1,102 @@
+"""End-to-end protection in the style of AUTOSAR E2E profile 1.
+
+CRC-8 SAE J1850 (poly 0x1D, init 0xFF, final XOR 0xFF) over the data ID (the CAN ID, low
+byte then high byte) and payload bytes 1..7; byte 0 carries the CRC, the low nibble of byte 1
+the alive counter. Where a frame has a 16-bit sample counter it, not the 4-bit counter, tells
+the size of a gap (a 4-bit counter wraps during a 16 ms stall).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import Enum
+
+
+def _table() -> list[int]:
+    out = []
+    for byte in range(256):
+        crc = byte
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x1D) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+        out.append(crc)
+    return out
+
+
+_TABLE = _table()
+
+
+def crc8_j1850(data: bytes | bytearray, crc: int = 0xFF) -> int:
+    """CRC-8 SAE J1850; crc8_j1850(b"123456789") == 0x4B."""
+    for b in data:
+        crc = _TABLE[crc ^ b]
+    return crc ^ 0xFF
+
+
+def frame_crc(frame_id: int, payload: bytes | bytearray) -> int:
+    """The CRC of a frame whose byte 0 is the CRC slot (excluded)."""
+    crc = _TABLE[0xFF ^ (frame_id & 0xFF)]
+    crc = _TABLE[crc ^ ((frame_id >> 8) & 0xFF)]
+    for b in payload[1:]:
+        crc = _TABLE[crc ^ b]
+    return crc ^ 0xFF
+
+
+class Verdict(Enum):
+    OK = "ok"
+    LOST = "ok_after_loss"  # accepted; frames were lost before it
+    DUPLICATE = "duplicate"
+    REORDERED = "reordered"
+    BAD_CRC = "bad_crc"
+    BAD_LENGTH = "bad_length"
+
+
+ACCEPTED = (Verdict.OK, Verdict.LOST)
+
+
+@dataclass
+class SequenceStats:
+    """Per-frame receive counters; every rejection counted by reason."""
+
+    received: int = 0
+    accepted: int = 0
+    lost: int = 0
+    duplicate: int = 0
+    reordered: int = 0
+    bad_crc: int = 0
+    bad_length: int = 0
+    decode_error: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        return dict(self.__dict__)
+
+
+@dataclass
+class SequenceChecker:
+    """Tracks one frame's counter; `check` classifies each arriving frame."""
+
+    modulus: int = 16
+    last: int | None = None
+    stats: SequenceStats = field(default_factory=SequenceStats)
+
+    def check(self, counter: int) -> Verdict:
+        self.stats.received += 1
+        if self.last is None:
+            self.last = counter
+            self.stats.accepted += 1
+            return Verdict.OK
+        delta = (counter - self.last) % self.modulus
+        if delta == 0:
+            self.stats.duplicate += 1
+            return Verdict.DUPLICATE
+        if delta > self.modulus // 2:
+            self.stats.reordered += 1
+            return Verdict.REORDERED
+        self.last = counter
+        self.stats.accepted += 1
+        if delta > 1:
+            self.stats.lost += delta - 1
+            return Verdict.LOST
+        return Verdict.OK
+
+    def reset(self) -> None:
+        self.last = None

@@ -1,0 +1,96 @@
+"""What every real-time loop on the bench shares: timer slack, GC control, deadline clock.
+
+Measured on this VM: a bare 1 kHz sleep loop is late by p50 0.24 ms, p99 1.5 ms, with a
+~21 ms stall about every 30 s. Loops here use absolute deadlines (no drift), never burst
+to catch up, and report every stall instead of hiding it.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import gc
+import os
+import signal
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+PR_SET_TIMERSLACK = 29
+
+
+def set_timer_slack_ns(ns: int = 1000) -> bool:
+    """Shrink the kernel's timer slack (default 50 us) so sleeps end closer to the deadline."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        return libc.prctl(PR_SET_TIMERSLACK, ctypes.c_ulong(ns), 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
+
+
+def try_realtime(fifo_priority: int = 0, lock_memory: bool = False) -> list[str]:
+    """Optional SCHED_FIFO and mlockall; returns what was applied (off by default)."""
+    applied = []
+    if fifo_priority > 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(fifo_priority))
+            applied.append(f"SCHED_FIFO {fifo_priority}")
+        except (PermissionError, OSError) as exc:
+            applied.append(f"SCHED_FIFO refused: {exc}")
+    if lock_memory:
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            ok = libc.mlockall(3) == 0  # MCL_CURRENT | MCL_FUTURE
+            applied.append("mlockall" if ok else "mlockall refused")
+        except OSError as exc:
+            applied.append(f"mlockall refused: {exc}")
+    return applied
+
+
+@contextmanager
+def gc_quiet() -> Iterator[None]:
+    """Freeze what exists and keep the collector out of the cycle; collect after."""
+    gc.collect()
+    gc.freeze()
+    gc.disable()
+    try:
+        yield
+    finally:
+        gc.enable()
+        gc.unfreeze()
+        gc.collect()
+
+
+def sleep_until(deadline: float, spin_s: float = 0.0) -> float:
+    """Sleep to an absolute monotonic deadline, optionally busy-waiting the last spin_s."""
+    now = time.monotonic()
+    left = deadline - now - spin_s
+    if left > 0:
+        time.sleep(left)
+    if spin_s > 0:
+        while time.monotonic() < deadline:
+            pass
+    return time.monotonic()
+
+
+class StopFlag:
+    """Set by SIGINT/SIGTERM (or by code); loops poll it once per cycle."""
+
+    def __init__(self) -> None:
+        self._event = threading.Event()
+        self.reason = ""
+
+    def install(self) -> None:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self._handler)
+
+    def _handler(self, signum: int, frame: object) -> None:
+        self.set(f"signal {signal.Signals(signum).name}")
+
+    def set(self, reason: str) -> None:
+        if not self._event.is_set():
+            self.reason = reason
+        self._event.set()
+
+    def __bool__(self) -> bool:
+        return self._event.is_set()

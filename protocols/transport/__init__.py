@@ -1,0 +1,221 @@
+"""Choosing and opening a CAN bus from one explicit spec string, the same everywhere.
+
+    auto                          vcan0 if it exists, else isolated if a namespace can be
+                                  made, else virtual (one process); says which and why
+    socketcan[:CHANNEL]           SocketCAN, default vcan0
+    isolated[:GROUP[:PORT]]       python-can udp_multicast inside a loopback-only namespace
+    virtual[:CHANNEL]             python-can's in-process bus
+    can:INTERFACE:CHANNEL[:BITRATE]   any other python-can interface (pcan, kvaser, ...)
+
+One abstract base per backend (`Backend`), registered by kind, as python-can does for
+interfaces; the base does the generic work (parsing errors, availability reasons).
+"""
+
+from __future__ import annotations
+
+import os
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, replace
+from typing import ClassVar
+
+import can
+
+from protocols.errors import TransportConfigError, TransportUnavailable, UnsafeNetwork
+from protocols.transport import netns
+
+DEFAULT_GROUP = "239.74.163.2"
+DEFAULT_PORT = 43113
+
+
+@dataclass(frozen=True)
+class TransportSpec:
+    kind: str
+    channel: str = ""
+    interface: str = ""
+    bitrate: int | None = None
+    group: str = DEFAULT_GROUP
+    port: int = DEFAULT_PORT
+
+    def __str__(self) -> str:
+        return BACKENDS[self.kind].format(self)
+
+    @property
+    def in_process_only(self) -> bool:
+        return self.kind == "virtual"
+
+    def with_port(self, port: int) -> TransportSpec:
+        return replace(self, port=port)
+
+
+class Backend(ABC):
+    kind: ClassVar[str]
+    echoes_own_frames: ClassVar[bool] = False
+
+    @abstractmethod
+    def parse(self, parts: list[str], text: str) -> TransportSpec: ...
+
+    @abstractmethod
+    def format(self, spec: TransportSpec) -> str: ...
+
+    def unavailable_reason(self, spec: TransportSpec) -> str | None:
+        """None when the backend can be opened here, else why not."""
+        return None
+
+    @abstractmethod
+    def _open(self, spec: TransportSpec, allow_lan: bool) -> can.BusABC: ...
+
+    def open(self, spec: TransportSpec, allow_lan: bool = False) -> can.BusABC:
+        reason = self.unavailable_reason(spec)
+        if reason is not None:
+            raise TransportUnavailable(f"transport {self.format(spec)}: {reason}")
+        return self._open(spec, allow_lan)
+
+
+class SocketCan(Backend):
+    kind = "socketcan"
+
+    def parse(self, parts: list[str], text: str) -> TransportSpec:
+        if len(parts) > 2:
+            raise TransportConfigError(f"transport: expected socketcan[:CHANNEL], got {text!r}")
+        return TransportSpec("socketcan", channel=parts[1] if len(parts) == 2 and parts[1] else "vcan0")
+
+    def format(self, spec: TransportSpec) -> str:
+        return f"socketcan:{spec.channel}"
+
+    def unavailable_reason(self, spec: TransportSpec) -> str | None:
+        if not os.path.exists(f"/sys/class/net/{spec.channel}") and spec.channel not in netns.interfaces():
+            return (
+                f"no interface {spec.channel!r} (on Linux: modprobe vcan; ip link add dev {spec.channel} "
+                f"type vcan; ip link set up {spec.channel})"
+            )
+        return None
+
+    def _open(self, spec: TransportSpec, allow_lan: bool) -> can.BusABC:
+        return can.Bus(interface="socketcan", channel=spec.channel)
+
+
+class Isolated(Backend):
+    kind = "isolated"
+    echoes_own_frames = True  # python-can 4.6 udp_multicast: receive_own_messages=False does not filter
+
+    def parse(self, parts: list[str], text: str) -> TransportSpec:
+        if len(parts) > 3:
+            raise TransportConfigError(f"transport: expected isolated[:GROUP[:PORT]], got {text!r}")
+        group = parts[1] if len(parts) > 1 and parts[1] else DEFAULT_GROUP
+        octets = group.split(".")
+        if len(octets) != 4 or not all(o.isdigit() and 0 <= int(o) <= 255 for o in octets) or not (
+            224 <= int(octets[0]) <= 239
+        ):
+            raise TransportConfigError(
+                f"transport.group: expected an IPv4 multicast group 224.0.0.0-239.255.255.255 "
+                f"(IPv6 groups are dropped on a loopback-only namespace), got {group!r}"
+            )
+        port = DEFAULT_PORT
+        if len(parts) == 3:
+            if not parts[2].isdigit() or not 1 <= int(parts[2]) <= 65535:
+                raise TransportConfigError(f"transport.port: expected an integer 1-65535, got {parts[2]!r}")
+            port = int(parts[2])
+        return TransportSpec("isolated", group=group, port=port)
+
+    def format(self, spec: TransportSpec) -> str:
+        return f"isolated:{spec.group}:{spec.port}"
+
+    def unavailable_reason(self, spec: TransportSpec) -> str | None:
+        try:
+            import msgpack  # noqa: F401 - udp_multicast refuses to open without it
+        except ImportError:
+            return "python-can's udp_multicast needs msgpack installed"
+        return None
+
+    def _open(self, spec: TransportSpec, allow_lan: bool) -> can.BusABC:
+        if not allow_lan and not netns.in_private_namespace():
+            raise UnsafeNetwork(
+                "transport isolated: refusing to send multicast outside a loopback-only network "
+                "namespace (it would leave the machine). Run under `unshare -rn` (or let hil-bench "
+                "start it), or pass --allow-lan if you really mean the LAN."
+            )
+        return can.Bus(interface="udp_multicast", channel=spec.group, port=spec.port, hop_limit=1)
+
+
+class Virtual(Backend):
+    kind = "virtual"
+
+    def parse(self, parts: list[str], text: str) -> TransportSpec:
+        if len(parts) > 2:
+            raise TransportConfigError(f"transport: expected virtual[:CHANNEL], got {text!r}")
+        return TransportSpec("virtual", channel=parts[1] if len(parts) == 2 and parts[1] else "eha")
+
+    def format(self, spec: TransportSpec) -> str:
+        return f"virtual:{spec.channel}"
+
+    def _open(self, spec: TransportSpec, allow_lan: bool) -> can.BusABC:
+        return can.Bus(interface="virtual", channel=spec.channel, receive_own_messages=False)
+
+
+class AnyInterface(Backend):
+    kind = "can"
+
+    def parse(self, parts: list[str], text: str) -> TransportSpec:
+        if len(parts) not in (3, 4) or not parts[1] or not parts[2]:
+            raise TransportConfigError(f"transport: expected can:INTERFACE:CHANNEL[:BITRATE], got {text!r}")
+        if parts[1] not in can.interfaces.VALID_INTERFACES:
+            raise TransportConfigError(
+                f"transport.interface: expected one of python-can's {sorted(can.interfaces.VALID_INTERFACES)}, "
+                f"got {parts[1]!r}"
+            )
+        bitrate = None
+        if len(parts) == 4:
+            if not parts[3].isdigit():
+                raise TransportConfigError(f"transport.bitrate: expected an integer in bit/s, got {parts[3]!r}")
+            bitrate = int(parts[3])
+        return TransportSpec("can", interface=parts[1], channel=parts[2], bitrate=bitrate)
+
+    def format(self, spec: TransportSpec) -> str:
+        tail = f":{spec.bitrate}" if spec.bitrate else ""
+        return f"can:{spec.interface}:{spec.channel}{tail}"
+
+    def _open(self, spec: TransportSpec, allow_lan: bool) -> can.BusABC:
+        kwargs = {"bitrate": spec.bitrate} if spec.bitrate else {}
+        return can.Bus(interface=spec.interface, channel=spec.channel, **kwargs)
+
+
+BACKENDS: dict[str, Backend] = {b.kind: b for b in (SocketCan(), Isolated(), Virtual(), AnyInterface())}
+KINDS = ("auto", *BACKENDS)
+
+
+def parse(text: str) -> TransportSpec:
+    """Parse a transport spec; `auto` is resolved by `resolve_auto`, not here."""
+    if not isinstance(text, str) or not text:
+        raise TransportConfigError(f"transport: expected one of {list(KINDS)} (with options), got {text!r}")
+    parts = text.split(":")
+    kind = parts[0]
+    if kind == "auto":
+        if len(parts) > 1:
+            raise TransportConfigError(f"transport: 'auto' takes no options, got {text!r}")
+        return TransportSpec("auto")
+    backend = BACKENDS.get(kind)
+    if backend is None:
+        raise TransportConfigError(f"transport: expected one of {list(KINDS)}, got {kind!r} in {text!r}")
+    return backend.parse(parts, text)
+
+
+def resolve_auto(spec: TransportSpec) -> tuple[TransportSpec, str]:
+    """(concrete spec, the reason it was chosen)."""
+    if spec.kind != "auto":
+        return spec, "given explicitly"
+    vcan = TransportSpec("socketcan", channel="vcan0")
+    if BACKENDS["socketcan"].unavailable_reason(vcan) is None:
+        return vcan, "vcan0 exists"
+    if netns.in_private_namespace() or netns.can_unshare():
+        return TransportSpec("isolated"), "no vcan0; a private network namespace can be made, so udp_multicast there"
+    return TransportSpec("virtual"), "no vcan0 and no network namespace: in-process virtual bus (functional only)"
+
+
+def open_bus(spec: TransportSpec, allow_lan: bool = False) -> can.BusABC:
+    if spec.kind == "auto":
+        spec, _ = resolve_auto(spec)
+    return BACKENDS[spec.kind].open(spec, allow_lan=allow_lan)
+
+
+def echoes_own_frames(spec: TransportSpec) -> bool:
+    return spec.kind in BACKENDS and BACKENDS[spec.kind].echoes_own_frames
