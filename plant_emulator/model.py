@@ -129,7 +129,7 @@ def build_kernels(jit: Callable) -> SimpleNamespace:
                 s[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
             if p[14] <= 0.0:
                 s[5] = _motor_speed(s[5], u, p)
-            finite = True
+            finite = abs(s[0]) < 1.0 and abs(s[2]) < 1e10 and abs(s[3]) < 1e10  # diverging counts too
             for j in range(n):
                 if not math.isfinite(s[j]):
                     finite = False

@@ -1,0 +1,81 @@
+"""Each law in-process against the plant model (bench.simulate, no bus)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bench.simulate import simulate
+from controller_target import laws
+from controller_target.config import ControllerConfig, from_dict
+from controller_target.errors import ConfigError
+from plant_emulator.params import PlantParams, load_preset
+
+SEED = {"kind": "seed"}
+PERT = {"fc": 1.5, "mu": 1.5, "leak": 1.5}
+
+
+@pytest.mark.parametrize(("kind", "limit"), [("bsc", 4e-3), ("absc", 2e-3), ("rbsc", 1e-6), ("pid", 2e-5)])
+def test_each_law_tracks_the_seed_sine(kind, limit):
+    r = simulate(PlantParams(), ControllerConfig(kind=kind), SEED, 20.0)
+    assert np.isfinite(r.data).all()
+    assert r.tracking_rms() < limit
+
+
+def test_absc_beats_bsc_under_perturbation_at_the_seed_preset():
+    plant = PlantParams().perturbed(PERT)
+    bsc = simulate(plant, from_dict({"kind": "bsc", "preset": "seed-table2"}), SEED, 16.0, substeps=1)
+    absc = simulate(plant, from_dict({"kind": "absc", "preset": "seed-table2"}), SEED, 16.0, substeps=1)
+    assert bsc.tracking_rms() > 5 * absc.tracking_rms()
+
+
+def test_tuned_preset_meets_one_micron_and_five_percent():
+    plant = load_preset("realistic")
+    cfg = from_dict({"kind": "rbsc", "preset": "tuned"})
+    nominal = simulate(plant, cfg, SEED, 20.0, seed=3).tracking_rms(after_s=2.0)
+    perturbed = simulate(plant.perturbed(PERT), cfg, SEED, 20.0, seed=3).tracking_rms(after_s=2.0)
+    assert nominal <= 1e-6
+    assert abs(perturbed / nominal - 1) <= 0.05
+
+
+def test_output_saturates_and_nan_never_leaves():
+    k = laws.jit_kernels()
+    cfg = ControllerConfig(kind="pid", kp=1e9)
+    st = np.zeros(laws.N_STATE)
+    out = np.zeros(laws.N_INTERNALS)
+    u = k.step(st, cfg.params_array(), cfg.gains_array(), 0.05, np.array([0.0, 0, 0, 0]), out)
+    assert u == -178.0 and st[laws.S_SAT] == 1.0
+    u = k.step(st, cfg.params_array(), cfg.gains_array(), float("nan"), np.array([np.nan, 0, 0, 0]), out)
+    assert np.isfinite(u) and abs(u) <= 178.0
+
+
+def test_pid_anti_windup_stops_integrating_in_saturation():
+    k = laws.jit_kernels()
+    cfg = ControllerConfig(kind="pid", kp=1e6, ki=1e6)
+    st = np.zeros(laws.N_STATE)
+    out = np.zeros(laws.N_INTERNALS)
+    for _ in range(1000):
+        k.step(st, cfg.params_array(), cfg.gains_array(), 0.0, np.array([0.05, 0, 0, 0]), out)
+    assert abs(st[laws.S_INT]) < 0.05 * 1e-3 * 5  # a few periods' worth, not a second's
+
+
+def test_compiled_and_python_laws_agree():
+    cfg = ControllerConfig(kind="absc")
+    p, g = cfg.params_array(), cfg.gains_array()
+    s1, s2 = np.zeros(laws.N_STATE), np.zeros(laws.N_STATE)
+    o1, o2 = np.zeros(laws.N_INTERNALS), np.zeros(laws.N_INTERNALS)
+    for i in range(200):
+        ref = np.array([1e-3 * np.sin(i * 1e-3), 1e-3 * np.cos(i * 1e-3), 0.0, 0.0])
+        y = 1e-3 * np.sin((i - 3) * 1e-3)
+        u1 = laws.jit_kernels().step(s1, p, g, y, ref, o1)
+        u2 = laws.PY.step(s2, p, g, y, ref, o2)
+        assert u1 == pytest.approx(u2, rel=1e-9, abs=1e-12)
+
+
+def test_bad_config_names_the_field():
+    with pytest.raises(ConfigError, match=r"controller\.kind: expected one of .*got 'lqr'"):
+        from_dict({"kind": "lqr"})
+    with pytest.raises(ConfigError, match=r"controller\.k1: expected a number, got 'x'"):
+        from_dict({"kind": "bsc", "k1": "x"})
+    with pytest.raises(ConfigError, match=r"controller\.preset: expected one of"):
+        from_dict({"kind": "bsc", "preset": "nope"})

@@ -1,0 +1,106 @@
+"""The plant model against numbers the tests compute themselves."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from plant_emulator import model
+from plant_emulator.params import PlantParams, load_preset
+
+P = PlantParams()
+
+
+def _open_loop_cmd(t: float) -> float:
+    """The seed sine's pump feed-forward: area/cp * x_d'(t)."""
+    xd1 = 0.01 * (0.25 * math.pi * math.cos(0.25 * math.pi * t) + 0.05 * math.pi * math.cos(0.05 * math.pi * t))
+    return P.area / P.cp * xd1
+
+
+def _fixed_step(duration: float, h: float, p: np.ndarray) -> np.ndarray:
+    k = model.jit_kernels()
+    s = model.initial_state(P.p0)
+    work = model.new_work()
+    period = 1e-3
+    nsub = round(period / h)
+    out = []
+    for i in range(round(duration / period)):
+        t = i * period
+        k.rk4_substeps(t, s, np.full(nsub, _open_loop_cmd(t)), 0.0, h, p, work)
+        out.append(s.copy())
+    return np.array(out)
+
+
+def test_compiled_and_python_paths_agree():
+    p = P.as_array()
+    k = model.jit_kernels()
+    s1, s2 = model.initial_state(P.p0), model.initial_state(P.p0)
+    w1, w2 = model.new_work(), model.new_work()
+    for i in range(300):
+        cmds = np.full(10, _open_loop_cmd(i * 1e-3))
+        k.rk4_substeps(i * 1e-3, s1, cmds, 0.0, 1e-4, p, w1)
+        model.step_python(i * 1e-3, s2, cmds, 0.0, 1e-4, p, w2)
+    assert np.allclose(s1, s2, rtol=1e-9, atol=1e-15)
+
+
+def test_steady_velocity_is_pump_flow_minus_leakage():
+    p = dataclasses.replace(P, fc=0.0, fs=0.0, sigma0=0.0, sigma1=0.0).as_array()
+    k = model.jit_kernels()
+    s = model.initial_state(P.p0)
+    w = 20.0
+    k.rk4_substeps(0.0, s, np.full(20000, w), 0.0, 1e-4, p, model.new_work())
+    pl = s[2] - s[3]  # load pressure that pushes the viscous friction
+    expected = (P.cp * w - P.leak * pl) / P.area
+    assert s[1] == pytest.approx(expected, rel=1e-6)
+    assert P.mu * s[1] == pytest.approx(P.area * pl, rel=1e-4)
+
+
+@pytest.mark.parametrize("v", [-0.05, -0.01, -0.002, 0.001, 0.005, 0.02, 0.08])
+def test_steady_friction_is_the_stribeck_expression(v):
+    p = P.as_array()
+    z = math.copysign(P.fc + P.fs * math.exp(-((v / P.vs) ** 2)), v) / P.sigma0  # dz/dt = 0
+    expected = math.copysign(P.fc + P.fs * math.exp(-((v / P.vs) ** 2)), v) + P.mu * v
+    assert model.friction_force(v, z, p) == pytest.approx(expected, rel=1e-12)
+    assert model.steady_friction(v, p) == pytest.approx(expected, rel=1e-12)
+
+
+@pytest.mark.slow
+def test_default_step_against_a_tight_reference_solver():
+    """2 s of the seed scenario (open loop); the full 40 s figure is in MODEL.md."""
+    duration = 2.0
+    p = P.as_array()
+    ref = solve_ivp(lambda t, x: model.derivatives(t, x, (_open_loop_cmd(math.floor(t * 1000) / 1000), 0.0), p),
+                    (0, duration), model.initial_state(P.p0), method="DOP853", rtol=1e-10, atol=1e-12,
+                    t_eval=np.arange(1, round(duration * 1000) + 1) * 1e-3, max_step=1e-4)
+    fixed = _fixed_step(duration, 1e-4, p)
+    pos_err = np.max(np.abs(fixed[:, 0] - ref.y[0]))
+    p_err = np.max(np.abs(fixed[:, 2] - ref.y[2]))
+    assert pos_err < 1e-8, pos_err  # 10 nm: the DBC's LVDT resolution
+    assert p_err < 1e3, p_err  # 1 kPa
+
+
+def test_end_stops_hold_the_piston_and_no_nan_ever():
+    params = load_preset("realistic")
+    p = params.as_array()
+    k = model.jit_kernels()
+    s = model.initial_state(params.p0)
+    work = model.new_work()
+    for _ in range(3000):  # full speed into the stop for 3 s
+        k.rk4_substeps(0.0, s, np.full(10, 178.0), 0.0, 1e-4, p, work)
+    assert np.all(np.isfinite(s))
+    assert params.stop_x < s[0] < params.stop_x + 0.002
+    assert s[2] - s[3] <= params.relief_p * 1.2  # the relief valve limits the load pressure
+
+
+def test_no_nan_even_without_end_stops():
+    p = P.as_array()
+    k = model.jit_kernels()
+    s = model.initial_state(P.p0)
+    work = model.new_work()
+    for _ in range(2000):
+        k.rk4_substeps(0.0, s, np.full(10, 178.0), 0.0, 1e-4, p, work)
+    assert np.all(np.isfinite(s))

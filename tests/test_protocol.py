@@ -1,0 +1,87 @@
+"""The DBC, the E2E scheme and the receive-side checks."""
+
+from __future__ import annotations
+
+import can
+import pytest
+
+from protocols.codec import Codec, Receiver
+from protocols.e2e import SequenceChecker, Verdict, crc8_j1850, frame_crc
+
+SAMPLE_VALUES = {
+    "EHA_MotorSpeedCmd": {"Enable": 1, "EchoSample": 4321, "SpeedCmd": -123.45678},
+    "EHA_LVDT": {"SensorOK": 1, "Sample": 65535, "Position": -0.0987654},
+    "EHA_PositionDemand": {"Sample": 7, "Demand": 0.01234567},
+    "EHA_MotorSpeed": {"Sample": 12, "Speed": 177.9876},
+    "EHA_Pressures": {"PressureA": 12345670.0, "PressureB": -99990.0},
+    "EHA_PlantStatus": {"Mode": 2, "FaultFlags": 0b1010101, "WatchdogState": 2, "CmdRejected": 999, "Overruns": 200},
+    "EHA_ControllerStatus": {"Mode": 1, "Armed": 1, "Saturated": 0, "EstimatorHealthy": 1, "EStop": 0,
+                             "Reason": 4, "ControllerType": 3, "Rejected": 65535},
+}
+
+
+def test_crc_check_value():
+    assert crc8_j1850(b"123456789") == 0x4B  # CRC-8 SAE J1850 catalogue check value
+
+
+def test_every_frame_round_trips():
+    codec = Codec()
+    assert set(SAMPLE_VALUES) == set(codec.frames), "a frame of the DBC has no round-trip case"
+    rx = Receiver(Codec())
+    for name, values in SAMPLE_VALUES.items():
+        msg = codec.encode(name, values)
+        got = rx.receive(msg)
+        assert got is not None, name
+        got_name, decoded, verdict = got
+        assert got_name == name and verdict is Verdict.OK
+        for sig, v in values.items():
+            scale = codec.scale(name, sig)
+            assert decoded[sig] == pytest.approx(v, abs=scale / 2 + 1e-12), (name, sig)
+
+
+def test_flipped_bit_is_rejected_by_crc():
+    codec = Codec()
+    rx = Receiver(Codec())
+    msg = codec.encode("EHA_LVDT", SAMPLE_VALUES["EHA_LVDT"])
+    for bit in range(8, 64):
+        data = bytearray(msg.data)
+        data[bit // 8] ^= 1 << (bit % 8)
+        assert rx.receive(can.Message(arbitration_id=msg.arbitration_id, data=data, is_extended_id=False)) is None
+    assert rx.stats["EHA_LVDT"].bad_crc == 56
+
+
+def test_crc_covers_the_data_id():
+    payload = bytes(8)
+    assert frame_crc(0x110, payload) != frame_crc(0x100, payload)
+
+
+def test_counter_detects_loss_duplicate_reorder():
+    c = SequenceChecker(modulus=16)
+    assert c.check(3) is Verdict.OK
+    assert c.check(4) is Verdict.OK
+    assert c.check(4) is Verdict.DUPLICATE
+    assert c.check(7) is Verdict.LOST
+    assert c.check(6) is Verdict.REORDERED
+    assert c.check(8) is Verdict.OK
+    assert (c.stats.lost, c.stats.duplicate, c.stats.reordered) == (2, 1, 1)
+
+
+def test_sample_counter_tells_gaps_beyond_the_4_bit_wrap():
+    codec, rx = Codec(), Receiver(Codec())
+    rx.receive(codec.encode("EHA_LVDT", {"Sample": 100, "Position": 0.0}))
+    rx.receive(codec.encode("EHA_LVDT", {"Sample": 140, "Position": 0.0}))  # a 40-sample stall
+    assert rx.stats["EHA_LVDT"].lost == 39
+
+
+def test_bad_input_is_counted_never_raised():
+    codec, rx = Codec(), Receiver(Codec(), accept=frozenset({"EHA_LVDT"}))
+    good = codec.encode("EHA_LVDT", {"Sample": 1, "Position": 0.0})
+    assert rx.receive(can.Message(arbitration_id=0x7FF, data=b"\x00" * 8, is_extended_id=False)) is None
+    assert rx.receive(can.Message(arbitration_id=0x110, data=b"\x00" * 5, is_extended_id=False)) is None
+    assert rx.receive(can.Message(arbitration_id=0x100, data=good.data, is_extended_id=False)) is None
+    assert rx.unknown_id == 1 and rx.stats["EHA_LVDT"].bad_length == 1 and rx.ignored == 1
+
+
+def test_unknown_frame_name_error_names_expected_and_got():
+    with pytest.raises(ValueError, match="expected one of .*got 'EHA_Nope'"):
+        Codec().encode("EHA_Nope", {})

@@ -1,0 +1,138 @@
+"""One contract, run against every transport this machine has."""
+
+from __future__ import annotations
+
+import errno
+import os
+
+import can
+import pytest
+
+from protocols import transport
+from protocols.codec import Codec
+from protocols.errors import TransportConfigError, UnsafeNetwork
+from protocols.mavlink import free_udp_port
+from protocols.transport import TransportSpec
+from protocols.transport.nodebus import NodeBus
+from tests.conftest import needs_isolated
+from tests.test_protocol import SAMPLE_VALUES
+
+
+class TransportContract:
+    """Subclasses provide `spec()`; every test here runs on each transport."""
+
+    def spec(self) -> TransportSpec:
+        raise NotImplementedError
+
+    @pytest.fixture
+    def pair(self):
+        spec = self.spec()
+        a = transport.open_bus(spec)
+        b = transport.open_bus(spec)
+        codec = Codec()
+        na = NodeBus(a, codec.ids_sent_by("Plant"))
+        nb = NodeBus(b, frozenset())  # a recorder: keeps every frame
+        yield na, nb
+        na.shutdown()
+        nb.shutdown()
+
+    def test_every_frame_crosses_exactly(self, pair):
+        na, nb = pair
+        codec = Codec()
+        for name, values in SAMPLE_VALUES.items():
+            msg = codec.encode(name, values)
+            assert na.send(msg)
+            got = nb.recv(2.0)
+            while got is not None and got.arbitration_id in nb.own_ids:
+                got = nb.recv(2.0)
+            assert got is not None, name
+            assert got.arbitration_id == msg.arbitration_id and bytes(got.data) == bytes(msg.data)
+
+    def test_own_frames_never_come_back(self, pair):
+        na, nb = pair
+        codec = Codec()
+        na.send(codec.encode("EHA_LVDT", SAMPLE_VALUES["EHA_LVDT"]))
+        assert nb.recv(2.0) is not None
+        assert na.recv(0.2) is None  # udp_multicast echoes it; NodeBus drops it
+
+    def test_filters(self):
+        spec = self.spec()
+        codec = Codec()
+        a = NodeBus(transport.open_bus(spec), codec.ids_sent_by("Plant"))
+        b = NodeBus(transport.open_bus(spec), frozenset(), listen_ids=frozenset({0x100}))
+        try:
+            a.send(codec.encode("EHA_LVDT", SAMPLE_VALUES["EHA_LVDT"]))
+            a.send(codec.encode("EHA_MotorSpeedCmd", SAMPLE_VALUES["EHA_MotorSpeedCmd"]))
+            got = b.recv(2.0)
+            assert got is not None and got.arbitration_id == 0x100
+            assert b.recv(0.2) is None
+        finally:
+            a.shutdown()
+            b.shutdown()
+
+    def test_full_transmit_buffer_is_retried_and_counted(self, pair, monkeypatch):
+        na, _ = pair
+        real_send = na.bus.send
+        calls = {"n": 0}
+
+        def flaky(msg, timeout=None):
+            calls["n"] += 1
+            if calls["n"] % 3:
+                raise can.CanOperationError("No buffer space available", error_code=errno.ENOBUFS)
+            return real_send(msg)
+
+        monkeypatch.setattr(na.bus, "send", flaky)
+        msg = Codec().encode("EHA_LVDT", SAMPLE_VALUES["EHA_LVDT"])
+        assert all(na.send(msg) for _ in range(5))
+        assert na.tx.retried == 10 and na.tx.dropped == 0
+
+        def always_full(msg, timeout=None):
+            raise OSError(errno.ENOBUFS, "No buffer space available")
+
+        monkeypatch.setattr(na.bus, "send", always_full)
+        assert na.send(msg) is False
+        assert na.tx.dropped == 1
+
+
+class TestVirtual(TransportContract):
+    def spec(self):
+        return TransportSpec("virtual", channel=f"contract-{os.getpid()}-{id(self)}")
+
+
+@needs_isolated
+class TestIsolated(TransportContract):
+    def spec(self):
+        return TransportSpec("isolated", port=free_udp_port())
+
+
+@pytest.mark.socketcan
+@pytest.mark.skipif(not os.path.exists("/sys/class/net/vcan0"), reason="no vcan0 on this machine (no SocketCAN kernel)")
+class TestSocketCan(TransportContract):
+    def spec(self):
+        return TransportSpec("socketcan", channel="vcan0")
+
+
+@pytest.mark.parametrize(("text", "field"), [
+    ("nope", "expected one of"), ("isolated:10.0.0.1", "transport.group"), ("isolated:239.1.1.1:99999", "transport.port"),
+    ("can:notaninterface:x", "transport.interface"), ("can:pcan", "can:INTERFACE:CHANNEL"), ("auto:x", "auto"),
+    ("can:pcan:PCAN_USBBUS1:fast", "transport.bitrate"),
+])
+def test_bad_transport_spec_names_the_field(text, field):
+    with pytest.raises(TransportConfigError, match=field):
+        transport.parse(text)
+
+
+def test_spec_round_trips_through_text():
+    for text in ("socketcan:vcan1", "isolated:239.1.2.3:40000", "virtual:x", "can:pcan:PCAN_USBBUS1:500000"):
+        assert str(transport.parse(text)) == text
+
+
+def test_isolated_refuses_outside_a_private_namespace(monkeypatch):
+    monkeypatch.setattr(transport.netns, "in_private_namespace", lambda: False)
+    with pytest.raises(UnsafeNetwork, match="leave the machine"):
+        transport.open_bus(TransportSpec("isolated"))
+
+
+def test_auto_says_why():
+    spec, why = transport.resolve_auto(transport.parse("auto"))
+    assert spec.kind in ("socketcan", "isolated", "virtual") and why
