@@ -146,6 +146,7 @@ def from_dict(data: dict[str, Any], source: str = "<plan>") -> Plan:
     for i, c in enumerate(data.get("criteria", [])):
         if not isinstance(c, dict):
             raise PlanError(f"criteria[{i}]: expected a table, got {c!r}")
+        c = {k: v for k, v in c.items() if v is not None}  # a record stores absent limits as null
         _check_table(c, _CRITERION, f"criteria[{i}].")
         if "metric" not in c:
             raise PlanError(f"criteria[{i}].metric: missing; expected a metric name")

@@ -25,7 +25,6 @@ import can
 
 from bench import metrics as metrics_mod
 from bench.criteria import Outcome, judge_all
-from bench.errors import SessionError
 from bench.plan import Plan
 from bench.recording import CanRecorder, RerunWriter, TelemetryStore
 from controller_target.node import PARAMS as CTRL_PARAMS
@@ -201,7 +200,7 @@ class Session:
             for sysid in (CONTROLLER_SYSID, PLANT_SYSID):
                 try:
                     gcs.command(sysid, "stop", timeout=0.6, retries=2)
-                except Exception:  # noqa: BLE001 - the child may already be gone
+                except Exception:
                     pass
         for c in self.children.values():
             if c.stop is not None:
@@ -267,7 +266,7 @@ class Session:
             error = self._start(gcs)
             if not error:
                 error = self._monitor(gcs, store, rrd, n_total)
-        except Exception as exc:  # noqa: BLE001 - record whatever happened; files stay readable
+        except Exception as exc:
             error = f"bench error: {type(exc).__name__}: {exc}"
         finally:
             signal.signal(signal.SIGINT, prev_sig)

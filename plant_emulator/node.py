@@ -7,7 +7,7 @@ simulated state into frames, and is the same in real time and in lockstep.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import can
 import numpy as np
@@ -15,7 +15,6 @@ import numpy as np
 from plant_emulator import model, sensors
 from plant_emulator.params import PlantParams
 from protocols.codec import Codec, Receiver
-from protocols.e2e import Verdict
 
 # FaultFlags bits (protocols/eha.dbc)
 F_WATCHDOG, F_END_STOP, F_RELIEF, F_CAVITATION, F_BAD_COMMAND, F_SENSOR, F_OVERRUN = (1 << i for i in range(7))

@@ -131,7 +131,7 @@ class Receiver:
             return None
         try:
             values = spec.message.decode(bytes(data), decode_choices=False, scaling=True)
-        except Exception:  # noqa: BLE001 - a corrupt payload must never escape a receive loop
+        except Exception:
             st.received += 1
             st.decode_error += 1
             return None

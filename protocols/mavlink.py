@@ -106,7 +106,7 @@ class ParamTable:
         if self.on_change is not None:
             try:
                 self.on_change(name)
-            except Exception as exc:  # noqa: BLE001 - a bad value must not kill the link
+            except Exception as exc:
                 p.value = old
                 return f"{name}: {exc}"
         self.version += 1

@@ -85,3 +85,11 @@ def test_bad_input_is_counted_never_raised():
 def test_unknown_frame_name_error_names_expected_and_got():
     with pytest.raises(ValueError, match="expected one of .*got 'EHA_Nope'"):
         Codec().encode("EHA_Nope", {})
+
+
+def test_bus_load_of_the_control_bus():
+    from protocols.busload import bus_load, default_rates, frame_bits
+
+    assert frame_bits(8) == 135  # the textbook worst case for an 8-byte standard frame
+    assert bus_load(default_rates(1000.0), 1_000_000) <= 0.50
+    assert bus_load(default_rates(1000.0, stream_demand=True), 1_000_000) <= 0.50

@@ -97,7 +97,8 @@ def format_table(cases: list[dict[str, Any]]) -> str:
             ratio = f"{c['rms_m'] / c['chapter_rms_m']:.3f}"
         else:
             chap, ratio = "-", "-"
-        lines.append(f"| {c['plan']} | {c['controller'].upper()} | {c['mode']} @ {c['rate_hz']:g} Hz | {bench} | {chap} | {ratio} |")
+        mode = f"{c['mode']} @ {c['rate_hz']:g} Hz"
+        lines.append(f"| {c['plan']} | {c['controller'].upper()} | {mode} | {bench} | {chap} | {ratio} |")
     for ctrl, chap in (("bsc", 17.6), ("absc", 3.02)):
         ch = _change(cases, ctrl, "rms_m")
         if ch is not None:
