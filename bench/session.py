@@ -443,9 +443,3 @@ def write_junit(rec: RunRecord) -> None:
 
 
 WRITERS = (write_record, write_summary, write_junit)
-
-
-def running_children_count() -> int:
-    """For tests: processes of ours still alive (by command line)."""
-    out = subprocess.run(["pgrep", "-f", "-c", "plant_emulator run|controller_target run"], capture_output=True, text=True)
-    return int(out.stdout.strip() or 0)

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -129,7 +128,3 @@ def simulate(
         int(plant.sensors.lvdt_delay_samples), rec,
     )  # fmt: skip
     return SimResult(rec, period)
-
-
-def namespace_of(result: SimResult) -> SimpleNamespace:
-    return SimpleNamespace(**{c: result.col(c) for c in COLUMNS})

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import math
 import threading
-import time
 from typing import Any
 
 import can
@@ -246,7 +245,3 @@ class ControllerNode:
         return {"rx": self.receiver.summary(), "commands_sent": self.commands_sent,
                 "nonfinite_commands": int(self.state[laws.S_NAN]), "reason": REASONS[self.reason],
                 "armed": self.armed, "estop": self.estop, "samples": self.k}
-
-
-def now() -> float:
-    return time.monotonic()
