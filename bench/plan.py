@@ -23,16 +23,19 @@ from plant_emulator.errors import PlantError
 from plant_emulator.params import PlantParams, load_preset
 from protocols import transport
 from protocols.errors import ProtocolError
+from protocols.schedule import Event, validate
 
 PLAN_DIR = Path(__file__).resolve().parent.parent / "plans"
 
 _TOP = {
     "name": str, "description": str, "duration_s": float, "mode": str, "transport": str, "seed": int,
     "transient_s": float, "plant": dict, "controller": dict, "reference": dict, "criteria": list,
-    "timeout_s": float,
+    "timeout_s": float, "events": list,
 }  # fmt: skip
 _PLANT = {"preset": str, "perturbation": dict, "io_hz": float, "substeps": int, "speed_hz": float,
           "pressure_hz": float, "status_hz": float, "watchdog_s": float}
+_EVENT = {"at_s": float, "at_sample": int, "target": str, "action": str, "name": str, "value": float,
+          "duration_s": float, "description": str}
 _CRITERION = {"metric": str, "min": float, "max": float, "marginal": float, "units": str, "description": str}
 
 
@@ -65,6 +68,10 @@ class Plan:
     reference: dict[str, Any]
     criteria: tuple[Criterion, ...]
     timeout_s: float = 0.0  # wall-clock limit; 0 = derived from the duration
+    events: tuple[dict[str, Any], ...] = ()  # as given; `scheduled_events` resolves them to samples
+
+    def scheduled_events(self) -> list[Event]:
+        return [_event(e, self.plant.io_hz, f"events[{i}]") for i, e in enumerate(self.events)]
 
     def controller_config(self) -> ControllerConfig:
         return controller_from_dict(dict(self.controller))
@@ -72,6 +79,7 @@ class Plan:
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["criteria"] = [asdict(c) for c in self.criteria]
+        d["events"] = [dict(e) for e in self.events]
         d["resolved"] = {"plant_params": self.plant.params().to_dict(),
                          "controller_config": self.controller_config().to_dict()}
         return d
@@ -96,6 +104,21 @@ def _check_table(data: dict[str, Any], schema: dict[str, type], where: str) -> N
             ok = isinstance(value, int | float) and not isinstance(value, bool)
         if not ok:
             raise PlanError(f"{where}{key}: expected {want.__name__}, got {type(value).__name__} {value!r}")
+
+
+def _event(e: dict[str, Any], io_hz: float, where: str) -> Event:
+    if ("at_s" in e) == ("at_sample" in e):
+        raise PlanError(f"{where}: expected exactly one of at_s or at_sample, got {sorted(e)}")
+    for req in ("target", "action"):
+        if req not in e:
+            raise PlanError(f"{where}.{req}: missing; expected a string")
+    sample = int(e["at_sample"]) if "at_sample" in e else round(float(e["at_s"]) * io_hz)
+    ev = Event(sample=sample, target=e["target"], action=e["action"], name=e.get("name", ""),
+               value=float(e.get("value", 0.0)), duration_samples=round(float(e.get("duration_s", 0.0)) * io_hz))
+    try:
+        return validate(ev, where)
+    except ProtocolError as exc:
+        raise PlanError(str(exc)) from exc
 
 
 def from_dict(data: dict[str, Any], source: str = "<plan>") -> Plan:
@@ -142,6 +165,17 @@ def from_dict(data: dict[str, Any], source: str = "<plan>") -> Plan:
         make_reference(reference)
     except ControllerError as exc:
         raise PlanError(str(exc)) from exc
+    events = []
+    for i, e in enumerate(data.get("events", [])):
+        if not isinstance(e, dict):
+            raise PlanError(f"events[{i}]: expected a table, got {e!r}")
+        e = {k: v for k, v in e.items() if v is not None}
+        _check_table(e, _EVENT, f"events[{i}].")
+        ev = _event(e, plant.io_hz, f"events[{i}]")
+        if ev.sample >= round(float(data["duration_s"]) * plant.io_hz):
+            raise PlanError(f"events[{i}].at_s: expected within the run (< duration_s {data['duration_s']:g} s), "
+                            f"got sample {ev.sample}")
+        events.append(e)
     criteria = []
     for i, c in enumerate(data.get("criteria", [])):
         if not isinstance(c, dict):
@@ -157,7 +191,7 @@ def from_dict(data: dict[str, Any], source: str = "<plan>") -> Plan:
         name=data["name"], description=data.get("description", ""), duration_s=float(data["duration_s"]),
         mode=mode, transport=tr, seed=int(data.get("seed", 0)), transient_s=float(data.get("transient_s", 2.0)),
         plant=plant, controller=ctrl, reference=dict(reference), criteria=tuple(criteria),
-        timeout_s=float(data.get("timeout_s", 0.0)),
+        timeout_s=float(data.get("timeout_s", 0.0)), events=tuple(events),
     )  # fmt: skip
 
 

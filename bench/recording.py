@@ -136,7 +136,7 @@ def blueprint() -> rrb.Blueprint:
 
 # entity path -> (source, columns, series names)
 ENTITIES = {
-    "plant/state": ("plant", ("x", "v", "friction", "z"), ("x [m]", "v [m/s]", "friction [N]", "z [m]")),
+    "plant/state": ("plant", ("v", "friction", "z"), ("v [m/s]", "friction [N]", "z [m]")),  # x is in /tracking
     "plant/pressures": ("plant", ("p_a", "p_b"), ("P_A [Pa]", "P_B [Pa]")),
     "plant/motor": ("plant", ("motor_speed", "motor_cmd"), ("motor speed [rad/s]", "applied command [rad/s]")),
     "timing/plant": ("plant", ("lateness_us", "compute_us", "latency_us"),
@@ -146,6 +146,9 @@ ENTITIES = {
     "controller/command": ("ctrl", ("motor_cmd",), ("command [rad/s]",)),
     "timing/controller": ("ctrl", ("lateness_us", "compute_us"), ("controller lateness [us]", "controller compute [us]")),
 }
+
+
+BATCH_ROWS = 1000
 
 
 class RerunWriter:
@@ -163,26 +166,39 @@ class RerunWriter:
         self._ctrl_cols = {c: i for i, c in enumerate(CTRL_COLUMNS)}
         self._pending_plant = np.zeros((0, len(PLANT_COLUMNS)))
         self._pending_ctrl = np.zeros((0, len(CTRL_COLUMNS)))
+        self._buf_plant: list[np.ndarray] = []
+        self._buf_ctrl: list[np.ndarray] = []
 
     def _send(self, entity: str, k: np.ndarray, values: np.ndarray) -> None:
         if k.size == 0:
             return
         self.rec.send_columns(
             entity,
-            indexes=[rr.TimeColumn("sample", sequence=k.astype(np.int64)),
-                     rr.TimeColumn("time", duration=k * self.period)],
+            indexes=[rr.TimeColumn("sample", sequence=k.astype(np.int64))],
             columns=rr.Scalars.columns(scalars=np.ascontiguousarray(values, dtype=np.float64)),
         )
 
     def push(self, plant_rows: np.ndarray | None, ctrl_rows: np.ndarray | None) -> None:
-        if plant_rows is not None:
-            plant_rows = plant_rows.astype(np.float64)
+        """Buffer rows; send in chunks of about BATCH_ROWS (Rerun's per-chunk overhead, measured:
+        200-row chunks make the file 13% larger than 1000-row ones)."""
+        if plant_rows is not None and plant_rows.size:
+            self._buf_plant.append(plant_rows.astype(np.float64))
+        if ctrl_rows is not None and ctrl_rows.size:
+            self._buf_ctrl.append(ctrl_rows.astype(np.float64))
+        if sum(len(b) for b in self._buf_plant) >= BATCH_ROWS:
+            self.flush()
+
+    def flush(self) -> None:
+        if self._buf_plant:
+            plant_rows = np.concatenate(self._buf_plant)
+            self._buf_plant.clear()
             for entity, (src, cols, _) in ENTITIES.items():
                 if src == "plant":
                     self._send(entity, plant_rows[:, 0], plant_rows[:, [self._plant_cols[c] for c in cols]])
             self._pending_plant = np.concatenate([self._pending_plant, plant_rows])
-        if ctrl_rows is not None:
-            ctrl_rows = ctrl_rows.astype(np.float64)
+        if self._buf_ctrl:
+            ctrl_rows = np.concatenate(self._buf_ctrl)
+            self._buf_ctrl.clear()
             for entity, (src, cols, _) in ENTITIES.items():
                 if src == "ctrl":
                     self._send(entity, ctrl_rows[:, 0], ctrl_rows[:, [self._ctrl_cols[c] for c in cols]])
@@ -208,9 +224,9 @@ class RerunWriter:
 
     def event(self, sample: int, text: str, level: str = "INFO") -> None:
         self.rec.set_time("sample", sequence=int(sample))
-        self.rec.set_time("time", duration=sample * self.period)
         self.rec.log("events", rr.TextLog(text, level=level))
 
     def close(self) -> None:
+        self.flush()
         self.rec.flush()
         self.rec.disconnect()

@@ -10,19 +10,21 @@ from __future__ import annotations
 import json
 import os
 import platform
+import re
 import signal
 import subprocess
 import sys
 import threading
 import time
 import uuid
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
 import can
 
+from bench import faults
 from bench import metrics as metrics_mod
 from bench.criteria import Outcome, judge_all
 from bench.plan import Plan
@@ -30,6 +32,7 @@ from bench.recording import CanRecorder, RerunWriter, TelemetryStore
 from controller_target.node import PARAMS as CTRL_PARAMS
 from protocols import transport
 from protocols.mavlink import CONTROLLER_SYSID, PLANT_SYSID, GroundStation, free_udp_port
+from protocols.schedule import Schedule
 from protocols.transport import TransportSpec
 
 HEARTBEAT_TIMEOUT_S = 60.0  # children compile their numba kernels before the first heartbeat
@@ -95,6 +98,7 @@ class Session:
         self.run_dir = self.runs_dir / self.run_id
         self.children: dict[str, _Child] = {}
         self.events: list[tuple[float, str, str]] = []
+        self.planned_kills: dict[str, int] = {}
         self._interrupted = False
 
     # --- transport ---
@@ -114,7 +118,8 @@ class Session:
                 "--speed-hz", repr(ps.speed_hz), "--pressure-hz", repr(ps.pressure_hz),
                 "--status-hz", repr(ps.status_hz), "--watchdog", repr(ps.watchdog_s), "--seed", str(self.plan.seed),
                 "--duration", repr(self.plan.duration_s), "--mavlink", f"127.0.0.1:{port}",
-                "--sysid", str(PLANT_SYSID), "--wait-start", "--report", str(self.run_dir / "plant.report.json")]
+                "--sysid", str(PLANT_SYSID), "--wait-start", "--report", str(self.run_dir / "plant.report.json"),
+                "--events", self._events_json()]
         for k, v in ps.perturbation.items():
             argv += ["--perturb", f"{k}={v!r}"]
         return argv
@@ -124,7 +129,10 @@ class Session:
         return [sys.executable, "-m", "controller_target", "run", "--transport", str(spec),
                 "--config", json.dumps(cfg), "--reference", json.dumps(self.plan.reference),
                 "--mavlink", f"127.0.0.1:{port}", "--sysid", str(CONTROLLER_SYSID),
-                "--report", str(self.run_dir / "controller.report.json")]
+                "--report", str(self.run_dir / "controller.report.json"), "--events", self._events_json()]
+
+    def _events_json(self) -> str:
+        return json.dumps([asdict(e) for e in self.plan.scheduled_events() if e.action != "kill"])
 
     def _spawn(self, name: str, argv: list[str]) -> None:
         log = self.run_dir / f"{name}.log"
@@ -149,9 +157,12 @@ class Session:
         from protocols.transport.nodebus import NodeBus
 
         ps = self.plan.plant
+        events = self._events_json()
         pnode = PlantNode(ps.params(), PlantRates(ps.io_hz, ps.substeps, ps.speed_hz, ps.pressure_hz, ps.status_hz),
-                          seed=self.plan.seed, watchdog=WatchdogConfig(ps.watchdog_s))
-        cnode = ControllerNode(self.plan.controller_config(), self.plan.reference)
+                          seed=self.plan.seed, watchdog=WatchdogConfig(ps.watchdog_s),
+                          schedule=Schedule.from_json(events, "plant"))
+        cnode = ControllerNode(self.plan.controller_config(), self.plan.reference,
+                               schedule=Schedule.from_json(events, "controller"))
         addr = f"127.0.0.1:{port}"
         plink = ComponentLink(addr, PLANT_SYSID, ParamTable())
         clink = ComponentLink(addr, CONTROLLER_SYSID, cnode.params, command_handler=cnode.command)
@@ -205,10 +216,12 @@ class Session:
         for c in self.children.values():
             if c.stop is not None:
                 c.stop.set("session ended")
-        deadline = time.monotonic() + 5.0
+        deadline = time.monotonic() + 1.0
         while time.monotonic() < deadline and any(self._alive(n) for n in self.children):
             time.sleep(0.05)
-        for sig, wait in ((signal.SIGTERM, 2.0), (signal.SIGKILL, 2.0)):
+        # SIGTERM is the normal way out of a process child (it writes its report and exits 0);
+        # SIGKILL only for one that ignores it
+        for sig, wait in ((signal.SIGTERM, 5.0), (signal.SIGKILL, 2.0)):
             pending = [c for c in self.children.values() if c.proc is not None and c.proc.poll() is None]
             if not pending:
                 break
@@ -217,7 +230,8 @@ class Session:
                     os.killpg(c.proc.pid, sig)
                 except ProcessLookupError:
                     pass
-                self.events.append((time.time(), "bench", f"{c.name} did not stop; sent {sig.name}"))
+                if sig == signal.SIGKILL:
+                    self.events.append((time.time(), "bench", f"{c.name} ignored SIGTERM for 5 s; sent SIGKILL"))
             t_end = time.monotonic() + wait
             while time.monotonic() < t_end and any(c.proc.poll() is None for c in pending):
                 time.sleep(0.05)
@@ -240,6 +254,7 @@ class Session:
         self.run_dir.mkdir(parents=True, exist_ok=False)
         started = datetime.now(UTC).isoformat()
         t_wall0 = time.monotonic()
+        self._cpu0 = _cpu_s()
         record_head = {"run_id": self.run_id, "status": "running", "plan": plan.to_dict(), "transport": str(spec),
                        "transport_reason": why, "started_utc": started, "versions": versions(), "machine": machine(),
                        "command": sys.argv}
@@ -275,17 +290,36 @@ class Session:
             recorder.stop()
             gcs.close()
         rrd.push(store.new_rows("plant"), store.new_rows("ctrl"))
+        rrd.flush()
         for t, sysid, text in gcs.events:
             who = {PLANT_SYSID: "plant", CONTROLLER_SYSID: "controller"}.get(sysid, str(sysid))
             self.events.append((t, who, text))
         record = self._finish(plan, spec, why, started, t_wall0, store, recorder, gcs, error)
+        for ev in plan.scheduled_events():
+            rrd.event(ev.sample, f"scheduled: {ev.describe()}", level="WARN")
         for t, who, text in sorted(self.events):
-            rrd.event(0, f"[{who}] {text}")
+            at = re.search(r"at sample (\d+)", text) or re.match(r"ev (\d+) ", text)
+            rrd.event(int(at.group(1)) if at else 0, f"[{who}] {text}")
         rrd.event(n_total, f"verdict {record.verdict}", level="INFO" if record.verdict != "FAIL" else "ERROR")
         for j in record.judgements:
             rrd.event(n_total, f"{j['outcome']}: {j['metric']} = {j['value']} ({j['description']})")
         rrd.close()
         return record
+
+    def _plans_controller_silence(self) -> bool:
+        """Lockstep with a silenced or killed controller: the plant ending on its timeout is the reaction."""
+        return self.plan.mode == "lockstep" and any(
+            e.target == "controller" and (e.action == "kill" or e.name == "silence") for e in self.plan.scheduled_events())
+
+    def _kill(self, name: str, ev: Any) -> None:
+        """A planned kill: SIGKILL at the scheduled sample, judged by its criteria, not a crash."""
+        c = self.children.get(name)
+        self.planned_kills[name] = ev.sample
+        self.events.append((time.time(), "bench", f"planned SIGKILL of {name} at sample {ev.sample}"))
+        if c is not None and c.proc is not None and c.proc.poll() is None:
+            os.killpg(c.proc.pid, signal.SIGKILL)
+        elif c is not None and c.stop is not None:  # virtual: a thread cannot be killed; stop it hard
+            c.stop.set("planned kill")
 
     def _on_sigint(self, signum: int, frame: object) -> None:
         self._interrupted = True
@@ -321,6 +355,7 @@ class Session:
         t0 = time.monotonic()
         last_draw = 0.0
         done_k = 0
+        kills = sorted((e for e in plan.scheduled_events() if e.action == "kill"), key=lambda e: e.sample)
         while True:
             time.sleep(0.2)
             plant_rows = store.new_rows("plant")
@@ -332,17 +367,21 @@ class Session:
             if self.progress and now - last_draw > 0.5:
                 _progress(done_k, n_total, now - t0)
                 last_draw = now
+            while kills and done_k >= kills[0].sample:
+                ev = kills.pop(0)
+                self._kill(ev.target, ev)
             for name in self.children:
                 self._reap(name)
             if not self._alive("plant"):
                 c = self.children["plant"]
                 if self.progress:
                     _progress(n_total if not c.exit_code else done_k, n_total, now - t0, end=True)
-                if c.exit_code not in (None, 0):
+                planned_end = c.exit_code == 3 and self._plans_controller_silence()
+                if c.exit_code not in (None, 0) and "plant" not in self.planned_kills and not planned_end:
                     how = f"signal {c.exit_signal}" if c.exit_signal else f"exit code {c.exit_code}"
                     return f"plant ended abnormally ({how}); see plant.log"
                 return ""
-            if not self._alive("controller"):
+            if not self._alive("controller") and "controller" not in self.planned_kills:
                 c = self.children["controller"]
                 how = f"signal {c.exit_signal}" if c.exit_signal else f"exit code {c.exit_code}"
                 return f"controller ended abnormally ({how}); see controller.log"
@@ -363,6 +402,9 @@ class Session:
         m = metrics_mod.compute(plant_t, ctrl_t, 1.0 / plan.plant.io_hz, plan.transient_s, plan.mode,
                                 cfg.model.omega_max, plan.reference.get("kind", "seed"))
         m["telemetry_batch_gaps"] = dict(store.batch_gaps)
+        wall = time.monotonic() - t_wall0
+        # the supervisor's whole process: recorder, ground station, Rerun logging (and the children too on virtual)
+        m["supervisor_cpu_share"] = (_cpu_s() - self._cpu0) / wall if wall > 0 else 0.0
         m["can_frames_recorded"] = recorder.counts_by_name()
         processes: dict[str, Any] = {}
         for name, c in self.children.items():
@@ -371,10 +413,11 @@ class Session:
             processes[name] = {"exit_code": c.exit_code, "exit_signal": c.exit_signal, "report": rep}
         m["frames"] = {name: p["report"].get("rx", {}).get("frames", {}) for name, p in processes.items()}
         m["frames_sent"] = {name: p["report"].get("tx", {}) for name, p in processes.items()}
+        m.update(faults.reaction_metrics(plan, plant_t, processes, [text for _, _, text in self.events]))
         expected = round(plan.duration_s * plan.plant.io_hz)
-        if not error and m.get("joined_rows", 0) < expected * 0.99:
+        if not error and not self._plans_controller_silence() and m.get("joined_rows", 0) < expected * 0.99:
             error = f"only {m.get('joined_rows', 0)} of {expected} samples recorded"
-        verdict, judgements = judge_all(plan.criteria, m)
+        verdict, judgements = judge_all(plan.criteria + faults.default_criteria(plan), m)
         if error:
             verdict = Outcome.FAIL
         record = RunRecord(
@@ -386,6 +429,11 @@ class Session:
         for writer in WRITERS:
             writer(record)
         return record
+
+
+def _cpu_s() -> float:
+    t = os.times()
+    return t.user + t.system
 
 
 def _progress(k: int, n: int, elapsed: float, end: bool = False) -> None:

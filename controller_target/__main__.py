@@ -33,6 +33,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--supervisor-timeout", type=float, default=3.0, help="disarm after this long without heartbeat")
     p.add_argument("--report", type=Path, help="write counters as JSON here at exit")
     p.add_argument("--allow-lan", action="store_true", help="let udp_multicast run outside a private namespace")
+    p.add_argument("--events", default="", help="scheduled events as a JSON list (what hil-bench passes; see "
+                   "protocols/schedule.py), applied at their sample index")
     args = parser.parse_args(argv)
     try:
         return _run(args)
@@ -66,7 +68,13 @@ def _run(args: argparse.Namespace) -> int:
     except json.JSONDecodeError as exc:
         raise ConfigError(f"--reference: expected JSON, got {args.reference!r} ({exc})") from None
     config = from_dict(data)
-    node = ControllerNode(config, reference, lvdt_timeout_s=args.lvdt_timeout)
+    from protocols.schedule import Schedule
+
+    try:
+        schedule = Schedule.from_json(args.events, "controller")
+    except ProtocolError as exc:
+        raise ConfigError(str(exc)) from exc
+    node = ControllerNode(config, reference, lvdt_timeout_s=args.lvdt_timeout, schedule=schedule)
     stop = StopFlag()
     stop.install()
     try:

@@ -19,6 +19,7 @@ from controller_target.config import ControllerConfig
 from controller_target.references import make_reference
 from protocols.codec import Codec, Receiver
 from protocols.mavlink import ParamTable
+from protocols.schedule import Event, Schedule
 
 MODE_IDLE, MODE_RUNNING, MODE_LOCKSTEP, MODE_FAULT = range(4)
 R_NONE, R_LVDT_TIMEOUT, R_SOFT_LIMIT, R_SUPERVISOR_LOST, R_ESTOP, R_DISARMED, R_BAD_INPUT = range(7)
@@ -56,7 +57,8 @@ def reference_spec_from_params(kind: int, amp: float, freq: float, tau: float) -
 
 
 class ControllerNode:
-    def __init__(self, config: ControllerConfig, reference: dict[str, Any], lvdt_timeout_s: float = 0.05) -> None:
+    def __init__(self, config: ControllerConfig, reference: dict[str, Any], lvdt_timeout_s: float = 0.05,
+                 schedule: Schedule | None = None) -> None:
         self.codec = Codec()
         listen = ("EHA_LVDT", "EHA_MotorSpeed", "EHA_Pressures", "EHA_PlantStatus", "EHA_PositionDemand")
         self.receiver = Receiver(self.codec, accept=frozenset(listen))
@@ -86,6 +88,8 @@ class ControllerNode:
         self.plant_status: dict[str, float] = {}
         self.commands_sent = 0
         self.params = self._param_table()
+        self.schedule = schedule or Schedule([])
+        self.silent = False  # scheduled fault: stop sending commands
         # compile the law now, not on the first LVDT frame
         self.kernels.step(self.state.copy(), self.p, self.g, 0.0, np.zeros(4), self.internals.copy())
 
@@ -194,6 +198,9 @@ class ControllerNode:
         y = float(values["Position"])
         if self.k0 is None:
             self.k0 = self.k
+        if 0 <= self.schedule.next_sample <= self.k:
+            for ev in self.schedule.due(self.k):
+                self.apply_event(ev)
         with self._lock:
             p, g = self.p, self.g
             ref = self._ref(self.k - self.k0)
@@ -208,6 +215,17 @@ class ControllerNode:
         self.last_cmd = u
         self.commands_sent += 1
         return self.codec.encode("EHA_MotorSpeedCmd", {"EchoSample": raw, "SpeedCmd": u, "Enable": 1 if drive else 0})
+
+    def apply_event(self, ev: Event) -> None:
+        """A scheduled parameter change or fault, at the LVDT sample it names."""
+        if ev.action == "set_param":
+            error = self.params.set(ev.name, ev.value)
+            if error is not None:
+                self.events.append(f"event refused: {error}")
+                return
+        elif ev.name == "silence":
+            self.silent = ev.action == "fault"
+        self.events.append(ev.tag())
 
     def zero_command(self) -> can.Message:
         """Sent after an LVDT timeout: nothing fresh to act on, so the motor is told to stop."""

@@ -6,7 +6,6 @@ Housekeeping (status frame, LVDT timeout, supervisor commands, heartbeat loss) r
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,7 +17,14 @@ from controller_target.node import (
     ControllerNode,
 )
 from protocols.mavlink import ComponentLink, TelemetryRing
-from protocols.realtime import StopFlag, gc_quiet, set_timer_slack_ns
+from protocols.realtime import (
+    LoopUsage,
+    StopFlag,
+    gc_quiet,
+    set_gil_switch_interval,
+    set_timer_slack_ns,
+    write_json_atomic,
+)
 from protocols.transport.nodebus import NodeBus
 
 HOUSEKEEPING_S = 0.01
@@ -40,9 +46,10 @@ class ControllerRunner:
         self.bus = bus
         self.opt = options
         self.link = link
-        self.stop = stop or StopFlag()
+        self.stop = stop if stop is not None else StopFlag()
         self.ring: TelemetryRing | None = link.ring("ctrl", len(TELEMETRY_COLUMNS)) if link else None
         self.exit_reason = ""
+        self.usage = LoopUsage()
         self._t_first: float | None = None
         self._k_first = 0
         self._next_status = 0.0
@@ -77,17 +84,19 @@ class ControllerRunner:
         c0 = time.perf_counter()
         self._last_y = float(values["Position"])
         cmd = self.node.on_lvdt(values, now)
-        self.bus.send(cmd)
-        compute = time.perf_counter() - c0
-        if self._t_first is None:
-            self._t_first, self._k_first = now, self.node.k
-        expected = self._t_first + (self.node.k - self._k_first) * self.node.config.period
+        compute = time.perf_counter() - c0  # estimator + law + encode, not the send
+        if not self.node.silent:
+            self.bus.send(cmd)
+        # arrival jitter: lateness against the earliest arrival seen so far on the sample grid
+        expected = (self._t_first or 0.0) + (self.node.k - self._k_first) * self.node.config.period
+        if self._t_first is None or now < expected:
+            self._t_first, self._k_first, expected = now, self.node.k, now
         self._telemetry(now - expected, compute)
         return True
 
     def _housekeeping(self, now: float) -> None:
         node, link = self.node, self.link
-        if node.check_lvdt_timeout(now):
+        if node.check_lvdt_timeout(now) and not node.silent:
             self.bus.send(node.zero_command())
         if now >= self._next_status:
             self.bus.send(node.status_frame())
@@ -110,9 +119,10 @@ class ControllerRunner:
 
     def run(self) -> str:
         set_timer_slack_ns(1000)
+        set_gil_switch_interval()
         self._last_y = 0.0
         self._latest: dict[str, float] | None = None
-        with gc_quiet():
+        with gc_quiet(), self.usage:
             next_hk = time.monotonic()
             period = self.node.config.period
             next_tick = time.monotonic() + period
@@ -129,7 +139,9 @@ class ControllerRunner:
                     if self._latest is not None and self.node.mode != MODE_IDLE:
                         c0 = time.perf_counter()
                         self._last_y = float(self._latest["Position"])
-                        self.bus.send(self.node.on_lvdt(self._latest, now))
+                        cmd = self.node.on_lvdt(self._latest, now)
+                        if not self.node.silent:
+                            self.bus.send(cmd)
                         self._latest = None
                         self._telemetry(now - next_tick, time.perf_counter() - c0)
                     next_tick += period
@@ -146,9 +158,8 @@ class ControllerRunner:
         return self.exit_reason
 
     def write_report(self, path: Path) -> None:
-        report = {"exit_reason": self.exit_reason, "tx": self.bus.tx.as_dict(), **self.node.counters()}
+        report = {"exit_reason": self.exit_reason, "tx": self.bus.tx.as_dict(), **self.node.counters(),
+                  "usage": self.usage.as_dict()}
         if self.ring is not None:
             report["telemetry_overflow"] = self.ring.overflow
-        tmp = path.with_suffix(".tmp")
-        tmp.write_text(json.dumps(report, indent=2))
-        tmp.replace(path)
+        write_json_atomic(path, report)

@@ -1,4 +1,4 @@
-"""`python -m plant_emulator run|replay`: the EHA plant on any python-can bus, or offline."""
+"""`python -m plant_emulator run|replay|damping`: the EHA plant on any python-can bus, or offline."""
 
 from __future__ import annotations
 
@@ -35,6 +35,8 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
                    help="stop when the ground station's heartbeat is lost this long (0 = ignore)")
     p.add_argument("--report", type=Path, help="write counters as JSON here at exit")
     p.add_argument("--allow-lan", action="store_true", help="let udp_multicast run outside a private namespace")
+    p.add_argument("--events", default="", help="scheduled events as a JSON list (what hil-bench passes; see "
+                   "protocols/schedule.py), applied at their sample index")
     p.add_argument("--fifo", type=int, default=0, help="SCHED_FIFO priority (needs privileges; default off)")
 
 
@@ -46,13 +48,39 @@ def _add_replay(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--step", type=float, default=1e-4, help="max integration step in s (default 1e-4)")
 
 
+def _add_damping(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("damping", help="damping ratio of the hydraulic mode vs sliding speed (linearised model)")
+    p.add_argument("--preset", default="seed-table1")
+    p.add_argument("--sigma1-vd", type=float, help="override sigma1_vd in m/s (0 = constant sigma1)")
+
+
+def _damping(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from plant_emulator import analysis
+    from plant_emulator.params import load_preset
+
+    params = load_preset(args.preset)
+    if args.sigma1_vd is not None:
+        params = dataclasses.replace(params, sigma1_vd=args.sigma1_vd)
+    table = analysis.damping_table(params)
+    print(f"preset {args.preset}, sigma1 {params.sigma1:g} N s/m, sigma1_vd {params.sigma1_vd:g} m/s")
+    print(analysis.format_table(table))
+    worst = min(table, key=lambda m: m.damping_ratio)
+    print(f"least damped: {worst.damping_ratio:+.4f} at {worst.speed:.4g} m/s")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m plant_emulator", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     _add_run(sub)
     _add_replay(sub)
+    _add_damping(sub)
     args = parser.parse_args(argv)
     try:
+        if args.command == "damping":
+            return _damping(args)
         if args.command == "replay":
             from plant_emulator.replay import replay
 
@@ -84,7 +112,14 @@ def _run(args: argparse.Namespace) -> int:
             raise PlantError(f"--perturb: expected NAME=FACTOR, got {item!r}") from None
     params = load_preset(args.preset).perturbed(factors)
     rates = PlantRates(args.rate, args.substeps, args.speed_hz, args.pressure_hz, args.status_hz)
-    node = PlantNode(params, rates, seed=args.seed, watchdog=WatchdogConfig(args.watchdog, args.watchdog_recovery))
+    from protocols.schedule import Schedule
+
+    try:
+        schedule = Schedule.from_json(args.events, "plant")
+    except ProtocolError as exc:
+        raise PlantError(str(exc)) from exc
+    node = PlantNode(params, rates, seed=args.seed, watchdog=WatchdogConfig(args.watchdog, args.watchdog_recovery),
+                     schedule=schedule)
     stop = StopFlag()
     stop.install()
     try:

@@ -15,6 +15,7 @@ import numpy as np
 from plant_emulator import model, sensors
 from plant_emulator.params import PlantParams
 from protocols.codec import Codec, Receiver
+from protocols.schedule import Event, Schedule
 
 # FaultFlags bits (protocols/eha.dbc)
 F_WATCHDOG, F_END_STOP, F_RELIEF, F_CAVITATION, F_BAD_COMMAND, F_SENSOR, F_OVERRUN = (1 << i for i in range(7))
@@ -60,7 +61,8 @@ class WatchdogConfig:
 
 class PlantNode:
     def __init__(self, params: PlantParams, rates: PlantRates, seed: int = 0,
-                 watchdog: WatchdogConfig | None = None, echo_window: int = 64) -> None:
+                 watchdog: WatchdogConfig | None = None, echo_window: int = 64,
+                 schedule: Schedule | None = None) -> None:
         self.params = params
         self.p = params.as_array()
         self.rates = rates
@@ -96,6 +98,9 @@ class PlantNode:
         self._noise_enc = sensors.NoiseSource(seed, sensors.STREAM_ENC)
         self._lvdt_hist = [0.0] * sp.lvdt_delay_samples  # delay line; empty = no delay
         self.overrides: dict[str, float] = {}  # fault injection: lvdt_stuck, lvdt_offset, speed_limit, ...
+        self.schedule = schedule or Schedule([])
+        self._noise_fault = sensors.NoiseSource(seed, sensors.STREAM_FAULT)
+        self._last_lvdt = 0.0
         self._every_speed = rates.every(rates.speed_hz)
         self._every_pressure = rates.every(rates.pressure_hz)
         self._every_status = rates.every(rates.status_hz)
@@ -176,6 +181,34 @@ class PlantNode:
         self.sample += 1
         self.t = self.sample / self.rates.io_hz
         self._update_flags()
+        if 0 <= self.schedule.next_sample <= self.sample:
+            for ev in self.schedule.due(self.sample):
+                self.apply_event(ev)
+
+    def apply_event(self, ev: Event) -> None:
+        """A scheduled fault takes effect (or clears) at its sample; reported as an event."""
+        o = self.overrides
+        if ev.action == "fault":
+            if ev.name == "lvdt_stuck":
+                o["lvdt_stuck"] = self._last_lvdt
+            elif ev.name == "lvdt_drift":
+                o["lvdt_drift"] = ev.value
+                o["lvdt_drift_t0"] = self.t
+            elif ev.name == "force":
+                self.f_ex = ev.value
+            else:
+                o[ev.name] = ev.value if ev.name not in ("stall", "lvdt_fail", "pressure_fail") else 1.0
+            if ev.name in ("lvdt_fail", "pressure_fail"):
+                self.fault_flags |= F_SENSOR
+        elif ev.action == "clear":
+            if ev.name == "force":
+                self.f_ex = 0.0
+            o.pop(ev.name, None)
+            if ev.name == "lvdt_drift":
+                o.pop("lvdt_drift_t0", None)
+            if "lvdt_fail" not in o and "pressure_fail" not in o:
+                self.fault_flags &= ~F_SENSOR
+        self.events.append(ev.tag())
 
     def _update_flags(self) -> None:
         p = self.params
@@ -198,9 +231,14 @@ class PlantNode:
     # --- sensors and frames ---
     def lvdt(self) -> float:
         y = sensors.lvdt(float(self.state[0]), self._noise_lvdt.next(), self._sp)
-        y += self.overrides.get("lvdt_offset", 0.0) + self.overrides.get("lvdt_drift", 0.0) * self.t
-        if "lvdt_stuck" in self.overrides:
-            y = self.overrides["lvdt_stuck"]
+        o = self.overrides
+        if o:
+            y += o.get("lvdt_offset", 0.0) + o.get("lvdt_drift", 0.0) * (self.t - o.get("lvdt_drift_t0", 0.0))
+            if "lvdt_noise" in o:
+                y += o["lvdt_noise"] * self._noise_fault.next()
+            if "lvdt_stuck" in o:
+                y = o["lvdt_stuck"]
+        self._last_lvdt = y
         hist = self._lvdt_hist
         hist.append(y)
         return hist.pop(0)
@@ -209,7 +247,8 @@ class PlantNode:
         """The frames due at the current sample (LVDT every sample, the others at their rates)."""
         k = self.sample
         sensor_ok = "pressure_fail" not in self.overrides
-        out = [self.codec.encode("EHA_LVDT", {"Sample": k & 0xFFFF, "SensorOK": 1, "Position": self.lvdt()})]
+        lvdt_ok = 0 if "lvdt_fail" in self.overrides else 1
+        out = [self.codec.encode("EHA_LVDT", {"Sample": k & 0xFFFF, "SensorOK": lvdt_ok, "Position": self.lvdt()})]
         if self._every_speed and k % self._every_speed == 0:
             sp = self.params.sensors
             w = self.motor_speed() + sp.encoder_noise_rad_s * self._noise_enc.next()
@@ -232,7 +271,7 @@ class PlantNode:
         rejected += self.cmd_stats.rejected_echo + self.cmd_stats.rejected_range
         return self.codec.encode("EHA_PlantStatus", {
             "Mode": self.mode, "FaultFlags": self.fault_flags & 0xFFFF, "WatchdogState": self.wd_state,
-            "CmdRejected": rejected & 0xFFFF, "Overruns": self.overruns & 0xFF,
+            "CmdRejected": rejected & 0xFFFF, "Overruns": min(self.overruns, 255),
         })
 
     def counters(self) -> dict[str, object]:

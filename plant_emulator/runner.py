@@ -8,7 +8,6 @@ Lockstep: publish sample k, wait for the command echoing k, advance exactly one 
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,7 +16,14 @@ import numpy as np
 
 from plant_emulator.node import MODE_LOCKSTEP, MODE_REALTIME, TELEMETRY_COLUMNS, PlantNode
 from protocols.mavlink import ComponentLink, TelemetryRing
-from protocols.realtime import StopFlag, gc_quiet, set_timer_slack_ns
+from protocols.realtime import (
+    LoopUsage,
+    StopFlag,
+    gc_quiet,
+    set_gil_switch_interval,
+    set_timer_slack_ns,
+    write_json_atomic,
+)
 from protocols.transport.nodebus import NodeBus
 
 
@@ -36,11 +42,12 @@ class PlantRunner:
         self.bus = bus
         self.opt = options
         self.link = link
-        self.stop = stop or StopFlag()
+        self.stop = stop if stop is not None else StopFlag()
         self.ring: TelemetryRing | None = link.ring("plant", len(TELEMETRY_COLUMNS)) if link else None
         self.period = 1.0 / node.rates.io_hz
         self._publish_time = np.zeros(1024)
         self.exit_reason = ""
+        self.usage = LoopUsage()
         self.lateness: list[float] = []
 
     # --- shared per-cycle work ---
@@ -111,7 +118,8 @@ class PlantRunner:
 
     def run(self) -> str:
         set_timer_slack_ns(1000)
-        with gc_quiet():
+        set_gil_switch_interval()
+        with gc_quiet(), self.usage:
             if self.opt.mode == "lockstep":
                 self._run_lockstep()
             else:
@@ -164,8 +172,9 @@ class PlantRunner:
                 deadline += missed * period
             elif lateness > 0.5 * period:
                 node.overruns += 1
+            compute = time.perf_counter() - c0  # the model (and any catch-up), not the sends
             self._publish()
-            self._telemetry(applied, lateness, time.perf_counter() - c0, latency)
+            self._telemetry(applied, lateness, compute, latency)
             if node.sample % 50 == 0 and not self._housekeeping():
                 break
 
@@ -197,15 +206,15 @@ class PlantRunner:
             c0 = time.perf_counter()
             cmds[:] = node.held_cmd
             node.advance(cmds)
+            compute = time.perf_counter() - c0
             self._publish()
-            self._telemetry(float(cmds[-1]), 0.0, time.perf_counter() - c0, latency)
+            self._telemetry(float(cmds[-1]), 0.0, compute, latency)
             if node.sample % 50 == 0 and not self._housekeeping():
                 break
 
     def write_report(self, path: Path) -> None:
-        report = {"exit_reason": self.exit_reason, "tx": self.bus.tx.as_dict(), **self.node.counters()}
+        report = {"exit_reason": self.exit_reason, "tx": self.bus.tx.as_dict(), **self.node.counters(),
+                  "usage": self.usage.as_dict()}
         if self.ring is not None:
             report["telemetry_overflow"] = self.ring.overflow
-        tmp = path.with_suffix(".tmp")
-        tmp.write_text(json.dumps(report, indent=2))
-        tmp.replace(path)
+        write_json_atomic(path, report)

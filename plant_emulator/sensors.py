@@ -56,4 +56,4 @@ class NoiseSource:
         return np.array([self.next() for _ in range(n)])
 
 
-STREAM_LVDT, STREAM_PA, STREAM_PB, STREAM_ENC = range(4)
+STREAM_LVDT, STREAM_PA, STREAM_PB, STREAM_ENC, STREAM_FAULT = range(5)

@@ -37,6 +37,16 @@ class _FrameSpec:
     cycle_ms: int
 
 
+def _sequence_signal(m: Any) -> str:
+    """The DBC's E2ESequenceSignal: `Sample` for frames sent every I/O period (a 16-bit counter
+    that tells the size of a gap), the 4-bit alive counter for the rest."""
+    attrs = m.dbc.attributes if m.dbc is not None else {}
+    name = attrs["E2ESequenceSignal"].value if "E2ESequenceSignal" in attrs else "E2E_Counter"
+    if name not in {s.name for s in m.signals}:
+        raise FrameError(f"{m.name}: E2ESequenceSignal: expected one of its signals, got {name!r}")
+    return str(name)
+
+
 class Codec:
     """One per node: keeps its own transmit counters."""
 
@@ -48,7 +58,7 @@ class Codec:
             names = tuple(s.name for s in m.signals)
             spec = _FrameSpec(
                 name=m.name, frame_id=m.frame_id, length=m.length, message=m, signals=names,
-                sequence_signal="Sample" if "Sample" in names else "E2E_Counter",
+                sequence_signal=_sequence_signal(m),
                 sender=m.senders[0] if m.senders else "", cycle_ms=int(m.cycle_time or 0),
             )  # fmt: skip
             self.frames[m.name] = spec

@@ -9,12 +9,14 @@ from __future__ import annotations
 
 import ctypes
 import gc
+import json
 import os
 import signal
 import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
+from pathlib import Path
 
 PR_SET_TIMERSLACK = 29
 
@@ -26,6 +28,21 @@ def set_timer_slack_ns(ns: int = 1000) -> bool:
         return libc.prctl(PR_SET_TIMERSLACK, ctypes.c_ulong(ns), 0, 0, 0) == 0
     except (OSError, AttributeError):
         return False
+
+
+GIL_SWITCH_S = 2e-4
+
+
+def set_gil_switch_interval(seconds: float = GIL_SWITCH_S) -> float:
+    """Shorten how long another thread (the MAVLink link) may hold the GIL while the loop waits.
+
+    CPython's default is 5 ms: a loop woken by its socket can wait that long for the GIL while
+    the link thread encodes telemetry. Returns the previous value."""
+    import sys
+
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(seconds)
+    return old
 
 
 def try_realtime(fifo_priority: int = 0, lock_memory: bool = False) -> list[str]:
@@ -94,3 +111,38 @@ class StopFlag:
 
     def __bool__(self) -> bool:
         return self._event.is_set()
+
+
+class LoopUsage:
+    """Wall and CPU time of this process across a loop, for the run report (CPU share per process)."""
+
+    def __init__(self) -> None:
+        self.wall0 = self.cpu0 = 0.0
+        self.wall_s = self.cpu_s = 0.0
+
+    @staticmethod
+    def _cpu() -> float:
+        t = os.times()
+        return t.user + t.system
+
+    def __enter__(self) -> LoopUsage:
+        self.wall0, self.cpu0 = time.monotonic(), self._cpu()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.wall_s = time.monotonic() - self.wall0
+        self.cpu_s = self._cpu() - self.cpu0
+
+    def as_dict(self) -> dict[str, float]:
+        import resource
+
+        return {"loop_wall_s": self.wall_s, "loop_cpu_s": self.cpu_s,
+                "loop_cpu_share": self.cpu_s / self.wall_s if self.wall_s > 0 else 0.0,
+                "max_rss_kib": float(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)}
+
+
+def write_json_atomic(path: Path, obj: object) -> None:
+    """Readers never see half a file: write beside it, then rename."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=2, default=str))
+    tmp.replace(path)

@@ -104,3 +104,17 @@ def test_no_nan_even_without_end_stops():
     for _ in range(2000):
         k.rk4_substeps(0.0, s, np.full(10, 178.0), 0.0, 1e-4, p, work)
     assert np.all(np.isfinite(s))
+
+
+def test_constant_sigma1_negatively_damps_the_hydraulic_mode_and_the_refinement_does_not():
+    import dataclasses
+
+    from plant_emulator import analysis
+
+    speeds = np.geomspace(1e-3, 0.1, 30)
+    const = analysis.damping_table(load_preset("seed-table1"), speeds)
+    assert min(m.damping_ratio for m in const) < -0.05  # measured -0.077 near 0.033 m/s
+    assert all(1150 < m.frequency_hz < 1250 for m in const)
+    refined = analysis.damping_table(dataclasses.replace(load_preset("seed-table1"), sigma1_vd=0.015), speeds)
+    assert min(m.damping_ratio for m in refined) > 0.0
+    assert load_preset("realistic").sigma1_vd == 0.015

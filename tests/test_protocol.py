@@ -93,3 +93,28 @@ def test_bus_load_of_the_control_bus():
     assert frame_bits(8) == 135  # the textbook worst case for an 8-byte standard frame
     assert bus_load(default_rates(1000.0), 1_000_000) <= 0.50
     assert bus_load(default_rates(1000.0, stream_demand=True), 1_000_000) <= 0.50
+
+
+def test_protocol_doc_is_generated_from_the_current_dbc():
+    from protocols import docgen
+
+    assert docgen.DOC_PATH.read_text() == docgen.render(), "docs/protocol.md is stale: run python -m protocols.docgen"
+
+
+def test_protocol_doc_worked_example_crc_matches_the_codec():
+    from protocols import docgen
+
+    text = docgen.render()
+    msg = Codec().encode("EHA_LVDT", {"SensorOK": 1, "Sample": 42, "Position": 0.0123456}, counter=3)
+    assert f"= 0x{msg.data[0]:02X}, stored in byte 0" in text
+    assert all(f"`{name}`" in text for name in Codec().frames)
+
+
+def test_slower_frames_with_a_sample_signal_are_sequenced_on_their_alive_counter():
+    codec = Codec()
+    rx = Receiver(Codec())
+    for k in range(0, 1000, 10):  # EHA_MotorSpeed at 100 Hz carries the 1 kHz sample of its measurement
+        assert rx.receive(codec.encode("EHA_MotorSpeed", {"Sample": k, "Speed": 1.0})) is not None
+    st = rx.stats["EHA_MotorSpeed"]
+    assert st.lost == 0 and st.accepted == 100
+    assert codec.frames["EHA_LVDT"].sequence_signal == "Sample"

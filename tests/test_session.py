@@ -112,7 +112,13 @@ def test_lockstep_over_isolated_is_deterministic_and_logs_decode(runs_dir):
         compute_cols = [10] if "plant" in name else [12, 13]  # wall-clock timing columns differ
         keep = [i for i in range(ta.shape[1]) if i not in compute_cols and i != 11]
         assert np.array_equal(ta[:, keep], tb[:, keep]), name
-    _check_files(a.run_dir)
+    summary = _check_files(a.run_dir)
+    # both children end on their own or on SIGTERM, never need SIGKILL, and leave their reports
+    for name in ("plant", "controller"):
+        assert summary["processes"][name]["exit_code"] == 0, summary["processes"]
+        report = json.loads((a.run_dir / f"{name}.report.json").read_text())
+        assert report["usage"]["loop_wall_s"] > 0
+    assert not [e for e in summary["events"] if "SIGKILL" in e["text"]]
     codec = Codec()
     for reader in (can.ASCReader(str(a.run_dir / "can.asc")), can.BLFReader(str(a.run_dir / "can.blf"))):
         names = {}

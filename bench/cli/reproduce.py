@@ -50,6 +50,10 @@ def _inprocess(name: str) -> tuple[dict[str, Any], Any]:
 
 
 def run(args: argparse.Namespace) -> int:
+    if not args.no_bus:
+        from bench.cli._transport import enter
+
+        enter("auto")  # the bus cases' plans use auto
     out = args.runs_dir / f"{datetime.now(UTC).strftime('%Y%m%dT%H%M%SZ')}-reproduce"
     out.mkdir(parents=True)
     cases, traces = [], {}

@@ -22,18 +22,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from protocols import transport
-    from protocols.transport import netns
+    from bench.cli._transport import enter
 
     plan = plan_mod.load(args.plan)
     if args.duration is not None or args.transport:
         plan = plan.with_overrides(args.duration, args.transport)
-    spec, why = transport.resolve_auto(transport.parse(plan.transport))
-    if spec.kind == "isolated" and not netns.in_private_namespace():
-        # before any thread exists: this process and its children move into a fresh namespace
-        netns.reexec_in_private_namespace()
-    elif spec.kind == "isolated":
-        netns.reexec_in_private_namespace()  # inside already: set up the loopback route once
+    spec, why = enter(plan.transport)
     from bench.session import Session
 
     if plan.duration_s <= 0:

@@ -62,13 +62,19 @@ class Backend(ABC):
         return None
 
     @abstractmethod
-    def _open(self, spec: TransportSpec, allow_lan: bool) -> can.BusABC: ...
+    def bus_kwargs(self, spec: TransportSpec) -> dict[str, object]:
+        """The python-can `can.Bus(**kwargs)` this spec means (also used by bare baselines)."""
+
+    def check_safe(self, spec: TransportSpec, allow_lan: bool) -> None:
+        """Raise UnsafeNetwork when opening here could send traffic off the machine (default: never)."""
+        return None
 
     def open(self, spec: TransportSpec, allow_lan: bool = False) -> can.BusABC:
         reason = self.unavailable_reason(spec)
         if reason is not None:
             raise TransportUnavailable(f"transport {self.format(spec)}: {reason}")
-        return self._open(spec, allow_lan)
+        self.check_safe(spec, allow_lan)
+        return can.Bus(**self.bus_kwargs(spec))
 
 
 class SocketCan(Backend):
@@ -90,8 +96,8 @@ class SocketCan(Backend):
             )
         return None
 
-    def _open(self, spec: TransportSpec, allow_lan: bool) -> can.BusABC:
-        return can.Bus(interface="socketcan", channel=spec.channel)
+    def bus_kwargs(self, spec: TransportSpec) -> dict[str, object]:
+        return {"interface": "socketcan", "channel": spec.channel}
 
 
 class Isolated(Backend):
@@ -127,14 +133,16 @@ class Isolated(Backend):
             return "python-can's udp_multicast needs msgpack installed"
         return None
 
-    def _open(self, spec: TransportSpec, allow_lan: bool) -> can.BusABC:
+    def check_safe(self, spec: TransportSpec, allow_lan: bool) -> None:
         if not allow_lan and not netns.in_private_namespace():
             raise UnsafeNetwork(
                 "transport isolated: refusing to send multicast outside a loopback-only network "
                 "namespace (it would leave the machine). Run under `unshare -rn` (or let hil-bench "
                 "start it), or pass --allow-lan if you really mean the LAN."
             )
-        return can.Bus(interface="udp_multicast", channel=spec.group, port=spec.port, hop_limit=1)
+
+    def bus_kwargs(self, spec: TransportSpec) -> dict[str, object]:
+        return {"interface": "udp_multicast", "channel": spec.group, "port": spec.port, "hop_limit": 1}
 
 
 class Virtual(Backend):
@@ -148,8 +156,8 @@ class Virtual(Backend):
     def format(self, spec: TransportSpec) -> str:
         return f"virtual:{spec.channel}"
 
-    def _open(self, spec: TransportSpec, allow_lan: bool) -> can.BusABC:
-        return can.Bus(interface="virtual", channel=spec.channel, receive_own_messages=False)
+    def bus_kwargs(self, spec: TransportSpec) -> dict[str, object]:
+        return {"interface": "virtual", "channel": spec.channel, "receive_own_messages": False}
 
 
 class AnyInterface(Backend):
@@ -174,9 +182,11 @@ class AnyInterface(Backend):
         tail = f":{spec.bitrate}" if spec.bitrate else ""
         return f"can:{spec.interface}:{spec.channel}{tail}"
 
-    def _open(self, spec: TransportSpec, allow_lan: bool) -> can.BusABC:
-        kwargs = {"bitrate": spec.bitrate} if spec.bitrate else {}
-        return can.Bus(interface=spec.interface, channel=spec.channel, **kwargs)
+    def bus_kwargs(self, spec: TransportSpec) -> dict[str, object]:
+        kwargs: dict[str, object] = {"interface": spec.interface, "channel": spec.channel}
+        if spec.bitrate:
+            kwargs["bitrate"] = spec.bitrate
+        return kwargs
 
 
 BACKENDS: dict[str, Backend] = {b.kind: b for b in (SocketCan(), Isolated(), Virtual(), AnyInterface())}
@@ -215,6 +225,10 @@ def open_bus(spec: TransportSpec, allow_lan: bool = False) -> can.BusABC:
     if spec.kind == "auto":
         spec, _ = resolve_auto(spec)
     return BACKENDS[spec.kind].open(spec, allow_lan=allow_lan)
+
+
+def bus_kwargs(spec: TransportSpec) -> dict[str, object]:
+    return BACKENDS[spec.kind].bus_kwargs(spec)
 
 
 def echoes_own_frames(spec: TransportSpec) -> bool:

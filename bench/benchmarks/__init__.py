@@ -1,0 +1,1 @@
+"""hil-bench bench: bare baselines (bare.py) and the bench's own measurements (suite.py)."""

@@ -1,0 +1,235 @@
+"""The measurements of `hil-bench bench`, each a function returning plain figures.
+
+Baselines run first and in the same invocation, on the same transport, so every ratio
+compares like with like on a machine whose noise changes from minute to minute.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bench import plan as plan_mod
+from protocols import transport
+from protocols.transport import TransportSpec
+
+RATES_HZ = (1000.0, 2000.0, 3000.0, 5000.0)
+
+
+@dataclass(frozen=True)
+class Settings:
+    spec: TransportSpec
+    realtime_s: float = 60.0
+    sweep_s: float = 10.0
+    baseline_s: float = 60.0
+    round_trips: int = 2000
+    repeats: int = 5
+    cpu: str = ""  # taskset CPU list for the children, "" = no pinning
+    runs_dir: Path = Path("runs")
+
+
+def _pct(values: np.ndarray) -> dict[str, float]:
+    if values.size == 0:
+        return {"n": 0}
+    return {"n": int(values.size), "p50_us": float(np.percentile(values, 50)),
+            "p99_us": float(np.percentile(values, 99)), "max_us": float(values.max()),
+            "mean_us": float(values.mean())}
+
+
+def _bare(settings: Settings, *args: str, timeout: float = 600.0) -> dict[str, Any]:
+    argv = [sys.executable, "-m", "bench.benchmarks.bare", *args]
+    if settings.cpu:
+        argv = ["taskset", "-c", settings.cpu, *argv]
+    out = subprocess.run(argv, capture_output=True, text=True, timeout=timeout, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def _with_echo(settings: Settings, seconds: float, fn: Callable[[str], dict[str, Any]]) -> dict[str, Any]:
+    """Run fn(kwargs_json) against a bare echo process on a bus of its own (fresh port)."""
+    from protocols.mavlink import free_udp_port
+
+    spec = settings.spec
+    if spec.kind == "isolated":
+        spec = spec.with_port(free_udp_port())
+    kw = json.dumps(transport.bus_kwargs(spec))
+    argv = [sys.executable, "-m", "bench.benchmarks.bare", "echo", kw, repr(seconds)]
+    if settings.cpu:
+        argv = ["taskset", "-c", settings.cpu, *argv]
+    echo = subprocess.Popen(argv, stdout=subprocess.PIPE, text=True)
+    try:
+        time.sleep(0.5)  # the echo's bus is open
+        result = fn(kw)
+        out, _ = echo.communicate(timeout=seconds + 30)
+        result["echo"] = json.loads(out.strip().splitlines()[-1])
+    finally:
+        if echo.poll() is None:
+            echo.kill()
+            echo.wait()
+    return result
+
+
+# --- baselines ---
+def bare_sleep(settings: Settings, rate_hz: float, seconds: float) -> dict[str, Any]:
+    return _bare(settings, "sleep", repr(rate_hz), repr(seconds))
+
+
+def bare_pingpong(settings: Settings) -> dict[str, Any]:
+    n = settings.round_trips
+    return _with_echo(settings, 10 + n * 0.01, lambda kw: _bare(settings, "pingpong", kw, str(n)))
+
+
+def bare_periodic(settings: Settings, rate_hz: float, seconds: float) -> dict[str, Any]:
+    return _with_echo(settings, seconds + 10,
+                      lambda kw: _bare(settings, "periodic", kw, repr(rate_hz), repr(seconds), timeout=seconds + 60))
+
+
+# --- the bench ---
+def _session_plan(mode: str, duration_s: float, rate_hz: float, spec: TransportSpec) -> plan_mod.Plan:
+    d = plan_mod.load("seed-sine").to_dict()
+    d.pop("resolved")
+    d.update(name=f"bench-{mode}-{rate_hz / 1000:g}khz", mode=mode, duration_s=duration_s, transport=str(spec),
+             criteria=[], timeout_s=duration_s * (1.5 if mode == "realtime" else 40.0) + 120.0)
+    d["plant"]["io_hz"] = rate_hz
+    d["controller"] = {**d["controller"], "rate_hz": rate_hz}
+    return plan_mod.from_dict(d, source="bench")
+
+
+def _session(settings: Settings, mode: str, duration_s: float, rate_hz: float = 1000.0) -> dict[str, Any]:
+    from bench.session import Session
+
+    plan = _session_plan(mode, duration_s, rate_hz, settings.spec)
+    rec = Session(plan, settings.runs_dir, progress=False).run()
+    plant_t = np.load(rec.run_dir / "telemetry_plant.npy")
+    ctrl_t = np.load(rec.run_dir / "telemetry_controller.npy")
+    from bench.metrics import CC, PC
+
+    m = rec.metrics
+    rrd = rec.run_dir / "recording.rrd"
+    usage = {name: p["report"].get("usage", {}) for name, p in rec.processes.items()}
+    samples = int(plant_t.shape[0])
+    out: dict[str, Any] = {
+        "run": str(rec.run_dir), "verdict": rec.verdict, "error": rec.error, "rate_hz": rate_hz,
+        "samples": samples, "duration_s": duration_s,
+        "plant_compute": _pct(plant_t[:, PC["compute_us"]]),
+        "controller_compute": _pct(ctrl_t[:, CC["compute_us"]]),
+        "cpu_share": {name: u.get("loop_cpu_share") for name, u in usage.items()},
+        "loop_wall_s": {name: u.get("loop_wall_s") for name, u in usage.items()},
+        "supervisor_cpu_share": m.get("supervisor_cpu_share"),
+        "rrd_bytes": rrd.stat().st_size if rrd.exists() else 0,
+        "frames_lost": {node: {f: s.get("lost", 0) for f, s in frames.items()} for node, frames in m["frames"].items()},
+        "frames_rejected": {node: {f: sum(v for k, v in s.items() if k not in ("received", "accepted", "lost"))
+                                   for f, s in frames.items()} for node, frames in m["frames"].items()},
+        "tracking_rms_after_transient_m": m.get("tracking_rms_after_transient_m"),
+    }
+    out["rrd_mb_per_min"] = out["rrd_bytes"] / 1e6 / (duration_s / 60.0)
+    period_us = 1e6 / rate_hz
+    out["plant_model_core_share"] = out["plant_compute"].get("mean_us", 0.0) / period_us
+    out["controller_model_core_share"] = out["controller_compute"].get("mean_us", 0.0) / period_us
+    if mode == "realtime":
+        late_p = plant_t[:, PC["lateness_us"]]
+        late_c = ctrl_t[:, CC["lateness_us"]]
+        lat = plant_t[:, PC["latency_us"]]
+        out["plant_lateness"] = _pct(late_p)
+        out["controller_lateness"] = _pct(late_c)
+        out["latency"] = _pct(lat[lat >= 0])
+        out["commands_missing"] = int(np.sum(lat < 0))
+        plant_rep = rec.processes.get("plant", {}).get("report", {})
+        out["overruns"] = int(plant_rep.get("overruns", 0))
+        out["overrun_rate"] = out["overruns"] / max(samples, 1)
+        out["stalls_over_10ms"] = int(np.sum(late_p > 10_000))
+    else:
+        wall = out["loop_wall_s"].get("plant") or 0.0
+        out["step_us"] = 1e6 * wall / max(samples, 1)
+        out["x_realtime"] = duration_s / wall if wall else None
+    return out
+
+
+def inprocess(settings: Settings) -> dict[str, Any]:
+    """The 40 s scenario with plant and controller compiled, no bus; medians of repeats."""
+    from bench.simulate import simulate
+
+    plan = plan_mod.load("seed-sine")
+    cfg = plan.controller_config()
+    params = plan.plant.params()
+
+    def once() -> float:
+        t0 = time.perf_counter()
+        simulate(params, cfg, plan.reference, plan.duration_s, seed=plan.seed, substeps=plan.plant.substeps)
+        return time.perf_counter() - t0
+
+    first = once()  # includes compilation
+    runs = [once() for _ in range(settings.repeats)]
+    s = float(np.median(runs))
+    return {"first_run_s_incl_compile": first, "s_per_40s": s, "x_realtime": plan.duration_s / s, "runs_s": runs}
+
+
+def step_costs(settings: Settings) -> dict[str, Any]:
+    """Plant step (10 RK4 substeps) and controller step (estimator + law), compiled, in microseconds."""
+    from controller_target import laws
+    from plant_emulator import model
+
+    plan = plan_mod.load("seed-sine")
+    params = plan.plant.params()
+    pk = model.jit_kernels()
+    s = model.initial_state(params.p0)
+    p = params.as_array()
+    work = model.new_work()
+    nsub = plan.plant.substeps
+    cmds = np.full(nsub, 10.0)
+    h = 1e-3 / nsub
+    n = 20000
+    pk.rk4_substeps(0.0, s, cmds, 0.0, h, p, work)
+    t0 = time.perf_counter()
+    for i in range(n):
+        pk.rk4_substeps(i * 1e-3, s, cmds, 0.0, h, p, work)
+    plant_us = (time.perf_counter() - t0) / n * 1e6
+
+    cfg = plan.controller_config()
+    ck = laws.jit_kernels()
+    st = np.zeros(laws.N_STATE)
+    cp, cg = cfg.params_array(), cfg.gains_array()
+    internals = np.zeros(laws.N_INTERNALS)
+    ref = np.zeros(4)
+    ck.step(st, cp, cg, 0.0, ref, internals)
+    t0 = time.perf_counter()
+    for i in range(n):
+        ref[0] = 1e-3 * np.sin(i * 1e-3)
+        ck.step(st, cp, cg, 1e-6 * (i % 7), ref, internals)
+    ctrl_us = (time.perf_counter() - t0) / n * 1e6
+    return {"plant_step_us": plant_us, "controller_step_us": ctrl_us, "substeps": nsub,
+            "note": "per call from Python, including the call overhead of the compiled kernel"}
+
+
+def codec_costs() -> dict[str, Any]:
+    """cantools encode (with E2E) and receive-side check+decode per frame, in microseconds."""
+    from protocols.codec import Codec, Receiver
+
+    codec = Codec()
+    n = 20000
+    t0 = time.perf_counter()
+    for i in range(n):
+        msg = codec.encode("EHA_LVDT", {"SensorOK": 1, "Sample": i & 0xFFFF, "Position": 1e-3})
+    enc = (time.perf_counter() - t0) / n * 1e6
+    msgs = [codec.encode("EHA_LVDT", {"SensorOK": 1, "Sample": i & 0xFFFF, "Position": 1e-3}) for i in range(n)]
+    rx = Receiver(Codec(), accept=frozenset({"EHA_LVDT"}))
+    t0 = time.perf_counter()
+    for msg in msgs:
+        rx.receive(msg)
+    dec = (time.perf_counter() - t0) / n * 1e6
+    return {"encode_us": enc, "receive_decode_us": dec, "frames": n}
+
+
+def machine() -> dict[str, Any]:
+    from bench.session import machine as m
+    from bench.session import versions
+
+    return {**m(), "versions": versions(), "pid": os.getpid()}

@@ -1,0 +1,206 @@
+"""hil-bench bench: timing, latency, throughput and cost, each against a bare baseline of the same run.
+
+Never a timed test: the figures go to the terminal and to JSON. Wall-clock figures on a shared
+VM move from minute to minute; compare ratios, which divide by a baseline measured minutes
+apart on the same transport.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from bench.errors import BenchError
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("bench", help="measure timing, latency, throughput and cost against bare baselines",
+                       description=__doc__)
+    p.add_argument("--quick", action="store_true",
+                   help="about 2 minutes: 10 s real time, 5 s per sweep rate (1 and 2 kHz), 10 s baselines")
+    p.add_argument("--out", type=Path, help="JSON file to write (default runs/bench-<UTC stamp>.json)")
+    p.add_argument("--transport", default="auto", help="bus to measure on (auto, isolated, socketcan[:CH], can:...)")
+    p.add_argument("--duration", type=float, help="seconds of the real-time session (default 60, --quick 10)")
+    p.add_argument("--rates", help="comma-separated loop rates in Hz for the sweep (default 1000,2000,3000,5000)")
+    p.add_argument("--cpu", default="", help="pin the bare baselines to this taskset CPU list (default: no pinning)")
+    p.add_argument("--runs-dir", type=Path, default=Path("runs"), help="where the sessions' run folders go")
+    p.add_argument("--skip", default="", help="comma-separated parts to skip: baselines,realtime,sweep,lockstep,inprocess")
+
+
+def _ratio(a: float | None, b: float | None) -> float | None:
+    if a is None or b is None or b == 0:
+        return None
+    return a / b
+
+
+def _fmt(v: Any, unit: str = "") -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.4g}{unit}"
+    return f"{v}{unit}"
+
+
+def run(args: argparse.Namespace) -> int:
+    from bench.cli._transport import enter
+
+    spec, why = enter(args.transport)
+    if spec.kind == "virtual":
+        raise BenchError("transport: expected a bus two processes can share (isolated, socketcan, can:...); "
+                         "got virtual, which is in-process only")
+    from bench.benchmarks import suite
+
+    quick = args.quick
+    stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
+    runs_dir = args.runs_dir / f"bench-{stamp}"
+    settings = suite.Settings(
+        spec=spec, realtime_s=args.duration or (10.0 if quick else 60.0), sweep_s=5.0 if quick else 10.0,
+        baseline_s=10.0 if quick else 60.0, repeats=3 if quick else 5, cpu=args.cpu, runs_dir=runs_dir,
+    )  # fmt: skip
+    rates = tuple(float(r) for r in args.rates.split(",")) if args.rates else ((1000.0, 2000.0) if quick else suite.RATES_HZ)
+    skip = {s for s in args.skip.split(",") if s}
+    out: dict[str, Any] = {"started_utc": stamp, "transport": str(spec), "transport_reason": why, "quick": quick,
+                           "settings": {k: str(v) for k, v in settings.__dict__.items()},
+                           "machine": suite.machine(), "loadavg_start": list(os.getloadavg())}
+    t0 = time.monotonic()
+
+    def step(name: str) -> None:
+        print(f"hil-bench bench: {name} ({time.monotonic() - t0:.0f} s)", flush=True)
+
+    step("codec and step costs")
+    out["codec"] = suite.codec_costs()
+    out["steps"] = suite.step_costs(settings)
+    if "inprocess" not in skip:
+        step("in-process 40 s scenario")
+        out["inprocess"] = suite.inprocess(settings)
+    if "baselines" not in skip:
+        step(f"bare baselines: sleep loop {settings.baseline_s:g} s, {settings.round_trips} round trips, periodic exchange")
+        out["baseline"] = {
+            "sleep_1khz": suite.bare_sleep(settings, 1000.0, settings.baseline_s),
+            "pingpong": suite.bare_pingpong(settings),
+            "periodic_1khz": suite.bare_periodic(settings, 1000.0, settings.baseline_s),
+        }
+    if "realtime" not in skip:
+        step(f"the bench in real time, 1 kHz, {settings.realtime_s:g} s")
+        out["realtime"] = suite._session(settings, "realtime", settings.realtime_s)
+    if "lockstep" not in skip:
+        step("lockstep over the bus, the seed's 40 s scenario")
+        out["lockstep"] = suite._session(settings, "lockstep", 40.0)
+    if "sweep" not in skip:
+        sweep = []
+        for hz in rates:
+            step(f"sweep {hz:g} Hz, {settings.sweep_s:g} s")
+            bare = suite.bare_sleep(settings, hz, settings.sweep_s)
+            sess = suite._session(settings, "realtime", settings.sweep_s, rate_hz=hz)
+            floor = 1.0 / max(bare["cycles"], 1)
+            ok = not sess["error"] and sess["overrun_rate"] <= 1.5 * max(bare["overrun_rate"], floor)
+            from protocols.busload import bus_load, default_rates
+
+            sweep.append({"rate_hz": hz, "sustained": ok, "bare_overrun_rate": bare["overrun_rate"],
+                          "bench_overrun_rate": sess["overrun_rate"], "bare_lateness": bare["lateness"],
+                          "plant_lateness": sess["plant_lateness"], "error": sess["error"],
+                          "bus_load_1mbit": bus_load(default_rates(hz), 1_000_000),
+                          "bus_load_500kbit": bus_load(default_rates(hz), 500_000), "run": sess["run"]})
+        out["sweep"] = sweep
+        sustained = [s["rate_hz"] for s in sweep if s["sustained"]]
+        out["highest_rate_sustained_hz"] = max(sustained) if sustained else None
+    out["loadavg_end"] = list(os.getloadavg())
+    out["wall_s"] = time.monotonic() - t0
+    out.update(_derived(out))
+    path = args.out or args.runs_dir / f"bench-{stamp}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(out, indent=2, default=str))
+    print(format_table(out))
+    print(f"saved {path}")
+    return 0
+
+
+def _parts(out: dict[str, Any]) -> tuple[dict[str, Any], ...]:
+    """(real time, lockstep, round trip, periodic exchange, sleep loop) sections of a result."""
+    base = out.get("baseline", {})
+    return (out.get("realtime", {}), out.get("lockstep", {}), base.get("pingpong", {}).get("rtt", {}),
+            base.get("periodic_1khz", {}), base.get("sleep_1khz", {}))
+
+
+def _derived(out: dict[str, Any]) -> dict[str, Any]:
+    """Top-level ratios: each bench figure over its bare baseline from this run."""
+    rt, ls, rtt, per, slp = _parts(out)
+    echo_cpu = per.get("echo", {}).get("cpu_share")
+    ratios = {
+        "cycle_lateness_p99": _ratio(rt.get("plant_lateness", {}).get("p99_us"), per.get("lateness", {}).get("p99_us")),
+        "cycle_lateness_p99_vs_sleep": _ratio(rt.get("plant_lateness", {}).get("p99_us"), slp.get("lateness", {}).get("p99_us")),
+        "overrun_rate": _ratio(rt.get("overrun_rate"), max(slp.get("overrun_rate", 0.0) or 0.0,
+                                                          1.0 / max(slp.get("cycles", 1), 1)) if slp else None),
+        "latency_p50": _ratio(rt.get("latency", {}).get("p50_us"), rtt.get("p50_us")),
+        "latency_p99": _ratio(rt.get("latency", {}).get("p99_us"), rtt.get("p99_us")),
+        "lockstep_step": _ratio(ls.get("step_us"), rtt.get("p50_us")),
+        "plant_cpu_vs_bare_echo": _ratio(rt.get("cpu_share", {}).get("plant"), echo_cpu),
+        "controller_cpu_vs_bare_echo": _ratio(rt.get("cpu_share", {}).get("controller"), echo_cpu),
+        "plant_cpu_vs_bare_periodic": _ratio(rt.get("cpu_share", {}).get("plant"), per.get("cpu_share")),
+    }
+    return {"ratios": ratios, "lockstep_x_realtime": ls.get("x_realtime"),
+            "inprocess_s_per_40s": out.get("inprocess", {}).get("s_per_40s")}
+
+
+def format_table(out: dict[str, Any]) -> str:
+    rows: list[tuple[str, str, str, str]] = []  # figure, bench, baseline, ratio
+    rt, ls, rtt, per, slp = _parts(out)
+    r = out.get("ratios", {})
+
+    def us(d: dict[str, Any], k: str) -> str:
+        return _fmt(d.get(k), " us") if d else "-"
+
+    if rt:
+        pl, cl, lat = rt.get("plant_lateness", {}), rt.get("controller_lateness", {}), rt.get("latency", {})
+        rows += [
+            ("plant cycle lateness p50", us(pl, "p50_us"), us(per.get("lateness", {}), "p50_us") + " periodic", ""),
+            ("plant cycle lateness p99", us(pl, "p99_us"), us(per.get("lateness", {}), "p99_us") + " periodic",
+             _fmt(r.get("cycle_lateness_p99"))),
+            ("plant cycle lateness max", us(pl, "max_us"), us(slp.get("lateness", {}), "max_us") + " sleep", ""),
+            ("controller lateness p50/p99", f"{us(cl, 'p50_us')} / {us(cl, 'p99_us')}", "", ""),
+            ("overrun rate (>0.5 period)", _fmt(rt.get("overrun_rate")), _fmt(slp.get("overrun_rate")) + " sleep",
+             _fmt(r.get("overrun_rate"))),
+            ("stalls > 10 ms (plant)", _fmt(rt.get("stalls_over_10ms")), "", ""),
+            ("sensor-to-command latency p50", us(lat, "p50_us"), us(rtt, "p50_us") + " round trip", _fmt(r.get("latency_p50"))),
+            ("sensor-to-command latency p99", us(lat, "p99_us"), us(rtt, "p99_us") + " round trip", _fmt(r.get("latency_p99"))),
+            ("commands missing (no answer in period)", _fmt(rt.get("commands_missing")), "", ""),
+            ("frames lost (controller rx / plant rx)",
+             f"{sum(rt.get('frames_lost', {}).get('controller', {}).values())} / "
+             f"{sum(rt.get('frames_lost', {}).get('plant', {}).values())}", "", ""),
+            ("CPU share plant / controller", f"{_fmt(rt['cpu_share'].get('plant'))} / {_fmt(rt['cpu_share'].get('controller'))}",
+             _fmt(per.get("echo", {}).get("cpu_share")) + " bare echo", _fmt(r.get("plant_cpu_vs_bare_echo"))),
+            ("CPU share supervisor (with Rerun)", _fmt(rt.get("supervisor_cpu_share")), "", ""),
+            ("plant / controller model share of a core", f"{_fmt(rt.get('plant_model_core_share'))} / "
+             f"{_fmt(rt.get('controller_model_core_share'))}", "", ""),
+            (".rrd per minute", _fmt(rt.get("rrd_mb_per_min"), " MB"), "", ""),
+        ]
+    if ls:
+        rows += [("lockstep step period", _fmt(ls.get("step_us"), " us"), us(rtt, "p50_us") + " round trip",
+                  _fmt(r.get("lockstep_step"))),
+                 ("lockstep, 40 s scenario", _fmt(ls.get("x_realtime"), "x real time"), "", "")]
+    ip = out.get("inprocess")
+    if ip:
+        rows.append(("in-process, 40 s scenario", _fmt(ip.get("s_per_40s"), " s"), "", _fmt(ip.get("x_realtime"), "x rt")))
+    st = out.get("steps", {})
+    rows += [("plant step (10 substeps), compiled", _fmt(st.get("plant_step_us"), " us"), "", ""),
+             ("controller step, compiled", _fmt(st.get("controller_step_us"), " us"), "", "")]
+    cd = out.get("codec", {})
+    rows.append(("cantools encode / check+decode", f"{_fmt(cd.get('encode_us'), ' us')} / "
+                 f"{_fmt(cd.get('receive_decode_us'), ' us')}", "", ""))
+    for s in out.get("sweep", []):
+        rows.append((f"sweep {s['rate_hz'] / 1000:g} kHz: overrun rate", _fmt(s["bench_overrun_rate"]),
+                     _fmt(s["bare_overrun_rate"]) + " sleep", "sustained" if s["sustained"] else "NOT sustained"))
+    if "highest_rate_sustained_hz" in out:
+        rows.append(("highest rate sustained", _fmt(out["highest_rate_sustained_hz"], " Hz"), "", ""))
+    w = [max(len(x[i]) for x in rows) for i in range(4)] if rows else [0] * 4
+    head = ("figure", "bench", "baseline (same run)", "ratio")
+    w = [max(w[i], len(head[i])) for i in range(4)]
+    lines = [f"transport {out['transport']}; load average {out['loadavg_start']} -> {out.get('loadavg_end')}",
+             "  ".join(h.ljust(w[i]) for i, h in enumerate(head)), "  ".join("-" * x for x in w)]
+    lines += ["  ".join(c.ljust(w[i]) for i, c in enumerate(row)) for row in rows]
+    return "\n".join(lines)

@@ -1,0 +1,142 @@
+"""Scheduled faults: each applied at its sample, detected, recorded and judged."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from bench import plan as plan_mod
+from bench.errors import PlanError
+from bench.session import Session
+from plant_emulator.node import F_SENSOR, PlantNode, PlantRates
+from plant_emulator.params import load_preset
+from protocols.codec import Codec
+from protocols.schedule import Event, Schedule
+from tests.conftest import needs_isolated
+
+
+def _plant(*events: Event) -> PlantNode:
+    return PlantNode(load_preset("seed-table1"), PlantRates(), schedule=Schedule(list(events)))
+
+
+def _run(node: PlantNode, n: int, w: float = 20.0) -> list[dict[str, dict[str, float]]]:
+    codec, out = Codec(), []
+    for _ in range(n):
+        frames = {codec.by_id[m.arbitration_id].name: codec.decode_raw(m.arbitration_id, m.data) for m in node.frames()}
+        out.append(frames)
+        node.advance(np.full(node.rates.substeps, w))
+    return out
+
+
+def _lvdt(frames: list[dict]) -> np.ndarray:
+    return np.array([f["EHA_LVDT"]["Position"] for f in frames])
+
+
+@pytest.mark.parametrize(("name", "value"), [("lvdt_offset", 1e-3), ("lvdt_drift", 0.01), ("lvdt_noise", 1e-4)])
+def test_lvdt_faults_change_the_reading_not_the_piston(name, value):
+    clean, faulty = _plant(), _plant(Event(100, "plant", "fault", name, value))
+    a, b = _lvdt(_run(clean, 300)), _lvdt(_run(faulty, 300))
+    assert np.array_equal(a[:100], b[:100])  # applied from the frame of sample 100 on
+    assert np.array_equal(clean.state, faulty.state)  # the actuator itself is untouched
+    d = b[150:] - a[150:]
+    if name == "lvdt_offset":
+        assert np.allclose(d, value, atol=2e-8)
+    elif name == "lvdt_drift":
+        assert d[-1] == pytest.approx(value * (299 - 100) / 1000, rel=0.02) and np.all(np.diff(d) >= -2e-8)
+    else:
+        assert 0.5 * value < d.std() < 2 * value
+    assert f"ev 100 plant fault {name}" in faulty.events
+
+
+def test_lvdt_stuck_freezes_and_clears_after_its_duration():
+    node = _plant(Event(100, "plant", "fault", "lvdt_stuck", duration_samples=50))
+    y = _lvdt(_run(node, 300))
+    assert np.all(y[100:150] == y[99]) and y[150] != y[99]  # frozen at the last reading, then live again
+    assert "ev 150 plant clear lvdt_stuck" in node.events
+
+
+def test_failed_sensors_say_so_in_their_frames():
+    node = _plant(Event(10, "plant", "fault", "lvdt_fail"), Event(10, "plant", "fault", "pressure_fail"))
+    frames = _run(node, 40)
+    assert frames[5]["EHA_LVDT"]["SensorOK"] == 1 and frames[20]["EHA_LVDT"]["SensorOK"] == 0
+    assert "EHA_Pressures" in frames[0] and not any("EHA_Pressures" in f for f in frames[11:])
+    assert node.fault_flags & F_SENSOR
+
+
+@pytest.mark.parametrize(("name", "value"), [("speed_limit", 5.0), ("dead_zone", 50.0), ("stall", 0.0),
+                                             ("force", 2000.0)])
+def test_actuator_faults_change_the_motion(name, value):
+    clean, faulty = _plant(), _plant(Event(100, "plant", "fault", name, value))
+    _run(clean, 400, w=20.0)
+    _run(faulty, 400, w=20.0)
+    x_clean, x_faulty = clean.state[0], faulty.state[0]
+    if name == "force":  # a force opposing the motion slows it a little (the pump is stiff)
+        assert x_faulty < x_clean
+    else:
+        assert x_faulty < 0.6 * x_clean
+
+
+def test_plans_reject_bad_events_naming_the_field():
+    base = plan_mod.load("seed-sine").to_dict()
+    base.pop("resolved")
+    for ev, msg in [({"at_s": 1.0, "target": "plant", "action": "fault", "name": "nope"}, r"events\[0\]\.name"),
+                    ({"at_s": 1.0, "target": "moon", "action": "fault"}, r"events\[0\]\.target"),
+                    ({"at_s": 99.0, "target": "plant", "action": "fault", "name": "stall"}, r"within the run"),
+                    ({"target": "plant", "action": "fault", "name": "stall"}, "exactly one of at_s or at_sample"),
+                    ({"at_s": 1.0, "target": "plant", "action": "fault", "name": "stall", "colour": 1}, "unknown key")]:
+        with pytest.raises(PlanError, match=msg):
+            plan_mod.from_dict({**base, "events": [ev]})
+
+
+def _fault_plan(transport: str, mode: str, duration: float, events: list[dict]) -> plan_mod.Plan:
+    d = plan_mod.load("seed-sine").to_dict()
+    d.pop("resolved")
+    d.update(name="fault-test", transport=transport, mode=mode, duration_s=duration, events=events, transient_s=0.5)
+    return plan_mod.from_dict(d)
+
+
+def test_sensor_failure_in_lockstep_is_detected_judged_and_recorded(runs_dir):
+    plan = _fault_plan("virtual", "lockstep", 2.0, [
+        {"at_s": 0.5, "target": "plant", "action": "fault", "name": "lvdt_fail", "duration_s": 0.2},
+        {"at_s": 1.0, "target": "controller", "action": "set_param", "name": "CTRL_KR", "value": 30.0},
+    ])
+    rec = Session(plan, runs_dir, progress=False).run()
+    assert rec.error == "", rec.error
+    summary = json.loads((rec.run_dir / "summary.json").read_text())
+    crit = {c["metric"]: c for c in summary["criteria"]}
+    assert crit["sensor_fault_reaction_s"]["outcome"] == "PASS"
+    assert crit["sensor_fault_reaction_s"]["value"] <= 0.002
+    assert crit["events_confirmed"]["value"] == 2 and crit["events_confirmed"]["outcome"] == "PASS"
+    texts = [e["text"] for e in summary["events"]]
+    assert "ev 500 plant fault lvdt_fail" in texts and "ev 700 plant clear lvdt_fail" in texts
+    assert "ev 1000 controller set_param CTRL_KR" in texts
+
+
+@needs_isolated
+@pytest.mark.isolated
+def test_killing_the_controller_in_lockstep_is_reported_as_silence_not_a_hang(runs_dir):
+    plan = _fault_plan("isolated", "lockstep", 4.0, [{"at_s": 1.0, "target": "controller", "action": "kill"}])
+    rec = Session(plan, runs_dir, progress=False).run()
+    summary = json.loads((rec.run_dir / "summary.json").read_text())
+    crit = {c["metric"]: c for c in summary["criteria"]}
+    assert crit["silent_side_reported"]["outcome"] == "PASS", summary
+    assert summary["processes"]["controller"]["exit_signal"] == "SIGKILL"
+    assert "controller silent" in summary["processes"]["plant"]["exit_reason"]
+    assert rec.error == "" and (rec.run_dir / "can.asc").stat().st_size > 0
+
+
+@needs_isolated
+@pytest.mark.isolated
+def test_silent_controller_in_real_time_trips_the_watchdog(runs_dir):
+    """Function: the watchdog trips and the detection time is measured and judged (its value is
+    wall-clock dependent on this VM, so only its presence and the trip are asserted)."""
+    plan = _fault_plan("isolated", "realtime", 3.0, [{"at_s": 1.5, "target": "controller", "action": "fault",
+                                                      "name": "silence"}])
+    rec = Session(plan, runs_dir, progress=False).run()
+    summary = json.loads((rec.run_dir / "summary.json").read_text())
+    assert "watchdog_detection_s" in summary["metrics"], summary["metrics"].keys()
+    assert any("watchdog tripped" in e["text"] for e in summary["events"])
+    plant = np.load(rec.run_dir / "telemetry_plant.npy")
+    assert np.all(plant[plant[:, 0] > 1700, 8] == 0.0)  # motor command zero after the trip
