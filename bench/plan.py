@@ -30,7 +30,7 @@ PLAN_DIR = Path(__file__).resolve().parent.parent / "plans"
 _TOP = {
     "name": str, "description": str, "duration_s": float, "mode": str, "transport": str, "seed": int,
     "transient_s": float, "plant": dict, "controller": dict, "reference": dict, "criteria": list,
-    "timeout_s": float, "events": list,
+    "timeout_s": float, "events": list, "external": str, "demand": dict,
 }  # fmt: skip
 _PLANT = {"preset": str, "perturbation": dict, "io_hz": float, "substeps": int, "speed_hz": float,
           "pressure_hz": float, "status_hz": float, "watchdog_s": float}
@@ -69,6 +69,8 @@ class Plan:
     criteria: tuple[Criterion, ...]
     timeout_s: float = 0.0  # wall-clock limit; 0 = derived from the duration
     events: tuple[dict[str, Any], ...] = ()  # as given; `scheduled_events` resolves them to samples
+    external: str = ""  # "controller" or "plant": a real device on the bus; the bench starts only the other side
+    demand: dict[str, Any] = field(default_factory=dict)  # reference the bench streams (reference.kind = "stream")
 
     def scheduled_events(self) -> list[Event]:
         return [_event(e, self.plant.io_hz, f"events[{i}]") for i, e in enumerate(self.events)]
@@ -165,6 +167,23 @@ def from_dict(data: dict[str, Any], source: str = "<plan>") -> Plan:
         make_reference(reference)
     except ControllerError as exc:
         raise PlanError(str(exc)) from exc
+    demand = data.get("demand", {})
+    if (reference.get("kind") == "stream") != bool(demand):
+        raise PlanError("demand: expected a reference table for the bench to stream exactly when reference.kind = "
+                        f"'stream'; got reference.kind {reference.get('kind')!r} and demand {demand!r}")
+    if demand:
+        if demand.get("kind") == "stream":
+            raise PlanError("demand.kind: expected a reference the bench can generate, got 'stream'")
+        try:
+            make_reference(demand)
+        except ControllerError as exc:
+            raise PlanError(f"demand: {exc}") from exc
+    external = data.get("external", "")
+    if external not in ("", "controller", "plant"):
+        raise PlanError(f"external: expected 'controller', 'plant' or '' (none), got {external!r}")
+    if external and transport.parse(tr).kind == "virtual":
+        raise PlanError("transport: expected a bus a real device can be on (socketcan, can:..., isolated) "
+                        f"with external = {external!r}, got {tr!r}")
     events = []
     for i, e in enumerate(data.get("events", [])):
         if not isinstance(e, dict):
@@ -191,7 +210,7 @@ def from_dict(data: dict[str, Any], source: str = "<plan>") -> Plan:
         name=data["name"], description=data.get("description", ""), duration_s=float(data["duration_s"]),
         mode=mode, transport=tr, seed=int(data.get("seed", 0)), transient_s=float(data.get("transient_s", 2.0)),
         plant=plant, controller=ctrl, reference=dict(reference), criteria=tuple(criteria),
-        timeout_s=float(data.get("timeout_s", 0.0)), events=tuple(events),
+        timeout_s=float(data.get("timeout_s", 0.0)), events=tuple(events), external=external, demand=dict(demand),
     )  # fmt: skip
 
 

@@ -149,14 +149,23 @@ ENTITIES = {
 
 
 BATCH_ROWS = 1000
+LIVE_URL = "rerun+http://127.0.0.1:9876/proxy"  # loopback only, like every listener of the bench
 
 
 class RerunWriter:
     """Streams decoded signals to recording.rrd in batches (send_columns), never per sample."""
 
-    def __init__(self, path: Path, run_id: str, period: float) -> None:
+    def __init__(self, path: Path, run_id: str, period: float, live: str = "") -> None:
+        """live: "" = file only; "spawn" = start a viewer and stream to it too; else a viewer's
+        gRPC URL (rerun+http://127.0.0.1:9876/proxy). The file is written either way."""
         self.rec = rr.RecordingStream("eha-hil-bench", recording_id=run_id)
-        self.rec.save(str(path), default_blueprint=blueprint())
+        if not live:
+            self.rec.save(str(path), default_blueprint=blueprint())
+        else:
+            url = LIVE_URL if live == "spawn" else live
+            if live == "spawn":
+                self.rec.spawn(connect=False)
+            self.rec.set_sinks(rr.FileSink(str(path)), rr.GrpcSink(url), default_blueprint=blueprint())
         self.period = period
         self.rec.log("tracking", rr.SeriesLines(names=["x true [m]", "x_ref [m]", "LVDT [m]"]), static=True)
         self.rec.log("error", rr.SeriesLines(names=["true - ref [m]", "LVDT - ref [m]"]), static=True)

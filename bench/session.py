@@ -91,6 +91,7 @@ class Session:
     runs_dir: Path
     progress: bool = True
     run_id: str = field(default="")
+    live: str = ""  # stream to a Rerun viewer as well: "spawn" or a gRPC URL (RerunWriter)
 
     def __post_init__(self) -> None:
         stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S.%fZ")
@@ -261,13 +262,18 @@ class Session:
         _atomic_write(self.run_dir / "record.json", json.dumps(record_head, indent=2, default=str))
         store = TelemetryStore()
         period = 1.0 / plan.plant.io_hz
-        rrd = RerunWriter(self.run_dir / "recording.rrd", self.run_id, period)
+        rrd = RerunWriter(self.run_dir / "recording.rrd", self.run_id, period, live=self.live)
         port = free_udp_port()
         gcs = GroundStation(port, {PLANT_SYSID, CONTROLLER_SYSID}, telemetry_sink=store.sink)
         rec_bus = (can.Bus(interface="virtual", channel=spec.channel) if spec.kind == "virtual"
                    else transport.open_bus(spec, allow_lan=False))
         recorder = CanRecorder(rec_bus, self.run_dir)
         recorder.start()
+        streamer = None
+        if plan.demand:
+            from bench.demand import DemandStreamer
+
+            streamer = DemandStreamer(spec, plan.demand, round(plan.duration_s * plan.plant.io_hz), period)
         error = ""
         n_total = round(plan.duration_s * plan.plant.io_hz)
         prev_sig = signal.getsignal(signal.SIGINT)
@@ -276,9 +282,14 @@ class Session:
             if spec.kind == "virtual":
                 self._start_threads(spec, port)
             else:
-                self._spawn("controller", self._controller_argv(spec, port))
-                self._spawn("plant", self._plant_argv(spec, port))
-            error = self._start(gcs)
+                if plan.external != "controller":
+                    self._spawn("controller", self._controller_argv(spec, port))
+                if plan.external != "plant":
+                    self._spawn("plant", self._plant_argv(spec, port))
+                if plan.external:
+                    self.events.append((time.time(), "bench", f"{plan.external} is external hardware on {spec}: "
+                                                              "not started, judged from the bus log"))
+            error = self._start(gcs, streamer)
             if not error:
                 error = self._monitor(gcs, store, rrd, n_total)
         except Exception as exc:
@@ -288,6 +299,9 @@ class Session:
             self._stop_children(gcs)
             time.sleep(0.3)  # last telemetry batches
             recorder.stop()
+            if streamer is not None:
+                streamer.stop()
+                self.events.append((time.time(), "bench", f"streamed {streamer.sent} position demands"))
             gcs.close()
         rrd.push(store.new_rows("plant"), store.new_rows("ctrl"))
         rrd.flush()
@@ -324,27 +338,32 @@ class Session:
     def _on_sigint(self, signum: int, frame: object) -> None:
         self._interrupted = True
 
-    def _start(self, gcs: GroundStation) -> str:
-        missing = gcs.wait_heartbeats({PLANT_SYSID, CONTROLLER_SYSID}, HEARTBEAT_TIMEOUT_S)
+    def _start(self, gcs: GroundStation, streamer: Any = None) -> str:
+        ext = self.plan.external
+        wanted = {sysid for side, sysid in (("plant", PLANT_SYSID), ("controller", CONTROLLER_SYSID)) if side != ext}
+        missing = gcs.wait_heartbeats(wanted, HEARTBEAT_TIMEOUT_S)
         if missing:
             for name in self.children:
                 self._reap(name)
             crashed = [f"{c.name} exited {c.exit_code}" for c in self.children.values() if c.exit_code is not None]
             return f"no heartbeat from system(s) {sorted(missing)} within {HEARTBEAT_TIMEOUT_S} s" + (
                 f" ({', '.join(crashed)})" if crashed else "")
-        cfg = self.plan.controller_config()
-        from controller_target import laws
+        if ext != "controller":
+            cfg = self.plan.controller_config()
+            from controller_target import laws
 
-        # set every gain over MAVLink and check the echo (float32), then arm and start
-        for name, (fld, _, _) in CTRL_PARAMS.items():
-            value = laws.KIND_NAMES[cfg.kind] if fld == "kind" else getattr(cfg, fld)
-            gcs.set_param(CONTROLLER_SYSID, name, float(value))
-        self.events.append((time.time(), "bench", f"{len(CTRL_PARAMS)} controller parameters set and checked"))
-        if not gcs.command(CONTROLLER_SYSID, "arm", 1.0):
-            return "controller refused to arm"
-        if not gcs.command(CONTROLLER_SYSID, "start", 1.0 if self.plan.mode == "lockstep" else 0.0):
-            return "controller refused to start"
-        if not gcs.command(PLANT_SYSID, "start"):
+            # set every gain over MAVLink and check the echo (float32), then arm and start
+            for name, (fld, _, _) in CTRL_PARAMS.items():
+                value = laws.KIND_NAMES[cfg.kind] if fld == "kind" else getattr(cfg, fld)
+                gcs.set_param(CONTROLLER_SYSID, name, float(value))
+            self.events.append((time.time(), "bench", f"{len(CTRL_PARAMS)} controller parameters set and checked"))
+            if not gcs.command(CONTROLLER_SYSID, "arm", 1.0):
+                return "controller refused to arm"
+            if not gcs.command(CONTROLLER_SYSID, "start", 1.0 if self.plan.mode == "lockstep" else 0.0):
+                return "controller refused to start"
+        if streamer is not None:
+            streamer.start()
+        if ext != "plant" and not gcs.command(PLANT_SYSID, "start"):
             return "plant refused to start"
         self.events.append((time.time(), "bench", "started"))
         return ""
@@ -356,13 +375,16 @@ class Session:
         last_draw = 0.0
         done_k = 0
         kills = sorted((e for e in plan.scheduled_events() if e.action == "kill"), key=lambda e: e.sample)
+        k_first: int | None = None
         while True:
             time.sleep(0.2)
             plant_rows = store.new_rows("plant")
             ctrl_rows = store.new_rows("ctrl")
             rrd.push(plant_rows, ctrl_rows)
-            if plant_rows is not None and plant_rows.size:
-                done_k = int(plant_rows[-1, 0])
+            progress_rows = ctrl_rows if plan.external == "plant" else plant_rows
+            if progress_rows is not None and progress_rows.size:
+                done_k = int(progress_rows[-1, 0]) - (k_first if k_first is not None else int(progress_rows[0, 0]))
+                k_first = k_first if k_first is not None else int(progress_rows[0, 0])
             now = time.monotonic()
             if self.progress and now - last_draw > 0.5:
                 _progress(done_k, n_total, now - t0)
@@ -372,7 +394,12 @@ class Session:
                 self._kill(ev.target, ev)
             for name in self.children:
                 self._reap(name)
-            if not self._alive("plant"):
+            if plan.external == "plant":  # the real rig never ends: the controller's samples tell the duration
+                if done_k >= n_total:
+                    if self.progress:
+                        _progress(n_total, n_total, now - t0, end=True)
+                    return ""
+            elif not self._alive("plant"):
                 c = self.children["plant"]
                 if self.progress:
                     _progress(n_total if not c.exit_code else done_k, n_total, now - t0, end=True)
@@ -381,7 +408,7 @@ class Session:
                     how = f"signal {c.exit_signal}" if c.exit_signal else f"exit code {c.exit_code}"
                     return f"plant ended abnormally ({how}); see plant.log"
                 return ""
-            if not self._alive("controller") and "controller" not in self.planned_kills:
+            if plan.external != "controller" and not self._alive("controller") and "controller" not in self.planned_kills:
                 c = self.children["controller"]
                 how = f"signal {c.exit_signal}" if c.exit_signal else f"exit code {c.exit_code}"
                 return f"controller ended abnormally ({how}); see controller.log"
@@ -394,14 +421,31 @@ class Session:
                 store: TelemetryStore, recorder: CanRecorder, gcs: GroundStation, error: str) -> RunRecord:
         plant_t = store.table("plant")
         ctrl_t = store.table("ctrl")
+        if plan.external:
+            from bench import external
+
+            rebuilt = external.rebuild(self.run_dir, plan, plan.external)
+            if plan.external == "plant":
+                # the rig ran before the run and runs after it: keep the planned window of samples
+                plant_t = rebuilt
+                if ctrl_t.size:
+                    k0 = ctrl_t[0, 0]
+                    n = round(plan.duration_s * plan.plant.io_hz)
+                    ctrl_t = ctrl_t[ctrl_t[:, 0] < k0 + n]
+                    plant_t = plant_t[(plant_t[:, 0] >= k0) & (plant_t[:, 0] < k0 + n)]
+            else:
+                ctrl_t = rebuilt
         import numpy as np
 
         np.save(self.run_dir / "telemetry_plant.npy", plant_t)
         np.save(self.run_dir / "telemetry_controller.npy", ctrl_t)
         cfg = plan.controller_config()
         m = metrics_mod.compute(plant_t, ctrl_t, 1.0 / plan.plant.io_hz, plan.transient_s, plan.mode,
-                                cfg.model.omega_max, plan.reference.get("kind", "seed"))
+                                cfg.model.omega_max, (plan.demand or plan.reference).get("kind", "seed"))
         m["telemetry_batch_gaps"] = dict(store.batch_gaps)
+        if plan.external:
+            m["external"] = plan.external
+            m["true_position_recorded"] = plan.external != "plant"  # a real rig shows only its LVDT
         wall = time.monotonic() - t_wall0
         # the supervisor's whole process: recorder, ground station, Rerun logging (and the children too on virtual)
         m["supervisor_cpu_share"] = (_cpu_s() - self._cpu0) / wall if wall > 0 else 0.0
@@ -412,6 +456,9 @@ class Session:
             rep = json.loads(rep_path.read_text()) if rep_path.is_file() else {}
             processes[name] = {"exit_code": c.exit_code, "exit_signal": c.exit_signal, "report": rep}
         m["frames"] = {name: p["report"].get("rx", {}).get("frames", {}) for name, p in processes.items()}
+        demand = processes.get("controller", {}).get("report", {}).get("demand")
+        if demand:
+            m["demand_received"], m["demand_late"] = demand["received"], demand["late"]
         m["frames_sent"] = {name: p["report"].get("tx", {}) for name, p in processes.items()}
         m.update(faults.reaction_metrics(plan, plant_t, processes, [text for _, _, text in self.events]))
         expected = round(plan.duration_s * plan.plant.io_hz)

@@ -49,6 +49,7 @@ def _run(args: argparse.Namespace) -> int:
     from controller_target.node import ControllerNode
     from controller_target.runner import ControllerRunner, RunOptions
     from protocols import transport
+    from protocols.assignments import parse_numbers
     from protocols.errors import ProtocolError
     from protocols.mavlink import ComponentLink
     from protocols.realtime import StopFlag
@@ -57,12 +58,10 @@ def _run(args: argparse.Namespace) -> int:
     data: dict = json.loads(args.config) if args.config else {"kind": args.controller}
     if args.preset:
         data["preset"] = args.preset
-    for item in args.set:
-        name, _, value = item.partition("=")
-        try:
-            data[name] = float(value)
-        except ValueError:
-            raise ConfigError(f"--set: expected NAME=NUMBER, got {item!r}") from None
+    try:
+        data.update(parse_numbers(args.set, "--set"))
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
     try:
         reference = json.loads(args.reference)
     except json.JSONDecodeError as exc:

@@ -16,7 +16,7 @@ import numpy as np
 
 from controller_target import laws
 from controller_target.config import ControllerConfig
-from controller_target.references import make_reference
+from controller_target.references import Streamed, make_reference
 from protocols.codec import Codec, Receiver
 from protocols.mavlink import ParamTable
 from protocols.schedule import Event, Schedule
@@ -39,7 +39,7 @@ PARAMS = {
     "EST_QA": ("est_q_a", 0, 1e30), "EST_QD": ("est_q_d", 0, 1e30), "EST_DAMP": ("est_damping", 0, 1e5),
     "SAFE_XLIM": ("soft_limit_m", 0, 1.0),
 }  # fmt: skip
-REF_KINDS = ("seed", "sine", "square", "step", "trapezoid", "chirp")
+REF_KINDS = ("seed", "sine", "square", "step", "trapezoid", "chirp", "stream")
 REF_PARAMS = {"REF_KIND": (0, len(REF_KINDS) - 1), "REF_AMP": (0, 0.1), "REF_FREQ": (0, 100), "REF_TAU": (0, 10)}
 
 
@@ -53,6 +53,8 @@ def reference_spec_from_params(kind: int, amp: float, freq: float, tau: float) -
         return {"kind": name, "amplitude_m": amp, "period_s": 1.0 / freq if freq > 0 else 8.0, "tau_s": tau or 0.05}
     if name == "chirp":
         return {"kind": name, "amplitude_m": amp}
+    if name == "stream":
+        return {"kind": name, "tau_s": tau or 0.02}
     return {"kind": name, "amplitude_m": amp, "tau_s": tau or 0.02}
 
 
@@ -203,7 +205,11 @@ class ControllerNode:
                 self.apply_event(ev)
         with self._lock:
             p, g = self.p, self.g
-            ref = self._ref(self.k - self.k0)
+            if isinstance(self.reference, Streamed):
+                self.reference.at(self.k)
+                ref = self.reference.block(np.array([(self.k - self.k0) * self.config.period]))[0]
+            else:
+                ref = self._ref(self.k - self.k0)
         self.last_ref = float(ref[0])
         u = self.kernels.step(self.state, p, g, y, ref, self.internals)
         self.saturated = self.state[laws.S_SAT] > 0.0
@@ -244,6 +250,15 @@ class ControllerNode:
         return False
 
     def on_other(self, name: str, values: dict[str, float]) -> None:
+        if name == "EHA_PositionDemand":
+            if isinstance(self.reference, Streamed):
+                raw = int(values["Sample"])
+                if self._last_raw_sample is None:
+                    sample = raw  # the plant counts from 0 at the start
+                else:  # signed distance from the last LVDT sample: demands come ahead of it
+                    sample = self.k + ((raw - self._last_raw_sample + 32768) % 65536) - 32768
+                self.reference.feed(sample, float(values["Demand"]))
+            return
         if name == "EHA_Pressures":
             self.pressures = (values["PressureA"], values["PressureB"])
         elif name == "EHA_PlantStatus":
@@ -260,6 +275,8 @@ class ControllerNode:
         })
 
     def counters(self) -> dict[str, Any]:
-        return {"rx": self.receiver.summary(), "commands_sent": self.commands_sent,
+        demand = ({"received": self.reference.received, "late": self.reference.late}
+                  if isinstance(self.reference, Streamed) else None)
+        return {"rx": self.receiver.summary(), "commands_sent": self.commands_sent, "demand": demand,
                 "nonfinite_commands": int(self.state[laws.S_NAN]), "reason": REASONS[self.reason],
                 "armed": self.armed, "estop": self.estop, "samples": self.k}

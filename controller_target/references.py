@@ -206,6 +206,43 @@ class FromFile(_Prefiltered):
         return np.interp(t, self._t, self._x)
 
 
+@dataclass
+class Streamed(_Prefiltered):
+    """The bench's EHA_PositionDemand frames, through the same prefilter as a square wave.
+
+    Each demand frame carries the sample it is meant for; `feed` stores it and `at` returns the
+    demand for a sample, holding the last one (and counting it late) when it has not come yet,
+    so a lockstep run stays deterministic whenever demands arrive in time."""
+
+    kind: ClassVar[str] = "stream"
+    tau_s: float = 0.02
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self._pending: dict[int, float] = {}
+        self._held = 0.0
+        self.late = 0
+        self.received = 0
+
+    def feed(self, sample: int, demand: float) -> None:
+        self.received += 1
+        if len(self._pending) < 4096:
+            self._pending[sample] = demand
+
+    def at(self, sample: int) -> float:
+        value = self._pending.pop(sample, None)
+        if value is None:
+            self.late += 1
+        else:
+            self._held = value
+        for k in [k for k in self._pending if k < sample]:
+            del self._pending[k]
+        return self._held
+
+    def raw(self, t: np.ndarray) -> np.ndarray:
+        return np.full(t.size, self._held)
+
+
 def make_reference(spec: dict[str, Any]) -> Reference:
     """Build from a plan table such as {kind = "square", amplitude_m = 0.01, period_s = 8}."""
     spec = dict(spec)

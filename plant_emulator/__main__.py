@@ -98,18 +98,16 @@ def _run(args: argparse.Namespace) -> int:
     from plant_emulator.params import load_preset
     from plant_emulator.runner import PlantRunner, RunOptions
     from protocols import transport
+    from protocols.assignments import parse_numbers
     from protocols.errors import ProtocolError
     from protocols.mavlink import PLANT_SYSID, ComponentLink, ParamTable
     from protocols.realtime import StopFlag, try_realtime
     from protocols.transport.nodebus import NodeBus
 
-    factors = {}
-    for item in args.perturb:
-        name, _, value = item.partition("=")
-        try:
-            factors[name] = float(value)
-        except ValueError:
-            raise PlantError(f"--perturb: expected NAME=FACTOR, got {item!r}") from None
+    try:
+        factors = parse_numbers(args.perturb, "--perturb")
+    except ValueError as exc:
+        raise PlantError(str(exc)) from None
     params = load_preset(args.preset).perturbed(factors)
     rates = PlantRates(args.rate, args.substeps, args.speed_hz, args.pressure_hz, args.status_hz)
     from protocols.schedule import Schedule

@@ -119,6 +119,10 @@ def test_lockstep_over_isolated_is_deterministic_and_logs_decode(runs_dir):
         report = json.loads((a.run_dir / f"{name}.report.json").read_text())
         assert report["usage"]["loop_wall_s"] > 0
     assert not [e for e in summary["events"] if "SIGKILL" in e["text"]]
+    # replaying the logged LVDT frames into a fresh controller reproduces every logged command
+    r = hil_bench("replay", str(a.run_dir), "--json")
+    res = json.loads(r.stdout)
+    assert r.returncode == 0 and res["first_mismatch"] is None and res["commands_compared"] >= 2999, r.stdout + r.stderr
     codec = Codec()
     for reader in (can.ASCReader(str(a.run_dir / "can.asc")), can.BLFReader(str(a.run_dir / "can.blf"))):
         names = {}
@@ -171,3 +175,52 @@ def test_killed_controller_fails_the_run_by_name_and_leaves_no_orphans(runs_dir)
     assert summary["verdict"] == "FAIL"
     assert "controller ended abnormally (signal SIGKILL)" in summary["error"]
     assert _our_children() == []
+
+
+def _external_plan(side: str, transport: str) -> plan_mod.Plan:
+    d = plan_mod.load("seed-sine").to_dict()
+    d.pop("resolved")
+    d.update(name=f"external-{side}", mode="realtime", duration_s=3.0, transport=transport, external=side,
+             transient_s=1.0, criteria=[{"metric": "tracking_rms_after_transient_m", "max": 1e-4}])
+    return plan_mod.from_dict(d)
+
+
+@needs_isolated
+@pytest.mark.isolated
+@pytest.mark.parametrize("side", ["controller", "plant"])
+def test_external_device_on_one_side_is_recorded_and_judged_from_the_bus(runs_dir, side):
+    """The 'real device' is a standalone process the bench did not start (no MAVLink)."""
+    from protocols.mavlink import free_udp_port
+
+    transport = f"isolated:239.74.163.9:{free_udp_port()}"
+    if side == "controller":
+        argv = ["controller_target", "run", "--controller", "rbsc", "--preset", "tuned", "--arm",
+                "--supervisor-timeout", "0"]
+    else:
+        argv = ["plant_emulator", "run", "--preset", "realistic", "--mode", "realtime"]
+    device = subprocess.Popen([sys.executable, "-m", *argv, "--transport", transport], cwd=ROOT,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        time.sleep(4.0 if side == "plant" else 0.0)  # a rig is already running when the bench connects
+        rec = Session(_external_plan(side, transport), runs_dir, progress=False).run()
+    finally:
+        device.terminate()
+        device.wait(10)
+    assert rec.error == "", rec.error
+    assert set(rec.processes) == ({"plant", "controller"} - {side})
+    summary = _check_files(rec.run_dir)
+    assert summary["verdict"] == "PASS", summary["criteria"]
+    assert summary["metrics"]["external"] == side
+    assert summary["metrics"]["true_position_recorded"] is (side != "plant")
+    assert summary["metrics"]["joined_rows"] > 2500
+
+
+def test_streamed_position_demand_is_tracked_and_never_late(runs_dir):
+    plan = short_plan("streamed-square", duration=9.0, transport="virtual")
+    rec = Session(plan, runs_dir, progress=False).run()
+    assert rec.error == "", rec.error
+    m = rec.metrics
+    assert m["demand_late"] == 0 and m["demand_received"] >= 9000
+    assert m["steady_state_rms_m"] < 1e-6  # the controller tracked what the bench streamed
+    frames = rec.metrics["can_frames_recorded"]
+    assert frames["EHA_PositionDemand"] >= 9000

@@ -19,6 +19,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--duration", type=float, help="override the plan's duration in seconds")
     p.add_argument("--transport", help="override the plan's transport (auto, socketcan[:CH], isolated, virtual, can:...)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--live", nargs="?", const="spawn", default="", metavar="URL",
+                   help="also stream to a Rerun viewer while the run goes: alone, spawn one; with a URL, connect to "
+                        "it (e.g. rerun+http://127.0.0.1:9876/proxy). Off by default; recording.rrd is written anyway. "
+                        "On the isolated transport the bench runs in a private network namespace, so a viewer "
+                        "outside it is not reachable at 127.0.0.1: let the bench spawn one")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -33,6 +38,6 @@ def run(args: argparse.Namespace) -> int:
     if plan.duration_s <= 0:
         raise PlanError("duration_s: expected > 0")
     print(f"hil-bench: plan {plan.name}: {plan.mode}, {plan.duration_s:g} s, transport {spec} ({why})")
-    record = Session(plan, args.runs_dir, progress=not args.quiet).run()
+    record = Session(plan, args.runs_dir, progress=not args.quiet, live=args.live).run()
     print_summary(record.run_dir)
     return 0 if record.verdict in ("PASS", "MARGINAL") else 1

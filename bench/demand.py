@@ -1,0 +1,64 @@
+"""The bench as a CAN node: streams the plan's reference as EHA_PositionDemand frames.
+
+Demands run LEAD samples ahead: `prime` sends samples 0..LEAD-1 before the plant starts, and
+each LVDT frame k is answered with the demand for k + LEAD, stamped with that sample. The
+controller buffers them and uses the one for its sample, so it has it before it needs it in
+lockstep and in real time alike; it counts any that come late instead of guessing (measured
+with a lead of 1 on the in-process bus: 10% late, the streaming thread loses the race).
+"""
+
+from __future__ import annotations
+
+import threading
+from typing import Any
+
+from controller_target.references import reference_table
+from protocols import transport
+from protocols.codec import Codec, Receiver
+from protocols.transport import TransportSpec
+from protocols.transport.nodebus import NodeBus
+
+LEAD = 20
+
+
+class DemandStreamer:
+    def __init__(self, spec: TransportSpec, demand: dict[str, Any], n_samples: int, period: float) -> None:
+        self.codec = Codec()
+        self.table = reference_table(demand, n_samples + LEAD + 1, period)[:, 0]
+        lvdt = self.codec.spec("EHA_LVDT").frame_id
+        self.bus = NodeBus(transport.open_bus(spec), self.codec.ids_sent_by("Bench"), frozenset({lvdt}))
+        self.rx = Receiver(self.codec, accept=frozenset({"EHA_LVDT"}))
+        self.sent = 0
+        self._base, self._last = 0, None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._serve, name="demand", daemon=True)
+
+    def _send(self, k: int) -> None:
+        value = float(self.table[min(k, self.table.size - 1)])
+        self.bus.send(self.codec.encode("EHA_PositionDemand", {"Sample": k & 0xFFFF, "Demand": value}))
+        self.sent += 1
+
+    def start(self) -> None:
+        """Prime the controller's buffer, then answer the plant's samples (call before the plant starts)."""
+        for k in range(LEAD):
+            self._send(k)
+        self._thread.start()
+
+    def _serve(self) -> None:
+        while not self._stop.is_set():
+            msg = self.bus.recv(0.1)
+            if msg is None:
+                continue
+            got = self.rx.receive(msg)
+            if got is None:
+                continue
+            raw = int(got[1]["Sample"])
+            if self._last is not None and raw < self._last:
+                self._base += 65536
+            self._last = raw
+            self._send(self._base + raw + LEAD)
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        self.bus.shutdown()

@@ -1,0 +1,36 @@
+"""`hil-bench bench` works and writes its figures; no figure's value is asserted (timing flakes here)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import needs_isolated
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@needs_isolated
+@pytest.mark.isolated
+def test_bench_writes_baselines_ratios_and_costs(tmp_path):
+    out = tmp_path / "bench.json"
+    r = subprocess.run([sys.executable, "-m", "bench", "bench", "--quick", "--skip", "realtime,lockstep,sweep",
+                        "--baseline-duration", "1", "--round-trips", "300", "--transport", "isolated",
+                        "--runs-dir", str(tmp_path), "--out", str(out)],
+                       capture_output=True, text=True, timeout=110, cwd=ROOT)
+    assert r.returncode == 0, r.stdout + r.stderr
+    d = json.loads(out.read_text())
+    assert d["transport"].startswith("isolated") and d["machine"]["cpus"] >= 1 and "python-can" in d["machine"]["versions"]
+    base = d["baseline"]
+    for k in ("sleep_1khz", "periodic_1khz"):
+        assert {"p50_us", "p99_us", "max_us", "n"} <= set(base[k]["lateness"]) and base[k]["cycles"] == 1000
+    assert base["pingpong"]["round_trips"] + base["pingpong"]["lost"] == 300
+    assert base["periodic_1khz"]["echo"]["answered"] > 0
+    assert d["inprocess_s_per_40s"] > 0 and d["steps"]["plant_step_us"] > 0 and d["codec"]["encode_us"] > 0
+    assert {"cycle_lateness_p99", "latency_p50", "lockstep_step", "overrun_rate"} <= set(d["ratios"])
+    assert "lockstep_x_realtime" in d
+    assert "figure" in r.stdout and "baseline (same run)" in r.stdout
