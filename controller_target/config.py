@@ -141,7 +141,7 @@ def from_dict(data: dict[str, Any], where: str = "controller") -> ControllerConf
 
 
 # Gain presets: see controller_target/DESIGN.md for how each was chosen.
-_SEED_TABLE2 = {"rate_hz": 10000.0, "k1": 45.0, "k2": 45.0, "k3": 45.0, "est_q_d": 1e14}
+_SEED_TABLE2 = {"rate_hz": 10000.0, "k1": 50.0, "k2": 40.0, "k3": 50.0, "est_q_d": 1e14}
 GAIN_PRESETS: dict[str, dict[str, dict[str, float]]] = {
     # Table 2 of the chapter: same gains for both laws; the jerk-level design needs the
     # hydraulic mode (1.2 kHz) resolved, so the loop runs at 10 kHz (DESIGN.md).

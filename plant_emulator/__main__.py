@@ -1,4 +1,4 @@
-"""`python -m plant_emulator run|replay|damping`: the EHA plant on any python-can bus, or offline."""
+"""`python -m plant_emulator run|replay|damping|validate`: the EHA plant on any python-can bus, or offline."""
 
 from __future__ import annotations
 
@@ -54,6 +54,21 @@ def _add_damping(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--sigma1-vd", type=float, help="override sigma1_vd in m/s (0 = constant sigma1)")
 
 
+def _add_validate(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("validate", help="the fixed-step RK4 against DOP853 (rtol 1e-10) on the seed scenario")
+    p.add_argument("--preset", default="seed-table1")
+    p.add_argument("--duration", type=float, default=40.0, help="seconds (default 40, the chapter's scenario)")
+    p.add_argument("--substeps", type=int, default=10)
+
+
+def _validate(args: argparse.Namespace) -> int:
+    from plant_emulator import analysis
+    from plant_emulator.params import load_preset
+
+    print(json.dumps(analysis.solver_comparison(load_preset(args.preset), args.duration, args.substeps), indent=2))
+    return 0
+
+
 def _damping(args: argparse.Namespace) -> int:
     import dataclasses
 
@@ -77,8 +92,11 @@ def main(argv: list[str] | None = None) -> int:
     _add_run(sub)
     _add_replay(sub)
     _add_damping(sub)
+    _add_validate(sub)
     args = parser.parse_args(argv)
     try:
+        if args.command == "validate":
+            return _validate(args)
         if args.command == "damping":
             return _damping(args)
         if args.command == "replay":

@@ -77,3 +77,39 @@ def format_table(points: list[ModePoint]) -> str:
     lines = ["| speed [m/s] | motor [rad/s] | mode [Hz] | damping ratio |", "|---|---|---|---|"]
     lines += [f"| {m.speed:.4g} | {m.motor_speed:.4g} | {m.frequency_hz:.1f} | {m.damping_ratio:+.4f} |" for m in points]
     return "\n".join(lines)
+
+
+# --- the fixed-step integrator against a tight adaptive solver ---
+def _open_loop_cmd(t: float, params: PlantParams) -> float:
+    """The seed sine's pump feed-forward area/cp * x_d'(t), held per 1 ms period."""
+    t = math.floor(t * 1000) / 1000
+    xd1 = 0.01 * (0.25 * math.pi * math.cos(0.25 * math.pi * t) + 0.05 * math.pi * math.cos(0.05 * math.pi * t))
+    return params.area / params.cp * xd1
+
+
+def solver_comparison(params: PlantParams, duration_s: float, substeps: int = 10) -> dict[str, float]:
+    """Max position and pressure error of the bench's RK4 (1 ms / substeps) against DOP853 at
+    rtol 1e-10 on the seed scenario's open-loop feed-forward. Needs scipy (a dev dependency)."""
+    from scipy.integrate import solve_ivp
+
+    p = params.as_array()
+    kern = model.jit_kernels()
+    s = model.initial_state(params.p0)
+    work = model.new_work()
+    n = round(duration_s * 1000)
+    fixed = np.zeros((n, model.N_STATE))
+    for i in range(n):
+        kern.rk4_substeps(i * 1e-3, s, np.full(substeps, _open_loop_cmd(i * 1e-3, params)), 0.0, 1e-3 / substeps, p, work)
+        fixed[i] = s
+    out = np.empty(model.N_STATE)
+
+    def f(t: float, x: np.ndarray) -> np.ndarray:
+        kern.derivatives(t, x, _open_loop_cmd(t, params), 0.0, p, out)
+        return out.copy()
+
+    ref = solve_ivp(f, (0, duration_s), model.initial_state(params.p0), method="DOP853", rtol=1e-10, atol=1e-12,
+                    t_eval=np.arange(1, n + 1) * 1e-3, max_step=1e-4)
+    return {"duration_s": duration_s, "substeps": substeps,
+            "max_position_error_m": float(np.max(np.abs(fixed[:, model.X] - ref.y[model.X]))),
+            "max_pressure_error_pa": float(np.max(np.abs(fixed[:, model.PA] - ref.y[model.PA]))),
+            "reference_evaluations": int(ref.nfev)}

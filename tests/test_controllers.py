@@ -79,3 +79,30 @@ def test_bad_config_names_the_field():
         from_dict({"kind": "bsc", "k1": "x"})
     with pytest.raises(ConfigError, match=r"controller\.preset: expected one of"):
         from_dict({"kind": "bsc", "preset": "nope"})
+
+
+@pytest.mark.slow
+def test_reproduce_writes_the_chapter_comparison_and_meets_the_preset_targets(tmp_path):
+    """hil-bench reproduce --no-bus: Table 2 and the square wave in-process, the full 40 s."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    r = subprocess.run([sys.executable, "-m", "bench", "reproduce", "--no-bus", "--runs-dir", str(tmp_path)],
+                       capture_output=True, text=True, timeout=110, cwd=root)
+    assert r.returncode == 0, r.stderr
+    (out,) = tmp_path.iterdir()
+    cases = {c["plan"]: c for c in json.loads((out / "reproduce.json").read_text())}
+    assert (out / "tracking_errors.png").stat().st_size > 10_000 and (out / "reproduce.md").is_file()
+    for c in cases.values():
+        assert {"controller", "reference", "perturbation", "preset", "mode", "rms_m", "chapter_rms_m",
+                "chapter_table"} <= set(c)
+        assert c["chapter_table"] == (3 if c["reference"] == "square" else 2)
+    assert cases["table2-bsc-nominal"]["perturbation"] is None
+    assert cases["table2-bsc-perturbed"]["perturbation"] == {"fc": 1.5, "mu": 1.5, "leak": 1.5}
+    table2 = [c for c in cases.values() if c["chapter_table"] == 2]
+    assert all(abs(c["rms_m"] / c["chapter_rms_m"] - 1) <= 0.15 for c in table2)  # the preset's target
+    assert cases["table2-bsc-nominal"]["rms_m"] / cases["table2-absc-nominal"]["rms_m"] >= 7.0
+    assert "Table 3" in r.stdout and "1.762 mm" in r.stdout

@@ -7,7 +7,6 @@ import math
 
 import numpy as np
 import pytest
-from scipy.integrate import solve_ivp
 
 from plant_emulator import model
 from plant_emulator.params import PlantParams, load_preset
@@ -19,20 +18,6 @@ def _open_loop_cmd(t: float) -> float:
     """The seed sine's pump feed-forward: area/cp * x_d'(t)."""
     xd1 = 0.01 * (0.25 * math.pi * math.cos(0.25 * math.pi * t) + 0.05 * math.pi * math.cos(0.05 * math.pi * t))
     return P.area / P.cp * xd1
-
-
-def _fixed_step(duration: float, h: float, p: np.ndarray) -> np.ndarray:
-    k = model.jit_kernels()
-    s = model.initial_state(P.p0)
-    work = model.new_work()
-    period = 1e-3
-    nsub = round(period / h)
-    out = []
-    for i in range(round(duration / period)):
-        t = i * period
-        k.rk4_substeps(t, s, np.full(nsub, _open_loop_cmd(t)), 0.0, h, p, work)
-        out.append(s.copy())
-    return np.array(out)
 
 
 def test_compiled_and_python_paths_agree():
@@ -70,17 +55,12 @@ def test_steady_friction_is_the_stribeck_expression(v):
 
 @pytest.mark.slow
 def test_default_step_against_a_tight_reference_solver():
-    """2 s of the seed scenario (open loop); the full 40 s figure is in MODEL.md."""
-    duration = 2.0
-    p = P.as_array()
-    ref = solve_ivp(lambda t, x: model.derivatives(t, x, (_open_loop_cmd(math.floor(t * 1000) / 1000), 0.0), p),
-                    (0, duration), model.initial_state(P.p0), method="DOP853", rtol=1e-10, atol=1e-12,
-                    t_eval=np.arange(1, round(duration * 1000) + 1) * 1e-3, max_step=1e-4)
-    fixed = _fixed_step(duration, 1e-4, p)
-    pos_err = np.max(np.abs(fixed[:, 0] - ref.y[0]))
-    p_err = np.max(np.abs(fixed[:, 2] - ref.y[2]))
-    assert pos_err < 1e-8, pos_err  # 10 nm: the DBC's LVDT resolution
-    assert p_err < 1e3, p_err  # 1 kPa
+    """2 s of the seed scenario (open loop); the 40 s figure (python -m plant_emulator validate) is in MODEL.md."""
+    from plant_emulator import analysis
+
+    got = analysis.solver_comparison(P, 2.0)
+    assert got["max_position_error_m"] < 1e-8, got  # 10 nm: the DBC's LVDT resolution
+    assert got["max_pressure_error_pa"] < 1e3, got  # 1 kPa
 
 
 def test_end_stops_hold_the_piston_and_no_nan_ever():

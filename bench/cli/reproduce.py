@@ -23,6 +23,7 @@ CASES = (  # plan, chapter value (m), chapter table
     ("square-bsc", 0.395e-3, 3), ("square-absc", 0.114e-3, 3),
 )  # fmt: skip
 BUS_CASES = ("seed-sine", "tuned-sine-perturbed")
+TABLE3_SINE = {"table2-bsc-nominal": 1.762e-3, "table2-absc-nominal": 0.309e-3}  # measured on the rig
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -60,6 +61,8 @@ def run(args: argparse.Namespace) -> int:
     for name, chapter, table in CASES:
         case, res = _inprocess(name)
         case.update(chapter_rms_m=chapter, chapter_table=table)
+        if name in TABLE3_SINE:  # the rig's sine figures, beside the simulation they are not
+            case["chapter_table3_rms_m"] = TABLE3_SINE[name]
         cases.append(case)
         traces[name] = res
     if not args.no_bus:
@@ -91,18 +94,24 @@ def _change(cases: list[dict[str, Any]], ctrl: str, key: str) -> float | None:
     return 100.0 * (per[key] / nom[key] - 1.0)
 
 
+def _length(v: float | None) -> str:
+    if v is None:
+        return "n/a"
+    return f"{v * 1e6:.3f} um" if abs(v) < 1e-5 else f"{v * 1e3:.4f} mm"
+
+
 def format_table(cases: list[dict[str, Any]]) -> str:
-    lines = ["| case | controller | mode | bench RMS | chapter RMS | bench / chapter |",
-             "|---|---|---|---|---|---|"]
+    lines = ["| case | controller | mode | bench RMS | chapter RMS | bench / chapter | Table 3 (rig) |",
+             "|---|---|---|---|---|---|---|"]
     for c in cases:
-        bench = f"{c['rms_m'] * 1e3:.4f} mm" if c["rms_m"] is not None else "n/a"
         if "chapter_rms_m" in c:
             chap = f"{c['chapter_rms_m'] * 1e3:.3f} mm (Table {c['chapter_table']})"
             ratio = f"{c['rms_m'] / c['chapter_rms_m']:.3f}"
         else:
             chap, ratio = "-", "-"
+        rig = f"{c['chapter_table3_rms_m'] * 1e3:.3f} mm" if "chapter_table3_rms_m" in c else "-"
         mode = f"{c['mode']} @ {c['rate_hz']:g} Hz"
-        lines.append(f"| {c['plan']} | {c['controller'].upper()} | {mode} | {bench} | {chap} | {ratio} |")
+        lines.append(f"| {c['plan']} | {c['controller'].upper()} | {mode} | {_length(c['rms_m'])} | {chap} | {ratio} | {rig} |")
     for ctrl, chap in (("bsc", 17.6), ("absc", 3.02)):
         ch = _change(cases, ctrl, "rms_m")
         if ch is not None:
