@@ -16,7 +16,6 @@ from controller_target.references import reference_table
 from protocols import transport
 from protocols.codec import Codec, Receiver
 from protocols.transport import TransportSpec
-from protocols.transport.nodebus import NodeBus
 
 LEAD = 20
 
@@ -26,7 +25,7 @@ class DemandStreamer:
         self.codec = Codec()
         self.table = reference_table(demand, n_samples + LEAD + 1, period)[:, 0]
         lvdt = self.codec.spec("EHA_LVDT").frame_id
-        self.bus = NodeBus(transport.open_bus(spec), self.codec.ids_sent_by("Bench"), frozenset({lvdt}))
+        self.bus = transport.open_node_bus(spec, self.codec.ids_sent_by("Bench"), frozenset({lvdt}))
         self.rx = Receiver(self.codec, accept=frozenset({"EHA_LVDT"}))
         self.sent = 0
         self._base, self._last = 0, None

@@ -16,8 +16,25 @@ from bench.criteria import Criterion
 from bench.metrics import PC
 from bench.plan import Plan
 
-SILENCING = (("controller", "fault", "silence"), ("controller", "kill", ""))
+SILENCING = (("controller", "fault", "silence"), ("controller", "kill", ""), ("bus", "fault", "silence"))
 LVDT_FAIL = ("plant", "fault", "lvdt_fail")
+# bus fault -> (receiver counter that must see it, gateway counter of what was injected)
+BUS_DETECTION = {"corrupt": ("bad_crc", "corrupted"), "duplicate": ("duplicate", "duplicated"),
+                 "reorder": ("reordered", "reordered"), "drop": ("lost", "dropped"),
+                 "freeze_stale": ("duplicate", "frozen")}
+RECEIVER = {"to_controller": ("controller",), "to_plant": ("plant",), "both": ("controller", "plant")}
+SIDE = {"controller": "to_controller", "plant": "to_plant"}
+
+
+PACING = ("", "EHA_LVDT", "EHA_MotorSpeedCmd")
+
+
+def may_stall_lockstep(e: Any) -> bool:
+    """In lockstep the plant waits for the command echoing each sample: losing either frame ends the run."""
+    if e.target == "controller" and (e.action == "kill" or e.name == "silence"):
+        return True
+    return (e.target == "bus" and e.action == "fault" and e.frame in PACING
+            and e.name in ("drop", "corrupt", "reorder", "silence", "freeze", "freeze_stale"))
 
 
 def _first_zero_after(plant: np.ndarray, sample: int) -> int | None:
@@ -54,6 +71,54 @@ def reaction_metrics(plan: Plan, plant: np.ndarray, processes: dict[str, Any],
                 m["sensor_fault_reaction_s"] = (k - e.sample) * period
     if detections:
         m["watchdog_detection_s"] = max(detections)
+    m.update(_bus_metrics(events, processes))
+    return m
+
+
+def _bus_metrics(events: list[Any], processes: dict[str, Any]) -> dict[str, Any]:
+    """Detected over injected, per bus fault type: every injected fault must be seen by its receiver."""
+    sides = processes.get("gateway", {}).get("report", {}).get("sides", {})
+    m: dict[str, Any] = {}
+    for e in events:
+        if e.target != "bus" or e.action != "fault":
+            continue
+        receivers = RECEIVER[e.direction]
+        if e.name in BUS_DETECTION:
+            rx_key, gw_key = BUS_DETECTION[e.name]
+            injected = sum(sides.get(SIDE[r], {}).get(gw_key, 0) for r in receivers)
+            seen = 0
+            for r in receivers:
+                frames = processes.get(r, {}).get("report", {}).get("rx", {}).get("frames", {})
+                seen += sum(st.get(rx_key, 0) for name, st in frames.items() if not e.frame or name == e.frame)
+            m[f"bus_{e.name}_injected"] = injected
+            if injected:
+                m[f"bus_{e.name}_detected"] = seen / injected
+        elif e.name == "flood":
+            flooded = sum(sides.get(SIDE[r], {}).get("flooded", 0) for r in receivers)
+            counted = sum(processes.get(r, {}).get("report", {}).get("rx_bus", {}).get("filtered", 0) for r in receivers)
+            m["bus_flood_injected"] = flooded
+            if flooded:
+                m["bus_flood_counted"] = counted / flooded
+        elif e.name == "fuzz":
+            m["bus_fuzz_injected"] = fuzzed = sum(sides.get(SIDE[r], {}).get("fuzzed", 0) for r in receivers)
+            counted = 0
+            for r in receivers:
+                rep = processes.get(r, {}).get("report", {})
+                rx = rep.get("rx", {})
+                counted += sum(st.get("received", 0) - st.get("accepted", 0) for st in rx.get("frames", {}).values())
+                counted += rx.get("unknown_id", 0) + rx.get("ignored", 0)
+                counted += sum(rep.get("rx_bus", {}).get(k, 0)
+                               for k in ("filtered", "extended", "error_frames", "own_id_foreign"))
+            if fuzzed:
+                m["bus_fuzz_counted"] = counted / fuzzed
+            plant = processes.get("plant", {}).get("report", {})
+            ctrl = processes.get("controller", {}).get("report", {})
+            if plant and ctrl:  # more accepted than the other side sent: something invalid was acted on
+                extra_cmds = plant.get("commands", {}).get("accepted", 0) - ctrl.get("commands_sent", 0)
+                lvdt = ctrl.get("rx", {}).get("frames", {}).get("EHA_LVDT", {}).get("accepted", 0)
+                m["bus_fuzz_acted_on"] = max(0, extra_cmds) + max(0, lvdt - plant.get("lvdt_published", 0))
+        elif e.name == "delay":
+            m["bus_delayed"] = sum(sides.get(SIDE[r], {}).get("delayed", 0) for r in receivers)
     return m
 
 
@@ -72,6 +137,22 @@ def default_criteria(plan: Plan) -> tuple[Criterion, ...]:
             out.append(Criterion("watchdog_detection_s", max=plan.plant.watchdog_s + 2 * period, marginal=0.025,
                                  units="s", description="plant watchdog zeroes the motor within its timeout plus "
                                                         "the period of the last valid command (marginal: one VM stall)"))
+    for e in events:
+        if e.target == "bus" and e.action == "fault" and e.name in BUS_DETECTION:
+            if e.name == "drop" and e.burst >= 16 and e.frame != "EHA_LVDT":
+                continue  # a 4-bit alive counter cannot size a gap of 16 or more
+            out.append(Criterion(f"bus_{e.name}_detected", min=1.0, units="detected / injected",
+                                 description=f"every frame the gateway {e.name}s is caught by its receiver's E2E check"))
+        elif e.target == "bus" and e.name == "fuzz":
+            out.append(Criterion("bus_fuzz_counted", min=0.9, units="counted / sent",
+                                 description="every random frame is rejected and counted by reason (under 10% may "
+                                             "be lost in the socket buffers at full rate)"))
+            out.append(Criterion("bus_fuzz_acted_on", max=0.0, units="frames",
+                                 description="no node accepted more frames than its peer sent"))
+        elif e.target == "bus" and e.name == "flood":
+            out.append(Criterion("bus_flood_counted", min=0.9, units="counted / sent",
+                                 description="the babbling node's frames are counted and ignored, never acted on "
+                                             "(under 10% may be lost in the socket buffers)"))
     if ("plant", "fault", "lvdt_fail") in keys:
         out.append(Criterion("sensor_fault_reaction_s", max=2 * period, units="s",
                              description="controller stops driving within a period of a failed LVDT"))

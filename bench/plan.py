@@ -30,12 +30,13 @@ PLAN_DIR = Path(__file__).resolve().parent.parent / "plans"
 _TOP = {
     "name": str, "description": str, "duration_s": float, "mode": str, "transport": str, "seed": int,
     "transient_s": float, "plant": dict, "controller": dict, "reference": dict, "criteria": list,
-    "timeout_s": float, "events": list, "external": str, "demand": dict,
+    "timeout_s": float, "events": list, "external": str, "demand": dict, "gateway": bool,
 }  # fmt: skip
 _PLANT = {"preset": str, "perturbation": dict, "io_hz": float, "substeps": int, "speed_hz": float,
           "pressure_hz": float, "status_hz": float, "watchdog_s": float}
 _EVENT = {"at_s": float, "at_sample": int, "target": str, "action": str, "name": str, "value": float,
-          "duration_s": float, "description": str}
+          "duration_s": float, "description": str, "frame": str, "direction": str, "jitter_s": float,
+          "burst": int, "frame_id": int}
 _CRITERION = {"metric": str, "min": float, "max": float, "marginal": float, "units": str, "description": str}
 
 
@@ -71,9 +72,15 @@ class Plan:
     events: tuple[dict[str, Any], ...] = ()  # as given; `scheduled_events` resolves them to samples
     external: str = ""  # "controller" or "plant": a real device on the bus; the bench starts only the other side
     demand: dict[str, Any] = field(default_factory=dict)  # reference the bench streams (reference.kind = "stream")
+    gateway: bool = False  # force the gateway into the path without bus faults (to measure it)
 
     def scheduled_events(self) -> list[Event]:
         return [_event(e, self.plant.io_hz, f"events[{i}]") for i, e in enumerate(self.events)]
+
+    @property
+    def needs_gateway(self) -> bool:
+        """Bus faults (or `gateway = true`) put the bench's gateway between two buses."""
+        return self.gateway or any(e.get("target") == "bus" for e in self.events)
 
     def controller_config(self) -> ControllerConfig:
         return controller_from_dict(dict(self.controller))
@@ -108,6 +115,12 @@ def _check_table(data: dict[str, Any], schema: dict[str, type], where: str) -> N
             raise PlanError(f"{where}{key}: expected {want.__name__}, got {type(value).__name__} {value!r}")
 
 
+def _frame_names() -> set[str]:
+    from protocols.codec import Codec
+
+    return set(Codec().frames)
+
+
 def _event(e: dict[str, Any], io_hz: float, where: str) -> Event:
     if ("at_s" in e) == ("at_sample" in e):
         raise PlanError(f"{where}: expected exactly one of at_s or at_sample, got {sorted(e)}")
@@ -116,7 +129,11 @@ def _event(e: dict[str, Any], io_hz: float, where: str) -> Event:
             raise PlanError(f"{where}.{req}: missing; expected a string")
     sample = int(e["at_sample"]) if "at_sample" in e else round(float(e["at_s"]) * io_hz)
     ev = Event(sample=sample, target=e["target"], action=e["action"], name=e.get("name", ""),
-               value=float(e.get("value", 0.0)), duration_samples=round(float(e.get("duration_s", 0.0)) * io_hz))
+               value=float(e.get("value", 0.0)), duration_samples=round(float(e.get("duration_s", 0.0)) * io_hz),
+               frame=e.get("frame", ""), direction=e.get("direction", "both"), jitter_s=float(e.get("jitter_s", 0.0)),
+               burst=int(e.get("burst", 1)), frame_id=int(e.get("frame_id", 0)))
+    if ev.frame and ev.frame not in _frame_names():
+        raise PlanError(f"{where}.frame: expected a frame of the DBC, one of {sorted(_frame_names())}, got {ev.frame!r}")
     try:
         return validate(ev, where)
     except ProtocolError as exc:
@@ -211,6 +228,7 @@ def from_dict(data: dict[str, Any], source: str = "<plan>") -> Plan:
         mode=mode, transport=tr, seed=int(data.get("seed", 0)), transient_s=float(data.get("transient_s", 2.0)),
         plant=plant, controller=ctrl, reference=dict(reference), criteria=tuple(criteria),
         timeout_s=float(data.get("timeout_s", 0.0)), events=tuple(events), external=external, demand=dict(demand),
+        gateway=bool(data.get("gateway", False)),
     )  # fmt: skip
 
 

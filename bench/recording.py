@@ -65,10 +65,10 @@ class TelemetryStore:
 class CanRecorder:
     """Listens to the whole bus and writes ASC (flushed each second) and BLF."""
 
-    def __init__(self, bus: can.BusABC, run_dir: Path, write_blf: bool = True) -> None:
+    def __init__(self, bus: can.BusABC, run_dir: Path, write_blf: bool = True, stem: str = "can") -> None:
         self.bus = bus
-        self.asc = can.ASCWriter(str(run_dir / "can.asc"))
-        self.blf = can.BLFWriter(str(run_dir / "can.blf")) if write_blf else None
+        self.asc = can.ASCWriter(str(run_dir / f"{stem}.asc"))
+        self.blf = can.BLFWriter(str(run_dir / f"{stem}.blf")) if write_blf else None
         self.codec = Codec()
         self.frames = 0
         self.by_id: dict[int, int] = {}

@@ -27,6 +27,7 @@ import can
 from bench import faults
 from bench import metrics as metrics_mod
 from bench.criteria import Outcome, judge_all
+from bench.errors import BenchError
 from bench.plan import Plan
 from bench.recording import CanRecorder, RerunWriter, TelemetryStore
 from controller_target.node import PARAMS as CTRL_PARAMS
@@ -132,6 +133,55 @@ class Session:
                 "--mavlink", f"127.0.0.1:{port}", "--sysid", str(CONTROLLER_SYSID),
                 "--report", str(self.run_dir / "controller.report.json"), "--events", self._events_json()]
 
+    def _controller_side(self, spec: TransportSpec) -> TransportSpec:
+        """The controller's bus: the plant's, or a second one when the gateway joins them."""
+        if not self.plan.needs_gateway:
+            return spec
+        if spec.kind == "isolated":
+            return spec.with_port(free_udp_port())  # two groups on one port leak into each other
+        if spec.kind == "virtual":
+            return TransportSpec("virtual", channel=spec.channel + "-controller")
+        if spec.kind == "socketcan":
+            head = spec.channel.rstrip("0123456789")
+            num = spec.channel[len(head):]
+            return TransportSpec("socketcan", channel=f"{head}{int(num or 0) + 1}")  # vcan0 -> vcan1
+        raise BenchError(f"transport: bus faults need two buses the bench can open (isolated, virtual, "
+                         f"socketcan:vcanN with vcanN+1), got {spec}")
+
+    def _gateway_argv(self, spec: TransportSpec, ctrl_spec: TransportSpec) -> list[str]:
+        return [sys.executable, "-m", "bench.gateway", "--plant-side", str(spec), "--controller-side", str(ctrl_spec),
+                "--events", self._events_json(), "--seed", str(self.plan.seed),
+                "--report", str(self.run_dir / "gateway.report.json"), "--ready", str(self.run_dir / "gateway.ready")]
+
+    def _start_gateway(self, spec: TransportSpec, ctrl_spec: TransportSpec) -> None:
+        if spec.kind != "virtual":
+            self._spawn("gateway", self._gateway_argv(spec, ctrl_spec))
+            ready = self.run_dir / "gateway.ready"
+            deadline = time.monotonic() + 30.0
+            while not ready.exists():
+                if time.monotonic() > deadline or not self._alive("gateway"):
+                    raise BenchError("gateway did not come up within 30 s; see gateway.log")
+                time.sleep(0.05)
+            return
+        from bench.gateway import Gateway
+        from protocols.realtime import write_json_atomic
+
+        buses = (transport.open_bus(spec), transport.open_bus(ctrl_spec))
+        gw = Gateway(*buses, Schedule.from_json(self._events_json(), "bus"), self.plan.seed)
+
+        def main() -> None:
+            gw.start()
+            while not gw.stop:
+                time.sleep(0.05)
+            gw.join()
+            write_json_atomic(self.run_dir / "gateway.report.json", gw.report())
+            for b in buses:
+                b.shutdown()
+
+        th = threading.Thread(target=main, name="gateway", daemon=True)
+        self.children["gateway"] = _Child("gateway", thread=th, stop=gw.stop)
+        th.start()
+
     def _events_json(self) -> str:
         return json.dumps([asdict(e) for e in self.plan.scheduled_events() if e.action != "kill"])
 
@@ -145,7 +195,7 @@ class Session:
         fh.close()
         self.children[name] = _Child(name, proc=proc, log=log)
 
-    def _start_threads(self, spec: TransportSpec, port: int) -> None:
+    def _start_threads(self, spec: TransportSpec, port: int, ctrl_spec: TransportSpec) -> None:
         """The `virtual` transport: plant and controller as threads of this process."""
         from controller_target.node import ControllerNode
         from controller_target.runner import ControllerRunner
@@ -155,7 +205,6 @@ class Session:
         from plant_emulator.runner import RunOptions as PlantOptions
         from protocols.mavlink import ComponentLink, ParamTable
         from protocols.realtime import StopFlag
-        from protocols.transport.nodebus import NodeBus
 
         ps = self.plan.plant
         events = self._events_json()
@@ -167,8 +216,8 @@ class Session:
         addr = f"127.0.0.1:{port}"
         plink = ComponentLink(addr, PLANT_SYSID, ParamTable())
         clink = ComponentLink(addr, CONTROLLER_SYSID, cnode.params, command_handler=cnode.command)
-        pbus = NodeBus(transport.open_bus(spec), pnode.own_ids, pnode.listen_ids)
-        cbus = NodeBus(transport.open_bus(spec), cnode.own_ids, cnode.listen_ids)
+        pbus = transport.open_node_bus(spec, pnode.own_ids, pnode.listen_ids)
+        cbus = transport.open_node_bus(ctrl_spec, cnode.own_ids, cnode.listen_ids)
         pstop, cstop = StopFlag(), StopFlag()
         prun = PlantRunner(pnode, pbus, PlantOptions(self.plan.mode, self.plan.duration_s, 5.0, 3.0), plink, pstop)
         crun = ControllerRunner(cnode, cbus, CtrlOptions("trigger", 0.0, 3.0), clink, cstop)
@@ -269,21 +318,29 @@ class Session:
                    else transport.open_bus(spec, allow_lan=False))
         recorder = CanRecorder(rec_bus, self.run_dir)
         recorder.start()
+        ctrl_spec = self._controller_side(spec)
+        ctrl_recorder = None
+        if ctrl_spec != spec:  # the gateway's other side: what the controller saw, in a log of its own
+            ctrl_recorder = CanRecorder(transport.open_bus(ctrl_spec), self.run_dir, stem="can_controller_side")
+            ctrl_recorder.start()
         streamer = None
         if plan.demand:
             from bench.demand import DemandStreamer
 
-            streamer = DemandStreamer(spec, plan.demand, round(plan.duration_s * plan.plant.io_hz), period)
+            streamer = DemandStreamer(ctrl_spec, plan.demand, round(plan.duration_s * plan.plant.io_hz), period)
         error = ""
         n_total = round(plan.duration_s * plan.plant.io_hz)
         prev_sig = signal.getsignal(signal.SIGINT)
         signal.signal(signal.SIGINT, self._on_sigint)
         try:
+            if ctrl_spec != spec:
+                self._start_gateway(spec, ctrl_spec)
+                self.events.append((time.time(), "bench", f"gateway joins plant bus {spec} and controller bus {ctrl_spec}"))
             if spec.kind == "virtual":
-                self._start_threads(spec, port)
+                self._start_threads(spec, port, ctrl_spec)
             else:
                 if plan.external != "controller":
-                    self._spawn("controller", self._controller_argv(spec, port))
+                    self._spawn("controller", self._controller_argv(ctrl_spec, port))
                 if plan.external != "plant":
                     self._spawn("plant", self._plant_argv(spec, port))
                 if plan.external:
@@ -299,6 +356,8 @@ class Session:
             self._stop_children(gcs)
             time.sleep(0.3)  # last telemetry batches
             recorder.stop()
+            if ctrl_recorder is not None:
+                ctrl_recorder.stop()
             if streamer is not None:
                 streamer.stop()
                 self.events.append((time.time(), "bench", f"streamed {streamer.sent} position demands"))
@@ -321,9 +380,9 @@ class Session:
         return record
 
     def _plans_controller_silence(self) -> bool:
-        """Lockstep with a silenced or killed controller: the plant ending on its timeout is the reaction."""
-        return self.plan.mode == "lockstep" and any(
-            e.target == "controller" and (e.action == "kill" or e.name == "silence") for e in self.plan.scheduled_events())
+        """Lockstep with a silenced or killed controller, or pacing frames lost on the bus: the plant
+        ending on its lockstep timeout is the expected reaction, judged by the criteria."""
+        return self.plan.mode == "lockstep" and any(faults.may_stall_lockstep(e) for e in self.plan.scheduled_events())
 
     def _kill(self, name: str, ev: Any) -> None:
         """A planned kill: SIGKILL at the scheduled sample, judged by its criteria, not a crash."""
@@ -412,6 +471,10 @@ class Session:
                 c = self.children["controller"]
                 how = f"signal {c.exit_signal}" if c.exit_signal else f"exit code {c.exit_code}"
                 return f"controller ended abnormally ({how}); see controller.log"
+            if "gateway" in self.children and not self._alive("gateway"):
+                c = self.children["gateway"]
+                how = f"signal {c.exit_signal}" if c.exit_signal else f"exit code {c.exit_code}"
+                return f"gateway ended abnormally ({how}); see gateway.log"
             if self._interrupted:
                 return "interrupted (Ctrl-C)"
             if now - t0 > limit:
@@ -460,9 +523,16 @@ class Session:
         if demand:
             m["demand_received"], m["demand_late"] = demand["received"], demand["late"]
         m["frames_sent"] = {name: p["report"].get("tx", {}) for name, p in processes.items()}
+        for tag in processes.get("gateway", {}).get("report", {}).get("applied", []):
+            self.events.append((time.time(), "gateway", tag))
+        if "gateway" in processes:
+            m["gateway"] = processes["gateway"]["report"].get("sides", {})
         m.update(faults.reaction_metrics(plan, plant_t, processes, [text for _, _, text in self.events]))
         expected = round(plan.duration_s * plan.plant.io_hz)
-        if not error and not self._plans_controller_silence() and m.get("joined_rows", 0) < expected * 0.99:
+        # lockstep must record every sample; in real time the plant integrates the periods a stall
+        # swallowed without a telemetry row (counted as overruns, judged by `samples_missing` criteria)
+        floor = 0.0 if self._plans_controller_silence() else 0.99 if plan.mode == "lockstep" else 0.5
+        if not error and m.get("joined_rows", 0) < expected * floor:
             error = f"only {m.get('joined_rows', 0)} of {expected} samples recorded"
         verdict, judgements = judge_all(plan.criteria + faults.default_criteria(plan), m)
         if error:

@@ -53,7 +53,6 @@ def _run(args: argparse.Namespace) -> int:
     from protocols.errors import ProtocolError
     from protocols.mavlink import ComponentLink
     from protocols.realtime import StopFlag
-    from protocols.transport.nodebus import NodeBus
 
     data: dict = json.loads(args.config) if args.config else {"kind": args.controller}
     if args.preset:
@@ -80,7 +79,7 @@ def _run(args: argparse.Namespace) -> int:
         spec, why = transport.resolve_auto(transport.parse(args.transport))
         if spec.kind == "virtual":
             raise ConfigError("transport virtual is in-process only; use it through hil-bench")
-        bus = NodeBus(transport.open_bus(spec, allow_lan=args.allow_lan), node.own_ids, node.listen_ids)
+        bus = transport.open_node_bus(spec, node.own_ids, node.listen_ids, args.allow_lan)
     except ProtocolError as exc:
         raise ControllerError(str(exc)) from exc
     print(f"controller: transport {spec} ({why}); {config.kind} at {config.rate_hz:g} Hz", file=sys.stderr, flush=True)

@@ -265,7 +265,7 @@ class ControllerNode:
             self.plant_status = values
 
     def status_frame(self) -> can.Message:
-        rejected = sum(s.bad_crc + s.bad_length + s.duplicate + s.reordered + s.decode_error
+        rejected = sum(s.bad_crc + s.bad_length + s.duplicate + s.reordered + s.decode_error + s.out_of_window
                        for s in self.receiver.stats.values())
         return self.codec.encode("EHA_ControllerStatus", {
             "Mode": self.mode, "Armed": int(self.armed), "Saturated": int(self.saturated),

@@ -158,7 +158,8 @@ class ControllerRunner:
         return self.exit_reason
 
     def write_report(self, path: Path) -> None:
-        report = {"exit_reason": self.exit_reason, "tx": self.bus.tx.as_dict(), **self.node.counters(),
+        report = {"exit_reason": self.exit_reason, "tx": self.bus.tx.as_dict(), "rx_bus": self.bus.rx_counts(),
+                  **self.node.counters(),
                   "usage": self.usage.as_dict()}
         if self.ring is not None:
             report["telemetry_overflow"] = self.ring.overflow

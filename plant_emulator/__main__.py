@@ -120,7 +120,6 @@ def _run(args: argparse.Namespace) -> int:
     from protocols.errors import ProtocolError
     from protocols.mavlink import PLANT_SYSID, ComponentLink, ParamTable
     from protocols.realtime import StopFlag, try_realtime
-    from protocols.transport.nodebus import NodeBus
 
     try:
         factors = parse_numbers(args.perturb, "--perturb")
@@ -143,7 +142,7 @@ def _run(args: argparse.Namespace) -> int:
         spec, why = transport.resolve_auto(spec)
         if spec.kind == "virtual":
             raise PlantError("transport virtual is in-process only; use it through hil-bench")
-        bus = NodeBus(transport.open_bus(spec, allow_lan=args.allow_lan), node.own_ids, node.listen_ids)
+        bus = transport.open_node_bus(spec, node.own_ids, node.listen_ids, args.allow_lan)
     except ProtocolError as exc:
         raise PlantError(str(exc)) from exc
     print(f"plant: transport {spec} ({why}); preset {args.preset}; mode {args.mode}", file=sys.stderr, flush=True)

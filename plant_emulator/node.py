@@ -97,6 +97,7 @@ class PlantNode:
         self._noise_pb = sensors.NoiseSource(seed, sensors.STREAM_PB)
         self._noise_enc = sensors.NoiseSource(seed, sensors.STREAM_ENC)
         self._lvdt_hist = [0.0] * sp.lvdt_delay_samples  # delay line; empty = no delay
+        self.lvdt_published = 0
         self.overrides: dict[str, float] = {}  # fault injection: lvdt_stuck, lvdt_offset, speed_limit, ...
         self.schedule = schedule or Schedule([])
         self._noise_fault = sensors.NoiseSource(seed, sensors.STREAM_FAULT)
@@ -247,6 +248,7 @@ class PlantNode:
         """The frames due at the current sample (LVDT every sample, the others at their rates)."""
         k = self.sample
         sensor_ok = "pressure_fail" not in self.overrides
+        self.lvdt_published += 1
         lvdt_ok = 0 if "lvdt_fail" in self.overrides else 1
         out = [self.codec.encode("EHA_LVDT", {"Sample": k & 0xFFFF, "SensorOK": lvdt_ok, "Position": self.lvdt()})]
         if self._every_speed and k % self._every_speed == 0:
@@ -266,7 +268,7 @@ class PlantNode:
         return out
 
     def status_frame(self) -> can.Message:
-        rejected = sum(s.bad_crc + s.bad_length + s.duplicate + s.reordered + s.decode_error
+        rejected = sum(s.bad_crc + s.bad_length + s.duplicate + s.reordered + s.decode_error + s.out_of_window
                        for s in self.receiver.stats.values())
         rejected += self.cmd_stats.rejected_echo + self.cmd_stats.rejected_range
         return self.codec.encode("EHA_PlantStatus", {
@@ -277,6 +279,7 @@ class PlantNode:
     def counters(self) -> dict[str, object]:
         return {
             "rx": self.receiver.summary(),
+            "lvdt_published": self.lvdt_published,
             "commands": self.cmd_stats.as_dict(),
             "nonfinite_substeps": self.nonfinite_rejected,
             "overruns": self.overruns,

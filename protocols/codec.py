@@ -19,6 +19,7 @@ from protocols.e2e import ACCEPTED, SequenceChecker, SequenceStats, Verdict, fra
 from protocols.errors import FrameError
 
 DBC_PATH = Path(str(resources.files("protocols") / "eha.dbc"))
+SAMPLE_MAX_GAP = 1024  # samples: a stall longer than about 1 s at 1 kHz needs 3 frames to resync
 
 
 def load_database(path: Path = DBC_PATH) -> cantools.database.can.Database:
@@ -111,8 +112,8 @@ class Receiver:
     def __post_init__(self) -> None:
         for spec in self.codec.frames.values():
             if self.accept is None or spec.name in self.accept:
-                mod = 65536 if spec.sequence_signal == "Sample" else 16
-                checker = SequenceChecker(modulus=mod)
+                sampled = spec.sequence_signal == "Sample"
+                checker = SequenceChecker(modulus=65536 if sampled else 16, max_gap=SAMPLE_MAX_GAP if sampled else 0)
                 self._checkers[spec.frame_id] = checker
                 self.stats[spec.name] = checker.stats
 

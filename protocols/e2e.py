@@ -48,6 +48,7 @@ class Verdict(Enum):
     REORDERED = "reordered"
     BAD_CRC = "bad_crc"
     BAD_LENGTH = "bad_length"
+    OUT_OF_WINDOW = "out_of_window"
 
 
 ACCEPTED = (Verdict.OK, Verdict.LOST)
@@ -65,6 +66,8 @@ class SequenceStats:
     bad_crc: int = 0
     bad_length: int = 0
     decode_error: int = 0
+    out_of_window: int = 0  # a jump ahead larger than any credible gap (a forged or garbled frame)
+    resynced: int = 0
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
@@ -72,11 +75,19 @@ class SequenceStats:
 
 @dataclass
 class SequenceChecker:
-    """Tracks one frame's counter; `check` classifies each arriving frame."""
+    """Tracks one frame's counter; `check` classifies each arriving frame.
+
+    With `max_gap`, a jump further ahead than that is rejected as out of window (a random frame
+    that passed the CRC by chance would otherwise be accepted half the time on a 16-bit counter);
+    `resync_after` consecutive frames that follow each other out there are taken as a real jump."""
 
     modulus: int = 16
+    max_gap: int = 0  # 0: anything up to half the modulus ahead is accepted
+    resync_after: int = 3
     last: int | None = None
     stats: SequenceStats = field(default_factory=SequenceStats)
+    _candidate: int | None = None
+    _run: int = 0
 
     def check(self, counter: int) -> Verdict:
         self.stats.received += 1
@@ -91,6 +102,16 @@ class SequenceChecker:
         if delta > self.modulus // 2:
             self.stats.reordered += 1
             return Verdict.REORDERED
+        if self.max_gap and delta > self.max_gap:
+            self._run = self._run + 1 if self._candidate is not None and (counter - self._candidate) % self.modulus == 1 else 1
+            self._candidate = counter
+            if self._run < self.resync_after:
+                self.stats.out_of_window += 1
+                return Verdict.OUT_OF_WINDOW
+            self.stats.resynced += 1
+            self._run, self._candidate = 0, None
+            delta = 1  # the gap itself was counted as out of window frame by frame
+        self._candidate, self._run = None, 0
         self.last = counter
         self.stats.accepted += 1
         if delta > 1:
@@ -100,3 +121,4 @@ class SequenceChecker:
 
     def reset(self) -> None:
         self.last = None
+        self._candidate, self._run = None, 0

@@ -140,3 +140,67 @@ def test_silent_controller_in_real_time_trips_the_watchdog(runs_dir):
     assert any("watchdog tripped" in e["text"] for e in summary["events"])
     plant = np.load(rec.run_dir / "telemetry_plant.npy")
     assert np.all(plant[plant[:, 0] > 1700, 8] == 0.0)  # motor command zero after the trip
+
+
+def _bus_event(name: str, frame: str = "", direction: str = "both", value: float = 0.0, **kw: object) -> dict:
+    return {"at_s": 0.5, "target": "bus", "action": "fault", "name": name, "frame": frame, "direction": direction,
+            "value": value, "duration_s": 0.6, **kw}
+
+
+@pytest.mark.parametrize(("event", "metric"), [
+    (_bus_event("duplicate", "EHA_LVDT", "to_controller", 0.3), "bus_duplicate_detected"),
+    (_bus_event("corrupt", "EHA_MotorSpeed", "to_controller", 0.5), "bus_corrupt_detected"),
+    (_bus_event("corrupt", "EHA_ControllerStatus", "to_plant", 1.0, burst=3), "bus_corrupt_detected"),
+    (_bus_event("reorder", "EHA_MotorSpeed", "to_controller", 0.5), "bus_reorder_detected"),
+    (_bus_event("drop", "EHA_Pressures", "to_controller", 0.3), "bus_drop_detected"),
+    (_bus_event("freeze_stale", "EHA_MotorSpeed", "to_controller"), "bus_freeze_stale_detected"),
+    (_bus_event("flood", direction="to_plant", value=400.0, frame_id=0x7FF), "bus_flood_counted"),
+    (_bus_event("silence", direction="to_plant"), "silent_side_reported"),
+    (_bus_event("fuzz", value=3000.0), "bus_fuzz_acted_on"),
+])
+def test_each_bus_fault_is_injected_detected_and_judged(runs_dir, event, metric):
+    """Lockstep through the gateway (threads on the in-process bus; the isolated bus runs it as a process)."""
+    plan = _fault_plan("virtual", "lockstep", 1.5, [event])
+    rec = Session(plan, runs_dir, progress=False).run()
+    summary = json.loads((rec.run_dir / "summary.json").read_text())
+    crit = {c["metric"]: c for c in summary["criteria"]}
+    assert crit[metric]["outcome"] == "PASS", (crit, rec.error)
+    if event["name"] == "fuzz":  # neither node crashed, every junk frame counted by a reason
+        assert crit["bus_fuzz_counted"]["outcome"] == "PASS" and rec.metrics["bus_fuzz_injected"] > 1000
+    assert crit["events_confirmed"]["outcome"] == "PASS"
+    assert rec.error == ""
+    assert (rec.run_dir / "can_controller_side.asc").stat().st_size > 0  # both sides of the gateway logged
+
+
+def test_delaying_pacing_frames_in_lockstep_changes_no_recorded_value(runs_dir):
+    base = Session(_fault_plan("virtual", "lockstep", 1.0, []), runs_dir, progress=False).run()
+    late = Session(_fault_plan("virtual", "lockstep", 1.0, [
+        _bus_event("delay", "EHA_MotorSpeedCmd", "to_plant", 0.002, jitter_s=0.001)]), runs_dir, progress=False).run()
+    assert late.metrics["bus_delayed"] >= 500
+    a, b = (np.load(r.run_dir / "telemetry_plant.npy") for r in (base, late))
+    assert np.array_equal(a[:, :9], b[:, :9])  # lockstep: the plant waits, so the values are the same
+
+
+def test_freeze_with_a_fresh_counter_passes_e2e_and_is_reported_as_applied(runs_dir):
+    """A frozen payload with a fresh alive counter and CRC is, by design, invisible to E2E checks on a
+    frame sequenced by its alive counter: the gateway counts it; the controller accepts it."""
+    rec = Session(_fault_plan("virtual", "lockstep", 1.5, [_bus_event("freeze", "EHA_MotorSpeed", "to_controller")]),
+                  runs_dir, progress=False).run()
+    assert rec.error == "" and rec.metrics["gateway"]["to_controller"]["frozen"] >= 50
+    st = rec.metrics["frames"]["controller"]["EHA_MotorSpeed"]
+    assert st["bad_crc"] == 0 and st["duplicate"] == 0 and st["accepted"] >= 140
+
+
+@needs_isolated
+@pytest.mark.isolated
+def test_silencing_the_lvdt_in_real_time_times_out_the_controller_and_trips_the_watchdog(runs_dir):
+    plan = _fault_plan("isolated", "realtime", 3.0, [{"at_s": 1.5, "target": "bus", "action": "fault",
+                                                      "name": "silence", "frame": "EHA_LVDT",
+                                                      "direction": "to_controller"}])
+    rec = Session(plan, runs_dir, progress=False).run()
+    summary = json.loads((rec.run_dir / "summary.json").read_text())
+    texts = [e["text"] for e in summary["events"]]
+    assert any("LVDT timeout" in t for t in texts), texts
+    assert any("watchdog tripped" in t for t in texts), texts
+    assert "watchdog_detection_s" in summary["metrics"]
+    assert summary["processes"]["gateway"]["exit_code"] == 0

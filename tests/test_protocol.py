@@ -118,3 +118,15 @@ def test_slower_frames_with_a_sample_signal_are_sequenced_on_their_alive_counter
     st = rx.stats["EHA_MotorSpeed"]
     assert st.lost == 0 and st.accepted == 100
     assert codec.frames["EHA_LVDT"].sequence_signal == "Sample"
+
+
+def test_a_far_jump_of_the_sample_counter_is_out_of_window_until_it_proves_itself():
+    c = SequenceChecker(modulus=65536, max_gap=1024)
+    assert c.check(100) is Verdict.OK
+    assert c.check(30000) is Verdict.OUT_OF_WINDOW  # a forged or garbled frame that passed the CRC
+    assert c.check(101) is Verdict.OK  # the real stream goes on untouched
+    assert c.check(101 + 1000) is Verdict.LOST  # a real stall of 1 s: accepted, gap counted
+    for k in (9000, 9001):
+        assert c.check(k) is Verdict.OUT_OF_WINDOW
+    assert c.check(9002) is Verdict.OK  # three in a row out there: a real jump, resynchronised
+    assert c.stats.out_of_window == 3 and c.stats.resynced == 1 and c.last == 9002

@@ -66,6 +66,7 @@ class TransportContract:
             got = b.recv(2.0)
             assert got is not None and got.arbitration_id == 0x100
             assert b.recv(0.2) is None
+            assert b.rx_filtered == 1  # the LVDT frame: ignored, and counted
         finally:
             a.shutdown()
             b.shutdown()

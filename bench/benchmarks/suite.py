@@ -93,20 +93,22 @@ def bare_periodic(settings: Settings, rate_hz: float, seconds: float) -> dict[st
 
 
 # --- the bench ---
-def _session_plan(mode: str, duration_s: float, rate_hz: float, spec: TransportSpec) -> plan_mod.Plan:
+def _session_plan(mode: str, duration_s: float, rate_hz: float, spec: TransportSpec,
+                  extra: dict[str, Any] | None = None) -> plan_mod.Plan:
     d = plan_mod.load("seed-sine").to_dict()
     d.pop("resolved")
     d.update(name=f"bench-{mode}-{rate_hz / 1000:g}khz", mode=mode, duration_s=duration_s, transport=str(spec),
-             criteria=[], timeout_s=duration_s * (1.5 if mode == "realtime" else 40.0) + 120.0)
+             criteria=[], timeout_s=duration_s * (1.5 if mode == "realtime" else 40.0) + 120.0, **(extra or {}))
     d["plant"]["io_hz"] = rate_hz
     d["controller"] = {**d["controller"], "rate_hz": rate_hz}
     return plan_mod.from_dict(d, source="bench")
 
 
-def _session(settings: Settings, mode: str, duration_s: float, rate_hz: float = 1000.0) -> dict[str, Any]:
+def _session(settings: Settings, mode: str, duration_s: float, rate_hz: float = 1000.0,
+             extra: dict[str, Any] | None = None) -> dict[str, Any]:
     from bench.session import Session
 
-    plan = _session_plan(mode, duration_s, rate_hz, settings.spec)
+    plan = _session_plan(mode, duration_s, rate_hz, settings.spec, extra)
     rec = Session(plan, settings.runs_dir, progress=False).run()
     plant_t = np.load(rec.run_dir / "telemetry_plant.npy")
     ctrl_t = np.load(rec.run_dir / "telemetry_controller.npy")
@@ -129,6 +131,8 @@ def _session(settings: Settings, mode: str, duration_s: float, rate_hz: float = 
         "frames_rejected": {node: {f: sum(v for k, v in s.items() if k not in ("received", "accepted", "lost"))
                                    for f, s in frames.items()} for node, frames in m["frames"].items()},
         "tracking_rms_after_transient_m": m.get("tracking_rms_after_transient_m"),
+        "criteria": {j["metric"]: (j["value"], j["outcome"]) for j in rec.judgements},
+        "gateway": m.get("gateway"),
     }
     out["rrd_mb_per_min"] = out["rrd_bytes"] / 1e6 / (duration_s / 60.0)
     period_us = 1e6 / rate_hz
@@ -233,3 +237,20 @@ def machine() -> dict[str, Any]:
     from bench.session import versions
 
     return {**m(), "versions": versions(), "pid": os.getpid()}
+
+
+def gateway_latency(settings: Settings) -> dict[str, Any]:
+    """Real time with the gateway in the path and no fault: what the fault-insertion unit adds."""
+    out = _session(settings, "realtime", settings.sweep_s, extra={"gateway": True})
+    return {"latency": out["latency"], "plant_lateness": out["plant_lateness"], "run": out["run"],
+            "error": out["error"]}
+
+
+def fuzz(settings: Settings, seconds: float) -> dict[str, Any]:
+    """Random frames at the gateway's full rate into both nodes while the loop runs in real time."""
+    ev = {"at_s": 1.0, "target": "bus", "action": "fault", "name": "fuzz", "value": 20000.0}
+    out = _session(settings, "realtime", seconds + 2.0, extra={"events": [ev]})
+    m = json.loads((Path(out["run"]) / "summary.json").read_text())["metrics"]
+    return {"seconds": seconds, "error": out["error"], "injected": m.get("bus_fuzz_injected"),
+            "counted_ratio": m.get("bus_fuzz_counted"), "acted_on": m.get("bus_fuzz_acted_on"),
+            "criteria": out["criteria"], "run": out["run"]}

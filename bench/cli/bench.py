@@ -31,7 +31,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--round-trips", type=int, default=2000, help="bare ping-pong round trips (default 2000)")
     p.add_argument("--cpu", default="", help="pin the bare baselines to this taskset CPU list (default: no pinning)")
     p.add_argument("--runs-dir", type=Path, default=Path("runs"), help="where the sessions' run folders go")
-    p.add_argument("--skip", default="", help="comma-separated parts to skip: baselines,realtime,sweep,lockstep,inprocess")
+    p.add_argument("--skip", default="",
+                   help="comma-separated parts to skip: baselines,realtime,lockstep,gateway,fuzz,sweep,inprocess")
 
 
 def _ratio(a: float | None, b: float | None) -> float | None:
@@ -94,6 +95,13 @@ def run(args: argparse.Namespace) -> int:
     if "lockstep" not in skip:
         step("lockstep over the bus, the seed's 40 s scenario")
         out["lockstep"] = suite._session(settings, "lockstep", 40.0)
+    if "gateway" not in skip:
+        step(f"gateway in the path, no fault, {settings.sweep_s:g} s")
+        out["gateway"] = suite.gateway_latency(settings)
+    if "fuzz" not in skip:
+        fz = 10.0 if quick else 60.0
+        step(f"fuzzing both nodes through the gateway, {fz:g} s")
+        out["fuzz"] = suite.fuzz(settings, fz)
     if "sweep" not in skip:
         sweep = []
         for hz in rates:
@@ -145,6 +153,8 @@ def _derived(out: dict[str, Any]) -> dict[str, Any]:
         "plant_cpu_vs_bare_echo": _ratio(rt.get("cpu_share", {}).get("plant"), echo_cpu),
         "controller_cpu_vs_bare_echo": _ratio(rt.get("cpu_share", {}).get("controller"), echo_cpu),
         "plant_cpu_vs_bare_periodic": _ratio(rt.get("cpu_share", {}).get("plant"), per.get("cpu_share")),
+        "gateway_latency_p50": _ratio(out.get("gateway", {}).get("latency", {}).get("p50_us"),
+                                      rt.get("latency", {}).get("p50_us")),
     }
     return {"ratios": ratios, "lockstep_x_realtime": ls.get("x_realtime"),
             "inprocess_s_per_40s": out.get("inprocess", {}).get("s_per_40s")}
@@ -195,6 +205,15 @@ def format_table(out: dict[str, Any]) -> str:
     cd = out.get("codec", {})
     rows.append(("cantools encode / check+decode", f"{_fmt(cd.get('encode_us'), ' us')} / "
                  f"{_fmt(cd.get('receive_decode_us'), ' us')}", "", ""))
+    gw = out.get("gateway")
+    if gw:
+        rows.append(("latency p50 with the gateway (no fault)", us(gw.get("latency", {}), "p50_us"),
+                     us(rt.get("latency", {}), "p50_us") + " direct", _fmt(r.get("gateway_latency_p50"))))
+    fz = out.get("fuzz")
+    if fz:
+        rows.append((f"fuzz {fz['seconds']:g} s: frames / counted / acted on", f"{fz.get('injected')} / "
+                     f"{_fmt(fz.get('counted_ratio'))} / {fz.get('acted_on')}", "", "no crash" if not fz["error"]
+                     else fz["error"][:30]))
     for s in out.get("sweep", []):
         rows.append((f"sweep {s['rate_hz'] / 1000:g} kHz: overrun rate", _fmt(s["bench_overrun_rate"]),
                      _fmt(s["bare_overrun_rate"]) + " sleep", "sustained" if s["sustained"] else "NOT sustained"))

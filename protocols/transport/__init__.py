@@ -22,6 +22,7 @@ import can
 
 from protocols.errors import TransportConfigError, TransportUnavailable, UnsafeNetwork
 from protocols.transport import netns
+from protocols.transport.nodebus import NodeBus
 
 DEFAULT_GROUP = "239.74.163.2"
 DEFAULT_PORT = 43113
@@ -229,6 +230,12 @@ def open_bus(spec: TransportSpec, allow_lan: bool = False) -> can.BusABC:
 
 def bus_kwargs(spec: TransportSpec) -> dict[str, object]:
     return BACKENDS[spec.kind].bus_kwargs(spec)
+
+
+def open_node_bus(spec: TransportSpec, own_ids: frozenset[int], listen_ids: frozenset[int] | None = None,
+                  allow_lan: bool = False) -> NodeBus:
+    """A node's bus: its own frames dropped (counted apart from foreign ones), others filtered and counted."""
+    return NodeBus(open_bus(spec, allow_lan=allow_lan), own_ids, listen_ids, echoes_own=echoes_own_frames(spec))
 
 
 def echoes_own_frames(spec: TransportSpec) -> bool:

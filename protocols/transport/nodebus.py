@@ -39,13 +39,18 @@ class NodeBus:
     """Wraps a python-can bus for one node (the plant, the controller, a gateway side)."""
 
     def __init__(self, bus: can.BusABC, own_ids: frozenset[int], listen_ids: frozenset[int] | None = None,
-                 drop_own: bool = True) -> None:
+                 drop_own: bool = True, echoes_own: bool = False) -> None:
         self.bus = bus
+        self.echoes_own = echoes_own  # the transport hands our own frames back (udp_multicast)
         self.own_ids = own_ids
+        self.listen_ids = listen_ids
         self.drop_own = drop_own
         self.tx = TxStats()
-        if listen_ids is not None:
-            bus.set_filters([{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in sorted(listen_ids)])
+        # filtered here, not by python-can's set_filters, which discards silently: a babbling node or
+        # a fuzzer's frames must be counted (by ID class) before they are ignored
+        self.rx_filtered = 0  # standard IDs this node does not listen to
+        self.rx_extended = 0  # 29-bit IDs (the bench uses none)
+        self.rx_error_frames = 0
 
     def send(self, msg: can.Message) -> bool:
         """True when sent; a full buffer is retried MAX_TX_TRIES times, then counted as dropped."""
@@ -73,10 +78,28 @@ class NodeBus:
                 return None
             if msg is None:
                 return None
-            if self.drop_own and msg.arbitration_id in self.own_ids and not msg.is_extended_id:
+            if msg.is_error_frame:
+                self.rx_error_frames += 1
+                continue
+            if msg.is_extended_id:
+                self.rx_extended += 1
+                continue
+            fid = msg.arbitration_id
+            if self.drop_own and fid in self.own_ids:
                 self.tx.own_dropped += 1
                 continue
+            if self.listen_ids is not None and fid not in self.listen_ids:
+                self.rx_filtered += 1
+                continue
             return msg
+
+    def rx_counts(self) -> dict[str, int]:
+        """Frames ignored before any E2E check, by reason. `own_id_foreign`: frames with one of our
+        IDs that we did not send (a babbling node or a fuzzer); on a transport that echoes our own
+        frames it is what came beyond one echo per frame sent."""
+        own = self.tx.own_dropped - (self.tx.sent if self.echoes_own else 0)
+        return {"filtered": self.rx_filtered, "extended": self.rx_extended, "error_frames": self.rx_error_frames,
+                "own_id_foreign": max(0, own)}
 
     def shutdown(self) -> None:
         self.bus.shutdown()

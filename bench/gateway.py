@@ -1,0 +1,287 @@
+"""The bench's CAN fault-insertion unit: two buses joined, scheduled faults applied per frame.
+
+The plant sits on one bus, the controller on the other; the gateway forwards each node's own
+frames to the other side and nothing else, so on udp_multicast (where every socket gets its
+own frames back) a frame never returns to the bus it came from. Faults are keyed to the
+plant's sample counter, read from the LVDT frames passing through, and applied per frame type
+and direction with a seeded generator: the same plan and seed give the same faults.
+
+    python -m bench.gateway --plant-side T --controller-side T [--events JSON] [--seed N] [--report F]
+"""
+
+from __future__ import annotations
+
+import argparse
+import heapq
+import json
+import os
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import can
+import numpy as np
+
+from protocols import transport
+from protocols.codec import Codec
+from protocols.e2e import frame_crc
+from protocols.realtime import StopFlag, set_gil_switch_interval, write_json_atomic
+from protocols.schedule import Event, Schedule
+
+TO_CONTROLLER, TO_PLANT = "to_controller", "to_plant"
+
+
+@dataclass
+class DirectionStats:
+    forwarded: int = 0
+    dropped: int = 0
+    delayed: int = 0
+    duplicated: int = 0
+    reordered: int = 0
+    corrupted: int = 0
+    frozen: int = 0
+    flooded: int = 0
+    fuzzed: int = 0
+    silenced: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        return dict(self.__dict__)
+
+
+@dataclass
+class _Side:
+    """One direction of forwarding: where frames come from, where they go, its own state."""
+
+    name: str
+    src: can.BusABC
+    dst: can.BusABC
+    ids: frozenset[int]  # the frames this side forwards: those its source node sends
+    stats: DirectionStats = field(default_factory=DirectionStats)
+    delayed: list[tuple[float, int, can.Message]] = field(default_factory=list)  # heap
+    held: dict[int, can.Message] = field(default_factory=dict)  # reorder: frame waiting for the next
+    last: dict[int, can.Message] = field(default_factory=dict)  # freeze: last forwarded frame per ID
+    drop_left: dict[str, int] = field(default_factory=dict)  # drop bursts in progress, per fault
+    seq: int = 0
+
+
+class Gateway:
+    def __init__(self, plant_bus: can.BusABC, controller_bus: can.BusABC, schedule: Schedule, seed: int = 0) -> None:
+        self.codec = Codec()
+        self.schedule = schedule
+        self.seed = seed
+        self.rng = np.random.default_rng(seed)
+        self._dbc_ids = np.array(sorted(self.codec.by_id))
+        self.lock = threading.Lock()
+        self.active: list[Event] = []
+        self.applied: list[str] = []
+        self.sample = -1
+        self._lvdt = self.codec.spec("EHA_LVDT").frame_id
+        self._unwrap_base, self._last_raw = 0, None
+        self.sides = {
+            TO_CONTROLLER: _Side(TO_CONTROLLER, plant_bus, controller_bus, self.codec.ids_sent_by("Plant")),
+            TO_PLANT: _Side(TO_PLANT, controller_bus, plant_bus, self.codec.ids_sent_by("Controller")),
+        }
+        self.stop = StopFlag()
+        self._threads = [threading.Thread(target=self._serve, args=(s,), name=f"gw-{s.name}", daemon=True)
+                         for s in self.sides.values()]
+        self._threads.append(threading.Thread(target=self._flood, name="gw-flood", daemon=True))
+
+    # --- schedule ---
+    def _on_sample(self, raw: int) -> None:
+        if self._last_raw is not None and raw < self._last_raw:
+            self._unwrap_base += 65536
+        self._last_raw = raw
+        k = self._unwrap_base + raw
+        with self.lock:
+            self.sample = k
+            if 0 <= self.schedule.next_sample <= k:
+                for ev in self.schedule.due(k):
+                    if ev.action == "fault":
+                        self.active.append(ev)
+                    else:
+                        self.active = [a for a in self.active if not (a.name == ev.name and a.frame == ev.frame
+                                                                       and a.direction == ev.direction)]
+                    self.applied.append(ev.tag())
+
+    def _faults(self, frame: str, direction: str) -> list[Event]:
+        with self.lock:
+            return [a for a in self.active if a.name not in ("flood", "fuzz") and a.matches(frame, direction)]
+
+    # --- forwarding ---
+    def _send(self, side: _Side, msg: can.Message) -> None:
+        try:
+            side.dst.send(msg)
+            side.stats.forwarded += 1
+        except (can.CanError, OSError):
+            side.stats.dropped += 1
+
+    def _release_due(self, side: _Side, now: float) -> None:
+        while side.delayed and side.delayed[0][0] <= now:
+            _, _, msg = heapq.heappop(side.delayed)
+            self._send(side, msg)
+
+    def _refresh(self, msg: can.Message, counter: int) -> can.Message:
+        data = bytearray(msg.data)
+        data[1] = (data[1] & 0xF0) | (counter & 0x0F)
+        data[0] = frame_crc(msg.arbitration_id, data)
+        return can.Message(arbitration_id=msg.arbitration_id, data=data, is_extended_id=False)
+
+    def _handle(self, side: _Side, msg: can.Message) -> None:
+        fid = msg.arbitration_id
+        spec = self.codec.by_id.get(fid)
+        name = spec.name if spec else ""
+        if fid == self._lvdt and side.name == TO_CONTROLLER and len(msg.data) == 8:
+            self._on_sample(int.from_bytes(msg.data[2:4], "little"))
+        out = [can.Message(arbitration_id=fid, data=bytes(msg.data), is_extended_id=False)]
+        delay = 0.0
+        st = side.stats
+        rng = self.rng
+        for f in self._faults(name, side.name):
+            if not out:
+                break
+            if f.name == "silence":
+                st.silenced += len(out)
+                out = []
+            elif f.name == "drop":
+                key = f.tag()
+                if side.drop_left.get(key, 0) > 0 or rng.random() < f.value:
+                    side.drop_left[key] = (side.drop_left.get(key, 0) or max(f.burst, 1)) - 1
+                    st.dropped += len(out)
+                    out = []
+            elif f.name in ("freeze", "freeze_stale") and fid in side.last:
+                last = side.last[fid]
+                out = [last if f.name == "freeze_stale" else self._refresh(last, msg.data[1] & 0x0F)]
+                st.frozen += 1
+            elif f.name == "corrupt" and rng.random() < f.value:
+                data = bytearray(out[0].data)
+                for bit in rng.choice(8 * len(data), size=min(max(f.burst, 1), 8 * len(data)), replace=False):
+                    data[bit // 8] ^= 1 << (bit % 8)
+                out = [can.Message(arbitration_id=fid, data=data, is_extended_id=False)]
+                st.corrupted += 1
+            elif f.name == "duplicate" and rng.random() < f.value:
+                out = [*out, out[0]]
+                st.duplicated += 1
+            elif f.name == "reorder":
+                held = side.held.pop(fid, None)
+                if held is not None:
+                    out = [*out, held]  # the held one goes after its successor
+                    st.reordered += 1
+                elif rng.random() < f.value:
+                    side.held[fid] = out[0]
+                    out = []
+            elif f.name == "delay":
+                delay = f.value + (rng.random() * f.jitter_s if f.jitter_s > 0 else 0.0)
+        if not any(f.name in ("freeze", "freeze_stale") for f in self._faults(name, side.name)):
+            side.last[fid] = msg
+        if delay > 0:
+            t = time.monotonic() + delay
+            for m in out:
+                side.seq += 1
+                heapq.heappush(side.delayed, (t, side.seq, m))
+                st.delayed += 1
+            return
+        for m in out:
+            self._send(side, m)
+
+    def _serve(self, side: _Side) -> None:
+        set_gil_switch_interval()
+        while not self.stop:
+            now = time.monotonic()
+            self._release_due(side, now)
+            wait = 0.05 if not side.delayed else max(0.0, min(0.05, side.delayed[0][0] - now))
+            try:
+                msg = side.src.recv(wait)
+            except (can.CanError, OSError):
+                continue
+            if msg is None or msg.is_extended_id or msg.arbitration_id not in side.ids:
+                continue  # the other side's frames coming back, or not a frame this node sends
+            self._handle(side, msg)
+
+    def _junk(self, f: Event, rng: np.random.Generator) -> can.Message:
+        if f.name == "flood":
+            return can.Message(arbitration_id=f.frame_id, data=bytes(rng.integers(0, 256, 8, dtype=np.uint8)),
+                               is_extended_id=False)
+        extended = rng.random() < 0.05
+        if extended:
+            fid = int(rng.integers(0, 1 << 29))
+        elif rng.random() < 0.5:
+            fid = int(rng.choice(self._dbc_ids))
+        else:
+            fid = int(rng.integers(0, 0x800))
+        n = int(rng.integers(0, 9))
+        return can.Message(arbitration_id=fid, data=bytes(rng.integers(0, 256, n, dtype=np.uint8)), is_extended_id=extended)
+
+    def _flood(self) -> None:
+        """The babbling node and the fuzzer: junk frames at the set rate while such a fault is active.
+
+        Its own generator, so the forwarding faults' random sequence does not depend on its timing."""
+        rng = np.random.default_rng(self.seed + 1)
+        next_t = time.monotonic()
+        while not self.stop:
+            with self.lock:
+                junk = [a for a in self.active if a.name in ("flood", "fuzz")]
+            if not junk:
+                time.sleep(0.01)
+                next_t = time.monotonic()
+                continue
+            for f in junk:
+                for d in (TO_CONTROLLER, TO_PLANT):
+                    if f.direction in ("both", d):
+                        side = self.sides[d]
+                        self._send(side, self._junk(f, rng))
+                        if f.name == "flood":
+                            side.stats.flooded += 1
+                        else:
+                            side.stats.fuzzed += 1
+            next_t += 1.0 / max(f.value for f in junk)
+            time.sleep(max(0.0, next_t - time.monotonic()))
+
+    def start(self) -> None:
+        for t in self._threads:
+            t.start()
+
+    def join(self) -> None:
+        for t in self._threads:
+            t.join(timeout=2.0)
+
+    def report(self) -> dict[str, object]:
+        return {"sides": {n: s.stats.as_dict() for n, s in self.sides.items()}, "applied": list(self.applied),
+                "last_sample": self.sample, "exit_reason": self.stop.reason}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m bench.gateway", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--plant-side", required=True, help="transport of the plant's bus")
+    ap.add_argument("--controller-side", required=True, help="transport of the controller's bus")
+    ap.add_argument("--events", default="", help="scheduled events as JSON (bus faults are taken)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--report", type=Path, help="counters as JSON, written at exit")
+    ap.add_argument("--ready", type=Path, help="touch this file when both buses are open")
+    ap.add_argument("--allow-lan", action="store_true")
+    args = ap.parse_args(argv)
+    a = transport.open_bus(transport.parse(args.plant_side), allow_lan=args.allow_lan)
+    b = transport.open_bus(transport.parse(args.controller_side), allow_lan=args.allow_lan)
+    gw = Gateway(a, b, Schedule.from_json(args.events, "bus"), args.seed)
+    gw.stop.install()
+    parent = os.getppid()
+    gw.start()
+    if args.ready:
+        args.ready.write_text("ready\n")
+    while not gw.stop:
+        time.sleep(0.2)
+        if os.getppid() != parent:  # the supervisor is gone (even SIGKILLed): do not outlive it
+            gw.stop.set("supervisor gone")
+    gw.join()
+    if args.report:
+        write_json_atomic(args.report, gw.report())
+    a.shutdown()
+    b.shutdown()
+    print(f"gateway: stopped ({gw.stop.reason}); {json.dumps(gw.report()['sides'])}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
