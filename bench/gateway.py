@@ -12,6 +12,7 @@ and direction with a seeded generator: the same plan and seed give the same faul
 from __future__ import annotations
 
 import argparse
+import collections
 import heapq
 import json
 import os
@@ -25,8 +26,8 @@ import can
 import numpy as np
 
 from protocols import transport
-from protocols.codec import Codec
-from protocols.e2e import frame_crc
+from protocols.codec import SAMPLE_MAX_GAP, Codec
+from protocols.e2e import ACCEPTED, SequenceChecker, frame_crc
 from protocols.realtime import StopFlag, set_gil_switch_interval, write_json_atomic
 from protocols.schedule import Event, Schedule
 
@@ -45,6 +46,7 @@ class DirectionStats:
     flooded: int = 0
     fuzzed: int = 0
     silenced: int = 0
+    send_errors: int = 0
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
@@ -67,7 +69,10 @@ class _Side:
 
 
 class Gateway:
-    def __init__(self, plant_bus: can.BusABC, controller_bus: can.BusABC, schedule: Schedule, seed: int = 0) -> None:
+    def __init__(self, plant_bus: can.BusABC, controller_bus: can.BusABC, schedule: Schedule, seed: int = 0,
+                 echoes: bool = False) -> None:
+        """echoes: the transport hands every socket its own frames back (udp_multicast); then the
+        junk this gateway injects must not be taken for a node's frame when it comes back."""
         self.codec = Codec()
         self.schedule = schedule
         self.seed = seed
@@ -79,6 +84,10 @@ class Gateway:
         self.sample = -1
         self._lvdt = self.codec.spec("EHA_LVDT").frame_id
         self._unwrap_base, self._last_raw = 0, None
+        self._sample_check = SequenceChecker(modulus=65536, max_gap=SAMPLE_MAX_GAP)  # the clock must not jump
+        self.echoes = echoes
+        self._injected: dict[int, collections.Counter] = {id(plant_bus): collections.Counter(),
+                                                           id(controller_bus): collections.Counter()}
         self.sides = {
             TO_CONTROLLER: _Side(TO_CONTROLLER, plant_bus, controller_bus, self.codec.ids_sent_by("Plant")),
             TO_PLANT: _Side(TO_PLANT, controller_bus, plant_bus, self.codec.ids_sent_by("Controller")),
@@ -110,12 +119,15 @@ class Gateway:
             return [a for a in self.active if a.name not in ("flood", "fuzz") and a.matches(frame, direction)]
 
     # --- forwarding ---
-    def _send(self, side: _Side, msg: can.Message) -> None:
+    def _send(self, side: _Side, msg: can.Message, forwarded: bool = True) -> bool:
         try:
             side.dst.send(msg)
-            side.stats.forwarded += 1
         except (can.CanError, OSError):
-            side.stats.dropped += 1
+            side.stats.send_errors += 1
+            return False
+        if forwarded:
+            side.stats.forwarded += 1
+        return True
 
     def _release_due(self, side: _Side, now: float) -> None:
         while side.delayed and side.delayed[0][0] <= now:
@@ -132,8 +144,11 @@ class Gateway:
         fid = msg.arbitration_id
         spec = self.codec.by_id.get(fid)
         name = spec.name if spec else ""
-        if fid == self._lvdt and side.name == TO_CONTROLLER and len(msg.data) == 8:
-            self._on_sample(int.from_bytes(msg.data[2:4], "little"))
+        if (fid == self._lvdt and side.name == TO_CONTROLLER and len(msg.data) == 8
+                and frame_crc(fid, msg.data) == msg.data[0]):
+            raw = int.from_bytes(msg.data[2:4], "little")
+            if self._sample_check.check(raw) in ACCEPTED:
+                self._on_sample(raw)
         out = [can.Message(arbitration_id=fid, data=bytes(msg.data), is_extended_id=False)]
         delay = 0.0
         st = side.stats
@@ -195,7 +210,15 @@ class Gateway:
                 msg = side.src.recv(wait)
             except (can.CanError, OSError):
                 continue
-            if msg is None or msg.is_extended_id or msg.arbitration_id not in side.ids:
+            if msg is None:
+                continue
+            if self.echoes:
+                seen = self._injected[id(side.src)]
+                key = (msg.arbitration_id, bytes(msg.data))
+                if seen.get(key):
+                    seen[key] -= 1  # our own junk, handed back by the transport
+                    continue
+            if msg.is_extended_id or msg.arbitration_id not in side.ids:
                 continue  # the other side's frames coming back, or not a frame this node sends
             self._handle(side, msg)
 
@@ -230,7 +253,11 @@ class Gateway:
                 for d in (TO_CONTROLLER, TO_PLANT):
                     if f.direction in ("both", d):
                         side = self.sides[d]
-                        self._send(side, self._junk(f, rng))
+                        junk_msg = self._junk(f, rng)
+                        if self.echoes:
+                            self._injected[id(side.dst)][(junk_msg.arbitration_id, bytes(junk_msg.data))] += 1
+                        if not self._send(side, junk_msg, forwarded=False):
+                            continue
                         if f.name == "flood":
                             side.stats.flooded += 1
                         else:
@@ -264,7 +291,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     a = transport.open_bus(transport.parse(args.plant_side), allow_lan=args.allow_lan)
     b = transport.open_bus(transport.parse(args.controller_side), allow_lan=args.allow_lan)
-    gw = Gateway(a, b, Schedule.from_json(args.events, "bus"), args.seed)
+    gw = Gateway(a, b, Schedule.from_json(args.events, "bus"), args.seed,
+                 echoes=transport.echoes_own_frames(transport.parse(args.plant_side)))
     gw.stop.install()
     parent = os.getppid()
     gw.start()

@@ -34,6 +34,8 @@ _TOP = {
 }  # fmt: skip
 _PLANT = {"preset": str, "perturbation": dict, "io_hz": float, "substeps": int, "speed_hz": float,
           "pressure_hz": float, "status_hz": float, "watchdog_s": float}
+_PLANT_RANGES = (("io_hz", 1.0, 20000.0), ("substeps", 1, 1000), ("speed_hz", 0.0, 20000.0),
+                 ("pressure_hz", 0.0, 20000.0), ("status_hz", 0.0, 1000.0), ("watchdog_s", 1e-3, 10.0))
 _EVENT = {"at_s": float, "at_sample": int, "target": str, "action": str, "name": str, "value": float,
           "duration_s": float, "description": str, "frame": str, "direction": str, "jitter_s": float,
           "burst": int, "frame_id": int}
@@ -148,8 +150,10 @@ def from_dict(data: dict[str, Any], source: str = "<plan>") -> Plan:
     for req in ("name", "duration_s"):
         if req not in data:
             raise PlanError(f"{req}: missing; expected a {_TOP[req].__name__}")
-    if data["duration_s"] <= 0:
-        raise PlanError(f"duration_s: expected > 0, got {data['duration_s']!r}")
+    if not 0 < data["duration_s"] <= 24 * 3600:
+        raise PlanError(f"duration_s: expected > 0 and at most a day (86400 s), got {data['duration_s']!r}")
+    if data.get("timeout_s", 0) < 0 or data.get("transient_s", 0) < 0:
+        raise PlanError(f"timeout_s, transient_s: expected >= 0, got {data.get('timeout_s')!r}, {data.get('transient_s')!r}")
     mode = data.get("mode", "lockstep")
     if mode not in ("realtime", "lockstep"):
         raise PlanError(f"mode: expected 'realtime' or 'lockstep', got {mode!r}")
@@ -161,6 +165,9 @@ def from_dict(data: dict[str, Any], source: str = "<plan>") -> Plan:
     plant_data = data.get("plant", {})
     _check_table(plant_data, _PLANT, "plant.")
     pert = plant_data.get("perturbation", {})
+    for key, lo, hi in _PLANT_RANGES:
+        if key in plant_data and not lo <= plant_data[key] <= hi:
+            raise PlanError(f"plant.{key}: expected {lo:g} to {hi:g}, got {plant_data[key]!r}")
     plant = PlantSection(**{k: (float(v) if _PLANT[k] is float else v) for k, v in plant_data.items()})
     try:
         plant.params()

@@ -7,6 +7,7 @@ readable up to about the kill.
 
 from __future__ import annotations
 
+import struct
 import threading
 import time
 from pathlib import Path
@@ -22,38 +23,45 @@ from protocols.codec import Codec
 
 
 class TelemetryStore:
-    """Rows by source ('plant', 'ctrl'), as they arrive from the ground station's thread."""
+    """Rows by source ('plant', 'ctrl'), as they arrive from the ground station's thread.
+
+    Batches arrive 4 rows at a time; each hand-out to Rerun consolidates them into one array, so
+    a long run costs 4 bytes per value, not a numpy object per batch."""
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
-        self.chunks: dict[str, list[np.ndarray]] = {"plant": [], "ctrl": []}
+        self._fresh: dict[str, list[np.ndarray]] = {"plant": [], "ctrl": []}
+        self._done: dict[str, list[np.ndarray]] = {"plant": [], "ctrl": []}
         self.batches: dict[str, int] = {"plant": 0, "ctrl": 0}
         self.batch_gaps: dict[str, int] = {"plant": 0, "ctrl": 0}
         self._last_seq: dict[str, int] = {}
-        self._flushed: dict[str, int] = {"plant": 0, "ctrl": 0}
 
     def sink(self, sysid: int, name: str, seq: int, first: int, rows: np.ndarray) -> None:
-        if name not in self.chunks:
+        if name not in self._fresh:
             return
         with self._lock:
             last = self._last_seq.get(name)
             if last is not None and (seq - last) % 65536 != 1:
                 self.batch_gaps[name] += (seq - last - 1) % 65536
             self._last_seq[name] = seq
-            self.chunks[name].append(rows.copy())
+            self._fresh[name].append(rows.copy())
             self.batches[name] += 1
 
     def new_rows(self, name: str) -> np.ndarray | None:
         """Rows not yet handed out by this method (for streaming to Rerun)."""
         with self._lock:
-            chunks = self.chunks[name][self._flushed[name]:]
-            self._flushed[name] = len(self.chunks[name])
-        return np.concatenate(chunks) if chunks else None
+            fresh = self._fresh[name]
+            if not fresh:
+                return None
+            rows = np.concatenate(fresh)
+            self._fresh[name] = []
+            self._done[name].append(rows)
+        return rows
 
     def table(self, name: str) -> np.ndarray:
         """All rows, sorted by sample and de-duplicated, as float64."""
         with self._lock:
-            chunks = list(self.chunks[name])
+            chunks = [*self._done[name], *self._fresh[name]]
         ncols = len(PLANT_COLUMNS if name == "plant" else CTRL_COLUMNS)
         if not chunks:
             return np.zeros((0, ncols))
@@ -65,8 +73,11 @@ class TelemetryStore:
 class CanRecorder:
     """Listens to the whole bus and writes ASC (flushed each second) and BLF."""
 
-    def __init__(self, bus: can.BusABC, run_dir: Path, write_blf: bool = True, stem: str = "can") -> None:
+    def __init__(self, bus: can.BusABC, run_dir: Path, write_blf: bool = True, stem: str = "can",
+                 channel: int = 1) -> None:
         self.bus = bus
+        self.channel = channel  # the log's channel number (1 plant side, 2 controller side of a gateway)
+        self.write_errors = 0
         self.asc = can.ASCWriter(str(run_dir / f"{stem}.asc"))
         self.blf = can.BLFWriter(str(run_dir / f"{stem}.blf")) if write_blf else None
         self.codec = Codec()
@@ -79,11 +90,17 @@ class CanRecorder:
         self._thread.start()
 
     def record(self, msg: can.Message) -> None:
+        """Never raises: a frame a writer cannot take is counted, and recording goes on."""
         self.frames += 1
         self.by_id[msg.arbitration_id] = self.by_id.get(msg.arbitration_id, 0) + 1
-        self.asc.on_message_received(msg)
-        if self.blf is not None:
-            self.blf.on_message_received(msg)
+        msg.channel = self.channel  # transports name channels freely; BLF wants a small integer
+        for writer in (self.asc, self.blf):
+            if writer is None:
+                continue
+            try:
+                writer.on_message_received(msg)
+            except (ValueError, OverflowError, struct.error):
+                self.write_errors += 1
 
     def _serve(self) -> None:
         last_flush = time.monotonic()

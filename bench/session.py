@@ -36,7 +36,8 @@ from protocols.mavlink import CONTROLLER_SYSID, PLANT_SYSID, GroundStation, free
 from protocols.schedule import Schedule
 from protocols.transport import TransportSpec
 
-HEARTBEAT_TIMEOUT_S = 60.0  # children compile their numba kernels before the first heartbeat
+HEARTBEAT_TIMEOUT_S = 60.0
+RSS_EVERY_S = 5.0  # children compile their numba kernels before the first heartbeat
 
 
 @dataclass(frozen=True)
@@ -101,6 +102,7 @@ class Session:
         self.children: dict[str, _Child] = {}
         self.events: list[tuple[float, str, str]] = []
         self.planned_kills: dict[str, int] = {}
+        self.rss: dict[str, list[tuple[float, int]]] = {}  # process -> (s since start, resident KiB)
         self._interrupted = False
 
     # --- transport ---
@@ -321,7 +323,8 @@ class Session:
         ctrl_spec = self._controller_side(spec)
         ctrl_recorder = None
         if ctrl_spec != spec:  # the gateway's other side: what the controller saw, in a log of its own
-            ctrl_recorder = CanRecorder(transport.open_bus(ctrl_spec), self.run_dir, stem="can_controller_side")
+            ctrl_recorder = CanRecorder(transport.open_bus(ctrl_spec), self.run_dir, stem="can_controller_side",
+                                        channel=2)
             ctrl_recorder.start()
         streamer = None
         if plan.demand:
@@ -379,6 +382,14 @@ class Session:
         rrd.close()
         return record
 
+    def _sample_rss(self, t: float) -> None:
+        pids = {"supervisor": os.getpid()}
+        pids.update({n: c.proc.pid for n, c in self.children.items() if c.proc is not None and c.proc.poll() is None})
+        for name, pid in pids.items():
+            kib = _rss_kib(pid)
+            if kib is not None:
+                self.rss.setdefault(name, []).append((round(t, 1), kib))
+
     def _plans_controller_silence(self) -> bool:
         """Lockstep with a silenced or killed controller, or pacing frames lost on the bus: the plant
         ending on its lockstep timeout is the expected reaction, judged by the criteria."""
@@ -435,8 +446,12 @@ class Session:
         done_k = 0
         kills = sorted((e for e in plan.scheduled_events() if e.action == "kill"), key=lambda e: e.sample)
         k_first: int | None = None
+        next_rss = 0.0
         while True:
             time.sleep(0.2)
+            if time.monotonic() >= next_rss:  # memory of every process, for soak runs and leaks
+                self._sample_rss(time.monotonic() - t0)
+                next_rss = time.monotonic() + RSS_EVERY_S
             plant_rows = store.new_rows("plant")
             ctrl_rows = store.new_rows("ctrl")
             rrd.push(plant_rows, ctrl_rows)
@@ -445,7 +460,7 @@ class Session:
                 done_k = int(progress_rows[-1, 0]) - (k_first if k_first is not None else int(progress_rows[0, 0]))
                 k_first = k_first if k_first is not None else int(progress_rows[0, 0])
             now = time.monotonic()
-            if self.progress and now - last_draw > 0.5:
+            if self.progress and now - last_draw > (0.5 if sys.stderr.isatty() else 10.0):
                 _progress(done_k, n_total, now - t0)
                 last_draw = now
             while kills and done_k >= kills[0].sample:
@@ -506,6 +521,8 @@ class Session:
         m = metrics_mod.compute(plant_t, ctrl_t, 1.0 / plan.plant.io_hz, plan.transient_s, plan.mode,
                                 cfg.model.omega_max, (plan.demand or plan.reference).get("kind", "seed"))
         m["telemetry_batch_gaps"] = dict(store.batch_gaps)
+        m["rss_kib"] = {name: {"first": v[0][1], "last": v[-1][1], "max": max(x for _, x in v), "samples": len(v),
+                               "span_s": v[-1][0] - v[0][0], "series": v} for name, v in self.rss.items() if v}
         if plan.external:
             m["external"] = plan.external
             m["true_position_recorded"] = plan.external != "plant"  # a real rig shows only its LVDT
@@ -513,6 +530,7 @@ class Session:
         # the supervisor's whole process: recorder, ground station, Rerun logging (and the children too on virtual)
         m["supervisor_cpu_share"] = (_cpu_s() - self._cpu0) / wall if wall > 0 else 0.0
         m["can_frames_recorded"] = recorder.counts_by_name()
+        m["can_log_write_errors"] = recorder.write_errors
         processes: dict[str, Any] = {}
         for name, c in self.children.items():
             rep_path = self.run_dir / f"{name}.report.json"
@@ -548,6 +566,16 @@ class Session:
         return record
 
 
+def _rss_kib(pid: int) -> int | None:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1])
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
 def _cpu_s() -> float:
     t = os.times()
     return t.user + t.system
@@ -556,7 +584,9 @@ def _cpu_s() -> float:
 def _progress(k: int, n: int, elapsed: float, end: bool = False) -> None:
     frac = min(1.0, k / n) if n else 1.0
     bar = "#" * int(30 * frac)
-    sys.stderr.write(f"\r  [{bar:<30}] {100 * frac:5.1f}%  sample {k}/{n}  {elapsed:6.1f} s" + ("\n" if end else ""))
+    tty = sys.stderr.isatty()  # a log file gets a line every 10 s instead of carriage returns
+    sys.stderr.write(("\r" if tty else "") + f"  [{bar:<30}] {100 * frac:5.1f}%  sample {k}/{n}  {elapsed:6.1f} s"
+                     + ("\n" if end or not tty else ""))
     sys.stderr.flush()
 
 

@@ -204,3 +204,25 @@ def test_silencing_the_lvdt_in_real_time_times_out_the_controller_and_trips_the_
     assert any("watchdog tripped" in t for t in texts), texts
     assert "watchdog_detection_s" in summary["metrics"]
     assert summary["processes"]["gateway"]["exit_code"] == 0
+
+
+@needs_isolated
+@pytest.mark.isolated
+def test_the_shipped_bus_fault_plan_passes_through_a_gateway_process(runs_dir):
+    """plans/fault-bus.toml through hil-bench: the gateway is a process on two isolated buses, where
+    every socket gets its own frames back (its injected junk must not be forwarded as a node's)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    r = subprocess.run([sys.executable, "-m", "bench", "run", "fault-bus", "--transport", "isolated", "--quiet",
+                        "--runs-dir", str(runs_dir)], capture_output=True, text=True, timeout=110, cwd=root)
+    (run_dir,) = runs_dir.iterdir()
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert r.returncode == 0 and summary["verdict"] == "PASS", summary["criteria"]
+    assert summary["processes"]["gateway"]["exit_code"] == 0
+    sides = summary["metrics"]["gateway"]
+    assert sides["to_plant"]["flooded"] > 100 and sides["to_controller"]["fuzzed"] > 100
+    for name in ("can.asc", "can_controller_side.asc", "can_controller_side.blf"):
+        assert (run_dir / name).stat().st_size > 0

@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import can
@@ -42,6 +43,16 @@ def hil_bench(*args: str, timeout: float = 240) -> subprocess.CompletedProcess:
     ({"criteria": [{"metric": "tracking_rms_m"}]}, r"criteria\[0\]: expected a min or a max"),
     ({"transport": "socketcan:a:b"}, "transport: expected socketcan"),
     ({"reference": {"kind": "square", "amplitude": 1}}, r"reference\.amplitude: unknown"),
+    ({"duration_s": -3.0}, "duration_s: expected > 0"),
+    ({"plant": {"io_hz": 0}}, r"plant\.io_hz: expected 1 to 20000, got 0"),
+    ({"plant": {"watchdog_s": 100.0}}, r"plant\.watchdog_s: expected 0\.001 to 10"),
+    ({"plant": {"substeps": 0}}, r"plant\.substeps: expected 1 to 1000"),
+    ({"external": "both"}, "external: expected 'controller', 'plant'"),
+    ({"events": [{"at_s": 1.0, "target": "bus", "action": "fault", "name": "drop", "value": 2.0}]},
+     r"events\[0\]\.value: expected a probability"),
+    ({"events": [{"at_s": 1.0, "target": "bus", "action": "fault", "name": "drop", "value": 0.5, "frame": "EHA_X"}]},
+     r"events\[0\]\.frame: expected a frame of the DBC"),
+    ({"reference": {"kind": "stream"}}, "demand: expected a reference table"),
 ])
 def test_bad_plans_are_rejected_with_the_field_named(patch, message):
     data = {"name": "t", "duration_s": 1.0, **patch}
@@ -54,6 +65,21 @@ def test_all_shipped_plans_validate():
     assert len(files) >= 8
     for f in files:
         plan_mod.load(f)
+
+
+def test_malformed_toml_and_records_name_the_file_and_leave_no_run_folder(runs_dir, tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('name = "x"\nduration_s = = 3\n')
+    r = hil_bench("run", str(bad), "--runs-dir", str(runs_dir))
+    assert r.returncode == 2 and "bad.toml: invalid TOML" in r.stderr
+    rec = tmp_path / "record.json"
+    rec.write_text('{"plan": {"name": "x", "duration_s": 3, "plant": {"io_hz": "fast"}}}')
+    r = hil_bench("run", str(rec), "--runs-dir", str(runs_dir))
+    assert r.returncode == 2 and "plant.io_hz: expected float, got str" in r.stderr
+    rec.write_text('{"plan": ')
+    r = hil_bench("run", str(rec), "--runs-dir", str(runs_dir))
+    assert r.returncode == 2 and "invalid JSON" in r.stderr
+    assert list(runs_dir.iterdir()) == []
 
 
 def test_missing_plan_file_leaves_no_run_folder(runs_dir):
@@ -144,6 +170,22 @@ def test_realtime_smoke_session(runs_dir):
     assert "latency_p50_us" in summary["metrics"] and "plant_lateness_p99_us" in summary["metrics"]
 
 
+def _background_run(runs_dir: Path, plan: str, duration: float) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "bench", "run", plan, "--duration", str(duration),
+                             "--runs-dir", str(runs_dir), "--quiet", "--transport", "isolated"],
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def _wait_run_dir(runs_dir: Path, ready: Callable[[Path], bool], timeout: float = 90.0) -> Path | None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        time.sleep(0.5)
+        for d in runs_dir.glob("*"):
+            if ready(d):
+                return d
+    return None
+
+
 def _our_children() -> list[str]:
     out = subprocess.run(["pgrep", "-af", "python.*-m (plant_emulator|controller_target) run"],
                          capture_output=True, text=True)
@@ -153,21 +195,17 @@ def _our_children() -> list[str]:
 @needs_isolated
 @pytest.mark.isolated
 def test_killed_controller_fails_the_run_by_name_and_leaves_no_orphans(runs_dir):
-    proc = subprocess.Popen([sys.executable, "-m", "bench", "run", "seed-sine", "--duration", "20",
-                             "--runs-dir", str(runs_dir), "--quiet", "--transport", "isolated"],
-                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    pid = None
-    deadline = time.monotonic() + 90
-    while time.monotonic() < deadline and pid is None:
-        time.sleep(0.5)
-        for d in runs_dir.glob("*"):
-            log = d / "plant.log"
-            if log.is_file() and log.stat().st_size > 0:  # plant is up, so is the controller
-                ctl = [ln for ln in _our_children() if "controller_target" in ln and str(d) in ln]
-                if ctl:
-                    time.sleep(3.0)  # let the run start
-                    pid = int(ctl[0].split()[0])
-    assert pid is not None, "controller never started"
+    proc = _background_run(runs_dir, "seed-sine", 20)
+
+    def controller_up(d: Path) -> bool:
+        log = d / "plant.log"  # the plant is up, so is the controller
+        return log.is_file() and log.stat().st_size > 0 and any(
+            "controller_target" in ln and str(d) in ln for ln in _our_children())
+
+    run_dir = _wait_run_dir(runs_dir, controller_up)
+    assert run_dir is not None, "controller never started"
+    time.sleep(3.0)  # let the run start
+    pid = int(next(ln for ln in _our_children() if "controller_target" in ln and str(run_dir) in ln).split()[0])
     os.kill(pid, signal.SIGKILL)
     out, _ = proc.communicate(timeout=60)
     assert proc.returncode == 1, out
@@ -224,3 +262,44 @@ def test_streamed_position_demand_is_tracked_and_never_late(runs_dir):
     assert m["steady_state_rms_m"] < 1e-6  # the controller tracked what the bench streamed
     frames = rec.metrics["can_frames_recorded"]
     assert frames["EHA_PositionDemand"] >= 9000
+
+
+@needs_isolated
+@pytest.mark.isolated
+@pytest.mark.slow
+def test_sigkill_of_the_supervisor_leaves_readable_logs_and_no_process_behind(runs_dir):
+    """The supervisor dies mid-run: ASC and .rrd stay readable up to about the kill; the plant, the
+    controller and the gateway stop by themselves (heartbeat lost, parent gone)."""
+    plan_file = runs_dir.parent / "kill-me.toml"
+    plan_file.write_text("gateway = true\n" + (ROOT / "plans" / "seed-sine.toml").read_text()
+                         .replace('mode = "lockstep"', 'mode = "realtime"'))
+    proc = _background_run(runs_dir, str(plan_file), 60)
+    run_dir = _wait_run_dir(runs_dir, lambda d: (d / "can.asc").is_file() and (d / "can.asc").stat().st_size > 200_000)
+    assert run_dir is not None, "the run never started"
+    time.sleep(2.0)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait(10)
+    deadline = time.monotonic() + 20  # plant: 3 s without heartbeat; controller: 6 s; gateway: parent gone
+    left = [ln for ln in _our_children() if str(run_dir) in ln]
+    while left and time.monotonic() < deadline:
+        time.sleep(0.5)
+        left = [ln for ln in _our_children() + _gateways() if str(run_dir) in ln]
+    assert left == [], left
+    codec = Codec()
+    n = 0
+    for msg in can.ASCReader(str(run_dir / "can.asc")):
+        if msg.arbitration_id in codec.by_id and len(msg.data) == codec.by_id[msg.arbitration_id].length:
+            codec.decode_raw(msg.arbitration_id, msg.data)
+            n += 1
+    assert n > 2000
+    from rerun.chunk import RrdReader
+
+    chunks = sum(1 for _ in RrdReader(str(run_dir / "recording.rrd")).stream())
+    assert chunks > 5
+    record = json.loads((run_dir / "record.json").read_text())
+    assert record["status"] == "running" and not (run_dir / "summary.json").exists()  # not mistaken for complete
+
+
+def _gateways() -> list[str]:
+    out = subprocess.run(["pgrep", "-af", "python.*-m bench.gateway"], capture_output=True, text=True)
+    return [line for line in out.stdout.splitlines() if "pgrep" not in line]

@@ -1,0 +1,74 @@
+"""hil-bench soak: a long real-time session; frame loss and memory growth of every process."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+from bench import plan as plan_mod
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("soak", help="run a plan in real time for a long time; report frame loss and memory growth",
+                       description=__doc__)
+    p.add_argument("--minutes", type=float, default=60.0, help="length of the run (default 60)")
+    p.add_argument("--plan", default="seed-sine", help="plan to soak (default seed-sine), run in real time")
+    p.add_argument("--transport", default="auto", help="bus (default auto)")
+    p.add_argument("--runs-dir", type=Path, default=Path("runs"))
+    p.add_argument("--out", type=Path, help="JSON file (default: soak.json in the run folder)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from bench.cli._transport import enter
+
+    spec, why = enter(args.transport)
+    from bench.session import Session
+
+    d = plan_mod.load(args.plan).to_dict()
+    d.pop("resolved")
+    d.update(name=f"soak-{d['name']}", mode="realtime", duration_s=args.minutes * 60.0, transport=str(spec),
+             timeout_s=args.minutes * 60.0 * 1.5 + 120.0)
+    plan = plan_mod.from_dict(d, source="soak")
+    print(f"hil-bench soak: {args.minutes:g} min of {args.plan} in real time over {spec} ({why})")
+    rec = Session(plan, args.runs_dir, progress=True).run()
+    report = soak_report(rec.metrics, rec.wall_s)
+    report.update(run=str(rec.run_dir), verdict=rec.verdict, error=rec.error)
+    path = args.out or rec.run_dir / "soak.json"
+    path.write_text(json.dumps(report, indent=2))
+    print(format_report(report))
+    print(f"saved {path}")
+    return 0 if not rec.error else 1
+
+
+def soak_report(m: dict[str, Any], wall_s: float) -> dict[str, Any]:
+    frames = {node: {f: {k: st.get(k, 0) for k in ("received", "accepted", "lost", "duplicate", "reordered",
+                                                     "bad_crc", "bad_length", "out_of_window")}
+                     for f, st in per.items()} for node, per in m.get("frames", {}).items()}
+    mem = {}
+    for name, r in m.get("rss_kib", {}).items():
+        series = r.get("series", [])
+        # growth after warm-up (imports, first allocations): from 20% of the run, at most 60 s in
+        warm = min(0.2 * r["span_s"], 60.0)
+        after = [(t, kib) for t, kib in series if t >= series[0][0] + warm] if series else []
+        (t0, k0), (t1, k1) = (after[0], after[-1]) if len(after) >= 2 else ((0.0, r["first"]), (r["span_s"], r["last"]))
+        mem[name] = {k: v for k, v in r.items() if k != "series"}
+        mem[name].update(growth_kib=k1 - k0, growth_kib_per_hour=(k1 - k0) / max(t1 - t0, 1.0) * 3600.0,
+                         measured_over_s=t1 - t0)
+    return {"wall_s": wall_s, "samples_missing": m.get("samples_missing"), "overruns": m.get("plant_overrun_cycles"),
+            "frames": frames, "memory": mem}
+
+
+def format_report(r: dict[str, Any]) -> str:
+    lines = [f"wall {r['wall_s']:.0f} s, samples missing {r['samples_missing']}, plant overruns {r['overruns']}",
+             "frame loss (receiver: frame received / lost / rejected):"]
+    for node, per in r["frames"].items():
+        for f, st in per.items():
+            rej = sum(st[k] for k in ("duplicate", "reordered", "bad_crc", "bad_length", "out_of_window"))
+            lines.append(f"  {node:<10} {f:<22} {st['received']:>9} / {st['lost']:>6} / {rej:>6}")
+    lines.append("memory (resident KiB: first -> last, growth per hour):")
+    for name, v in r["memory"].items():
+        lines.append(f"  {name:<10} {v['first']:>8} -> {v['last']:>8}  {v['growth_kib_per_hour']:+.0f} KiB/h "
+                     f"after warm-up, over {v['measured_over_s']:.0f} s")
+    return "\n".join(lines)
