@@ -30,8 +30,9 @@ PLAN_DIR = Path(__file__).resolve().parent.parent / "plans"
 _TOP = {
     "name": str, "description": str, "duration_s": float, "mode": str, "transport": str, "seed": int,
     "transient_s": float, "plant": dict, "controller": dict, "reference": dict, "criteria": list,
-    "timeout_s": float, "events": list, "external": str, "demand": dict, "gateway": bool,
+    "timeout_s": float, "events": list, "external": str, "demand": dict, "gateway": bool, "realtime": dict,
 }  # fmt: skip
+_REALTIME = {"fifo": int, "mlock": bool}
 _PLANT = {"preset": str, "perturbation": dict, "io_hz": float, "substeps": int, "speed_hz": float,
           "pressure_hz": float, "status_hz": float, "watchdog_s": float}
 _PLANT_RANGES = (("io_hz", 1.0, 20000.0), ("substeps", 1, 1000), ("speed_hz", 0.0, 20000.0),
@@ -75,6 +76,7 @@ class Plan:
     external: str = ""  # "controller" or "plant": a real device on the bus; the bench starts only the other side
     demand: dict[str, Any] = field(default_factory=dict)  # reference the bench streams (reference.kind = "stream")
     gateway: bool = False  # force the gateway into the path without bus faults (to measure it)
+    realtime: dict[str, Any] = field(default_factory=dict)  # {fifo = priority, mlock = true}: off by default
 
     def scheduled_events(self) -> list[Event]:
         return [_event(e, self.plant.io_hz, f"events[{i}]") for i, e in enumerate(self.events)]
@@ -202,6 +204,10 @@ def from_dict(data: dict[str, Any], source: str = "<plan>") -> Plan:
             make_reference(demand)
         except ControllerError as exc:
             raise PlanError(f"demand: {exc}") from exc
+    rt = data.get("realtime", {})
+    _check_table(rt, _REALTIME, "realtime.")
+    if not 0 <= rt.get("fifo", 0) <= 99:
+        raise PlanError(f"realtime.fifo: expected a SCHED_FIFO priority 0 (off) to 99, got {rt['fifo']!r}")
     external = data.get("external", "")
     if external not in ("", "controller", "plant"):
         raise PlanError(f"external: expected 'controller', 'plant' or '' (none), got {external!r}")
@@ -235,7 +241,7 @@ def from_dict(data: dict[str, Any], source: str = "<plan>") -> Plan:
         mode=mode, transport=tr, seed=int(data.get("seed", 0)), transient_s=float(data.get("transient_s", 2.0)),
         plant=plant, controller=ctrl, reference=dict(reference), criteria=tuple(criteria),
         timeout_s=float(data.get("timeout_s", 0.0)), events=tuple(events), external=external, demand=dict(demand),
-        gateway=bool(data.get("gateway", False)),
+        gateway=bool(data.get("gateway", False)), realtime=dict(rt),
     )  # fmt: skip
 
 

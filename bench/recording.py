@@ -166,6 +166,25 @@ ENTITIES = {
 
 
 BATCH_ROWS = 1000
+
+
+def viewer_argv(*args: str) -> list[str]:
+    """The Rerun viewer, its server bound to loopback (rerun's own default, and spawn()'s, is 0.0.0.0)."""
+    import shutil
+    import sys
+
+    exe = shutil.which("rerun")
+    head = [exe] if exe else [sys.executable, "-m", "rerun"]
+    return [*head, "--bind", "127.0.0.1", *args]
+
+
+def spawn_viewer(port: int = 9876) -> None:
+    """A viewer for --live; it stays open for the user after the run (its own session)."""
+    import subprocess
+
+    subprocess.Popen(viewer_argv("--port", str(port)), stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                     stderr=subprocess.DEVNULL, start_new_session=True)
+    time.sleep(2.0)  # let it listen before the first chunk
 LIVE_URL = "rerun+http://127.0.0.1:9876/proxy"  # loopback only, like every listener of the bench
 
 
@@ -181,7 +200,7 @@ class RerunWriter:
         else:
             url = LIVE_URL if live == "spawn" else live
             if live == "spawn":
-                self.rec.spawn(connect=False)
+                spawn_viewer()
             self.rec.set_sinks(rr.FileSink(str(path)), rr.GrpcSink(url), default_blueprint=blueprint())
         self.period = period
         self.rec.log("tracking", rr.SeriesLines(names=["x true [m]", "x_ref [m]", "LVDT [m]"]), static=True)

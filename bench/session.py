@@ -123,7 +123,7 @@ class Session:
                 "--status-hz", repr(ps.status_hz), "--watchdog", repr(ps.watchdog_s), "--seed", str(self.plan.seed),
                 "--duration", repr(self.plan.duration_s), "--mavlink", f"127.0.0.1:{port}",
                 "--sysid", str(PLANT_SYSID), "--wait-start", "--report", str(self.run_dir / "plant.report.json"),
-                "--events", self._events_json()]
+                "--events", self._events_json(), *self._rt_flags()]
         for k, v in ps.perturbation.items():
             argv += ["--perturb", f"{k}={v!r}"]
         return argv
@@ -133,7 +133,8 @@ class Session:
         return [sys.executable, "-m", "controller_target", "run", "--transport", str(spec),
                 "--config", json.dumps(cfg), "--reference", json.dumps(self.plan.reference),
                 "--mavlink", f"127.0.0.1:{port}", "--sysid", str(CONTROLLER_SYSID),
-                "--report", str(self.run_dir / "controller.report.json"), "--events", self._events_json()]
+                "--report", str(self.run_dir / "controller.report.json"), "--events", self._events_json(),
+                *self._rt_flags()]
 
     def _controller_side(self, spec: TransportSpec) -> TransportSpec:
         """The controller's bus: the plant's, or a second one when the gateway joins them."""
@@ -183,6 +184,10 @@ class Session:
         th = threading.Thread(target=main, name="gateway", daemon=True)
         self.children["gateway"] = _Child("gateway", thread=th, stop=gw.stop)
         th.start()
+
+    def _rt_flags(self) -> list[str]:
+        rt = self.plan.realtime
+        return (["--fifo", str(rt["fifo"])] if rt.get("fifo") else []) + (["--mlock"] if rt.get("mlock") else [])
 
     def _events_json(self) -> str:
         return json.dumps([asdict(e) for e in self.plan.scheduled_events() if e.action != "kill"])

@@ -33,6 +33,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--supervisor-timeout", type=float, default=3.0, help="disarm after this long without heartbeat")
     p.add_argument("--report", type=Path, help="write counters as JSON here at exit")
     p.add_argument("--allow-lan", action="store_true", help="let udp_multicast run outside a private namespace")
+    p.add_argument("--fifo", type=int, default=0, help="SCHED_FIFO priority (needs privileges; default off)")
+    p.add_argument("--mlock", action="store_true", help="mlockall the process (needs privileges; default off)")
     p.add_argument("--events", default="", help="scheduled events as a JSON list (what hil-bench passes; see "
                    "protocols/schedule.py), applied at their sample index")
     args = parser.parse_args(argv)
@@ -90,6 +92,10 @@ def _run(args: argparse.Namespace) -> int:
     if args.arm:
         node.command("arm", [1.0])
         node.command("start", [0.0])
+    from protocols.realtime import try_realtime
+
+    for line in try_realtime(args.fifo, args.mlock):
+        print(f"controller: {line}", file=sys.stderr)
     runner = ControllerRunner(node, bus, RunOptions(args.clock, args.duration,
                                                     args.supervisor_timeout if link else 0.0), link, stop)
     reason = runner.run()

@@ -38,6 +38,7 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--events", default="", help="scheduled events as a JSON list (what hil-bench passes; see "
                    "protocols/schedule.py), applied at their sample index")
     p.add_argument("--fifo", type=int, default=0, help="SCHED_FIFO priority (needs privileges; default off)")
+    p.add_argument("--mlock", action="store_true", help="mlockall the process (needs privileges; default off)")
 
 
 def _add_replay(sub: argparse._SubParsersAction) -> None:
@@ -152,7 +153,7 @@ def _run(args: argparse.Namespace) -> int:
         table.add("PLANT_WD_TIMEOUT", args.watchdog, 0.001, 10.0, "command watchdog timeout, s")
         link = ComponentLink(args.mavlink, args.sysid or PLANT_SYSID, table)
         link.start()
-    for line in try_realtime(args.fifo):
+    for line in try_realtime(args.fifo, args.mlock):
         print(f"plant: {line}", file=sys.stderr)
     runner = PlantRunner(node, bus, RunOptions(args.mode, args.duration, args.lockstep_timeout,
                                                args.supervisor_timeout if link else 0.0), link, stop)

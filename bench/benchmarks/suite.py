@@ -34,6 +34,7 @@ class Settings:
     round_trips: int = 2000
     repeats: int = 5
     cpu: str = ""  # taskset CPU list for the children, "" = no pinning
+    fifo: int = 0  # SCHED_FIFO priority for the plant and controller of the bench's sessions (0 = off)
     runs_dir: Path = Path("runs")
 
 
@@ -94,11 +95,13 @@ def bare_periodic(settings: Settings, rate_hz: float, seconds: float) -> dict[st
 
 # --- the bench ---
 def _session_plan(mode: str, duration_s: float, rate_hz: float, spec: TransportSpec,
-                  extra: dict[str, Any] | None = None) -> plan_mod.Plan:
+                  extra: dict[str, Any] | None = None, fifo: int = 0) -> plan_mod.Plan:
     d = plan_mod.load("seed-sine").to_dict()
     d.pop("resolved")
     d.update(name=f"bench-{mode}-{rate_hz / 1000:g}khz", mode=mode, duration_s=duration_s, transport=str(spec),
              criteria=[], timeout_s=duration_s * (1.5 if mode == "realtime" else 40.0) + 120.0, **(extra or {}))
+    if fifo:
+        d["realtime"] = {"fifo": fifo, "mlock": True}
     d["plant"]["io_hz"] = rate_hz
     d["controller"] = {**d["controller"], "rate_hz": rate_hz}
     return plan_mod.from_dict(d, source="bench")
@@ -108,7 +111,7 @@ def _session(settings: Settings, mode: str, duration_s: float, rate_hz: float = 
              extra: dict[str, Any] | None = None) -> dict[str, Any]:
     from bench.session import Session
 
-    plan = _session_plan(mode, duration_s, rate_hz, settings.spec, extra)
+    plan = _session_plan(mode, duration_s, rate_hz, settings.spec, extra, settings.fifo)
     rec = Session(plan, settings.runs_dir, progress=False).run()
     plant_t = np.load(rec.run_dir / "telemetry_plant.npy")
     ctrl_t = np.load(rec.run_dir / "telemetry_controller.npy")

@@ -29,6 +29,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--rates", help="comma-separated loop rates in Hz for the sweep (default 1000,2000,3000,5000)")
     p.add_argument("--baseline-duration", type=float, help="seconds of each timed baseline (default 60, --quick 10)")
     p.add_argument("--round-trips", type=int, default=2000, help="bare ping-pong round trips (default 2000)")
+    p.add_argument("--fifo", type=int, default=0,
+                   help="run the sessions' plant and controller under SCHED_FIFO at this priority with mlockall "
+                        "(needs privileges; default 0 = off)")
     p.add_argument("--cpu", default="", help="pin the bare baselines to this taskset CPU list (default: no pinning)")
     p.add_argument("--runs-dir", type=Path, default=Path("runs"), help="where the sessions' run folders go")
     p.add_argument("--skip", default="",
@@ -64,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
     settings = suite.Settings(
         spec=spec, realtime_s=args.duration or (10.0 if quick else 60.0), sweep_s=5.0 if quick else 10.0,
         baseline_s=args.baseline_duration or (10.0 if quick else 60.0), round_trips=args.round_trips,
-        repeats=3 if quick else 5, cpu=args.cpu, runs_dir=runs_dir,
+        repeats=3 if quick else 5, cpu=args.cpu, runs_dir=runs_dir, fifo=args.fifo,
     )  # fmt: skip
     rates = tuple(float(r) for r in args.rates.split(",")) if args.rates else ((1000.0, 2000.0) if quick else suite.RATES_HZ)
     skip = {s for s in args.skip.split(",") if s}

@@ -3,9 +3,7 @@
 from __future__ import annotations
 
 import argparse
-import shutil
 import subprocess
-import sys
 from pathlib import Path
 
 from bench.cli.show import resolve_run
@@ -22,7 +20,8 @@ def run(args: argparse.Namespace) -> int:
     rrd = resolve_run(args.run, args.runs_dir) / "recording.rrd"
     if not rrd.is_file():
         raise BenchError(f"{rrd}: no recording in this run")
-    exe = shutil.which("rerun")
-    cmd = [exe, str(rrd)] if exe else [sys.executable, "-m", "rerun", str(rrd)]
+    from bench.recording import viewer_argv
+
+    cmd = viewer_argv(str(rrd))
     print(" ".join(cmd))
     return subprocess.call(cmd)
