@@ -70,6 +70,9 @@ class TelemetryStore:
         return data[idx]
 
 
+DRAIN_S = 0.005
+
+
 class CanRecorder:
     """Listens to the whole bus and writes ASC (flushed each second) and BLF."""
 
@@ -103,18 +106,27 @@ class CanRecorder:
                 self.write_errors += 1
 
     def _serve(self) -> None:
+        """Drain what is queued, then sleep: one wake-up per DRAIN_S instead of one per frame, so
+        the recorder does not compete with the plant and controller for the CPU at every frame.
+        Timestamps are the kernel's receive times (udp_multicast, SocketCAN), so a late read keeps them."""
         last_flush = time.monotonic()
-        while not self._stop.is_set():
-            try:
-                msg = self.bus.recv(0.1)
-            except (can.CanError, OSError):
-                msg = None
-            if msg is not None:
+        while True:
+            stopping = self._stop.is_set()
+            while True:
+                try:
+                    msg = self.bus.recv(0.0)
+                except (can.CanError, OSError):
+                    msg = None
+                if msg is None:
+                    break
                 self.record(msg)
+            if stopping:  # the last drain ran after the stop was asked: nothing queued is lost
+                break
             now = time.monotonic()
             if now - last_flush >= 1.0:
                 self.asc.file.flush()
                 last_flush = now
+            self._stop.wait(DRAIN_S)
 
     def stop(self) -> None:
         self._stop.set()
