@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from pathlib import Path
 
 from controller_target.node import (
     MODE_IDLE,
@@ -16,15 +15,9 @@ from controller_target.node import (
     TELEMETRY_COLUMNS,
     ControllerNode,
 )
-from protocols.mavlink import ComponentLink, TelemetryRing
-from protocols.realtime import (
-    LoopUsage,
-    StopFlag,
-    gc_quiet,
-    set_gil_switch_interval,
-    set_timer_slack_ns,
-    write_json_atomic,
-)
+from protocols.mavlink import ComponentLink
+from protocols.noderunner import NodeRunner
+from protocols.realtime import StopFlag
 from protocols.transport.nodebus import NodeBus
 
 HOUSEKEEPING_S = 0.01
@@ -39,17 +32,16 @@ class RunOptions:
     exit_on_supervisor_loss_s: float = 6.0
 
 
-class ControllerRunner:
+class ControllerRunner(NodeRunner):
+    name = "controller"
+    ring_name = "ctrl"
+    columns = TELEMETRY_COLUMNS
+
     def __init__(self, node: ControllerNode, bus: NodeBus, options: RunOptions, link: ComponentLink | None = None,
                  stop: StopFlag | None = None) -> None:
-        self.node = node
-        self.bus = bus
-        self.opt = options
-        self.link = link
-        self.stop = stop if stop is not None else StopFlag()
-        self.ring: TelemetryRing | None = link.ring("ctrl", len(TELEMETRY_COLUMNS)) if link else None
-        self.exit_reason = ""
-        self.usage = LoopUsage()
+        super().__init__(node, bus, options, link, stop)
+        self.node: ControllerNode = node
+        self.opt: RunOptions = options
         self._t_first: float | None = None
         self._k_first = 0
         self._next_status = 0.0
@@ -117,50 +109,37 @@ class ControllerRunner:
         if self.opt.duration_s > 0 and node.k0 is not None and (node.k - node.k0) * node.config.period >= self.opt.duration_s:
             self.stop.set("duration reached")
 
-    def run(self) -> str:
-        set_timer_slack_ns(1000)
-        set_gil_switch_interval()
+    def _loop(self) -> None:
         self._last_y = 0.0
         self._latest: dict[str, float] | None = None
-        with gc_quiet(), self.usage:
-            next_hk = time.monotonic()
-            period = self.node.config.period
-            next_tick = time.monotonic() + period
-            while not self.stop:
-                now = time.monotonic()
-                wait = max(0.0, next_hk - now)
-                if self.opt.clock == "internal":
-                    wait = min(wait, max(0.0, next_tick - now))
-                msg = self.bus.recv(wait)
-                now = time.monotonic()
-                if msg is not None:
-                    self._handle(msg, now)
-                if self.opt.clock == "internal" and now >= next_tick:
-                    if self._latest is not None and self.node.mode != MODE_IDLE:
-                        c0 = time.perf_counter()
-                        self._last_y = float(self._latest["Position"])
-                        cmd = self.node.on_lvdt(self._latest, now)
-                        if not self.node.silent:
-                            self.bus.send(cmd)
-                        self._latest = None
-                        self._telemetry(now - next_tick, time.perf_counter() - c0)
-                    next_tick += period
-                    if now - next_tick > period:  # after a stall: skip, never burst
-                        next_tick = now + period
-                if now >= next_hk:
-                    self._housekeeping(now)
-                    next_hk = now + HOUSEKEEPING_S
-        self.exit_reason = self.stop.reason
+        next_hk = time.monotonic()
+        period = self.node.config.period
+        next_tick = time.monotonic() + period
+        while not self.stop:
+            now = time.monotonic()
+            wait = max(0.0, next_hk - now)
+            if self.opt.clock == "internal":
+                wait = min(wait, max(0.0, next_tick - now))
+            msg = self.bus.recv(wait)
+            now = time.monotonic()
+            if msg is not None:
+                self._handle(msg, now)
+            if self.opt.clock == "internal" and now >= next_tick:
+                if self._latest is not None and self.node.mode != MODE_IDLE:
+                    c0 = time.perf_counter()
+                    self._last_y = float(self._latest["Position"])
+                    cmd = self.node.on_lvdt(self._latest, now)
+                    if not self.node.silent:
+                        self.bus.send(cmd)
+                    self._latest = None
+                    self._telemetry(now - next_tick, time.perf_counter() - c0)
+                next_tick += period
+                if now - next_tick > period:  # after a stall: skip, never burst
+                    next_tick = now + period
+            if now >= next_hk:
+                self._housekeeping(now)
+                next_hk = now + HOUSEKEEPING_S
+
+    def _after_loop(self) -> None:
         self.node.disarm(self.node.reason)
         self.bus.send(self.node.zero_command())
-        if self.link is not None:
-            self.link.statustext(f"controller stopped: {self.exit_reason}")
-        return self.exit_reason
-
-    def write_report(self, path: Path) -> None:
-        report = {"exit_reason": self.exit_reason, "tx": self.bus.tx.as_dict(), "rx_bus": self.bus.rx_counts(),
-                  **self.node.counters(),
-                  "usage": self.usage.as_dict()}
-        if self.ring is not None:
-            report["telemetry_overflow"] = self.ring.overflow
-        write_json_atomic(path, report)

@@ -10,20 +10,13 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
 from plant_emulator.node import MODE_LOCKSTEP, MODE_REALTIME, TELEMETRY_COLUMNS, PlantNode
-from protocols.mavlink import ComponentLink, TelemetryRing
-from protocols.realtime import (
-    LoopUsage,
-    StopFlag,
-    gc_quiet,
-    set_gil_switch_interval,
-    set_timer_slack_ns,
-    write_json_atomic,
-)
+from protocols.mavlink import ComponentLink
+from protocols.noderunner import NodeRunner
+from protocols.realtime import StopFlag
 from protocols.transport.nodebus import NodeBus
 
 
@@ -35,19 +28,18 @@ class RunOptions:
     supervisor_timeout_s: float = 3.0  # no GCS heartbeat for this long: stop (0 = ignore)
 
 
-class PlantRunner:
+class PlantRunner(NodeRunner):
+    name = "plant"
+    ring_name = "plant"
+    columns = TELEMETRY_COLUMNS
+
     def __init__(self, node: PlantNode, bus: NodeBus, options: RunOptions, link: ComponentLink | None = None,
                  stop: StopFlag | None = None) -> None:
-        self.node = node
-        self.bus = bus
-        self.opt = options
-        self.link = link
-        self.stop = stop if stop is not None else StopFlag()
-        self.ring: TelemetryRing | None = link.ring("plant", len(TELEMETRY_COLUMNS)) if link else None
+        super().__init__(node, bus, options, link, stop)
+        self.node: PlantNode = node
+        self.opt: RunOptions = options
         self.period = 1.0 / node.rates.io_hz
         self._publish_time = np.zeros(1024)
-        self.exit_reason = ""
-        self.usage = LoopUsage()
         self.lateness: list[float] = []
 
     # --- shared per-cycle work ---
@@ -116,18 +108,11 @@ class PlantRunner:
             time.sleep(0.005)
         return False
 
-    def run(self) -> str:
-        set_timer_slack_ns(1000)
-        set_gil_switch_interval()
-        with gc_quiet(), self.usage:
-            if self.opt.mode == "lockstep":
-                self._run_lockstep()
-            else:
-                self._run_realtime()
-        self.exit_reason = self.stop.reason
-        if self.link is not None:
-            self.link.statustext(f"plant stopped: {self.exit_reason}")
-        return self.exit_reason
+    def _loop(self) -> None:
+        if self.opt.mode == "lockstep":
+            self._run_lockstep()
+        else:
+            self._run_realtime()
 
     def _run_realtime(self) -> None:
         node, bus = self.node, self.bus
@@ -211,11 +196,3 @@ class PlantRunner:
             self._telemetry(float(cmds[-1]), 0.0, compute, latency)
             if node.sample % 50 == 0 and not self._housekeeping():
                 break
-
-    def write_report(self, path: Path) -> None:
-        report = {"exit_reason": self.exit_reason, "tx": self.bus.tx.as_dict(), "rx_bus": self.bus.rx_counts(),
-                  **self.node.counters(),
-                  "usage": self.usage.as_dict()}
-        if self.ring is not None:
-            report["telemetry_overflow"] = self.ring.overflow
-        write_json_atomic(path, report)

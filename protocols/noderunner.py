@@ -1,0 +1,59 @@
+"""What the plant's and the controller's runners share: the loop's frame and the report.
+
+A runner owns time for one node: it sets up the real-time environment (timer slack, GIL
+handoff, collector out of the cycle), measures the loop's wall and CPU time, and writes the
+report at exit; subclasses write only the loop itself (`_loop`).
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from pathlib import Path
+from typing import Any, ClassVar
+
+from protocols.mavlink import ComponentLink, TelemetryRing
+from protocols.realtime import LoopUsage, StopFlag, gc_quiet, set_gil_switch_interval, set_timer_slack_ns, write_json_atomic
+from protocols.transport.nodebus import NodeBus
+
+
+class NodeRunner(ABC):
+    name: ClassVar[str]  # "plant" or "controller": in status texts
+    ring_name: ClassVar[str]  # the telemetry stream's name on the MAVLink plane
+    columns: ClassVar[tuple[str, ...]]
+
+    def __init__(self, node: Any, bus: NodeBus, options: Any, link: ComponentLink | None = None,
+                 stop: StopFlag | None = None) -> None:
+        self.node = node
+        self.bus = bus
+        self.opt = options
+        self.link = link
+        self.stop = stop if stop is not None else StopFlag()  # an unset StopFlag is falsy: never `stop or ...`
+        self.ring: TelemetryRing | None = link.ring(self.ring_name, len(self.columns)) if link else None
+        self.exit_reason = ""
+        self.usage = LoopUsage()
+
+    def run(self) -> str:
+        set_timer_slack_ns(1000)
+        set_gil_switch_interval()
+        with gc_quiet(), self.usage:
+            self._loop()
+        self.exit_reason = self.stop.reason
+        self._after_loop()
+        if self.link is not None:
+            self.link.statustext(f"{self.name} stopped: {self.exit_reason}")
+        return self.exit_reason
+
+    @abstractmethod
+    def _loop(self) -> None:
+        """Until self.stop: the node's cycles. No logging, no allocation that can be avoided."""
+
+    def _after_loop(self) -> None:
+        """Leave the node safe (default: nothing)."""
+        return None
+
+    def write_report(self, path: Path) -> None:
+        report = {"exit_reason": self.exit_reason, "tx": self.bus.tx.as_dict(), "rx_bus": self.bus.rx_counts(),
+                  **self.node.counters(), "usage": self.usage.as_dict()}
+        if self.ring is not None:
+            report["telemetry_overflow"] = self.ring.overflow
+        write_json_atomic(path, report)
