@@ -17,7 +17,8 @@ def main(argv: list[str] | None = None) -> int:
     p = sub.add_parser("run", help="run a controller on a CAN bus")
     p.add_argument("--transport", default="auto", help="auto | socketcan[:CH] | isolated[:GROUP[:PORT]] | "
                    "can:INTERFACE:CHANNEL[:BITRATE] (default: auto)")
-    p.add_argument("--controller", default="absc", choices=["bsc", "absc", "rbsc", "pid"])
+    p.add_argument("--controller", default="absc", choices=["bsc", "absc", "rbsc", "pid"],
+                   help="control law (default absc; rbsc is the 1 kHz design, see DESIGN.md)")
     p.add_argument("--preset", default=None, help="gain preset (see controller_target/config.py)")
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                    help="override a config field, e.g. k1=45 or rate_hz=1000 (repeatable)")
@@ -28,7 +29,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--lvdt-timeout", type=float, default=0.05, help="s without a valid LVDT frame before zeroing")
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many s of samples (0 = never)")
     p.add_argument("--mavlink", default="", help="ground station HOST:PORT (udpout); empty = none")
-    p.add_argument("--sysid", type=int, default=1)
+    p.add_argument("--sysid", type=int, default=1, help="MAVLink system id (default 1)")
     p.add_argument("--arm", action="store_true", help="arm and start at once (standalone, no ground station)")
     p.add_argument("--supervisor-timeout", type=float, default=3.0, help="disarm after this long without heartbeat")
     p.add_argument("--report", type=Path, help="write counters as JSON here at exit")

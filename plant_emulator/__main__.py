@@ -17,14 +17,16 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--preset", default="seed-table1", help="plant preset name or TOML path (default: seed-table1)")
     p.add_argument("--perturb", action="append", default=[], metavar="NAME=FACTOR",
                    help="scale a parameter, e.g. fc=1.5 (repeatable)")
-    p.add_argument("--mode", choices=["realtime", "lockstep"], default="realtime")
+    p.add_argument("--mode", choices=["realtime", "lockstep"], default="realtime",
+                   help="realtime: own 1 kHz clock; lockstep: advance only on the command echoing each sample")
     p.add_argument("--rate", type=float, default=1000.0, help="I/O rate in Hz (default 1000)")
     p.add_argument("--substeps", type=int, default=10, help="RK4 substeps per I/O period (default 10)")
     p.add_argument("--speed-hz", type=float, default=100.0, help="motor speed frame rate (default 100)")
     p.add_argument("--pressure-hz", type=float, default=100.0, help="pressure frame rate (default 100)")
     p.add_argument("--status-hz", type=float, default=10.0, help="status frame rate (default 10)")
     p.add_argument("--watchdog", type=float, default=0.05, help="command watchdog timeout in s (default 0.05)")
-    p.add_argument("--watchdog-recovery", choices=["auto", "latch"], default="auto")
+    p.add_argument("--watchdog-recovery", choices=["auto", "latch"], default="auto",
+                   help="after a trip: resume on valid commands (auto) or stay at zero until a reset (latch)")
     p.add_argument("--seed", type=int, default=0, help="sensor noise seed")
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds of plant time (0 = never)")
     p.add_argument("--mavlink", default="", help="ground station address HOST:PORT (udpout); empty = none")
@@ -45,21 +47,21 @@ def _add_replay(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("replay", help="offline: integrate a recorded motor-speed command (CSV in, CSV out)")
     p.add_argument("--input", type=Path, required=True, help="CSV with columns t (s), motor_speed_cmd (rad/s)")
     p.add_argument("--output", type=Path, required=True, help="CSV out: t, x, v, p_a, p_b, friction, motor_speed")
-    p.add_argument("--preset", default="seed-table1")
+    p.add_argument("--preset", default="seed-table1", help="plant preset name or TOML path (default: seed-table1)")
     p.add_argument("--step", type=float, default=1e-4, help="max integration step in s (default 1e-4)")
 
 
 def _add_damping(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("damping", help="damping ratio of the hydraulic mode vs sliding speed (linearised model)")
-    p.add_argument("--preset", default="seed-table1")
+    p.add_argument("--preset", default="seed-table1", help="plant preset name or TOML path (default: seed-table1)")
     p.add_argument("--sigma1-vd", type=float, help="override sigma1_vd in m/s (0 = constant sigma1)")
 
 
 def _add_validate(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("validate", help="the fixed-step RK4 against DOP853 (rtol 1e-10) on the seed scenario")
-    p.add_argument("--preset", default="seed-table1")
+    p.add_argument("--preset", default="seed-table1", help="plant preset name or TOML path (default: seed-table1)")
     p.add_argument("--duration", type=float, default=40.0, help="seconds (default 40, the chapter's scenario)")
-    p.add_argument("--substeps", type=int, default=10)
+    p.add_argument("--substeps", type=int, default=10, help="RK4 substeps per 1 ms period (default 10)")
 
 
 def _validate(args: argparse.Namespace) -> int:

@@ -13,9 +13,9 @@ LOWER_IS_BETTER_TOLERANCE = 0.05
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("compare", help="compare two runs' metrics (B against A)")
-    p.add_argument("run_a")
-    p.add_argument("run_b")
-    p.add_argument("--runs-dir", type=Path, default=Path("runs"))
+    p.add_argument("run_a", help="the reference run (folder or id)")
+    p.add_argument("run_b", help="the run judged against it (folder or id)")
+    p.add_argument("--runs-dir", type=Path, default=Path("runs"), help="where run folders are (default: runs/)")
     p.add_argument("--tolerance", type=float, default=LOWER_IS_BETTER_TOLERANCE,
                    help="relative worsening flagged as a regression (default 0.05)")
 

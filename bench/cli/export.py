@@ -15,10 +15,10 @@ from plant_emulator.node import TELEMETRY_COLUMNS as PLANT
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("export", help="write a run's decoded signals as CSV")
-    p.add_argument("run")
-    p.add_argument("--format", choices=["csv"], default="csv")
+    p.add_argument("run", help="a run folder (runs/<id>) or its id")
+    p.add_argument("--format", choices=["csv"], default="csv", help="output format (csv: one row per sample)")
     p.add_argument("--output", type=Path, help="default: RUN/signals.csv")
-    p.add_argument("--runs-dir", type=Path, default=Path("runs"))
+    p.add_argument("--runs-dir", type=Path, default=Path("runs"), help="where run folders are (default: runs/)")
 
 
 def run(args: argparse.Namespace) -> int:

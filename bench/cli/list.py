@@ -12,7 +12,7 @@ from bench.errors import PlanError
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("list", help="list plans and recent runs")
-    p.add_argument("--runs-dir", type=Path, default=Path("runs"))
+    p.add_argument("--runs-dir", type=Path, default=Path("runs"), help="where run folders are (default: runs/)")
     p.add_argument("--last", type=int, default=15, help="how many recent runs (default 15)")
 
 

@@ -14,7 +14,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("replay", help="replay a run's LVDT frames into a controller and compare the commands",
                        description=__doc__)
     p.add_argument("run", help="a run folder (runs/<id>) or its id")
-    p.add_argument("--runs-dir", type=Path, default=Path("runs"))
+    p.add_argument("--runs-dir", type=Path, default=Path("runs"), help="where run folders are (default: runs/)")
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                    help="change a controller config field for the replay, e.g. kr=35 (repeatable)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")

@@ -28,7 +28,7 @@ TABLE3_SINE = {"table2-bsc-nominal": 1.762e-3, "table2-absc-nominal": 0.309e-3} 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("reproduce", help="reproduce the chapter's Tables 2 and 3 and print them side by side")
-    p.add_argument("--runs-dir", type=Path, default=Path("runs"))
+    p.add_argument("--runs-dir", type=Path, default=Path("runs"), help="where run folders are (default: runs/)")
     p.add_argument("--no-bus", action="store_true", help="skip the HIL sessions over the bus (in-process only)")
 
 

@@ -19,7 +19,7 @@ KEY_METRICS = (
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("show", help="print a run's summary table")
     p.add_argument("run", help="a run folder (runs/<id>) or its id")
-    p.add_argument("--runs-dir", type=Path, default=Path("runs"))
+    p.add_argument("--runs-dir", type=Path, default=Path("runs"), help="where run folders are (default: runs/)")
 
 
 def resolve_run(run: str, runs_dir: Path = Path("runs")) -> Path:

@@ -16,7 +16,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--minutes", type=float, default=60.0, help="length of the run (default 60)")
     p.add_argument("--plan", default="seed-sine", help="plan to soak (default seed-sine), run in real time")
     p.add_argument("--transport", default="auto", help="bus (default auto)")
-    p.add_argument("--runs-dir", type=Path, default=Path("runs"))
+    p.add_argument("--runs-dir", type=Path, default=Path("runs"), help="where run folders are (default: runs/)")
     p.add_argument("--out", type=Path, help="JSON file (default: soak.json in the run folder)")
 
 

@@ -12,8 +12,8 @@ from bench.errors import BenchError
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("view", help="open recording.rrd in the Rerun viewer")
-    p.add_argument("run")
-    p.add_argument("--runs-dir", type=Path, default=Path("runs"))
+    p.add_argument("run", help="a run folder (runs/<id>) or its id")
+    p.add_argument("--runs-dir", type=Path, default=Path("runs"), help="where run folders are (default: runs/)")
 
 
 def run(args: argparse.Namespace) -> int:
