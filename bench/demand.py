@@ -15,6 +15,7 @@ from typing import Any
 from controller_target.references import reference_table
 from protocols import transport
 from protocols.codec import Codec, Receiver
+from protocols.e2e import SampleClock
 from protocols.transport import TransportSpec
 
 LEAD = 20
@@ -28,7 +29,7 @@ class DemandStreamer:
         self.bus = transport.open_node_bus(spec, self.codec.ids_sent_by("Bench"), frozenset({lvdt}))
         self.rx = Receiver(self.codec, accept=frozenset({"EHA_LVDT"}))
         self.sent = 0
-        self._base, self._last = 0, None
+        self._clock = SampleClock()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._serve, name="demand", daemon=True)
 
@@ -51,11 +52,7 @@ class DemandStreamer:
             got = self.rx.receive(msg)
             if got is None:
                 continue
-            raw = int(got[1]["Sample"])
-            if self._last is not None and raw < self._last:
-                self._base += 65536
-            self._last = raw
-            self._send(self._base + raw + LEAD)
+            self._send(self._clock.update(int(got[1]["Sample"])) + LEAD)
 
     def stop(self) -> None:
         self._stop.set()

@@ -11,27 +11,18 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import can
 import numpy as np
 
 from bench.errors import BenchError
 from bench.plan import Plan
+from bench.recording import read_can_log
 from controller_target.node import TELEMETRY_COLUMNS as CTRL_COLUMNS
 from controller_target.references import reference_table
 from plant_emulator.node import TELEMETRY_COLUMNS as PLANT_COLUMNS
 from protocols.codec import Codec, Receiver
+from protocols.e2e import SampleClock
 
 SIDES = ("controller", "plant")
-
-
-def _log(run_dir: Path) -> list[can.Message]:
-    blf = run_dir / "can.blf"
-    if blf.is_file() and blf.stat().st_size > 0:
-        return list(can.BLFReader(str(blf)))
-    asc = run_dir / "can.asc"
-    if asc.is_file():
-        return list(can.ASCReader(str(asc)))
-    raise BenchError(f"{run_dir}: external side: expected can.blf or can.asc to rebuild its telemetry")
 
 
 def bus_signals(run_dir: Path) -> tuple[dict[int, float], dict[int, float]]:
@@ -40,22 +31,16 @@ def bus_signals(run_dir: Path) -> tuple[dict[int, float], dict[int, float]]:
     rx = Receiver(codec, accept=frozenset({"EHA_LVDT", "EHA_MotorSpeedCmd"}))
     lvdt: dict[int, float] = {}
     cmds: dict[int, float] = {}
-    base, last = 0, None
-    for msg in _log(run_dir):
+    clock = SampleClock()
+    for msg in read_can_log(run_dir):
         got = rx.receive(msg)
         if got is None:
             continue
         name, v, _ = got
         if name == "EHA_LVDT":
-            raw = int(v["Sample"])
-            if last is not None and raw < last:
-                base += 65536
-            last = raw
-            lvdt[base + raw] = float(v["Position"])
-        else:
-            echo = int(v["EchoSample"])
-            k = base + echo if last is None or echo <= last else base - 65536 + echo
-            cmds.setdefault(k, float(v["SpeedCmd"]) if v["Enable"] else 0.0)
+            lvdt[clock.update(int(v["Sample"]))] = float(v["Position"])
+        else:  # a command answers a sample already seen, near the last one
+            cmds.setdefault(clock.nearest(int(v["EchoSample"])), float(v["SpeedCmd"]) if v["Enable"] else 0.0)
     return lvdt, cmds
 
 

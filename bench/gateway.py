@@ -27,7 +27,7 @@ import numpy as np
 
 from protocols import transport
 from protocols.codec import SAMPLE_MAX_GAP, Codec
-from protocols.e2e import ACCEPTED, SequenceChecker, frame_crc
+from protocols.e2e import ACCEPTED, SampleClock, SequenceChecker, frame_crc
 from protocols.realtime import StopFlag, set_gil_switch_interval, write_json_atomic
 from protocols.schedule import Event, Schedule
 
@@ -83,7 +83,7 @@ class Gateway:
         self.applied: list[str] = []
         self.sample = -1
         self._lvdt = self.codec.spec("EHA_LVDT").frame_id
-        self._unwrap_base, self._last_raw = 0, None
+        self._clock = SampleClock()
         self._sample_check = SequenceChecker(modulus=65536, max_gap=SAMPLE_MAX_GAP)  # the clock must not jump
         self.echoes = echoes
         self._injected: dict[int, collections.Counter] = {id(plant_bus): collections.Counter(),
@@ -99,10 +99,7 @@ class Gateway:
 
     # --- schedule ---
     def _on_sample(self, raw: int) -> None:
-        if self._last_raw is not None and raw < self._last_raw:
-            self._unwrap_base += 65536
-        self._last_raw = raw
-        k = self._unwrap_base + raw
+        k = self._clock.update(raw)
         with self.lock:
             self.sample = k
             if 0 <= self.schedule.next_sample <= k:
@@ -273,6 +270,18 @@ class Gateway:
         for t in self._threads:
             t.join(timeout=2.0)
 
+    def serve(self, report: Path | None = None, parent: int | None = None) -> None:
+        """Run until stopped (or, given `parent`, until that process is gone: the gateway never
+        outlives its supervisor, even a SIGKILLed one); then write the report."""
+        self.start()
+        while not self.stop:
+            time.sleep(0.05)
+            if parent is not None and os.getppid() != parent:
+                self.stop.set("supervisor gone")
+        self.join()
+        if report is not None:
+            write_json_atomic(report, self.report())
+
     def report(self) -> dict[str, object]:
         return {"sides": {n: s.stats.as_dict() for n, s in self.sides.items()}, "applied": list(self.applied),
                 "last_sample": self.sample, "exit_reason": self.stop.reason}
@@ -294,17 +303,9 @@ def main(argv: list[str] | None = None) -> int:
     gw = Gateway(a, b, Schedule.from_json(args.events, "bus"), args.seed,
                  echoes=transport.echoes_own_frames(transport.parse(args.plant_side)))
     gw.stop.install()
-    parent = os.getppid()
-    gw.start()
-    if args.ready:
+    if args.ready:  # both buses are open: frames sent from now on are forwarded
         args.ready.write_text("ready\n")
-    while not gw.stop:
-        time.sleep(0.2)
-        if os.getppid() != parent:  # the supervisor is gone (even SIGKILLed): do not outlive it
-            gw.stop.set("supervisor gone")
-    gw.join()
-    if args.report:
-        write_json_atomic(args.report, gw.report())
+    gw.serve(args.report, parent=os.getppid())
     a.shutdown()
     b.shutdown()
     print(f"gateway: stopped ({gw.stop.reason}); {json.dumps(gw.report()['sides'])}", file=sys.stderr)

@@ -17,6 +17,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from bench.errors import BenchError
 from controller_target.node import TELEMETRY_COLUMNS as CTRL_COLUMNS
 from plant_emulator.node import TELEMETRY_COLUMNS as PLANT_COLUMNS
 from protocols.codec import Codec
@@ -142,6 +143,20 @@ class CanRecorder:
             spec = self.codec.by_id.get(fid)
             out[spec.name if spec else f"0x{fid:03X}"] = n
         return out
+
+
+def read_can_log(run_dir: Path, stem: str = "can") -> list[can.Message]:
+    """A run's CAN log: the BLF, or the ASC when the BLF is missing or incomplete (it is only whole
+    once closed; the ASC is flushed every second)."""
+    blf, asc = run_dir / f"{stem}.blf", run_dir / f"{stem}.asc"
+    if blf.is_file() and blf.stat().st_size > 0:
+        try:
+            return list(can.BLFReader(str(blf)))
+        except Exception:
+            pass
+    if asc.is_file():
+        return list(can.ASCReader(str(asc)))
+    raise BenchError(f"{run_dir}: expected {stem}.blf or {stem}.asc, found neither")
 
 
 def blueprint() -> rrb.Blueprint:

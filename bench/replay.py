@@ -12,11 +12,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import can
 import numpy as np
 
 from bench import plan as plan_mod
 from bench.errors import BenchError
+from bench.recording import read_can_log
 from controller_target.config import from_dict as controller_from_dict
 from controller_target.node import ControllerNode
 from protocols.codec import Codec
@@ -36,18 +36,6 @@ class ReplayResult:
         return dict(self.__dict__)
 
 
-def _frames(run_dir: Path) -> list[can.Message]:
-    blf, asc = run_dir / "can.blf", run_dir / "can.asc"
-    if blf.is_file() and blf.stat().st_size > 0:
-        try:
-            return list(can.BLFReader(str(blf)))
-        except Exception:  # a BLF is only complete when closed; fall back to the ASC
-            pass
-    if asc.is_file():
-        return list(can.ASCReader(str(asc)))
-    raise BenchError(f"{run_dir}: expected can.blf or can.asc, found neither")
-
-
 def replay(run_dir: Path, overrides: dict[str, float] | None = None) -> ReplayResult:
     record = json.loads((run_dir / "record.json").read_text())
     plan = plan_mod.from_dict(record["plan"], source=str(run_dir / "record.json"))
@@ -63,7 +51,7 @@ def replay(run_dir: Path, overrides: dict[str, float] | None = None) -> ReplayRe
     recorded: dict[int, float] = {}
     replayed: dict[int, float] = {}
     n_lvdt = 0
-    for msg in _frames(run_dir):
+    for msg in read_can_log(run_dir):
         if msg.arbitration_id == cmd_id:
             v = codec.decode_raw(cmd_id, msg.data)
             recorded.setdefault(int(v["EchoSample"]), float(v["SpeedCmd"]))

@@ -33,11 +33,12 @@ from bench.recording import CanRecorder, RerunWriter, TelemetryStore
 from controller_target.node import PARAMS as CTRL_PARAMS
 from protocols import transport
 from protocols.mavlink import CONTROLLER_SYSID, PLANT_SYSID, GroundStation, free_udp_port
+from protocols.realtime import cpu_seconds
 from protocols.schedule import Schedule
 from protocols.transport import TransportSpec
 
-HEARTBEAT_TIMEOUT_S = 60.0
-RSS_EVERY_S = 5.0  # children compile their numba kernels before the first heartbeat
+HEARTBEAT_TIMEOUT_S = 60.0  # children compile their numba kernels before the first heartbeat
+RSS_EVERY_S = 5.0  # resident memory of every process, sampled for soak runs
 
 
 @dataclass(frozen=True)
@@ -167,17 +168,12 @@ class Session:
                 time.sleep(0.05)
             return
         from bench.gateway import Gateway
-        from protocols.realtime import write_json_atomic
 
         buses = (transport.open_bus(spec), transport.open_bus(ctrl_spec))
         gw = Gateway(*buses, Schedule.from_json(self._events_json(), "bus"), self.plan.seed)
 
         def main() -> None:
-            gw.start()
-            while not gw.stop:
-                time.sleep(0.05)
-            gw.join()
-            write_json_atomic(self.run_dir / "gateway.report.json", gw.report())
+            gw.serve(self.run_dir / "gateway.report.json")
             for b in buses:
                 b.shutdown()
 
@@ -311,7 +307,7 @@ class Session:
         self.run_dir.mkdir(parents=True, exist_ok=False)
         started = datetime.now(UTC).isoformat()
         t_wall0 = time.monotonic()
-        self._cpu0 = _cpu_s()
+        self._cpu0 = cpu_seconds()
         record_head = {"run_id": self.run_id, "status": "running", "plan": plan.to_dict(), "transport": str(spec),
                        "transport_reason": why, "started_utc": started, "versions": versions(), "machine": machine(),
                        "command": sys.argv}
@@ -395,7 +391,7 @@ class Session:
             if kib is not None:
                 self.rss.setdefault(name, []).append((round(t, 1), kib))
 
-    def _plans_controller_silence(self) -> bool:
+    def _may_end_early(self) -> bool:
         """Lockstep with a silenced or killed controller, or pacing frames lost on the bus: the plant
         ending on its lockstep timeout is the expected reaction, judged by the criteria."""
         return self.plan.mode == "lockstep" and any(faults.may_stall_lockstep(e) for e in self.plan.scheduled_events())
@@ -482,7 +478,7 @@ class Session:
                 c = self.children["plant"]
                 if self.progress:
                     _progress(n_total if not c.exit_code else done_k, n_total, now - t0, end=True)
-                planned_end = c.exit_code == 3 and self._plans_controller_silence()
+                planned_end = c.exit_code == 3 and self._may_end_early()
                 if c.exit_code not in (None, 0) and "plant" not in self.planned_kills and not planned_end:
                     how = f"signal {c.exit_signal}" if c.exit_signal else f"exit code {c.exit_code}"
                     return f"plant ended abnormally ({how}); see plant.log"
@@ -533,7 +529,7 @@ class Session:
             m["true_position_recorded"] = plan.external != "plant"  # a real rig shows only its LVDT
         wall = time.monotonic() - t_wall0
         # the supervisor's whole process: recorder, ground station, Rerun logging (and the children too on virtual)
-        m["supervisor_cpu_share"] = (_cpu_s() - self._cpu0) / wall if wall > 0 else 0.0
+        m["supervisor_cpu_share"] = (cpu_seconds() - self._cpu0) / wall if wall > 0 else 0.0
         m["can_frames_recorded"] = recorder.counts_by_name()
         m["can_log_write_errors"] = recorder.write_errors
         processes: dict[str, Any] = {}
@@ -554,7 +550,7 @@ class Session:
         expected = round(plan.duration_s * plan.plant.io_hz)
         # lockstep must record every sample; in real time the plant integrates the periods a stall
         # swallowed without a telemetry row (counted as overruns, judged by `samples_missing` criteria)
-        floor = 0.0 if self._plans_controller_silence() else 0.99 if plan.mode == "lockstep" else 0.5
+        floor = 0.0 if self._may_end_early() else 0.99 if plan.mode == "lockstep" else 0.5
         if not error and m.get("joined_rows", 0) < expected * floor:
             error = f"only {m.get('joined_rows', 0)} of {expected} samples recorded"
         verdict, judgements = judge_all(plan.criteria + faults.default_criteria(plan), m)
@@ -579,11 +575,6 @@ def _rss_kib(pid: int) -> int | None:
     except (OSError, ValueError, IndexError):
         return None
     return None
-
-
-def _cpu_s() -> float:
-    t = os.times()
-    return t.user + t.system
 
 
 def _progress(k: int, n: int, elapsed: float, end: bool = False) -> None:

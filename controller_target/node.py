@@ -18,6 +18,7 @@ from controller_target import laws
 from controller_target.config import ControllerConfig
 from controller_target.references import Streamed, make_reference
 from protocols.codec import Codec, Receiver
+from protocols.e2e import SampleClock
 from protocols.mavlink import ParamTable
 from protocols.schedule import Event, Schedule
 
@@ -81,7 +82,7 @@ class ControllerNode:
         self.last_lvdt_time: float | None = None
         self.k0: int | None = None
         self.k = 0  # unwrapped plant sample
-        self._last_raw_sample: int | None = None
+        self.clock = SampleClock()  # the plant's sample counter, unwrapped
         self.last_cmd = 0.0
         self.last_ref = 0.0
         self.saturated = False
@@ -191,11 +192,7 @@ class ControllerNode:
     def on_lvdt(self, values: dict[str, float], now: float) -> can.Message:
         """One control step for an accepted LVDT frame; returns the command frame."""
         raw = int(values["Sample"])
-        if self._last_raw_sample is None:
-            self.k = raw
-        else:
-            self.k += (raw - self._last_raw_sample) % 65536
-        self._last_raw_sample = raw
+        self.k = self.clock.update(raw)
         self.last_lvdt_time = now
         y = float(values["Position"])
         if self.k0 is None:
@@ -235,7 +232,7 @@ class ControllerNode:
 
     def zero_command(self) -> can.Message:
         """Sent after an LVDT timeout: nothing fresh to act on, so the motor is told to stop."""
-        return self.codec.encode("EHA_MotorSpeedCmd", {"EchoSample": (self._last_raw_sample or 0),
+        return self.codec.encode("EHA_MotorSpeedCmd", {"EchoSample": (self.clock.last_raw or 0),
                                                        "SpeedCmd": 0.0, "Enable": 0})
 
     def check_lvdt_timeout(self, now: float) -> bool:
@@ -252,12 +249,8 @@ class ControllerNode:
     def on_other(self, name: str, values: dict[str, float]) -> None:
         if name == "EHA_PositionDemand":
             if isinstance(self.reference, Streamed):
-                raw = int(values["Sample"])
-                if self._last_raw_sample is None:
-                    sample = raw  # the plant counts from 0 at the start
-                else:  # signed distance from the last LVDT sample: demands come ahead of it
-                    sample = self.k + ((raw - self._last_raw_sample + 32768) % 65536) - 32768
-                self.reference.feed(sample, float(values["Demand"]))
+                # demands come ahead of the last LVDT sample (before the first, the plant counts from 0)
+                self.reference.feed(self.clock.nearest(int(values["Sample"])), float(values["Demand"]))
             return
         if name == "EHA_Pressures":
             self.pressures = (values["PressureA"], values["PressureB"])
@@ -265,8 +258,7 @@ class ControllerNode:
             self.plant_status = values
 
     def status_frame(self) -> can.Message:
-        rejected = sum(s.bad_crc + s.bad_length + s.duplicate + s.reordered + s.decode_error + s.out_of_window
-                       for s in self.receiver.stats.values())
+        rejected = self.receiver.rejected()
         return self.codec.encode("EHA_ControllerStatus", {
             "Mode": self.mode, "Armed": int(self.armed), "Saturated": int(self.saturated),
             "EstimatorHealthy": int(self.state[laws.S_NAN] == 0), "EStop": int(self.estop),

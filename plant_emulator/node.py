@@ -268,8 +268,7 @@ class PlantNode:
         return out
 
     def status_frame(self) -> can.Message:
-        rejected = sum(s.bad_crc + s.bad_length + s.duplicate + s.reordered + s.decode_error + s.out_of_window
-                       for s in self.receiver.stats.values())
+        rejected = self.receiver.rejected()
         rejected += self.cmd_stats.rejected_echo + self.cmd_stats.rejected_range
         return self.codec.encode("EHA_PlantStatus", {
             "Mode": self.mode, "FaultFlags": self.fault_flags & 0xFFFF, "WatchdogState": self.wd_state,

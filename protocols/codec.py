@@ -151,6 +151,10 @@ class Receiver:
             return None
         return spec.name, values, verdict
 
+    def rejected(self) -> int:
+        """Frames this node received for its IDs and did not act on, summed over IDs."""
+        return sum(s.rejected for s in self.stats.values())
+
     def summary(self) -> dict[str, Any]:
         return {
             "frames": {name: s.as_dict() for name, s in self.stats.items()},

@@ -72,6 +72,12 @@ class SequenceStats:
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
 
+    @property
+    def rejected(self) -> int:
+        """Frames of this ID not acted on, whatever the reason."""
+        return (self.bad_crc + self.bad_length + self.duplicate + self.reordered + self.decode_error
+                + self.out_of_window)
+
 
 @dataclass
 class SequenceChecker:
@@ -122,3 +128,27 @@ class SequenceChecker:
     def reset(self) -> None:
         self.last = None
         self._candidate, self._run = None, 0
+
+
+@dataclass
+class SampleClock:
+    """The plant's 16-bit sample counter, unwrapped, for any node that follows it.
+
+    Fed only with frames a receiver has accepted (no duplicate or reordered one), so each step
+    forward is the modular distance from the last sample."""
+
+    k: int = 0
+    last_raw: int | None = None
+
+    def update(self, raw: int) -> int:
+        """The unwrapped sample of an accepted frame carrying `raw`."""
+        self.k = raw if self.last_raw is None else self.k + (raw - self.last_raw) % 65536
+        self.last_raw = raw
+        return self.k
+
+    def nearest(self, raw: int) -> int:
+        """The unwrapped sample closest to the current one for a counter value that may lie a
+        little ahead or behind (an echo, a demand sent ahead); `raw` itself before any sample."""
+        if self.last_raw is None:
+            return raw
+        return self.k + ((raw - self.last_raw + 32768) % 65536) - 32768

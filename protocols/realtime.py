@@ -113,6 +113,12 @@ class StopFlag:
         return self._event.is_set()
 
 
+def cpu_seconds() -> float:
+    """User plus system CPU time of this process (all its threads)."""
+    t = os.times()
+    return t.user + t.system
+
+
 class LoopUsage:
     """Wall and CPU time of this process across a loop, for the run report (CPU share per process)."""
 
@@ -120,18 +126,13 @@ class LoopUsage:
         self.wall0 = self.cpu0 = 0.0
         self.wall_s = self.cpu_s = 0.0
 
-    @staticmethod
-    def _cpu() -> float:
-        t = os.times()
-        return t.user + t.system
-
     def __enter__(self) -> LoopUsage:
-        self.wall0, self.cpu0 = time.monotonic(), self._cpu()
+        self.wall0, self.cpu0 = time.monotonic(), cpu_seconds()
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.wall_s = time.monotonic() - self.wall0
-        self.cpu_s = self._cpu() - self.cpu0
+        self.cpu_s = cpu_seconds() - self.cpu0
 
     def as_dict(self) -> dict[str, float]:
         import resource

@@ -136,6 +136,7 @@ def _session(settings: Settings, mode: str, duration_s: float, rate_hz: float = 
         "tracking_rms_after_transient_m": m.get("tracking_rms_after_transient_m"),
         "criteria": {j["metric"]: (j["value"], j["outcome"]) for j in rec.judgements},
         "gateway": m.get("gateway"),
+        "bus_faults": {k: v for k, v in m.items() if k.startswith("bus_")},
     }
     out["rrd_mb_per_min"] = out["rrd_bytes"] / 1e6 / (duration_s / 60.0)
     period_us = 1e6 / rate_hz
@@ -253,7 +254,7 @@ def fuzz(settings: Settings, seconds: float) -> dict[str, Any]:
     """Random frames at the gateway's full rate into both nodes while the loop runs in real time."""
     ev = {"at_s": 1.0, "target": "bus", "action": "fault", "name": "fuzz", "value": 20000.0}
     out = _session(settings, "realtime", seconds + 2.0, extra={"events": [ev]})
-    m = json.loads((Path(out["run"]) / "summary.json").read_text())["metrics"]
+    m = out["bus_faults"]
     return {"seconds": seconds, "error": out["error"], "injected": m.get("bus_fuzz_injected"),
             "counted_ratio": m.get("bus_fuzz_counted"), "acted_on": m.get("bus_fuzz_acted_on"),
             "criteria": out["criteria"], "run": out["run"]}
