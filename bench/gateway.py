@@ -150,7 +150,8 @@ class Gateway:
         delay = 0.0
         st = side.stats
         rng = self.rng
-        for f in self._faults(name, side.name):
+        faults = self._faults(name, side.name)
+        for f in faults:
             if not out:
                 break
             if f.name == "silence":
@@ -185,7 +186,7 @@ class Gateway:
                     out = []
             elif f.name == "delay":
                 delay = f.value + (rng.random() * f.jitter_s if f.jitter_s > 0 else 0.0)
-        if not any(f.name in ("freeze", "freeze_stale") for f in self._faults(name, side.name)):
+        if not any(f.name in ("freeze", "freeze_stale") for f in faults):
             side.last[fid] = msg
         if delay > 0:
             t = time.monotonic() + delay

@@ -7,6 +7,7 @@ that back, so a run is repeatable from its record alone.
 
 from __future__ import annotations
 
+import functools
 import json
 import tomllib
 from dataclasses import asdict, dataclass, field
@@ -119,10 +120,12 @@ def _check_table(data: dict[str, Any], schema: dict[str, type], where: str) -> N
             raise PlanError(f"{where}{key}: expected {want.__name__}, got {type(value).__name__} {value!r}")
 
 
-def _frame_names() -> set[str]:
+@functools.cache
+def _frame_names() -> frozenset[str]:
+    """The DBC's frame names, parsed once (every scheduled_events() call validates events again)."""
     from protocols.codec import Codec
 
-    return set(Codec().frames)
+    return frozenset(Codec().frames)
 
 
 def _event(e: dict[str, Any], io_hz: float, where: str) -> Event:
