@@ -1,21 +1,18 @@
 """Acceptance criteria as data (OpenHTF style): a metric, limits, units, a marginal band.
 
 PASS inside the limits; MARGINAL outside them but within the marginal band (passes, flagged);
-FAIL otherwise, or when the metric was not measured.
+FAIL otherwise; NOT_MEASURED when the run did not produce the metric, with the reason. The
+outcomes are bench/outcomes.py's.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from enum import Enum
 from typing import Any
 
-
-class Outcome(str, Enum):
-    PASS = "PASS"
-    MARGINAL = "MARGINAL"
-    FAIL = "FAIL"
+from bench.metrics import not_measured_reason
+from bench.outcomes import CriterionOutcome
 
 
 @dataclass(frozen=True)
@@ -27,20 +24,23 @@ class Criterion:
     units: str = ""
     description: str = ""
 
-    def judge(self, metrics: dict[str, Any]) -> tuple[Outcome, float | None]:
+    def judge(self, metrics: dict[str, Any], mode: str = "lockstep") -> Judgement:
         value = metrics.get(self.metric)
+        if value is None:
+            return Judgement(self, CriterionOutcome.NOT_MEASURED, None, not_measured_reason(self.metric, metrics, mode))
         if not isinstance(value, int | float) or isinstance(value, bool) or not math.isfinite(value):
-            return Outcome.FAIL, None
+            return Judgement(self, CriterionOutcome.NOT_MEASURED, None,
+                             f"{self.metric} is {value!r}, not a finite number")
         v = float(value)
         lo_ok = self.min is None or v >= self.min
         hi_ok = self.max is None or v <= self.max
         if lo_ok and hi_ok:
-            return Outcome.PASS, v
+            return Judgement(self, CriterionOutcome.PASS, v)
         lo_m = self.min is None or v >= self.min - self.marginal
         hi_m = self.max is None or v <= self.max + self.marginal
         if self.marginal > 0 and lo_m and hi_m:
-            return Outcome.MARGINAL, v
-        return Outcome.FAIL, v
+            return Judgement(self, CriterionOutcome.MARGINAL, v)
+        return Judgement(self, CriterionOutcome.FAIL, v)
 
     def limits_text(self) -> str:
         parts = []
@@ -54,19 +54,16 @@ class Criterion:
 @dataclass(frozen=True)
 class Judgement:
     criterion: Criterion
-    outcome: Outcome
+    outcome: CriterionOutcome
     value: float | None
+    reason: str = ""  # why NOT_MEASURED
 
     def as_dict(self) -> dict[str, Any]:
         c = self.criterion
         return {"metric": c.metric, "value": self.value, "min": c.min, "max": c.max, "marginal": c.marginal,
-                "units": c.units, "description": c.description, "outcome": self.outcome.value}
+                "units": c.units, "description": c.description, "outcome": self.outcome.value,
+                "reason": self.reason}
 
 
-def judge_all(criteria: tuple[Criterion, ...], metrics: dict[str, Any]) -> tuple[Outcome, list[Judgement]]:
-    results = [Judgement(c, *c.judge(metrics)) for c in criteria]
-    if any(j.outcome is Outcome.FAIL for j in results):
-        return Outcome.FAIL, results
-    if any(j.outcome is Outcome.MARGINAL for j in results):
-        return Outcome.MARGINAL, results
-    return Outcome.PASS, results
+def judge_all(criteria: tuple[Criterion, ...], metrics: dict[str, Any], mode: str = "lockstep") -> list[Judgement]:
+    return [c.judge(metrics, mode) for c in criteria]

@@ -55,6 +55,8 @@ class DemandStreamer:
             self._send(self._clock.update(int(got[1]["Sample"])) + LEAD)
 
     def stop(self) -> None:
+        """Safe whether or not `start` ran (the session closes what it opened on any failure)."""
         self._stop.set()
-        self._thread.join(timeout=2.0)
+        if self._thread.ident is not None:
+            self._thread.join(timeout=2.0)
         self.bus.shutdown()

@@ -16,11 +16,11 @@ import numpy as np
 from bench.errors import BenchError
 from bench.plan import Plan
 from bench.recording import read_can_log
-from controller_target.node import TELEMETRY_COLUMNS as CTRL_COLUMNS
 from controller_target.references import reference_table
-from plant_emulator.node import TELEMETRY_COLUMNS as PLANT_COLUMNS
 from protocols.codec import Codec, Receiver
 from protocols.e2e import SampleClock
+from protocols.telemetry import CONTROLLER_COLUMNS as CTRL_COLUMNS
+from protocols.telemetry import PLANT_COLUMNS
 
 SIDES = ("controller", "plant")
 

@@ -8,13 +8,17 @@ override any default criterion by declaring the same metric themselves.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from bench.criteria import Criterion
-from bench.metrics import PC
-from bench.plan import Plan
+from protocols.exits import NodeExit
+from protocols.telemetry import PLANT as PC
+
+if TYPE_CHECKING:
+    from bench.plan import Plan
+    from bench.session.record import RunEvent
 
 SILENCING = (("controller", "fault", "silence"), ("controller", "kill", ""), ("bus", "fault", "silence"))
 LVDT_FAIL = ("plant", "fault", "lvdt_fail")
@@ -45,7 +49,7 @@ def _first_zero_after(plant: np.ndarray, sample: int) -> int | None:
 
 
 def reaction_metrics(plan: Plan, plant: np.ndarray, processes: dict[str, Any],
-                     event_texts: list[str]) -> dict[str, Any]:
+                     run_events: list[RunEvent]) -> dict[str, Any]:
     events = plan.scheduled_events()
     if not events:
         return {}
@@ -53,14 +57,15 @@ def reaction_metrics(plan: Plan, plant: np.ndarray, processes: dict[str, Any],
     m: dict[str, Any] = {"events_planned": len(events)}
     m["events_confirmed"] = sum(
         1 for e in events
-        if e.action == "kill" or any(t.startswith(e.tag()) for t in event_texts)
+        if e.action == "kill" or any(r.code == "event_applied" and r.sample == e.sample and r.text.startswith(e.tag())
+                                     for r in run_events)
     )  # fmt: skip
-    plant_reason = processes.get("plant", {}).get("report", {}).get("exit_reason", "")
+    plant_exit = processes.get("plant", {}).get("exit_code")
     detections = []
     for e in events:
         if (e.target, e.action, e.name if e.action == "fault" else "") in SILENCING:
             if plan.mode == "lockstep":
-                m["silent_side_reported"] = 1.0 if plant_reason.startswith("lockstep: controller silent") else 0.0
+                m["silent_side_reported"] = 1.0 if plant_exit == NodeExit.PEER_SILENT else 0.0
             else:
                 k = _first_zero_after(plant, e.sample)
                 if k is not None:

@@ -21,6 +21,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import can
 import numpy as np
@@ -50,6 +51,13 @@ class DirectionStats:
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
+
+
+def _byte_span(signal: Any) -> slice:
+    """The bytes of a byte-aligned little-endian signal: read without decoding the whole frame."""
+    if signal.byte_order != "little_endian" or signal.start % 8 or signal.length % 8:
+        raise ValueError(f"{signal.name}: expected a byte-aligned little-endian signal in the DBC")
+    return slice(signal.start // 8, (signal.start + signal.length) // 8)
 
 
 @dataclass
@@ -82,7 +90,10 @@ class Gateway:
         self.active: list[Event] = []
         self.applied: list[str] = []
         self.sample = -1
-        self._lvdt = self.codec.spec("EHA_LVDT").frame_id
+        lvdt = self.codec.spec("EHA_LVDT")
+        self._lvdt = lvdt.frame_id
+        self._lvdt_length = lvdt.length
+        self._sample_bytes = _byte_span(lvdt.message.get_signal_by_name("Sample"))  # from the DBC, not hard-coded
         self._clock = SampleClock()
         self._sample_check = SequenceChecker(modulus=65536, max_gap=SAMPLE_MAX_GAP)  # the clock must not jump
         self.echoes = echoes
@@ -141,9 +152,9 @@ class Gateway:
         fid = msg.arbitration_id
         spec = self.codec.by_id.get(fid)
         name = spec.name if spec else ""
-        if (fid == self._lvdt and side.name == TO_CONTROLLER and len(msg.data) == 8
+        if (fid == self._lvdt and side.name == TO_CONTROLLER and len(msg.data) == self._lvdt_length
                 and frame_crc(fid, msg.data) == msg.data[0]):
-            raw = int.from_bytes(msg.data[2:4], "little")
+            raw = int.from_bytes(msg.data[self._sample_bytes], "little")
             if self._sample_check.check(raw) in ACCEPTED:
                 self._on_sample(raw)
         out = [can.Message(arbitration_id=fid, data=bytes(msg.data), is_extended_id=False)]
@@ -288,7 +299,7 @@ class Gateway:
                 "last_sample": self.sample, "exit_reason": self.stop.reason}
 
 
-def main(argv: list[str] | None = None) -> int:
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(prog="python -m bench.gateway", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--plant-side", required=True, help="transport of the plant's bus")
@@ -298,19 +309,32 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--report", type=Path, help="counters as JSON, written at exit")
     ap.add_argument("--ready", type=Path, help="touch this file when both buses are open")
     ap.add_argument("--allow-lan", action="store_true", help="let udp_multicast run outside a private namespace")
-    args = ap.parse_args(argv)
+    return ap.parse_args(argv)
+
+
+def launch(args: argparse.Namespace) -> Gateway:
+    """Both buses open and the schedule loaded: the same for a process and a thread of the bench."""
     a = transport.open_bus(transport.parse(args.plant_side), allow_lan=args.allow_lan)
     b = transport.open_bus(transport.parse(args.controller_side), allow_lan=args.allow_lan)
-    gw = Gateway(a, b, Schedule.from_json(args.events, "bus"), args.seed,
-                 echoes=transport.echoes_own_frames(transport.parse(args.plant_side)))
-    gw.stop.install()
+    return Gateway(a, b, Schedule.from_json(args.events, "bus"), args.seed,
+                   echoes=transport.echoes_own_frames(transport.parse(args.plant_side)))
+
+
+def serve(gw: Gateway, args: argparse.Namespace, parent: int | None = None) -> int:
     if args.ready:  # both buses are open: frames sent from now on are forwarded
         args.ready.write_text("ready\n")
-    gw.serve(args.report, parent=os.getppid())
-    a.shutdown()
-    b.shutdown()
+    gw.serve(args.report, parent=parent)
+    gw.sides[TO_CONTROLLER].src.shutdown()
+    gw.sides[TO_PLANT].src.shutdown()
     print(f"gateway: stopped ({gw.stop.reason}); {json.dumps(gw.report()['sides'])}", file=sys.stderr)
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    gw = launch(args)
+    gw.stop.install()
+    return serve(gw, args, parent=os.getppid())
 
 
 if __name__ == "__main__":

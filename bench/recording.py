@@ -18,9 +18,9 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from bench.errors import BenchError
-from controller_target.node import TELEMETRY_COLUMNS as CTRL_COLUMNS
-from plant_emulator.node import TELEMETRY_COLUMNS as PLANT_COLUMNS
 from protocols.codec import Codec
+from protocols.telemetry import CONTROLLER_COLUMNS as CTRL_COLUMNS
+from protocols.telemetry import PLANT_COLUMNS
 
 
 class TelemetryStore:

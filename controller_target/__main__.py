@@ -6,14 +6,34 @@ import argparse
 import json
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from controller_target.errors import ControllerError
+from protocols.exits import NodeExit
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m controller_target", description=__doc__)
-    sub = parser.add_subparsers(dest="command", required=True)
+    _add_run(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(argv)
+    try:
+        return _run(args)
+    except ControllerError as exc:
+        print(f"controller_target: error: {exc}", file=sys.stderr)
+        return int(NodeExit.USAGE)
+
+
+def parse_run(argv: list[str]) -> argparse.Namespace:
+    """The `run` command line alone: the bench renders its launch description as this argv,
+    for a process or for a thread of its own (one wiring for both)."""
+    parser = argparse.ArgumentParser(prog="python -m controller_target")
+    _add_run(parser.add_subparsers(dest="command", required=True))
+    return parser.parse_args(["run", *argv])
+
+
+def _add_run(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("run", help="run a controller on a CAN bus")
     p.add_argument("--transport", default="auto", help="auto | socketcan[:CH] | isolated[:GROUP[:PORT]] | "
                    "can:INTERFACE:CHANNEL[:BITRATE] (default: auto)")
@@ -38,15 +58,21 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--mlock", action="store_true", help="mlockall the process (needs privileges; default off)")
     p.add_argument("--events", default="", help="scheduled events as a JSON list (what hil-bench passes; see "
                    "protocols/schedule.py), applied at their sample index")
-    args = parser.parse_args(argv)
-    try:
-        return _run(args)
-    except ControllerError as exc:
-        print(f"controller_target: error: {exc}", file=sys.stderr)
-        return 2
 
 
-def _run(args: argparse.Namespace) -> int:
+@dataclass
+class Launched:
+    """A controller wired to its bus and ground station, not yet running."""
+
+    node: Any
+    bus: Any
+    link: Any
+    runner: Any
+    args: argparse.Namespace
+
+
+def launch(args: argparse.Namespace, stop: Any = None, in_process: bool = False) -> Launched:
+    """Build the node, open its bus, start its MAVLink link. `in_process`: a thread of the bench."""
     from controller_target.config import from_dict
     from controller_target.errors import ConfigError
     from controller_target.node import ControllerNode
@@ -56,6 +82,7 @@ def _run(args: argparse.Namespace) -> int:
     from protocols.errors import ProtocolError
     from protocols.mavlink import ComponentLink
     from protocols.realtime import StopFlag
+    from protocols.schedule import Schedule
 
     data: dict = json.loads(args.config) if args.config else {"kind": args.controller}
     if args.preset:
@@ -69,18 +96,14 @@ def _run(args: argparse.Namespace) -> int:
     except json.JSONDecodeError as exc:
         raise ConfigError(f"--reference: expected JSON, got {args.reference!r} ({exc})") from None
     config = from_dict(data)
-    from protocols.schedule import Schedule
-
     try:
         schedule = Schedule.from_json(args.events, "controller")
     except ProtocolError as exc:
         raise ConfigError(str(exc)) from exc
     node = ControllerNode(config, reference, lvdt_timeout_s=args.lvdt_timeout, schedule=schedule)
-    stop = StopFlag()
-    stop.install()
     try:
         spec, why = transport.resolve_auto(transport.parse(args.transport))
-        if spec.kind == "virtual":
+        if spec.in_process_only and not in_process:
             raise ConfigError("transport virtual is in-process only; use it through hil-bench")
         bus = transport.open_node_bus(spec, node.own_ids, node.listen_ids, args.allow_lan)
     except ProtocolError as exc:
@@ -93,21 +116,34 @@ def _run(args: argparse.Namespace) -> int:
     if args.arm:
         node.command("arm", [1.0])
         node.command("start", [0.0])
-    from protocols.realtime import try_realtime
+    runner = ControllerRunner(node, bus, RunOptions(args.clock, args.duration,
+                                                    args.supervisor_timeout if link else 0.0), link,
+                              stop if stop is not None else StopFlag())
+    return Launched(node, bus, link, runner, args)
 
+
+def serve(c: Launched) -> NodeExit:
+    """Run until stopped, write the report, close."""
+    reason = c.runner.run()
+    if c.args.report:
+        c.runner.write_report(c.args.report)
+    if c.link is not None:
+        time.sleep(0.05)
+        c.link.stop()
+    c.bus.shutdown()
+    print(f"controller: stopped ({reason})", file=sys.stderr)
+    return NodeExit.OK
+
+
+def _run(args: argparse.Namespace) -> int:
+    from protocols.realtime import StopFlag, try_realtime
+
+    stop = StopFlag()
+    stop.install()
+    c = launch(args, stop)
     for line in try_realtime(args.fifo, args.mlock):
         print(f"controller: {line}", file=sys.stderr)
-    runner = ControllerRunner(node, bus, RunOptions(args.clock, args.duration,
-                                                    args.supervisor_timeout if link else 0.0), link, stop)
-    reason = runner.run()
-    if args.report:
-        runner.write_report(args.report)
-    if link is not None:
-        time.sleep(0.05)
-        link.stop()
-    bus.shutdown()
-    print(f"controller: stopped ({reason})", file=sys.stderr)
-    return 0
+    return int(serve(c))
 
 
 if __name__ == "__main__":

@@ -21,15 +21,13 @@ from protocols.codec import Codec, Receiver
 from protocols.e2e import SampleClock
 from protocols.mavlink import ParamTable
 from protocols.schedule import Event, Schedule
+from protocols.telemetry import CONTROLLER_COLUMNS
 
 MODE_IDLE, MODE_RUNNING, MODE_LOCKSTEP, MODE_FAULT = range(4)
 R_NONE, R_LVDT_TIMEOUT, R_SOFT_LIMIT, R_SUPERVISOR_LOST, R_ESTOP, R_DISARMED, R_BAD_INPUT = range(7)
 REASONS = ("none", "lvdt_timeout", "soft_limit", "supervisor_lost", "estop", "disarmed", "bad_input")
 
-TELEMETRY_COLUMNS = (
-    "k", "x_ref", "y_lvdt", "x_hat", "v_hat", "a_hat", "d_hat", "z1", "z2", "z3", "f_hat", "motor_cmd",
-    "lateness_us", "compute_us",
-)  # fmt: skip
+TELEMETRY_COLUMNS = CONTROLLER_COLUMNS  # the shared schema, protocols/telemetry.py
 
 # parameters exposed over MAVLink: name -> (config field, lo, hi)
 PARAMS = {

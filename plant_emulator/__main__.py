@@ -5,9 +5,12 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from plant_emulator.errors import PlantError
+from protocols.exits import NodeExit
 
 
 def _add_run(sub: argparse._SubParsersAction) -> None:
@@ -111,10 +114,30 @@ def main(argv: list[str] | None = None) -> int:
         return _run(args)
     except PlantError as exc:
         print(f"plant_emulator: error: {exc}", file=sys.stderr)
-        return 2
+        return int(NodeExit.USAGE)
 
 
-def _run(args: argparse.Namespace) -> int:
+def parse_run(argv: list[str]) -> argparse.Namespace:
+    """The `run` command line alone: the bench renders its launch description as this argv,
+    for a process or for a thread of its own (one wiring for both)."""
+    parser = argparse.ArgumentParser(prog="python -m plant_emulator")
+    _add_run(parser.add_subparsers(dest="command", required=True))
+    return parser.parse_args(["run", *argv])
+
+
+@dataclass
+class Launched:
+    """A plant wired to its bus and ground station, not yet running."""
+
+    node: Any
+    bus: Any
+    link: Any
+    runner: Any
+    args: argparse.Namespace
+
+
+def launch(args: argparse.Namespace, stop: Any = None, in_process: bool = False) -> Launched:
+    """Build the node, open its bus, start its MAVLink link. `in_process`: a thread of the bench."""
     from plant_emulator.node import PlantNode, PlantRates, WatchdogConfig
     from plant_emulator.params import load_preset
     from plant_emulator.runner import PlantRunner, RunOptions
@@ -122,7 +145,8 @@ def _run(args: argparse.Namespace) -> int:
     from protocols.assignments import parse_numbers
     from protocols.errors import ProtocolError
     from protocols.mavlink import PLANT_SYSID, ComponentLink, ParamTable
-    from protocols.realtime import StopFlag, try_realtime
+    from protocols.realtime import StopFlag
+    from protocols.schedule import Schedule
 
     try:
         factors = parse_numbers(args.perturb, "--perturb")
@@ -130,20 +154,15 @@ def _run(args: argparse.Namespace) -> int:
         raise PlantError(str(exc)) from None
     params = load_preset(args.preset).perturbed(factors)
     rates = PlantRates(args.rate, args.substeps, args.speed_hz, args.pressure_hz, args.status_hz)
-    from protocols.schedule import Schedule
-
     try:
         schedule = Schedule.from_json(args.events, "plant")
     except ProtocolError as exc:
         raise PlantError(str(exc)) from exc
     node = PlantNode(params, rates, seed=args.seed, watchdog=WatchdogConfig(args.watchdog, args.watchdog_recovery),
                      schedule=schedule)
-    stop = StopFlag()
-    stop.install()
     try:
-        spec = transport.parse(args.transport)
-        spec, why = transport.resolve_auto(spec)
-        if spec.kind == "virtual":
+        spec, why = transport.resolve_auto(transport.parse(args.transport))
+        if spec.in_process_only and not in_process:
             raise PlantError("transport virtual is in-process only; use it through hil-bench")
         bus = transport.open_node_bus(spec, node.own_ids, node.listen_ids, args.allow_lan)
     except ProtocolError as exc:
@@ -155,21 +174,37 @@ def _run(args: argparse.Namespace) -> int:
         table.add("PLANT_WD_TIMEOUT", args.watchdog, 0.001, 10.0, "command watchdog timeout, s")
         link = ComponentLink(args.mavlink, args.sysid or PLANT_SYSID, table)
         link.start()
-    for line in try_realtime(args.fifo, args.mlock):
-        print(f"plant: {line}", file=sys.stderr)
     runner = PlantRunner(node, bus, RunOptions(args.mode, args.duration, args.lockstep_timeout,
-                                               args.supervisor_timeout if link else 0.0), link, stop)
-    if args.wait_start and link is not None:
+                                               args.supervisor_timeout if link else 0.0), link,
+                         stop if stop is not None else StopFlag())
+    return Launched(node, bus, link, runner, args)
+
+
+def serve(p: Launched) -> NodeExit:
+    """Run until stopped, write the report, close; the exit says how it ended."""
+    runner, args = p.runner, p.args
+    if args.wait_start and p.link is not None:
         runner.wait_start()
-    reason = runner.run() if not stop else stop.reason
+    reason = runner.run() if not runner.stop else runner.stop.reason
     runner.exit_reason = reason
     if args.report:
         runner.write_report(args.report)
-    if link is not None:
-        link.stop()
-    bus.shutdown()
-    print(f"plant: stopped ({reason}); {json.dumps(node.counters()['commands'])}", file=sys.stderr)
-    return 0 if not reason.startswith("lockstep") else 3
+    if p.link is not None:
+        p.link.stop()
+    p.bus.shutdown()
+    print(f"plant: stopped ({reason}); {json.dumps(p.node.counters()['commands'])}", file=sys.stderr)
+    return NodeExit.PEER_SILENT if reason.startswith("lockstep") else NodeExit.OK
+
+
+def _run(args: argparse.Namespace) -> int:
+    from protocols.realtime import StopFlag, try_realtime
+
+    stop = StopFlag()
+    stop.install()
+    p = launch(args, stop)
+    for line in try_realtime(args.fifo, args.mlock):
+        print(f"plant: {line}", file=sys.stderr)
+    return int(serve(p))
 
 
 if __name__ == "__main__":

@@ -16,16 +16,14 @@ from plant_emulator import model, sensors
 from plant_emulator.params import PlantParams
 from protocols.codec import Codec, Receiver
 from protocols.schedule import Event, Schedule
+from protocols.telemetry import PLANT_COLUMNS
 
 # FaultFlags bits (protocols/eha.dbc)
 F_WATCHDOG, F_END_STOP, F_RELIEF, F_CAVITATION, F_BAD_COMMAND, F_SENSOR, F_OVERRUN = (1 << i for i in range(7))
 MODE_IDLE, MODE_REALTIME, MODE_LOCKSTEP, MODE_FAULT = range(4)
 WD_OK, WD_WAITING, WD_TRIPPED = range(3)
 
-TELEMETRY_COLUMNS = (
-    "k", "x", "v", "p_a", "p_b", "friction", "z", "motor_speed", "motor_cmd", "lateness_us",
-    "compute_us", "latency_us",
-)  # fmt: skip
+TELEMETRY_COLUMNS = PLANT_COLUMNS  # the shared schema, protocols/telemetry.py
 CMD_LIMIT = 200.0  # rad/s, the DBC's declared range
 
 

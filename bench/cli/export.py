@@ -9,8 +9,8 @@ import numpy as np
 
 from bench.cli.show import resolve_run
 from bench.metrics import joined
-from controller_target.node import TELEMETRY_COLUMNS as CTRL
-from plant_emulator.node import TELEMETRY_COLUMNS as PLANT
+from protocols.telemetry import CONTROLLER_COLUMNS as CTRL
+from protocols.telemetry import PLANT_COLUMNS as PLANT
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:

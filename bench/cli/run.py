@@ -1,4 +1,8 @@
-"""hil-bench run PLAN: one HIL session, a verdict table, exit 0 only when every criterion passes."""
+"""hil-bench run PLAN: one HIL session and its verdict table.
+
+Exits as bench/outcomes.py says: 0 PASS or MARGINAL, 1 FAIL, 2 a usage or plan error, 3 INVALID
+(the bench itself failed, or a criterion was not measured).
+"""
 
 from __future__ import annotations
 
@@ -7,7 +11,6 @@ from pathlib import Path
 
 from bench import plan as plan_mod
 from bench.cli.show import print_summary
-from bench.errors import PlanError
 
 DEFAULT_RUNS = Path("runs")
 
@@ -35,9 +38,7 @@ def run(args: argparse.Namespace) -> int:
     spec, why = enter(plan.transport)
     from bench.session import Session
 
-    if plan.duration_s <= 0:
-        raise PlanError("duration_s: expected > 0")
     print(f"hil-bench: plan {plan.name}: {plan.mode}, {plan.duration_s:g} s, transport {spec} ({why})")
     record = Session(plan, args.runs_dir, progress=not args.quiet, live=args.live).run()
     print_summary(record.run_dir)
-    return 0 if record.verdict in ("PASS", "MARGINAL") else 1
+    return int(record.exit_code)

@@ -42,10 +42,32 @@ class TransportSpec:
 
     @property
     def in_process_only(self) -> bool:
+        """Only threads of one process can share this bus (python-can's `virtual`)."""
         return self.kind == "virtual"
 
     def with_port(self, port: int) -> TransportSpec:
         return replace(self, port=port)
+
+    def private(self, free_port: int, token: str) -> TransportSpec:
+        """This bus made private to one session: its own port (isolated) or channel (virtual)."""
+        if self.kind == "isolated" and self.port == DEFAULT_PORT:
+            return self.with_port(free_port)
+        if self.kind == "virtual":
+            return replace(self, channel=f"eha-{token}")
+        return self
+
+    def sibling(self, free_port: int) -> TransportSpec:
+        """A second bus next to this one, for a node in between (the gateway): vcan0 -> vcan1,
+        another port (two multicast groups on one port leak into each other), another channel."""
+        if self.kind == "isolated":
+            return self.with_port(free_port)
+        if self.kind == "virtual":
+            return replace(self, channel=self.channel + "-controller")
+        if self.kind == "socketcan":
+            head = self.channel.rstrip("0123456789")
+            return replace(self, channel=f"{head}{int(self.channel[len(head):] or 0) + 1}")
+        raise TransportConfigError(f"transport: expected a bus with a sibling the bench can open (isolated, virtual, "
+                                   f"socketcan:vcanN with vcanN+1), got {self}")
 
 
 class Backend(ABC):

@@ -1,0 +1,218 @@
+"""One HIL session: start the plant and the controller, run the plan, stop, judge, record.
+
+The parts, each a module: `topology` (which buses), `launch` (one description per node, a
+process or a thread), `children` (process supervision), `bringup` (the ground station's
+script), `monitor` (while it runs), `verdict` (metrics and judgement into one frozen
+`RunRecord`), `outputs` (writers over that record). Every resource is acquired in an
+ExitStack: whatever fails, the children are stopped, the logs and the .rrd are closed, and
+record.json is final.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import sys
+import time
+from collections.abc import Callable
+from contextlib import ExitStack
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any, TypeVar
+
+import can
+
+from bench.outcomes import RunOutcome
+from bench.plan import Plan
+from bench.recording import CanRecorder, RerunWriter, TelemetryStore
+from bench.session import launch
+from bench.session.bringup import bring_up
+from bench.session.children import Children
+from bench.session.ending import Ending
+from bench.session.monitor import Monitor
+from bench.session.outputs import WRITERS
+from bench.session.record import RunEvent, RunRecord, atomic_write, machine, versions
+from bench.session.topology import Topology, plan_buses
+from bench.session.verdict import Evidence, judge
+from protocols import transport
+from protocols.mavlink import CONTROLLER_SYSID, PLANT_SYSID, GroundStation, free_udp_port
+from protocols.realtime import cpu_seconds
+
+__all__ = ["ACQUISITIONS", "RunEvent", "RunRecord", "Session", "machine", "versions"]
+
+# every resource a session acquires, in order: a test fails each in turn and checks the cleanup
+ACQUISITIONS = ("recording.rrd", "ground_station", "can_recorder", "controller_side_recorder", "demand_streamer",
+                "gateway", "controller", "plant")
+T = TypeVar("T")
+
+
+@dataclass
+class Session:
+    plan: Plan
+    runs_dir: Path
+    progress: bool = True
+    run_id: str = field(default="")
+    live: str = ""  # stream to a Rerun viewer as well: "spawn" or a gRPC URL (RerunWriter)
+
+    def __post_init__(self) -> None:
+        stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S.%fZ")
+        self.run_id = self.run_id or f"{stamp}-{self.plan.name}"
+        self.run_dir = self.runs_dir / self.run_id
+        self.events: list[RunEvent] = []
+
+    def acquire(self, name: str, make: Callable[[], T]) -> T:
+        """The one way a resource is acquired (a test overrides it to inject a failure by name)."""
+        return make()
+
+    def log(self, ev: RunEvent) -> None:
+        self.events.append(ev)
+
+    def run(self) -> RunRecord:
+        plan = self.plan
+        top = plan_buses(plan)
+        self.run_dir.mkdir(parents=True, exist_ok=False)
+        started = datetime.now(UTC).isoformat()
+        t_wall0, cpu0 = time.monotonic(), cpu_seconds()
+        atomic_write(self.run_dir / "record.json", json.dumps(
+            {"run_id": self.run_id, "status": "running", "plan": plan.to_dict(), "transport": str(top.plant_bus),
+             "transport_reason": top.why, "started_utc": started, "versions": versions(), "machine": machine(),
+             "command": sys.argv}, indent=2, default=str))
+        store = TelemetryStore()
+        children = Children(self.run_dir, self.log)
+        monitor: Monitor | None = None
+        gcs: GroundStation | None = None
+        recorders: list[CanRecorder] = []
+        ending: Ending | None = None
+        with ExitStack() as outer:
+            rrd: RerunWriter | None = None
+            try:
+                rrd = self.acquire("recording.rrd", lambda: RerunWriter(
+                    self.run_dir / "recording.rrd", self.run_id, 1.0 / plan.plant.io_hz, live=self.live))
+                outer.callback(rrd.close)
+                with ExitStack() as stack:  # unwound in reverse: children first, the ground station last
+                    port = free_udp_port()
+                    gcs = self.acquire("ground_station", lambda: GroundStation(
+                        port, {PLANT_SYSID, CONTROLLER_SYSID}, telemetry_sink=store.sink))
+                    stack.callback(gcs.close)
+                    self._recorders(top, stack, recorders)
+                    streamer = self._streamer(top, stack)
+                    stack.callback(time.sleep, 0.3)  # the last telemetry batches, after the children stop
+                    stack.callback(children.stop_all, lambda: _ask_stop(gcs))
+                    monitor = Monitor(plan, children, store, rrd, self.progress)
+                    ending = self._drive(top, port, gcs, children, monitor, streamer)
+            except Exception as exc:  # the bench failed: record it, judge what there is
+                ending = Ending.bench(f"bench error: {type(exc).__name__}: {exc}")
+            if rrd is not None:
+                rrd.push(store.new_rows("plant"), store.new_rows("ctrl"))
+                rrd.flush()
+            for t, sysid, text in (gcs.events if gcs is not None else []):
+                self.log(RunEvent.from_statustext(t, {PLANT_SYSID: "plant", CONTROLLER_SYSID: "controller"}
+                                                  .get(sysid, str(sysid)), text))
+            evidence = Evidence(plan, self.run_dir, store,
+                                {n: (c.exit_code, c.exit_signal) for n, c in children.by_name.items()},
+                                monitor.rss if monitor else {}, _merged_counts(recorders),
+                                sum(r.write_errors for r in recorders),
+                                (cpu_seconds() - cpu0) / max(time.monotonic() - t_wall0, 1e-9))
+            record = self._record(evidence, ending, top, started, t_wall0)
+            for writer in WRITERS:
+                writer(record)
+            if rrd is not None:
+                _rrd_events(rrd, plan, record)
+        return record
+
+    def _recorders(self, top: Topology, stack: ExitStack, recorders: list[CanRecorder]) -> None:
+        def open_recorder(spec: transport.TransportSpec, **kw: Any) -> CanRecorder:
+            # the in-process bus: the recorder joins the channel as a plain python-can bus
+            bus = (can.Bus(interface="virtual", channel=spec.channel) if spec.in_process_only
+                   else transport.open_bus(spec, allow_lan=False))
+            stack.callback(bus.shutdown)
+            rec = CanRecorder(bus, self.run_dir, **kw)
+            rec.start()
+            stack.callback(rec.stop)
+            return rec
+
+        recorders.append(self.acquire("can_recorder", lambda: open_recorder(top.plant_bus)))
+        if top.gateway:  # the gateway's other side: what the controller saw, in a log of its own
+            recorders.append(self.acquire("controller_side_recorder", lambda: open_recorder(
+                top.controller_bus, stem="can_controller_side", channel=2)))
+
+    def _streamer(self, top: Topology, stack: ExitStack) -> Any:
+        plan = self.plan
+        if not plan.demand:
+            return None
+        from bench.demand import DemandStreamer
+
+        streamer = self.acquire("demand_streamer", lambda: DemandStreamer(
+            top.controller_bus, plan.demand, round(plan.duration_s * plan.plant.io_hz), 1.0 / plan.plant.io_hz))
+
+        def stop() -> None:
+            streamer.stop()
+            self.log(RunEvent(time.time(), "bench", "demands_streamed", f"streamed {streamer.sent} position demands",
+                              fields={"sent": streamer.sent}))
+
+        stack.callback(stop)
+        return streamer
+
+    def _drive(self, top: Topology, port: int, gcs: GroundStation, children: Children, monitor: Monitor,
+               streamer: Any) -> Ending | None:
+        plan = self.plan
+        as_thread = top.plant_bus.in_process_only
+        prev = signal.getsignal(signal.SIGINT)
+        signal.signal(signal.SIGINT, lambda *_: setattr(monitor, "interrupted", True))
+        try:
+            if top.gateway:
+                self.acquire("gateway", lambda: launch.start(launch.gateway(plan, top, self.run_dir), children,
+                                                             as_thread))
+                self.log(RunEvent(time.time(), "bench", "gateway", f"gateway joins plant bus {top.plant_bus} and "
+                                  f"controller bus {top.controller_bus}"))
+            if plan.external != "controller":
+                self.acquire("controller", lambda: launch.start(
+                    launch.controller(plan, top, port, self.run_dir), children, as_thread))
+            if plan.external != "plant":
+                self.acquire("plant", lambda: launch.start(launch.plant(plan, top, port, self.run_dir), children,
+                                                           as_thread))
+            if plan.external:
+                self.log(RunEvent(time.time(), "bench", "external", f"{plan.external} is external hardware on "
+                                  f"{top.plant_bus}: not started, judged from the bus log"))
+            ending = bring_up(plan, gcs, children, self.log, streamer)
+            return ending if ending is not None else monitor.run(round(plan.duration_s * plan.plant.io_hz))
+        finally:
+            signal.signal(signal.SIGINT, prev)
+
+    def _record(self, ev: Evidence, ending: Ending | None, top: Topology, started: str, t_wall0: float) -> RunRecord:
+        try:
+            outcome, judgements, metrics, procs, error = judge(ev, ending, self.events)
+        except Exception as exc:  # judging failed: the record still ends, INVALID, saying why
+            outcome, judgements, metrics, procs = RunOutcome.INVALID, (), {}, {}
+            error = (ending.reason + "; " if ending else "") + f"bench error while judging: {type(exc).__name__}: {exc}"
+        return RunRecord(
+            run_id=self.run_id, run_dir=self.run_dir, plan=self.plan.to_dict(), transport=str(top.plant_bus),
+            transport_reason=top.why, started_utc=started, wall_s=time.monotonic() - t_wall0, outcome=outcome,
+            judgements=judgements, metrics=metrics, processes=procs,
+            events=tuple(sorted(self.events, key=lambda e: e.t)), error=error,
+        )  # fmt: skip
+
+
+def _ask_stop(gcs: GroundStation) -> None:
+    for sysid in (CONTROLLER_SYSID, PLANT_SYSID):
+        try:
+            gcs.command(sysid, "stop", timeout=0.6, retries=2)
+        except Exception:  # a node already gone: the stop flags and signals follow
+            pass
+
+
+def _merged_counts(recorders: list[CanRecorder]) -> dict[str, int]:
+    return recorders[0].counts_by_name() if recorders else {}
+
+
+def _rrd_events(rrd: RerunWriter, plan: Plan, record: RunRecord) -> None:
+    n_total = round(plan.duration_s * plan.plant.io_hz)
+    for ev in plan.scheduled_events():
+        rrd.event(ev.sample, f"scheduled: {ev.describe()}", level="WARN")
+    for e in record.events:
+        rrd.event(e.sample if e.sample is not None else 0, f"[{e.source}] {e.text}")
+    rrd.event(n_total, f"verdict {record.verdict}", level="INFO" if record.outcome.passed else "ERROR")
+    for j in record.judgements:
+        rrd.event(n_total, f"{j['outcome']}: {j['metric']} = {j['value']} ({j['description']})"
+                  + (f": {j['reason']}" if j.get("reason") else ""))

@@ -1,0 +1,54 @@
+"""Bring-up, the ground station's script: wait for every node, set and read back the live
+parameters, arm, start. Returns "" when the run is under way, else why not (an `Ending`)."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+from bench.plan import Plan
+from bench.session.children import Children
+from bench.session.ending import Ending
+from bench.session.record import RunEvent
+from protocols.mavlink import CONTROLLER_SYSID, PLANT_SYSID, GroundStation
+
+HEARTBEAT_TIMEOUT_S = 60.0  # children compile their numba kernels before the first heartbeat
+
+
+def live_parameters(plan: Plan) -> dict[str, float]:
+    """The controller's live settings as MAVLink parameters (name -> value)."""
+    from controller_target import laws
+    from controller_target.node import PARAMS
+
+    cfg = plan.controller_config()
+    return {name: float(laws.KIND_NAMES[cfg.kind] if fld == "kind" else getattr(cfg, fld))
+            for name, (fld, _, _) in PARAMS.items()}
+
+
+def bring_up(plan: Plan, gcs: GroundStation, children: Children, log: Callable[[RunEvent], None],
+             streamer: Any = None) -> Ending | None:
+    ext = plan.external
+    wanted = {sysid for side, sysid in (("plant", PLANT_SYSID), ("controller", CONTROLLER_SYSID)) if side != ext}
+    missing = gcs.wait_heartbeats(wanted, HEARTBEAT_TIMEOUT_S)
+    if missing:
+        children.reap()
+        crashed = [f"{c.name} exited {c.exit_code}" for c in children.by_name.values() if c.exit_code is not None]
+        return Ending.bench(f"no heartbeat from system(s) {sorted(missing)} within {HEARTBEAT_TIMEOUT_S} s"
+                            + (f" ({', '.join(crashed)})" if crashed else ""))
+    if ext != "controller":
+        params = live_parameters(plan)
+        for name, value in params.items():  # set_param reads the echo back (float32) or raises
+            gcs.set_param(CONTROLLER_SYSID, name, value)
+        log(RunEvent(time.time(), "bench", "params_set", f"{len(params)} controller parameters set and checked",
+                     fields={"count": len(params)}))
+        if not gcs.command(CONTROLLER_SYSID, "arm", 1.0):
+            return Ending.device("controller refused to arm")
+        if not gcs.command(CONTROLLER_SYSID, "start", 1.0 if plan.mode == "lockstep" else 0.0):
+            return Ending.device("controller refused to start")
+    if streamer is not None:
+        streamer.start()
+    if ext != "plant" and not gcs.command(PLANT_SYSID, "start"):
+        return Ending.bench("plant refused to start")
+    log(RunEvent(time.time(), "bench", "started", "started"))
+    return None

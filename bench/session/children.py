@@ -1,0 +1,130 @@
+"""Process supervision: the session's children (processes, or threads on an in-process bus).
+
+Each process runs in its own process group. Nothing is left behind: at the end of the run,
+on Ctrl-C, a timeout or a crash, every child is asked to stop, then terminated, then killed.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from bench.session.record import RunEvent
+
+
+@dataclass
+class Child:
+    name: str
+    proc: subprocess.Popen | None = None
+    thread: threading.Thread | None = None
+    stop: Any = None  # a StopFlag or anything with set(reason)
+    exit_code: int | None = None
+    exit_signal: str = ""
+
+    def how_it_ended(self) -> str:
+        return f"signal {self.exit_signal}" if self.exit_signal else f"exit code {self.exit_code}"
+
+
+class Children:
+    def __init__(self, run_dir: Path, log: Callable[[RunEvent], None]) -> None:
+        self.run_dir = run_dir
+        self.by_name: dict[str, Child] = {}
+        self.planned_kills: dict[str, int] = {}  # name -> sample
+        self._log = log
+
+    def __contains__(self, name: str) -> bool:
+        return name in self.by_name
+
+    def __getitem__(self, name: str) -> Child:
+        return self.by_name[name]
+
+    def spawn(self, name: str, argv: list[str]) -> Child:
+        with (self.run_dir / f"{name}.log").open("w") as fh:
+            env = dict(os.environ)
+            env.pop("HIL_BENCH_NETNS", None)
+            proc = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                    start_new_session=True, env=env)
+        self.by_name[name] = Child(name, proc=proc)
+        return self.by_name[name]
+
+    def thread(self, name: str, target: Callable[[], None], stop: Any) -> Child:
+        th = threading.Thread(target=target, name=name, daemon=True)
+        self.by_name[name] = Child(name, thread=th, stop=stop)
+        th.start()
+        return self.by_name[name]
+
+    def alive(self, name: str) -> bool:
+        c = self.by_name[name]
+        if c.proc is not None:
+            return c.proc.poll() is None
+        return c.thread is not None and c.thread.is_alive()
+
+    def reap(self) -> None:
+        for c in self.by_name.values():
+            if c.proc is not None and c.proc.poll() is not None and c.exit_code is None:
+                c.exit_code = c.proc.returncode
+                if c.exit_code < 0:
+                    c.exit_signal = signal.Signals(-c.exit_code).name
+
+    def pids(self) -> dict[str, int]:
+        return {n: c.proc.pid for n, c in self.by_name.items() if c.proc is not None and c.proc.poll() is None}
+
+    def kill(self, name: str, sample: int) -> None:
+        """A planned kill: SIGKILL at the scheduled sample, judged by its criteria, not a crash."""
+        self.planned_kills[name] = sample
+        self._log(RunEvent(time.time(), "bench", "planned_kill", f"planned SIGKILL of {name} at sample {sample}",
+                           sample, {"target": name}))
+        c = self.by_name.get(name)
+        if c is not None and c.proc is not None and c.proc.poll() is None:
+            os.killpg(c.proc.pid, signal.SIGKILL)
+        elif c is not None and c.stop is not None:  # a thread cannot be killed; stop it hard
+            c.stop.set("planned kill")
+
+    def stop_all(self, ask: Callable[[], None] = lambda: None) -> None:
+        """`ask` tells the nodes to stop (MAVLink); then stop flags, SIGTERM, SIGKILL."""
+        try:
+            ask()
+        finally:
+            self._stop_all()
+
+    def _stop_all(self) -> None:
+        for c in self.by_name.values():
+            if c.stop is not None:
+                c.stop.set("session ended")
+        deadline = time.monotonic() + 1.0
+        while time.monotonic() < deadline and any(self.alive(n) for n in self.by_name):
+            time.sleep(0.05)
+        # SIGTERM is the normal way out of a process child (it writes its report and exits 0);
+        # SIGKILL only for one that ignores it
+        for sig, wait in ((signal.SIGTERM, 5.0), (signal.SIGKILL, 2.0)):
+            pending = [c for c in self.by_name.values() if c.proc is not None and c.proc.poll() is None]
+            if not pending:
+                break
+            for c in pending:
+                try:
+                    os.killpg(c.proc.pid, sig)
+                except ProcessLookupError:
+                    pass
+                if sig == signal.SIGKILL:
+                    self._log(RunEvent(time.time(), "bench", "sigkill", f"{c.name} ignored SIGTERM for 5 s; sent SIGKILL",
+                                       fields={"target": c.name}))
+            t_end = time.monotonic() + wait
+            while time.monotonic() < t_end and any(c.proc.poll() is None for c in pending):
+                time.sleep(0.05)
+        for c in self.by_name.values():
+            if c.proc is not None:
+                c.proc.wait(timeout=5.0)
+                try:  # the process group may hold grandchildren: make sure none survive
+                    os.killpg(c.proc.pid, signal.SIGKILL)
+                except (ProcessLookupError, PermissionError):
+                    pass
+            elif c.thread is not None:
+                c.thread.join(timeout=5.0)
+        self.reap()

@@ -1,0 +1,112 @@
+"""One launch description per node, rendered as a process's argv or as a thread of the bench.
+
+The description is the node's own command line: its fixed configuration (what a real board is
+flashed with: preset, rates, seed, schedule) as flags. On a bus only threads can share
+(`virtual`), the same argv is parsed by the node's own parser and wired by the node's own
+`launch`, so a thread runs exactly the wiring a process does. Live settings (the controller's
+gains and kind) go over MAVLink only, set and read back in bring-up.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from bench.errors import BenchError
+from bench.plan import Plan
+from bench.session.children import Child, Children
+from bench.session.topology import Topology
+from protocols.mavlink import CONTROLLER_SYSID, PLANT_SYSID
+from protocols.realtime import StopFlag
+
+GATEWAY_READY_S = 30.0
+
+
+@dataclass(frozen=True)
+class Launch:
+    name: str  # plant, controller, gateway
+    module: str  # python -m MODULE
+    args: tuple[str, ...]  # its command line after the module (and `run`)
+
+    def argv(self) -> list[str]:
+        sub = [] if self.module == "bench.gateway" else ["run"]
+        return [sys.executable, "-m", self.module, *sub, *self.args]
+
+
+def _events_json(plan: Plan) -> str:
+    return json.dumps([asdict(e) for e in plan.scheduled_events() if e.action != "kill"])
+
+
+def _rt_flags(plan: Plan) -> list[str]:
+    rt = plan.realtime
+    return (["--fifo", str(rt["fifo"])] if rt.get("fifo") else []) + (["--mlock"] if rt.get("mlock") else [])
+
+
+def plant(plan: Plan, top: Topology, port: int, run_dir: Path) -> Launch:
+    ps = plan.plant
+    args = ["--transport", str(top.plant_bus), "--preset", ps.preset, "--mode", plan.mode, "--rate", repr(ps.io_hz),
+            "--substeps", str(ps.substeps), "--speed-hz", repr(ps.speed_hz), "--pressure-hz", repr(ps.pressure_hz),
+            "--status-hz", repr(ps.status_hz), "--watchdog", repr(ps.watchdog_s), "--seed", str(plan.seed),
+            "--duration", repr(plan.duration_s), "--mavlink", f"127.0.0.1:{port}", "--sysid", str(PLANT_SYSID),
+            "--wait-start", "--report", str(run_dir / "plant.report.json"), "--events", _events_json(plan),
+            *_rt_flags(plan)]
+    for k, v in ps.perturbation.items():
+        args += ["--perturb", f"{k}={v!r}"]
+    return Launch("plant", "plant_emulator", tuple(args))
+
+
+def controller(plan: Plan, top: Topology, port: int, run_dir: Path) -> Launch:
+    cfg = plan.controller_config().to_dict()
+    args = ["--transport", str(top.controller_bus), "--config", json.dumps(cfg),
+            "--reference", json.dumps(plan.reference), "--mavlink", f"127.0.0.1:{port}",
+            "--sysid", str(CONTROLLER_SYSID), "--report", str(run_dir / "controller.report.json"),
+            "--events", _events_json(plan), *_rt_flags(plan)]
+    return Launch("controller", "controller_target", tuple(args))
+
+
+def gateway(plan: Plan, top: Topology, run_dir: Path) -> Launch:
+    args = ["--plant-side", str(top.plant_bus), "--controller-side", str(top.controller_bus),
+            "--events", _events_json(plan), "--seed", str(plan.seed),
+            "--report", str(run_dir / "gateway.report.json"), "--ready", str(run_dir / "gateway.ready")]
+    return Launch("gateway", "bench.gateway", tuple(args))
+
+
+def start(launch: Launch, children: Children, as_thread: bool) -> Child:
+    if not as_thread:
+        child = children.spawn(launch.name, launch.argv())
+        if launch.name == "gateway":
+            _wait_ready(children, Path(launch.args[launch.args.index("--ready") + 1]))
+        return child
+    main = importlib.import_module(f"{launch.module}.__main__" if launch.name != "gateway" else launch.module)
+    stop = StopFlag()
+    if launch.name == "gateway":
+        args = main.parse_args(list(launch.args))
+        gw = main.launch(args)
+        stop = gw.stop
+        node = gw
+    else:
+        args = main.parse_run(list(launch.args))
+        node = main.launch(args, stop, in_process=True)
+    box: list[Child] = []
+
+    def body() -> None:
+        code = main.serve(node, args) if launch.name == "gateway" else main.serve(node)
+        while not box:  # the child record is made right after the thread starts
+            time.sleep(0.001)
+        box[0].exit_code = int(code)
+
+    child = children.thread(launch.name, body, stop)
+    box.append(child)
+    return child
+
+
+def _wait_ready(children: Children, ready: Path) -> None:
+    deadline = time.monotonic() + GATEWAY_READY_S
+    while not ready.exists():
+        if time.monotonic() > deadline or not children.alive("gateway"):
+            raise BenchError(f"gateway did not come up within {GATEWAY_READY_S:g} s; see gateway.log")
+        time.sleep(0.05)

@@ -1,0 +1,124 @@
+"""Monitoring: while the run goes, move telemetry to the recording, fire planned kills, sample
+memory, draw progress, and notice an abnormal end. Returns None at a normal end, else an `Ending`."""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from pathlib import Path
+
+from bench import faults
+from bench.plan import Plan
+from bench.recording import RerunWriter, TelemetryStore
+from bench.session.children import Children
+from bench.session.ending import Ending
+
+RSS_EVERY_S = 5.0  # resident memory of every process, sampled for soak runs
+
+
+def wall_limit(plan: Plan) -> float:
+    return plan.timeout_s or (plan.duration_s * (1.5 if plan.mode == "realtime" else 40.0) + 30.0)
+
+
+def may_end_early(plan: Plan) -> bool:
+    """Lockstep with a silenced or killed controller, or pacing frames lost on the bus: the plant
+    ending on its lockstep timeout is the expected reaction, judged by the criteria."""
+    return plan.mode == "lockstep" and any(faults.may_stall_lockstep(e) for e in plan.scheduled_events())
+
+
+class Monitor:
+    def __init__(self, plan: Plan, children: Children, store: TelemetryStore, rrd: RerunWriter,
+                 progress: bool) -> None:
+        self.plan = plan
+        self.children = children
+        self.store = store
+        self.rrd = rrd
+        self.progress = progress
+        self.interrupted = False  # set by the session's SIGINT handler
+        self.rss: dict[str, list[tuple[float, int]]] = {}  # process -> (s since start, resident KiB)
+
+    def sample_rss(self, t: float) -> None:
+        for name, pid in {"supervisor": os.getpid(), **self.children.pids()}.items():
+            kib = _rss_kib(pid)
+            if kib is not None:
+                self.rss.setdefault(name, []).append((round(t, 1), kib))
+
+    def run(self, n_total: int) -> Ending | None:
+        plan, ch = self.plan, self.children
+        limit = wall_limit(plan)
+        t0 = time.monotonic()
+        last_draw = next_rss = 0.0
+        done_k = 0
+        kills = sorted((e for e in plan.scheduled_events() if e.action == "kill"), key=lambda e: e.sample)
+        k_first: int | None = None
+        while True:
+            time.sleep(0.2)
+            if time.monotonic() >= next_rss:  # memory of every process, for soak runs and leaks
+                self.sample_rss(time.monotonic() - t0)
+                next_rss = time.monotonic() + RSS_EVERY_S
+            plant_rows, ctrl_rows = self.store.new_rows("plant"), self.store.new_rows("ctrl")
+            self.rrd.push(plant_rows, ctrl_rows)
+            progress_rows = ctrl_rows if plan.external == "plant" else plant_rows
+            if progress_rows is not None and progress_rows.size:
+                k_first = k_first if k_first is not None else int(progress_rows[0, 0])
+                done_k = int(progress_rows[-1, 0]) - k_first
+            now = time.monotonic()
+            if self.progress and now - last_draw > (0.5 if sys.stderr.isatty() else 10.0):
+                _progress(done_k, n_total, now - t0)
+                last_draw = now
+            while kills and done_k >= kills[0].sample:
+                ev = kills.pop(0)
+                ch.kill(ev.target, ev.sample)
+            ch.reap()
+            if plan.external == "plant":  # the real rig never ends: the controller's samples tell the duration
+                if done_k >= n_total:
+                    if self.progress:
+                        _progress(n_total, n_total, now - t0, end=True)
+                    return None
+            elif not ch.alive("plant"):
+                return self._plant_ended(done_k, n_total, now - t0)
+            if plan.external != "controller" and not ch.alive("controller") and "controller" not in ch.planned_kills:
+                return Ending.device(f"controller ended abnormally ({ch['controller'].how_it_ended()}); "
+                                     "see controller.log")
+            if "gateway" in ch and not ch.alive("gateway"):
+                return Ending.bench(f"gateway ended abnormally ({ch['gateway'].how_it_ended()}); see gateway.log")
+            if self.interrupted:
+                return Ending.bench("interrupted (Ctrl-C)")
+            if now - t0 > limit:
+                return Ending.bench(f"timeout: the run took more than {limit:.0f} s of wall time")
+
+    def _plant_ended(self, done_k: int, n_total: int, elapsed: float) -> Ending | None:
+        from protocols.exits import NodeExit
+
+        c = self.children["plant"]
+        if self.progress:
+            _progress(n_total if not c.exit_code else done_k, n_total, elapsed, end=True)
+        planned_end = c.exit_code == NodeExit.PEER_SILENT and may_end_early(self.plan)
+        if c.exit_code not in (None, 0) and "plant" not in self.children.planned_kills and not planned_end:
+            if c.exit_code == NodeExit.PEER_SILENT:  # lockstep: the device under test stopped answering
+                return Ending.device("plant ended: the controller went silent in lockstep; see plant.log")
+            return Ending.bench(f"plant ended abnormally ({c.how_it_ended()}); see plant.log")
+        return None
+
+
+def _rss_kib(pid: int) -> int | None:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1])
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
+def _progress(k: int, n: int, elapsed: float, end: bool = False) -> None:
+    frac = min(1.0, k / n) if n else 1.0
+    bar = "#" * int(30 * frac)
+    tty = sys.stderr.isatty()  # a log file gets a line every 10 s instead of carriage returns
+    sys.stderr.write(("\r" if tty else "") + f"  [{bar:<30}] {100 * frac:5.1f}%  sample {k}/{n}  {elapsed:6.1f} s"
+                     + ("\n" if end or not tty else ""))
+    sys.stderr.flush()
+
+
+

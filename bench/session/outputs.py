@@ -1,0 +1,68 @@
+"""Outputs: callbacks over the one immutable run record (the OpenHTF output pattern). Each
+writes one file; `WRITERS` is the list the session calls, in order."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from xml.sax.saxutils import quoteattr
+
+from bench.outcomes import CriterionOutcome, RunOutcome, junit_kind
+from bench.session.record import RunRecord, atomic_write
+
+
+def write_record(rec: RunRecord) -> None:
+    """record.json: the head written at the start, now final (status, wall time, outcome)."""
+    path = rec.run_dir / "record.json"
+    head = json.loads(path.read_text()) if path.is_file() else {"run_id": rec.run_id, "plan": rec.plan}
+    head.update(status="finished", wall_s=rec.wall_s, verdict=rec.verdict, exit_code=int(rec.exit_code),
+                error=rec.error)
+    atomic_write(path, json.dumps(head, indent=2, default=str))
+
+
+def write_summary(rec: RunRecord) -> None:
+    summary = {"run_id": rec.run_id, "plan": rec.plan["name"], "verdict": rec.verdict,
+               "exit_code": int(rec.exit_code), "error": rec.error,
+               "transport": rec.transport, "mode": rec.plan["mode"], "wall_s": rec.wall_s,
+               "criteria": list(rec.judgements), "metrics": rec.metrics,
+               "processes": {k: {"exit_code": v["exit_code"], "exit_signal": v["exit_signal"],
+                                 "exit_reason": v["report"].get("exit_reason", "")} for k, v in rec.processes.items()},
+               "events": [e.as_dict() for e in rec.events]}
+    atomic_write(rec.run_dir / "summary.json", json.dumps(summary, indent=2, default=str))
+
+
+def _case(classname: str, name: str, kind: str | None, message: str, out: str = "") -> str:
+    body = f"<{kind} message={quoteattr(message)}/>" if kind else ""
+    body += f"<system-out>{out}</system-out>" if out else ""
+    return f"  <testcase classname={quoteattr(classname)} name={quoteattr(name)}>{body}</testcase>"
+
+
+def write_junit(rec: RunRecord) -> None:
+    """One test case per criterion, one for the session; INVALID and NOT_MEASURED are errors."""
+    plan = rec.plan["name"]
+    cases, counts = [], {"failure": 0, "error": 0}
+    for j in rec.judgements:
+        outcome = CriterionOutcome(j["outcome"])
+        kind = junit_kind(outcome)
+        if outcome is CriterionOutcome.NOT_MEASURED:
+            msg = f"{j['metric']} not measured: {j['reason']}"
+        else:
+            msg = f"{j['metric']} = {j['value']}, limits min={j['min']} max={j['max']}"
+        out = f"MARGINAL: {j['value']}" if outcome is CriterionOutcome.MARGINAL else ""
+        if kind:
+            counts[kind] += 1
+        cases.append(_case(plan, j["metric"], kind, msg, out))
+    if rec.error:
+        kind = junit_kind(rec.outcome) or "error"
+        counts[kind] += 1
+        cases.append(_case(plan, "session", kind, rec.error))
+    elif rec.outcome is RunOutcome.INVALID and not counts["error"]:
+        counts["error"] += 1
+        cases.append(_case(plan, "session", "error", "the bench failed; nothing may be concluded"))
+    xml = (f'<?xml version="1.0" encoding="utf-8"?>\n<testsuite name={quoteattr(plan)} tests="{len(cases)}" '
+           f'failures="{counts["failure"]}" errors="{counts["error"]}" time="{rec.wall_s:.3f}">\n'
+           + "\n".join(cases) + "\n</testsuite>\n")
+    atomic_write(rec.run_dir / "junit.xml", xml)
+
+
+WRITERS: tuple[Callable[[RunRecord], None], ...] = (write_record, write_summary, write_junit)

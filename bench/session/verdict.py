@@ -1,0 +1,115 @@
+"""The verdict: the run's metrics assembled from telemetry, reports and logs, judged by the
+plan's criteria and the faults' default ones, into one frozen `RunRecord`."""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bench import faults
+from bench import metrics as metrics_mod
+from bench.criteria import judge_all
+from bench.outcomes import CriterionOutcome, run_outcome
+from bench.plan import Plan
+from bench.recording import TelemetryStore
+from bench.session.ending import Ending
+from bench.session.monitor import may_end_early
+from bench.session.record import RunEvent
+
+
+@dataclass(frozen=True)
+class Evidence:
+    """What the session gathered, handed to `judge` once every resource is closed."""
+
+    plan: Plan
+    run_dir: Path
+    store: TelemetryStore
+    exits: dict[str, tuple[int | None, str]]  # child -> (exit code, signal name)
+    rss: dict[str, list[tuple[float, int]]]
+    frames_recorded: dict[str, int]
+    log_write_errors: int
+    cpu_share: float
+
+
+def telemetry(ev: Evidence) -> tuple[np.ndarray, np.ndarray]:
+    plan = ev.plan
+    plant_t, ctrl_t = ev.store.table("plant"), ev.store.table("ctrl")
+    if plan.external:
+        from bench import external
+
+        rebuilt = external.rebuild(ev.run_dir, plan, plan.external)
+        if plan.external == "plant":
+            # the rig ran before the run and runs after it: keep the planned window of samples
+            plant_t = rebuilt
+            if ctrl_t.size:
+                k0 = ctrl_t[0, 0]
+                n = round(plan.duration_s * plan.plant.io_hz)
+                ctrl_t = ctrl_t[ctrl_t[:, 0] < k0 + n]
+                plant_t = plant_t[(plant_t[:, 0] >= k0) & (plant_t[:, 0] < k0 + n)]
+        else:
+            ctrl_t = rebuilt
+    np.save(ev.run_dir / "telemetry_plant.npy", plant_t)
+    np.save(ev.run_dir / "telemetry_controller.npy", ctrl_t)
+    return plant_t, ctrl_t
+
+
+def processes(ev: Evidence) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for name, (code, sig) in ev.exits.items():
+        rep_path = ev.run_dir / f"{name}.report.json"
+        rep = json.loads(rep_path.read_text()) if rep_path.is_file() else {}
+        out[name] = {"exit_code": code, "exit_signal": sig, "report": rep}
+    return out
+
+
+def assemble(ev: Evidence, plant_t: np.ndarray, ctrl_t: np.ndarray, procs: dict[str, Any],
+             events: list[RunEvent]) -> dict[str, Any]:
+    plan = ev.plan
+    m = metrics_mod.compute(plant_t, ctrl_t, 1.0 / plan.plant.io_hz, plan.transient_s, plan.mode,
+                            plan.controller_config().model.omega_max, (plan.demand or plan.reference).get("kind", "seed"))
+    m["telemetry_batch_gaps"] = dict(ev.store.batch_gaps)
+    m["rss_kib"] = {name: {"first": v[0][1], "last": v[-1][1], "max": max(x for _, x in v), "samples": len(v),
+                           "span_s": v[-1][0] - v[0][0], "series": v} for name, v in ev.rss.items() if v}
+    if plan.external:
+        m["external"] = plan.external
+        m["true_position_recorded"] = plan.external != "plant"  # a real rig shows only its LVDT
+    # the supervisor's whole process: recorder, ground station, Rerun logging (and the children too on virtual)
+    m["supervisor_cpu_share"] = ev.cpu_share
+    m["can_frames_recorded"] = ev.frames_recorded
+    m["can_log_write_errors"] = ev.log_write_errors
+    m["frames"] = {name: p["report"].get("rx", {}).get("frames", {}) for name, p in procs.items()}
+    demand = procs.get("controller", {}).get("report", {}).get("demand")
+    if demand:
+        m["demand_received"], m["demand_late"] = demand["received"], demand["late"]
+    m["frames_sent"] = {name: p["report"].get("tx", {}) for name, p in procs.items()}
+    if "gateway" in procs:
+        m["gateway"] = procs["gateway"]["report"].get("sides", {})
+    m.update(faults.reaction_metrics(plan, plant_t, procs, events))
+    return m
+
+
+def judge(ev: Evidence, ending: Ending | None, events: list[RunEvent]) -> tuple[Any, ...]:
+    """(outcome, judgements as dicts, metrics, processes, error) of the finished run."""
+    plan = ev.plan
+    plant_t, ctrl_t = telemetry(ev)
+    procs = processes(ev)
+    for tag in procs.get("gateway", {}).get("report", {}).get("applied", []):
+        events.append(RunEvent.from_statustext(time.time(), "gateway", tag))
+    m = assemble(ev, plant_t, ctrl_t, procs, events)
+    expected = round(plan.duration_s * plan.plant.io_hz)
+    # lockstep must record every sample; in real time the plant integrates the periods a stall
+    # swallowed without a telemetry row (counted as overruns, judged by `samples_missing` criteria)
+    floor = 0.0 if may_end_early(plan) else 0.99 if plan.mode == "lockstep" else 0.5
+    if ending is None and m.get("joined_rows", 0) < expected * floor:
+        ending = Ending.bench(f"only {m.get('joined_rows', 0)} of {expected} samples recorded")
+    judgements = judge_all(plan.criteria + faults.default_criteria(plan), m, plan.mode)
+    outcomes = [j.outcome for j in judgements]
+    if ending is not None and not ending.bench_failed:
+        outcomes.append(CriterionOutcome.FAIL)  # the device under test ended the run
+    outcome = run_outcome(outcomes, bench_failed=ending is not None and ending.bench_failed)
+    return outcome, tuple(j.as_dict() for j in judgements), m, procs, ending.reason if ending else ""
