@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from bench.criteria import Criterion
+from bench.metrics import declare
 from protocols.exits import NodeExit
 from protocols.telemetry import PLANT as PC
 
@@ -31,6 +32,26 @@ SIDE = {"controller": "to_controller", "plant": "to_plant"}
 
 
 PACING = ("", "EHA_LVDT", "EHA_MotorSpeedCmd")
+
+declare("events_planned", "events", "scheduled events in the plan", needs="scheduled events")
+declare("events_confirmed", "events", "scheduled events their target confirmed", needs="scheduled events")
+declare("silent_side_reported", "", "1 when the plant reported the controller silent in lockstep", ("lockstep",),
+        "a silencing fault")
+declare("watchdog_detection_s", "s", "from a silencing fault to the plant's zeroed motor", ("realtime",),
+        "a silencing fault and a watchdog trip")
+declare("sensor_fault_reaction_s", "s", "from a failed LVDT to the controller's zero command", needs="an lvdt_fail fault")
+for _name, (_rx, _gw) in BUS_DETECTION.items():
+    declare(f"bus_{_name}_injected", "frames", f"frames the gateway {_gw}", needs=f"a bus {_name} fault")
+    declare(f"bus_{_name}_detected", "detected / injected", f"{_rx} counts at the receiver over frames {_gw}",
+            needs=f"a bus {_name} fault that injected a frame")
+declare("bus_flood_injected", "frames", "babbling-node frames sent", needs="a bus flood fault")
+declare("bus_flood_counted", "counted / sent", "flood frames the receivers counted and ignored",
+        needs="a bus flood fault that sent a frame")
+declare("bus_fuzz_injected", "frames", "random frames sent", needs="a bus fuzz fault")
+declare("bus_fuzz_counted", "counted / sent", "random frames rejected and counted by reason",
+        needs="a bus fuzz fault that sent a frame")
+declare("bus_fuzz_acted_on", "frames", "frames a node accepted beyond what its peer sent", needs="a bus fuzz fault")
+declare("bus_delayed", "frames", "frames the gateway delayed", needs="a bus delay fault")
 
 
 def may_stall_lockstep(e: Any) -> bool:

@@ -1,6 +1,7 @@
 """Test plans: TOML files validated completely before anything starts.
 
-Every error names the field path, what was expected and what came. A plan resolves into a
+The schema (bench/planschema.py, msgspec) checks structure, types and ranges; this module what
+needs the project's own code. Every error names the field path, what was expected and what came. A plan resolves into a
 frozen `Plan` whose `to_dict` is what record.json stores; `hil-bench run record.json` reads
 that back, so a run is repeatable from its record alone.
 """
@@ -14,8 +15,13 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+import msgspec
+
+from bench import faults as _faults  # noqa: F401  (registers the faults' metrics)
+from bench import planschema
 from bench.criteria import Criterion
 from bench.errors import PlanError
+from bench.metrics import METRICS
 from controller_target.config import ControllerConfig
 from controller_target.config import from_dict as controller_from_dict
 from controller_target.errors import ControllerError
@@ -27,22 +33,6 @@ from protocols.errors import ProtocolError
 from protocols.schedule import Event, validate
 
 PLAN_DIR = Path(__file__).resolve().parent.parent / "plans"
-
-_TOP = {
-    "name": str, "description": str, "duration_s": float, "mode": str, "transport": str, "seed": int,
-    "transient_s": float, "plant": dict, "controller": dict, "reference": dict, "criteria": list,
-    "timeout_s": float, "events": list, "external": str, "demand": dict, "gateway": bool, "realtime": dict,
-}  # fmt: skip
-_REALTIME = {"fifo": int, "mlock": bool}
-_PLANT = {"preset": str, "perturbation": dict, "io_hz": float, "substeps": int, "speed_hz": float,
-          "pressure_hz": float, "status_hz": float, "watchdog_s": float}
-_PLANT_RANGES = (("io_hz", 1.0, 20000.0), ("substeps", 1, 1000), ("speed_hz", 0.0, 20000.0),
-                 ("pressure_hz", 0.0, 20000.0), ("status_hz", 0.0, 1000.0), ("watchdog_s", 1e-3, 10.0))
-_EVENT = {"at_s": float, "at_sample": int, "target": str, "action": str, "name": str, "value": float,
-          "duration_s": float, "description": str, "frame": str, "direction": str, "jitter_s": float,
-          "burst": int, "frame_id": int}
-_CRITERION = {"metric": str, "min": float, "max": float, "marginal": float, "units": str, "description": str}
-
 
 @dataclass(frozen=True)
 class PlantSection:
@@ -108,18 +98,6 @@ class Plan:
         return from_dict(d, source="override")
 
 
-def _check_table(data: dict[str, Any], schema: dict[str, type], where: str) -> None:
-    for key, value in data.items():
-        if key not in schema:
-            raise PlanError(f"{where}{key}: unknown key; expected one of {sorted(schema)}")
-        want = schema[key]
-        ok = isinstance(value, want) and not (want is int and isinstance(value, bool))
-        if want is float:
-            ok = isinstance(value, int | float) and not isinstance(value, bool)
-        if not ok:
-            raise PlanError(f"{where}{key}: expected {want.__name__}, got {type(value).__name__} {value!r}")
-
-
 @functools.cache
 def _frame_names() -> frozenset[str]:
     """The DBC's frame names, parsed once (every scheduled_events() call validates events again)."""
@@ -131,9 +109,6 @@ def _frame_names() -> frozenset[str]:
 def _event(e: dict[str, Any], io_hz: float, where: str) -> Event:
     if ("at_s" in e) == ("at_sample" in e):
         raise PlanError(f"{where}: expected exactly one of at_s or at_sample, got {sorted(e)}")
-    for req in ("target", "action"):
-        if req not in e:
-            raise PlanError(f"{where}.{req}: missing; expected a string")
     sample = int(e["at_sample"]) if "at_sample" in e else round(float(e["at_s"]) * io_hz)
     ev = Event(sample=sample, target=e["target"], action=e["action"], name=e.get("name", ""),
                value=float(e.get("value", 0.0)), duration_samples=round(float(e.get("duration_s", 0.0)) * io_hz),
@@ -148,42 +123,20 @@ def _event(e: dict[str, Any], io_hz: float, where: str) -> Event:
 
 
 def from_dict(data: dict[str, Any], source: str = "<plan>") -> Plan:
-    if not isinstance(data, dict):
-        raise PlanError(f"{source}: expected a table at the top level")
-    data = {k: v for k, v in data.items() if k != "resolved"}
-    _check_table(data, _TOP, "")
-    for req in ("name", "duration_s"):
-        if req not in data:
-            raise PlanError(f"{req}: missing; expected a {_TOP[req].__name__}")
-    if not 0 < data["duration_s"] <= 24 * 3600:
-        raise PlanError(f"duration_s: expected > 0 and at most a day (86400 s), got {data['duration_s']!r}")
-    if data.get("timeout_s", 0) < 0 or data.get("transient_s", 0) < 0:
-        raise PlanError(f"timeout_s, transient_s: expected >= 0, got {data.get('timeout_s')!r}, {data.get('transient_s')!r}")
-    mode = data.get("mode", "lockstep")
-    if mode not in ("realtime", "lockstep"):
-        raise PlanError(f"mode: expected 'realtime' or 'lockstep', got {mode!r}")
-    tr = data.get("transport", "auto")
+    """Structure, types and ranges by the schema (bench/planschema.py); then what only the
+    project's own code can check: presets, the controller, references, events, metrics."""
+    t = planschema.convert(data, source)
     try:
-        transport.parse(tr)
+        transport.parse(t.transport)
     except ProtocolError as exc:
         raise PlanError(f"transport: {exc}") from exc
-    plant_data = data.get("plant", {})
-    _check_table(plant_data, _PLANT, "plant.")
-    pert = plant_data.get("perturbation", {})
-    for key, lo, hi in _PLANT_RANGES:
-        if key in plant_data and not lo <= plant_data[key] <= hi:
-            raise PlanError(f"plant.{key}: expected {lo:g} to {hi:g}, got {plant_data[key]!r}")
-    plant = PlantSection(**{k: (float(v) if _PLANT[k] is float else v) for k, v in plant_data.items()})
+    plant = PlantSection(**msgspec.structs.asdict(t.plant))
     try:
         plant.params()
     except PlantError as exc:
         raise PlanError(f"plant: {exc}") from exc
-    for k, v in pert.items():
-        if not isinstance(v, int | float) or isinstance(v, bool):
-            raise PlanError(f"plant.perturbation.{k}: expected a number, got {v!r}")
-    ctrl = dict(data.get("controller", {}))
     try:
-        config = controller_from_dict(ctrl)
+        config = controller_from_dict(dict(t.controller))
     except ControllerError as exc:
         raise PlanError(str(exc)) from exc
     if abs(config.rate_hz - plant.io_hz) > 1e-9:
@@ -191,12 +144,41 @@ def from_dict(data: dict[str, Any], source: str = "<plan>") -> Plan:
             f"plant.io_hz: expected the controller's rate {config.rate_hz:g} Hz (the controller steps on each "
             f"LVDT frame), got {plant.io_hz:g}"
         )
-    reference = data.get("reference", {"kind": "seed"})
+    _check_references(t.reference, t.demand)
+    if t.external and transport.parse(t.transport).kind == "virtual":
+        raise PlanError("transport: expected a bus a real device can be on (socketcan, can:..., isolated) "
+                        f"with external = {t.external!r}, got {t.transport!r}")
+    events = []
+    for i, e in enumerate(t.events):
+        given = msgspec.structs.asdict(e)
+        given = {k: v for k, v in given.items() if v is not None and (k in ("target", "action") or v != _EVENT_DEFAULTS[k])}
+        ev = _event(given, plant.io_hz, f"events[{i}]")
+        if ev.sample >= round(t.duration_s * plant.io_hz):
+            raise PlanError(f"events[{i}].at_s: expected within the run (< duration_s {t.duration_s:g} s), "
+                            f"got sample {ev.sample}")
+        events.append(given)
+    criteria = tuple(Criterion(**msgspec.structs.asdict(c)) for c in t.criteria)
+    for i, c in enumerate(criteria):
+        if c.metric not in METRICS:
+            raise PlanError(f"criteria[{i}].metric: expected a declared metric (bench/metrics.py, bench/faults.py), "
+                            f"got {c.metric!r}; known: {', '.join(sorted(METRICS))}")
+    if t.duration_s <= t.transient_s:
+        raise PlanError(f"duration_s: expected longer than transient_s ({t.transient_s:g} s): nothing after the "
+                        f"transient would be measured, got {t.duration_s:g}")
+    return Plan(
+        name=t.name, description=t.description, duration_s=float(t.duration_s), mode=t.mode, transport=t.transport,
+        seed=t.seed, transient_s=float(t.transient_s), plant=plant, controller=dict(t.controller),
+        reference=dict(t.reference), criteria=criteria, timeout_s=float(t.timeout_s), events=tuple(events),
+        external=t.external, demand=dict(t.demand), gateway=t.gateway,
+        realtime={k: v for k, v in msgspec.structs.asdict(t.realtime).items() if v},
+    )  # fmt: skip
+
+
+def _check_references(reference: dict[str, Any], demand: dict[str, Any]) -> None:
     try:
         make_reference(reference)
     except ControllerError as exc:
         raise PlanError(str(exc)) from exc
-    demand = data.get("demand", {})
     if (reference.get("kind") == "stream") != bool(demand):
         raise PlanError("demand: expected a reference table for the bench to stream exactly when reference.kind = "
                         f"'stream'; got reference.kind {reference.get('kind')!r} and demand {demand!r}")
@@ -207,45 +189,6 @@ def from_dict(data: dict[str, Any], source: str = "<plan>") -> Plan:
             make_reference(demand)
         except ControllerError as exc:
             raise PlanError(f"demand: {exc}") from exc
-    rt = data.get("realtime", {})
-    _check_table(rt, _REALTIME, "realtime.")
-    if not 0 <= rt.get("fifo", 0) <= 99:
-        raise PlanError(f"realtime.fifo: expected a SCHED_FIFO priority 0 (off) to 99, got {rt['fifo']!r}")
-    external = data.get("external", "")
-    if external not in ("", "controller", "plant"):
-        raise PlanError(f"external: expected 'controller', 'plant' or '' (none), got {external!r}")
-    if external and transport.parse(tr).kind == "virtual":
-        raise PlanError("transport: expected a bus a real device can be on (socketcan, can:..., isolated) "
-                        f"with external = {external!r}, got {tr!r}")
-    events = []
-    for i, e in enumerate(data.get("events", [])):
-        if not isinstance(e, dict):
-            raise PlanError(f"events[{i}]: expected a table, got {e!r}")
-        e = {k: v for k, v in e.items() if v is not None}
-        _check_table(e, _EVENT, f"events[{i}].")
-        ev = _event(e, plant.io_hz, f"events[{i}]")
-        if ev.sample >= round(float(data["duration_s"]) * plant.io_hz):
-            raise PlanError(f"events[{i}].at_s: expected within the run (< duration_s {data['duration_s']:g} s), "
-                            f"got sample {ev.sample}")
-        events.append(e)
-    criteria = []
-    for i, c in enumerate(data.get("criteria", [])):
-        if not isinstance(c, dict):
-            raise PlanError(f"criteria[{i}]: expected a table, got {c!r}")
-        c = {k: v for k, v in c.items() if v is not None}  # a record stores absent limits as null
-        _check_table(c, _CRITERION, f"criteria[{i}].")
-        if "metric" not in c:
-            raise PlanError(f"criteria[{i}].metric: missing; expected a metric name")
-        if "min" not in c and "max" not in c:
-            raise PlanError(f"criteria[{i}]: expected a min or a max limit")
-        criteria.append(Criterion(**{k: (float(v) if _CRITERION[k] is float else v) for k, v in c.items()}))
-    return Plan(
-        name=data["name"], description=data.get("description", ""), duration_s=float(data["duration_s"]),
-        mode=mode, transport=tr, seed=int(data.get("seed", 0)), transient_s=float(data.get("transient_s", 2.0)),
-        plant=plant, controller=ctrl, reference=dict(reference), criteria=tuple(criteria),
-        timeout_s=float(data.get("timeout_s", 0.0)), events=tuple(events), external=external, demand=dict(demand),
-        gateway=bool(data.get("gateway", False)), realtime=dict(rt),
-    )  # fmt: skip
 
 
 def load(path: str | Path) -> Plan:
@@ -265,6 +208,9 @@ def load(path: str | Path) -> Plan:
         raise PlanError(f"{p}: invalid TOML: {exc}") from exc
     except json.JSONDecodeError as exc:
         raise PlanError(f"{p}: invalid JSON: {exc}") from exc
+
+
+_EVENT_DEFAULTS = {f.name: f.default for f in msgspec.structs.fields(planschema.EventTable)}
 
 
 def plan_files() -> list[Path]:

@@ -38,7 +38,7 @@ def hil_bench(*args: str, timeout: float = 240) -> subprocess.CompletedProcess:
     ({"duration_s": "long"}, "duration_s: expected float, got str"),
     ({"mode": "fast"}, "mode: expected 'realtime' or 'lockstep', got 'fast'"),
     ({"plant": {"preset": "nope"}}, "plant preset: expected one of"),
-    ({"plant": {"perturbation": {"fc": "x"}}}, "expected a number"),
+    ({"plant": {"perturbation": {"fc": "x"}}}, r"plant\.perturbation\.fc: expected float, got str"),
     ({"controller": {"kind": "bsc", "k9": 1.0}}, r"controller\.k9: unknown"),
     ({"criteria": [{"metric": "tracking_rms_m"}]}, r"criteria\[0\]: expected a min or a max"),
     ({"transport": "socketcan:a:b"}, "transport: expected socketcan"),
@@ -304,3 +304,33 @@ def test_sigkill_of_the_supervisor_leaves_readable_logs_and_no_process_behind(ru
 def _gateways() -> list[str]:
     out = subprocess.run(["pgrep", "-af", "python.*-m bench.gateway"], capture_output=True, text=True)
     return [line for line in out.stdout.splitlines() if "pgrep" not in line]
+
+
+def test_plan_schema_names_paths_rejects_unknown_metrics_and_short_runs():
+    with pytest.raises(PlanError, match=r"events\[0\]\.at_s: expected float, got str 'soon'"):
+        plan_mod.from_dict({"name": "t", "duration_s": 5.0, "events": [
+            {"at_s": "soon", "target": "plant", "action": "fault", "name": "stall"}]})
+    with pytest.raises(PlanError, match=r"criteria\[0\]\.metric: expected a declared metric.*'trackin_rms_m'"):
+        plan_mod.from_dict({"name": "t", "duration_s": 5.0, "criteria": [{"metric": "trackin_rms_m", "max": 1.0}]})
+    with pytest.raises(PlanError, match=r"duration_s: expected longer than transient_s \(2 s\)"):
+        plan_mod.from_dict({"name": "t", "duration_s": 2.0})
+    r = hil_bench("schema")
+    schema = json.loads(r.stdout)
+    assert r.returncode == 0
+    props = schema["$defs"]["PlanTable"]["properties"]
+    assert sorted(props["mode"]["enum"]) == ["lockstep", "realtime"] and "duration_s" in schema["$defs"]["PlanTable"]["required"]
+    assert schema["$defs"]["PlantTable"]["properties"]["io_hz"]["maximum"] == 20000.0
+
+
+def test_a_criterion_the_run_did_not_produce_is_not_measured_with_the_reason():
+    from bench.criteria import Criterion, judge_all
+    from bench.outcomes import CriterionOutcome, RunOutcome, run_outcome
+
+    metrics = {"tracking_rms_m": 1e-4, "not_measured": {"tracking_rms_after_transient_m": "no joined sample after"}}
+    js = judge_all((Criterion("tracking_rms_m", max=1e-3), Criterion("tracking_rms_after_transient_m", max=1e-3),
+                    Criterion("latency_p99_us", max=500.0)), metrics, "lockstep")
+    assert [j.outcome for j in js] == [CriterionOutcome.PASS, CriterionOutcome.NOT_MEASURED,
+                                       CriterionOutcome.NOT_MEASURED]
+    assert js[1].reason.startswith("no joined sample after")
+    assert "realtime runs only; this run was lockstep" in js[2].reason
+    assert run_outcome(j.outcome for j in js) is RunOutcome.INVALID

@@ -7,8 +7,9 @@ import importlib
 import sys
 
 from bench.errors import BenchError
+from bench.outcomes import ExitCode
 
-SUBCOMMANDS = ("run", "list", "show", "view", "replay", "compare", "export", "reproduce", "bench", "soak")
+SUBCOMMANDS = ("run", "list", "show", "view", "replay", "compare", "export", "reproduce", "bench", "soak", "schema")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -24,7 +25,7 @@ def main(argv: list[str] | None = None) -> int:
         return int(modules[args.subcommand].run(args) or 0)
     except BenchError as exc:
         print(f"hil-bench: error: {exc}", file=sys.stderr)
-        return 2
+        return int(ExitCode.USAGE)
     except KeyboardInterrupt:
         print("hil-bench: interrupted", file=sys.stderr)
         return 130

@@ -47,6 +47,8 @@ def print_summary(run_dir: Path) -> None:
                                          f"<= {c['max']:g}" if c["max"] is not None else "") if x)
             value = "n/a" if c["value"] is None else f"{c['value']:.6g}"
             print(f"  {c['metric']:36s} {value:>14s}  {limits + ' ' + c['units']:28s} {c['outcome']}")
+            if c.get("reason"):
+                print(f"      {c['reason']}")
     m = s["metrics"]
     print("  metrics: " + ", ".join(f"{k}={m[k]:.4g}" for k in KEY_METRICS if isinstance(m.get(k), int | float)))
     print(f"  verdict: {s['verdict']}   files in {run_dir}")

@@ -1,0 +1,209 @@
+"""The plan's schema as msgspec types: structure, types, ranges and unknown keys checked by the
+library, exported as JSON Schema (`hil-bench schema`) for editors. Errors come out as
+`path: expected ..., got ...`, the path as a plan writer sees it (`events[0].at_s`).
+"""
+
+from __future__ import annotations
+
+import re
+import types
+import typing
+from typing import Annotated, Any, Literal
+
+import msgspec
+from msgspec import Meta
+
+from bench.errors import PlanError
+
+
+class PlantTable(msgspec.Struct, forbid_unknown_fields=True, kw_only=True, frozen=True):
+    preset: str = "seed-table1"
+    perturbation: dict[str, float] = {}
+    io_hz: Annotated[float, Meta(ge=1.0, le=20000.0, description="I/O rate, Hz")] = 1000.0
+    substeps: Annotated[int, Meta(ge=1, le=1000, description="RK4 substeps per I/O period")] = 10
+    speed_hz: Annotated[float, Meta(ge=0.0, le=20000.0)] = 100.0
+    pressure_hz: Annotated[float, Meta(ge=0.0, le=20000.0)] = 100.0
+    status_hz: Annotated[float, Meta(ge=0.0, le=1000.0)] = 10.0
+    watchdog_s: Annotated[float, Meta(ge=1e-3, le=10.0, description="command watchdog timeout, s")] = 0.05
+
+
+class EventTable(msgspec.Struct, forbid_unknown_fields=True, kw_only=True, omit_defaults=True):
+    target: str
+    action: str
+    at_s: Annotated[float, Meta(ge=0.0)] | None = None
+    at_sample: Annotated[int, Meta(ge=0)] | None = None
+    name: str = ""
+    value: float = 0.0
+    duration_s: Annotated[float, Meta(ge=0.0)] = 0.0
+    description: str = ""
+    frame: str = ""
+    direction: str = "both"
+    jitter_s: Annotated[float, Meta(ge=0.0)] = 0.0
+    burst: Annotated[int, Meta(ge=1)] = 1
+    frame_id: int = 0
+
+    def __post_init__(self) -> None:
+        if (self.at_s is None) == (self.at_sample is None):
+            raise ValueError("expected exactly one of at_s or at_sample")
+
+
+class CriterionTable(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
+    metric: str
+    min: float | None = None
+    max: float | None = None
+    marginal: Annotated[float, Meta(ge=0.0)] = 0.0
+    units: str = ""
+    description: str = ""
+
+    def __post_init__(self) -> None:
+        if self.min is None and self.max is None:
+            raise ValueError("expected a min or a max limit")
+
+
+class RealtimeTable(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
+    fifo: Annotated[int, Meta(ge=0, le=99, description="SCHED_FIFO priority, 0 = off")] = 0
+    mlock: bool = False
+
+
+class PlanTable(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
+    name: str
+    duration_s: Annotated[float, Meta(gt=0.0, le=86400.0, description="run length, s (at most a day)")]
+    description: str = ""
+    mode: Literal["realtime", "lockstep"] = "lockstep"
+    transport: str = "auto"
+    seed: int = 0
+    transient_s: Annotated[float, Meta(ge=0.0, description="metrics *_after_transient skip this start")] = 2.0
+    timeout_s: Annotated[float, Meta(ge=0.0, description="wall-clock limit; 0 = from the duration")] = 0.0
+    plant: PlantTable = msgspec.field(default_factory=PlantTable)
+    controller: dict[str, Any] = {}  # checked by controller_target.config (its own field paths)
+    reference: dict[str, Any] = msgspec.field(default_factory=lambda: {"kind": "seed"})  # controller_target.references
+    demand: dict[str, Any] = {}
+    criteria: list[CriterionTable] = []
+    events: list[EventTable] = []
+    external: Literal["controller", "plant", ""] = ""
+    gateway: bool = False
+    realtime: RealtimeTable = msgspec.field(default_factory=RealtimeTable)
+
+
+def convert(data: Any, source: str) -> PlanTable:
+    if not isinstance(data, dict):
+        raise PlanError(f"{source}: expected a table at the top level")
+    data = {k: v for k, v in data.items() if k != "resolved"}
+    for key in ("events", "criteria"):  # a record stores absent values as null
+        if isinstance(data.get(key), list):
+            data[key] = [{k: v for k, v in e.items() if v is not None} if isinstance(e, dict) else e
+                         for e in data[key]]
+    try:
+        return msgspec.convert(data, PlanTable)
+    except msgspec.ValidationError as exc:
+        raise PlanError(explain(str(exc), data)) from None
+
+
+def json_schema() -> dict[str, Any]:
+    return msgspec.json.schema(PlanTable)
+
+
+# --- msgspec's messages in the plan's words ---
+_AT = re.compile(r"^(?P<msg>.*?)(?: - at `\$(?P<path>[^`]*)`)?$")
+
+
+def explain(message: str, data: dict[str, Any]) -> str:
+    m = _AT.match(message)
+    msg, path = (m.group("msg"), m.group("path") or "") if m else (message, "")
+    steps = [s for s in re.findall(r"\.(\w+)|\[(\d+|\.\.\.)\]", path)]
+    keys: list[str | int] = [a if a else (int(b) if b.isdigit() else "...") for a, b in steps]
+    value, owner = _walk(data, keys)
+    if keys and keys[-1] == "..." and isinstance(owner, dict):  # a dict value: find the key msgspec elides
+        bad = next((k for k, v in owner.items() if not _fits(v)), "?")
+        keys[-1], value = bad, owner.get(bad)
+    where = _dotted(keys)
+    if found := re.match(r"Object contains unknown field `(\w+)`", msg):
+        key = found.group(1)
+        return f"{_dotted([*keys, key])}: unknown key; expected one of {_fields_at(keys)}"
+    if found := re.match(r"Object missing required field `(\w+)`", msg):
+        key = found.group(1)
+        return f"{_dotted([*keys, key])}: missing; expected a {_type_at([*keys, key])}"
+    if found := re.match(r"Expected `(\w+)(?: \| null)?`, got `(\w+)`", msg):
+        return f"{where}: expected {found.group(1)}, got {found.group(2)} {value!r}"
+    if re.match(r"Expected `\w+` [<>]=? ", msg):
+        return f"{where}: expected {_range_at(keys)}, got {value!r}"
+    if msg.startswith("Invalid enum value"):
+        choices = [repr(c) for c in _literal_at(keys)]
+        return f"{where}: expected {', '.join(choices[:-1])} or {choices[-1]}, got {value!r}"
+    return f"{where}: {msg}" if where else msg
+
+
+def _walk(data: Any, keys: list[str | int]) -> tuple[Any, Any]:
+    value, owner = data, None
+    for k in keys:
+        owner = value
+        try:
+            value = value[k] if k != "..." else None
+        except (KeyError, IndexError, TypeError):
+            return None, owner
+    return value, owner
+
+
+def _fits(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)
+
+
+def _dotted(keys: list[str | int]) -> str:
+    out = ""
+    for k in keys:
+        out += f"[{k}]" if isinstance(k, int) else (f".{k}" if out else str(k))
+    return out
+
+
+def _field_type(keys: list[str | int]) -> Any:
+    """The annotated type at a path through the schema (list items and struct fields)."""
+    t: Any = PlanTable
+    for k in keys:
+        base = _unwrap(t)
+        if isinstance(k, int):
+            t = typing.get_args(base)[0]
+        elif isinstance(base, type) and issubclass(base, msgspec.Struct):
+            t = typing.get_type_hints(base, include_extras=True)[k]
+        else:
+            return None
+    return t
+
+
+def _unwrap(t: Any) -> Any:
+    while typing.get_origin(t) is Annotated:
+        t = typing.get_args(t)[0]
+    args = [a for a in typing.get_args(t) if a is not type(None)]
+    if typing.get_origin(t) in (typing.Union, types.UnionType) and len(args) == 1:
+        return _unwrap(args[0])
+    return t
+
+
+def _fields_at(keys: list[str | int]) -> list[str]:
+    t = _unwrap(_field_type(keys))
+    return sorted(t.__struct_fields__) if isinstance(t, type) and issubclass(t, msgspec.Struct) else []
+
+
+def _type_at(keys: list[str | int]) -> str:
+    t = _unwrap(_field_type(keys))
+    return getattr(t, "__name__", str(t))
+
+
+def _literal_at(keys: list[str | int]) -> tuple[Any, ...]:
+    return typing.get_args(_unwrap(_field_type(keys)))
+
+
+def _range_at(keys: list[str | int]) -> str:
+    t = _field_type(keys)
+    for arm in (t, *typing.get_args(t)):  # Annotated[float, Meta] or Optional of it
+        if typing.get_origin(arm) is Annotated:
+            t = arm
+            break
+    meta = next((a for a in typing.get_args(t)[1:] if isinstance(a, Meta)), None) if t is not None else None
+    if meta is None:
+        return "a value in range"
+    lo = meta.ge if meta.ge is not None else meta.gt
+    if lo is not None and meta.le is not None and meta.ge is not None:
+        return f"{lo:g} to {meta.le:g}"
+    parts = [f"{op} {b:g}" for op, b in ((">=", meta.ge), (">", meta.gt), ("<=", meta.le), ("<", meta.lt))
+             if b is not None]
+    return " and ".join(parts)
