@@ -7,7 +7,3 @@ class BenchError(Exception):
 
 class PlanError(BenchError, ValueError):
     """A plan or record is invalid; the message names the field path, expected and got."""
-
-
-class SessionError(BenchError):
-    """A session could not start or ended abnormally (a child crashed, timed out...)."""

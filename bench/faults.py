@@ -18,8 +18,8 @@ from protocols.exits import NodeExit
 from protocols.telemetry import PLANT as PC
 
 if TYPE_CHECKING:
+    from bench.events import RunEvent
     from bench.plan import Plan
-    from bench.session.record import RunEvent
 
 SILENCING = (("controller", "fault", "silence"), ("controller", "kill", ""), ("bus", "fault", "silence"))
 LVDT_FAIL = ("plant", "fault", "lvdt_fail")

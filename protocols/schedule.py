@@ -41,10 +41,7 @@ BUS_FAULTS = {
     "fuzz": "random frames (half the DBC's IDs, half any; 5% extended; lengths 0-8; random bytes) at value/s",
 }
 DIRECTIONS = ("to_controller", "to_plant", "both")
-BENCH_ACTIONS = {
-    "kill": "the bench SIGKILLs the target process at that sample",
-}
-ACTIONS = ("fault", "clear", "set_param", "kill")
+ACTIONS = ("fault", "clear", "set_param", "kill")  # kill: the bench SIGKILLs the target process at that sample
 TARGETS = ("plant", "controller", "bus")
 
 
@@ -108,8 +105,6 @@ def validate(ev: Event, where: str = "events") -> Event:
                                 f"{ev.value}, {ev.frame_id}")
         if ev.name == "delay" and not 0 < ev.value <= 1.0:
             raise ScheduleError(f"{where}.value: expected a delay in (0, 1] s, got {ev.value}")
-    elif ev.target == "controller" and ev.action == "kill":
-        pass
     return ev
 
 

@@ -334,3 +334,19 @@ def test_a_criterion_the_run_did_not_produce_is_not_measured_with_the_reason():
     assert js[1].reason.startswith("no joined sample after")
     assert "realtime runs only; this run was lockstep" in js[2].reason
     assert run_outcome(j.outcome for j in js) is RunOutcome.INVALID
+
+
+def test_a_run_with_a_criterion_not_measured_is_invalid_exit_3_and_a_junit_error(runs_dir, tmp_path):
+    plan = tmp_path / "nm.toml"
+    plan.write_text('name = "nm"\nduration_s = 1.5\ntransient_s = 0.5\ntransport = "virtual"\n'
+                    '[[criteria]]\nmetric = "tracking_rms_m"\nmax = 1.0\n'
+                    '[[criteria]]\nmetric = "latency_p99_us"\nmax = 500.0\n')
+    r = hil_bench("run", str(plan), "--runs-dir", str(runs_dir), "--quiet")
+    assert r.returncode == 3, r.stdout + r.stderr
+    assert "realtime runs only; this run was lockstep" in r.stdout  # the table says why
+    (run_dir,) = runs_dir.iterdir()
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["verdict"] == "INVALID" and summary["exit_code"] == 3
+    assert [c["outcome"] for c in summary["criteria"]] == ["PASS", "NOT_MEASURED"]
+    junit = (run_dir / "junit.xml").read_text()
+    assert 'failures="0" errors="1"' in junit and "<error message=\"latency_p99_us not measured" in junit

@@ -23,6 +23,7 @@ from typing import Any, TypeVar
 
 import can
 
+from bench.events import RunEvent
 from bench.outcomes import RunOutcome
 from bench.plan import Plan
 from bench.recording import CanRecorder, RerunWriter, TelemetryStore
@@ -32,7 +33,7 @@ from bench.session.children import Children
 from bench.session.ending import Ending
 from bench.session.monitor import Monitor
 from bench.session.outputs import WRITERS
-from bench.session.record import RunEvent, RunRecord, atomic_write, machine, versions
+from bench.session.record import RunRecord, atomic_write, machine, versions
 from bench.session.topology import Topology, plan_buses
 from bench.session.verdict import Evidence, judge
 from protocols import transport

@@ -7,10 +7,10 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from bench.events import RunEvent
 from bench.plan import Plan
 from bench.session.children import Children
 from bench.session.ending import Ending
-from bench.session.record import RunEvent
 from protocols.mavlink import CONTROLLER_SYSID, PLANT_SYSID, GroundStation
 
 HEARTBEAT_TIMEOUT_S = 60.0  # children compile their numba kernels before the first heartbeat

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from bench.session.record import RunEvent
+from bench.events import RunEvent
 
 
 @dataclass

@@ -14,12 +14,12 @@ import numpy as np
 from bench import faults
 from bench import metrics as metrics_mod
 from bench.criteria import judge_all
+from bench.events import RunEvent
 from bench.outcomes import CriterionOutcome, run_outcome
 from bench.plan import Plan
 from bench.recording import TelemetryStore
 from bench.session.ending import Ending
 from bench.session.monitor import may_end_early
-from bench.session.record import RunEvent
 
 
 @dataclass(frozen=True)
