@@ -14,6 +14,7 @@ import numpy as np
 
 from bench.criteria import Criterion
 from bench.metrics import declare
+from protocols import faults as registry
 from protocols.exits import NodeExit
 from protocols.telemetry import PLANT as PC
 
@@ -30,8 +31,6 @@ BUS_DETECTION = {"corrupt": ("bad_crc", "corrupted"), "duplicate": ("duplicate",
 RECEIVER = {"to_controller": ("controller",), "to_plant": ("plant",), "both": ("controller", "plant")}
 SIDE = {"controller": "to_controller", "plant": "to_plant"}
 
-
-PACING = ("", "EHA_LVDT", "EHA_MotorSpeedCmd")
 
 declare("events_planned", "events", "scheduled events in the plan", needs="scheduled events")
 declare("events_confirmed", "events", "scheduled events their target confirmed", needs="scheduled events")
@@ -56,10 +55,9 @@ declare("bus_delayed", "frames", "frames the gateway delayed", needs="a bus dela
 
 def may_stall_lockstep(e: Any) -> bool:
     """In lockstep the plant waits for the command echoing each sample: losing either frame ends the run."""
-    if e.target == "controller" and (e.action == "kill" or e.name == "silence"):
-        return True
-    return (e.target == "bus" and e.action == "fault" and e.frame in PACING
-            and e.name in ("drop", "corrupt", "reorder", "silence", "freeze", "freeze_stale"))
+    if e.action == "kill":
+        return e.target == "controller"
+    return e.action == "fault" and registry.lookup(e.target, e.name).stalls_lockstep(e)
 
 
 def _first_zero_after(plant: np.ndarray, sample: int) -> int | None:

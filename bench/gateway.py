@@ -26,7 +26,7 @@ from typing import Any
 import can
 import numpy as np
 
-from protocols import transport
+from protocols import faults, transport
 from protocols.codec import SAMPLE_MAX_GAP, Codec
 from protocols.e2e import ACCEPTED, SampleClock, SequenceChecker, frame_crc
 from protocols.realtime import StopFlag, set_gil_switch_interval, write_json_atomic
@@ -124,7 +124,7 @@ class Gateway:
 
     def _faults(self, frame: str, direction: str) -> list[Event]:
         with self.lock:
-            return [a for a in self.active if a.name not in ("flood", "fuzz") and a.matches(frame, direction)]
+            return [a for a in self.active if not faults.FAULTS[("bus", a.name)].junk and a.matches(frame, direction)]
 
     # --- forwarding ---
     def _send(self, side: _Side, msg: can.Message, forwarded: bool = True) -> bool:
@@ -142,7 +142,12 @@ class Gateway:
             _, _, msg = heapq.heappop(side.delayed)
             self._send(side, msg)
 
-    def _refresh(self, msg: can.Message, counter: int) -> can.Message:
+    @staticmethod
+    def frame(fid: int, data: bytes | bytearray) -> can.Message:
+        return can.Message(arbitration_id=fid, data=data, is_extended_id=False)
+
+    def refresh(self, msg: can.Message, counter: int) -> can.Message:
+        """The frame again with this alive counter and a CRC to match (a fresh-looking copy)."""
         data = bytearray(msg.data)
         data[1] = (data[1] & 0xF0) | (counter & 0x0F)
         data[0] = frame_crc(msg.arbitration_id, data)
@@ -159,52 +164,20 @@ class Gateway:
                 self._on_sample(raw)
         out = [can.Message(arbitration_id=fid, data=bytes(msg.data), is_extended_id=False)]
         delay = 0.0
-        st = side.stats
-        rng = self.rng
-        faults = self._faults(name, side.name)
-        for f in faults:
+        active = self._faults(name, side.name)
+        for f in active:
             if not out:
                 break
-            if f.name == "silence":
-                st.silenced += len(out)
-                out = []
-            elif f.name == "drop":
-                key = f.tag()
-                if side.drop_left.get(key, 0) > 0 or rng.random() < f.value:
-                    side.drop_left[key] = (side.drop_left.get(key, 0) or max(f.burst, 1)) - 1
-                    st.dropped += len(out)
-                    out = []
-            elif f.name in ("freeze", "freeze_stale") and fid in side.last:
-                last = side.last[fid]
-                out = [last if f.name == "freeze_stale" else self._refresh(last, msg.data[1] & 0x0F)]
-                st.frozen += 1
-            elif f.name == "corrupt" and rng.random() < f.value:
-                data = bytearray(out[0].data)
-                for bit in rng.choice(8 * len(data), size=min(max(f.burst, 1), 8 * len(data)), replace=False):
-                    data[bit // 8] ^= 1 << (bit % 8)
-                out = [can.Message(arbitration_id=fid, data=data, is_extended_id=False)]
-                st.corrupted += 1
-            elif f.name == "duplicate" and rng.random() < f.value:
-                out = [*out, out[0]]
-                st.duplicated += 1
-            elif f.name == "reorder":
-                held = side.held.pop(fid, None)
-                if held is not None:
-                    out = [*out, held]  # the held one goes after its successor
-                    st.reordered += 1
-                elif rng.random() < f.value:
-                    side.held[fid] = out[0]
-                    out = []
-            elif f.name == "delay":
-                delay = f.value + (rng.random() * f.jitter_s if f.jitter_s > 0 else 0.0)
-        if not any(f.name in ("freeze", "freeze_stale") for f in faults):
+            out, extra = faults.lookup("bus", f.name).forward(self, side, f, out, msg)
+            delay = max(delay, extra)
+        if not any(issubclass(faults.FAULTS[("bus", f.name)], faults.Freeze) for f in active):
             side.last[fid] = msg
         if delay > 0:
             t = time.monotonic() + delay
             for m in out:
                 side.seq += 1
                 heapq.heappush(side.delayed, (t, side.seq, m))
-                st.delayed += 1
+                side.stats.delayed += 1
             return
         for m in out:
             self._send(side, m)
@@ -253,7 +226,7 @@ class Gateway:
         next_t = time.monotonic()
         while not self.stop:
             with self.lock:
-                junk = [a for a in self.active if a.name in ("flood", "fuzz")]
+                junk = [a for a in self.active if faults.FAULTS[("bus", a.name)].junk]
             if not junk:
                 time.sleep(0.01)
                 next_t = time.monotonic()

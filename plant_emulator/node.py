@@ -14,6 +14,7 @@ import numpy as np
 
 from plant_emulator import model, sensors
 from plant_emulator.params import PlantParams
+from protocols import faults
 from protocols.codec import Codec, Receiver
 from protocols.schedule import Event, Schedule
 from protocols.telemetry import PLANT_COLUMNS
@@ -99,7 +100,7 @@ class PlantNode:
         self.overrides: dict[str, float] = {}  # fault injection: lvdt_stuck, lvdt_offset, speed_limit, ...
         self.schedule = schedule or Schedule([])
         self._noise_fault = sensors.NoiseSource(seed, sensors.STREAM_FAULT)
-        self._last_lvdt = 0.0
+        self.last_lvdt = 0.0
         self._every_speed = rates.every(rates.speed_hz)
         self._every_pressure = rates.every(rates.pressure_hz)
         self._every_status = rates.every(rates.status_hz)
@@ -185,28 +186,17 @@ class PlantNode:
                 self.apply_event(ev)
 
     def apply_event(self, ev: Event) -> None:
-        """A scheduled fault takes effect (or clears) at its sample; reported as an event."""
-        o = self.overrides
+        """A scheduled fault takes effect (or clears) at its sample; reported as an event.
+        What each fault does is its class's (protocols/faults.py)."""
+        fault = faults.lookup("plant", ev.name)
         if ev.action == "fault":
-            if ev.name == "lvdt_stuck":
-                o["lvdt_stuck"] = self._last_lvdt
-            elif ev.name == "lvdt_drift":
-                o["lvdt_drift"] = ev.value
-                o["lvdt_drift_t0"] = self.t
-            elif ev.name == "force":
-                self.f_ex = ev.value
-            else:
-                o[ev.name] = ev.value if ev.name not in ("stall", "lvdt_fail", "pressure_fail") else 1.0
-            if ev.name in ("lvdt_fail", "pressure_fail"):
-                self.fault_flags |= F_SENSOR
+            fault.apply(self, ev)
         elif ev.action == "clear":
-            if ev.name == "force":
-                self.f_ex = 0.0
-            o.pop(ev.name, None)
-            if ev.name == "lvdt_drift":
-                o.pop("lvdt_drift_t0", None)
-            if "lvdt_fail" not in o and "pressure_fail" not in o:
-                self.fault_flags &= ~F_SENSOR
+            fault.clear(self, ev)
+        if any(faults.lookup("plant", n).sensor for n in self.overrides if ("plant", n) in faults.FAULTS):
+            self.fault_flags |= F_SENSOR
+        else:
+            self.fault_flags &= ~F_SENSOR
         self.events.append(ev.tag())
 
     def _update_flags(self) -> None:
@@ -237,7 +227,7 @@ class PlantNode:
                 y += o["lvdt_noise"] * self._noise_fault.next()
             if "lvdt_stuck" in o:
                 y = o["lvdt_stuck"]
-        self._last_lvdt = y
+        self.last_lvdt = y
         hist = self._lvdt_hist
         hist.append(y)
         return hist.pop(0)

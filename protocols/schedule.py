@@ -11,42 +11,14 @@ import json
 from dataclasses import dataclass
 from typing import Any
 
-from protocols.errors import ProtocolError
+from protocols import faults
 
-PLANT_FAULTS = {
-    "lvdt_stuck": "LVDT output frozen at its last reading",
-    "lvdt_offset": "LVDT offset step, value in m",
-    "lvdt_drift": "LVDT drift, value in m/s from the event on",
-    "lvdt_noise": "extra LVDT noise, value = standard deviation in m",
-    "lvdt_fail": "LVDT reports SensorOK = 0",
-    "pressure_fail": "pressure frames stop",
-    "speed_limit": "motor speed limited to value rad/s",
-    "dead_zone": "motor ignores commands below value rad/s",
-    "stall": "motor stalls (speed 0)",
-    "force": "external force step, value in N",
-}
-CONTROLLER_FAULTS = {
-    "silence": "controller stops sending commands",
-}
-BUS_FAULTS = {
-    "drop": "drop frames: value = probability (1 = all), burst = frames dropped per hit",
-    "delay": "delay frames by value s, plus uniform jitter_s",
-    "duplicate": "send frames twice: value = probability",
-    "reorder": "swap each frame with the next one of its ID: value = probability",
-    "corrupt": "flip `burst` random payload bits (default 1) after the CRC: value = probability",
-    "freeze": "repeat the last payload with a fresh alive counter and CRC",
-    "freeze_stale": "repeat the last frame as it was (stale counter)",
-    "silence": "stop forwarding",
-    "flood": "a babbling node: value = frames per second at frame_id, on the side `direction` leads to",
-    "fuzz": "random frames (half the DBC's IDs, half any; 5% extended; lengths 0-8; random bytes) at value/s",
-}
 DIRECTIONS = ("to_controller", "to_plant", "both")
 ACTIONS = ("fault", "clear", "set_param", "kill")  # kill: the bench SIGKILLs the target process at that sample
 TARGETS = ("plant", "controller", "bus")
 
 
-class ScheduleError(ProtocolError):
-    pass
+ScheduleError = faults.FaultError  # one error for a bad schedule, whether its frame or its fault
 
 
 @dataclass(frozen=True)
@@ -85,9 +57,6 @@ def validate(ev: Event, where: str = "events") -> Event:
         raise ScheduleError(f"{where}.action: expected one of {list(ACTIONS)}, got {ev.action!r}")
     if ev.sample < 0:
         raise ScheduleError(f"{where}.at_s: expected >= 0, got sample {ev.sample}")
-    known = {"plant": PLANT_FAULTS, "controller": CONTROLLER_FAULTS, "bus": BUS_FAULTS}[ev.target]
-    if ev.action in ("fault", "clear") and ev.name not in known:
-        raise ScheduleError(f"{where}.name: expected a {ev.target} fault, one of {sorted(known)}, got {ev.name!r}")
     if ev.action == "set_param" and (ev.target != "controller" or not ev.name):
         raise ScheduleError(f"{where}: set_param expected target 'controller' and a parameter name, got "
                             f"target {ev.target!r}, name {ev.name!r}")
@@ -96,15 +65,10 @@ def validate(ev: Event, where: str = "events") -> Event:
             raise ScheduleError(f"{where}.action: expected 'fault' or 'clear' for the bus, got {ev.action!r}")
         if ev.direction not in DIRECTIONS:
             raise ScheduleError(f"{where}.direction: expected one of {list(DIRECTIONS)}, got {ev.direction!r}")
-        if ev.name in ("drop", "duplicate", "reorder", "corrupt") and not 0 < ev.value <= 1:
-            raise ScheduleError(f"{where}.value: expected a probability in (0, 1] for {ev.name}, got {ev.value}")
-        if ev.name == "fuzz" and ev.value <= 0:
-            raise ScheduleError(f"{where}.value: expected fuzz frames per second > 0, got {ev.value}")
-        if ev.name == "flood" and (ev.value <= 0 or not 0 <= ev.frame_id <= 0x7FF):
-            raise ScheduleError(f"{where}: flood expected value > 0 frames/s and frame_id 0..0x7FF, got "
-                                f"{ev.value}, {ev.frame_id}")
-        if ev.name == "delay" and not 0 < ev.value <= 1.0:
-            raise ScheduleError(f"{where}.value: expected a delay in (0, 1] s, got {ev.value}")
+    if ev.action in ("fault", "clear"):
+        fault = faults.lookup(ev.target, ev.name, where)
+        if ev.action == "fault":
+            fault.validate(ev, where)
     return ev
 
 

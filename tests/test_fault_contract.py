@@ -1,0 +1,158 @@
+"""One contract, run against every registered fault (protocols/faults.py), as python-can tests
+its interfaces back to back: a plan can name it, its parameters are validated, it does something
+where it applies and undoes it when cleared, and its default reaction judges declared metrics."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bench import faults as reactions
+from bench import plan as plan_mod
+from bench.metrics import METRICS
+from plant_emulator.node import F_SENSOR, PlantNode, PlantRates
+from plant_emulator.params import load_preset
+from protocols import faults
+from protocols.schedule import Event, Schedule, ScheduleError, validate
+
+VALUES = {"delay": 0.01, "flood": 100.0, "fuzz": 100.0, "speed_limit": 5.0, "dead_zone": 50.0, "force": 2000.0,
+          "lvdt_offset": 1e-3, "lvdt_drift": 0.01, "lvdt_noise": 1e-4}
+
+
+def _event(cls: type[faults.Fault], action: str = "fault", sample: int = 100) -> Event:
+    bus = dict(frame_id=0x7FF, direction="both") if cls.target == "bus" else {}
+    return Event(sample, cls.target, action, cls.name, VALUES.get(cls.name, 1.0), **bus)
+
+
+ALL = sorted(faults.FAULTS.values(), key=lambda c: (c.target, c.name))
+PLANT = [c for c in ALL if c.target == "plant"]
+BUS = [c for c in ALL if c.target == "bus"]
+
+
+def _id(c: type[faults.Fault]) -> str:
+    return f"{c.target}.{c.name}"
+
+
+@pytest.mark.parametrize("cls", ALL, ids=_id)
+class TestEveryFault:
+    def test_a_plan_can_schedule_it_by_name(self, cls):
+        e = {"at_s": 0.5, "target": cls.target, "action": "fault", "name": cls.name,
+             "value": VALUES.get(cls.name, 1.0), "duration_s": 0.2}
+        if cls.target == "bus":
+            e["frame_id"] = 0x7FF
+        plan = plan_mod.from_dict({"name": "t", "duration_s": 3.0, "transport": "virtual", "events": [e]})
+        (ev,) = plan.scheduled_events()
+        assert faults.lookup(ev.target, ev.name) is cls and cls.description
+
+    def test_it_is_found_only_where_it_applies(self, cls):
+        other = next(t for t in ("plant", "controller", "bus") if t != cls.target and (t, cls.name) not in faults.FAULTS)
+        with pytest.raises(ScheduleError, match=r"events\.name: expected a"):
+            validate(Event(0, other, "fault", cls.name))
+
+    def test_its_default_reaction_judges_declared_metrics(self, cls):
+        e = {"at_s": 0.5, "target": cls.target, "action": "fault", "name": cls.name,
+             "value": VALUES.get(cls.name, 1.0), "frame_id": 0x7FF} if cls.target == "bus" else \
+            {"at_s": 0.5, "target": cls.target, "action": "fault", "name": cls.name, "value": VALUES.get(cls.name, 1.0)}
+        plan = plan_mod.from_dict({"name": "t", "duration_s": 3.0, "transport": "virtual", "events": [e]})
+        crit = reactions.default_criteria(plan)
+        assert crit and crit[0].metric == "events_confirmed"
+        assert all(c.metric in METRICS for c in crit), [c.metric for c in crit]
+
+    def test_lockstep_stall_is_decided_by_the_class(self, cls):
+        assert isinstance(reactions.may_stall_lockstep(_event(cls)), bool)
+
+
+def _frames_and_state(node: PlantNode, n: int) -> tuple[list[tuple[int, bytes]], np.ndarray]:
+    out = []
+    for _ in range(n):
+        out += [(m.arbitration_id, bytes(m.data)) for m in node.frames()]
+        node.advance(np.full(node.rates.substeps, 20.0))
+    return out, node.state.copy()
+
+
+def check_plant_fault(cls: type[faults.Fault]) -> None:
+    """Applied at sample 100 and cleared at 200, a plant fault changes what the plant sends or does,
+    and the plant is back to clean overrides and flags after the clear."""
+    clean = PlantNode(load_preset("seed-table1"), PlantRates())
+    faulty = PlantNode(load_preset("seed-table1"), PlantRates(),
+                       schedule=Schedule([_event(cls), _event(cls, "clear", 200)]))
+    fa, sa = _frames_and_state(clean, 150)
+    fb, sb = _frames_and_state(faulty, 150)
+    assert fa != fb or not np.array_equal(sa, sb), f"{cls.name} changed nothing"
+    _frames_and_state(faulty, 60)
+    assert faulty.overrides == {} and faulty.f_ex == 0.0 and not faulty.fault_flags & F_SENSOR, cls.name
+
+
+@pytest.mark.parametrize("cls", PLANT, ids=_id)
+def test_every_plant_fault_acts_and_clears(cls):
+    check_plant_fault(cls)
+
+
+class _Stats:
+    def __getattr__(self, name):
+        return 0
+
+    def __setattr__(self, name, value):
+        object.__setattr__(self, name, value)
+
+
+class _Side:
+    def __init__(self):
+        self.stats, self.held, self.last, self.drop_left = _Stats(), {}, {}, {}
+
+
+def check_bus_fault(cls: type[faults.Fault]) -> None:
+    """Over 50 frames at value 1 (or its value), a forwarding bus fault changes, drops, adds, delays
+    or counts frames; a junk fault is one the gateway's flood thread sends instead."""
+    import can
+
+    from bench.gateway import Gateway
+
+    a, b = (can.Bus(interface="virtual", channel=f"contract-{cls.name}-{i}") for i in range(2))
+    try:
+        gw = Gateway(a, b, Schedule([]), seed=3)
+        side, ev = _Side(), _event(cls)
+        changed = False
+        for k in range(50):
+            msg = can.Message(arbitration_id=0x101, data=bytes([k % 256, k % 16, 1, 2, 3, 4, 5, 6]),
+                              is_extended_id=False)
+            out, delay = cls.forward(gw, side, ev, [msg], msg)
+            changed |= delay > 0 or [bytes(m.data) for m in out] != [bytes(msg.data)]
+            side.last[0x101] = msg
+        assert changed or cls.junk, f"{cls.name} changed no frame"
+        if cls.junk:
+            assert gw._junk(ev, np.random.default_rng(0)) is not None
+    finally:
+        a.shutdown()
+        b.shutdown()
+
+
+@pytest.mark.parametrize("cls", BUS, ids=_id)
+def test_every_bus_fault_acts_on_frames(cls):
+    check_bus_fault(cls)
+
+
+def test_the_contract_fails_a_fault_that_does_nothing():
+    """A fault that registers but does nothing is caught by the contract, where it applies."""
+
+    class Inert(faults.PlantFault):
+        name = "lvdt_offset"  # a real name, so the node can look its class up
+        description = "does nothing"
+
+        @classmethod
+        def apply(cls, node, ev):
+            return None
+
+    class InertBus(faults.BusFault):
+        name = "inert"
+        description = "does nothing"
+
+    real = faults.FAULTS[("plant", "lvdt_offset")]
+    faults.FAULTS[("plant", "lvdt_offset")] = Inert
+    try:
+        with pytest.raises(AssertionError, match="changed nothing"):
+            check_plant_fault(Inert)
+    finally:
+        faults.FAULTS[("plant", "lvdt_offset")] = real
+    with pytest.raises(AssertionError, match="changed no frame"):
+        check_bus_fault(InertBus)
