@@ -15,7 +15,8 @@ SEED = {"kind": "seed"}
 PERT = {"fc": 1.5, "mu": 1.5, "leak": 1.5}
 
 
-@pytest.mark.parametrize(("kind", "limit"), [("bsc", 4e-3), ("absc", 2e-3), ("rbsc", 1e-6), ("pid", 2e-5)])
+# bounds about 30% over the RMS measured on this machine (bsc 1.91 mm, absc 1.23 mm on the 10 mm sine)
+@pytest.mark.parametrize(("kind", "limit"), [("bsc", 2.5e-3), ("absc", 1.6e-3), ("rbsc", 1e-6), ("pid", 2e-5)])
 def test_each_law_tracks_the_seed_sine(kind, limit):
     r = simulate(PlantParams(), ControllerConfig(kind=kind), SEED, 20.0)
     assert np.isfinite(r.data).all()
@@ -104,5 +105,10 @@ def test_reproduce_writes_the_chapter_comparison_and_meets_the_preset_targets(tm
     assert cases["table2-bsc-perturbed"]["perturbation"] == {"fc": 1.5, "mu": 1.5, "leak": 1.5}
     table2 = [c for c in cases.values() if c["chapter_table"] == 2]
     assert all(abs(c["rms_m"] / c["chapter_rms_m"] - 1) <= 0.15 for c in table2)  # the preset's target
+    # regression value: 7x is what the seed-table2 preset was tuned to give, not an independent figure
     assert cases["table2-bsc-nominal"]["rms_m"] / cases["table2-absc-nominal"]["rms_m"] >= 7.0
-    assert "Table 3" in r.stdout and "1.762 mm" in r.stdout
+    # the table prints the bench's own measured value for each case, not only the chapter's constants
+    assert "Table 3" in r.stdout
+    for c in cases.values():
+        v = c["rms_m"]
+        assert (f"{v * 1e6:.3f} um" if abs(v) < 1e-5 else f"{v * 1e3:.4f} mm") in r.stdout, c["plan"]

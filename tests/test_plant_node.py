@@ -96,8 +96,9 @@ def test_garbage_frames_never_raise_and_each_is_counted():
     assert sum(s.received for s in rx.stats.values()) + rx.unknown_id + rx.ignored == n
     cmd = rx.stats["EHA_MotorSpeedCmd"]
     assert cmd.bad_length + cmd.bad_crc > 0.9 * cmd.received
-    if node.cmd_stats.accepted == 0:
-        assert node.held_cmd == 0.0
+    # with this seed no random frame passes length, CRC, counter and echo checks (regression value):
+    # not one may be acted on, so the held command stays zero
+    assert node.cmd_stats.accepted == 0 and node.held_cmd == 0.0
 
 
 def _answering_controller(bus: can.BusABC, stop: threading.Event) -> None:

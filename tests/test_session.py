@@ -19,6 +19,15 @@ from bench import plan as plan_mod
 from bench.errors import PlanError
 from bench.session import Session
 from protocols.codec import Codec
+from protocols.telemetry import (
+    CONTROLLER,
+    CONTROLLER_COLUMNS,
+    CONTROLLER_TIMING,
+    PLANT,
+    PLANT_COLUMNS,
+    PLANT_TIMING,
+    deterministic,
+)
 from tests.conftest import needs_isolated
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -135,8 +144,11 @@ def test_lockstep_over_isolated_is_deterministic_and_logs_decode(runs_dir):
     assert a.error == "" and b.error == "", (a.error, b.error)
     for name in ("telemetry_plant.npy", "telemetry_controller.npy"):
         ta, tb = np.load(a.run_dir / name), np.load(b.run_dir / name)
-        compute_cols = [10] if "plant" in name else [12, 13]  # wall-clock timing columns differ
-        keep = [i for i in range(ta.shape[1]) if i not in compute_cols and i != 11]
+        # every column but the wall-clock timing ones (protocols/telemetry.py), the commands included
+        cols, timing, motor_cmd = ((PLANT_COLUMNS, PLANT_TIMING, PLANT["motor_cmd"]) if "plant" in name
+                                   else (CONTROLLER_COLUMNS, CONTROLLER_TIMING, CONTROLLER["motor_cmd"]))
+        keep = deterministic(cols, timing)
+        assert motor_cmd in keep and len(keep) == ta.shape[1] - len(timing)
         assert np.array_equal(ta[:, keep], tb[:, keep]), name
     summary = _check_files(a.run_dir)
     # both children end on their own or on SIGTERM, never need SIGKILL, and leave their reports

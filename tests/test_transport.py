@@ -134,6 +134,12 @@ def test_isolated_refuses_outside_a_private_namespace(monkeypatch):
         transport.open_bus(TransportSpec("isolated"))
 
 
-def test_auto_says_why():
+@pytest.mark.parametrize(("vcan", "netns_ok", "kind", "word"), [
+    (True, True, "socketcan", "vcan0 exists"), (False, True, "isolated", "namespace can be made"),
+    (False, False, "virtual", "no network namespace")])
+def test_auto_chooses_by_what_the_machine_has_and_says_why(monkeypatch, vcan, netns_ok, kind, word):
+    monkeypatch.setattr(transport.BACKENDS["socketcan"], "unavailable_reason", lambda spec: None if vcan else "no vcan0")
+    monkeypatch.setattr(transport.netns, "in_private_namespace", lambda: False)
+    monkeypatch.setattr(transport.netns, "can_unshare", lambda: netns_ok)
     spec, why = transport.resolve_auto(transport.parse("auto"))
-    assert spec.kind in ("socketcan", "isolated", "virtual") and why
+    assert spec.kind == kind and word in why
