@@ -104,18 +104,24 @@ class Session:
                     ending = self._drive(top, port, gcs, children, monitor, streamer)
             except Exception as exc:  # the bench failed: record it, judge what there is
                 ending = Ending.bench(f"bench error: {type(exc).__name__}: {exc}")
-            if rrd is not None:
-                rrd.push(store.new_rows("plant"), store.new_rows("ctrl"))
-                rrd.flush()
-            for t, sysid, text in (gcs.events if gcs is not None else []):
-                self.log(RunEvent.from_statustext(t, {PLANT_SYSID: "plant", CONTROLLER_SYSID: "controller"}
-                                                  .get(sysid, str(sysid)), text))
-            evidence = Evidence(plan, self.run_dir, store,
-                                {n: (c.exit_code, c.exit_signal) for n, c in children.by_name.items()},
-                                monitor.rss if monitor else {}, _merged_counts(recorders),
-                                sum(r.write_errors for r in recorders),
-                                (cpu_seconds() - cpu0) / max(time.monotonic() - t_wall0, 1e-9))
-            record = self._record(evidence, ending, top, started, t_wall0)
+            try:
+                if rrd is not None:
+                    rrd.push(store.new_rows("plant"), store.new_rows("ctrl"))
+                    rrd.flush()
+                for t, sysid, text in (gcs.events if gcs is not None else []):
+                    self.log(RunEvent.from_statustext(t, {PLANT_SYSID: "plant", CONTROLLER_SYSID: "controller"}
+                                                      .get(sysid, str(sysid)), text))
+                evidence = Evidence(plan, self.run_dir, store,
+                                    {n: (c.exit_code, c.exit_signal) for n, c in children.by_name.items()},
+                                    monitor.rss if monitor else {}, _merged_counts(recorders),
+                                    sum(r.write_errors for r in recorders),
+                                    (cpu_seconds() - cpu0) / max(time.monotonic() - t_wall0, 1e-9))
+                record = self._record(evidence, ending, top, started, t_wall0)
+            except Exception as exc:  # even gathering the evidence failed: the record still ends, INVALID
+                why = (ending.reason + "; " if ending else "") + f"bench error after the run: {type(exc).__name__}: {exc}"
+                record = RunRecord(self.run_id, self.run_dir, plan.to_dict(), str(top.plant_bus), top.why, started,
+                                   time.monotonic() - t_wall0, RunOutcome.INVALID, (), {}, {},
+                                   tuple(self.events), why)
             for writer in WRITERS:
                 writer(record)
             if rrd is not None:
