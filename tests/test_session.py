@@ -318,7 +318,7 @@ def _gateways() -> list[str]:
     return [line for line in out.stdout.splitlines() if "pgrep" not in line]
 
 
-def test_plan_schema_names_paths_rejects_unknown_metrics_and_short_runs():
+def test_plan_schema_names_paths_rejects_unknown_metrics_and_short_runs(capsys):
     with pytest.raises(PlanError, match=r"events\[0\]\.at_s: expected float, got str 'soon'"):
         plan_mod.from_dict({"name": "t", "duration_s": 5.0, "events": [
             {"at_s": "soon", "target": "plant", "action": "fault", "name": "stall"}]})
@@ -326,9 +326,10 @@ def test_plan_schema_names_paths_rejects_unknown_metrics_and_short_runs():
         plan_mod.from_dict({"name": "t", "duration_s": 5.0, "criteria": [{"metric": "trackin_rms_m", "max": 1.0}]})
     with pytest.raises(PlanError, match=r"duration_s: expected longer than transient_s \(2 s\)"):
         plan_mod.from_dict({"name": "t", "duration_s": 2.0})
-    r = hil_bench("schema")
-    schema = json.loads(r.stdout)
-    assert r.returncode == 0
+    from bench.cli import main
+
+    assert main(["schema"]) == 0
+    schema = json.loads(capsys.readouterr().out)
     props = schema["$defs"]["PlanTable"]["properties"]
     assert sorted(props["mode"]["enum"]) == ["lockstep", "realtime"] and "duration_s" in schema["$defs"]["PlanTable"]["required"]
     assert schema["$defs"]["PlantTable"]["properties"]["io_hz"]["maximum"] == 20000.0
@@ -348,14 +349,17 @@ def test_a_criterion_the_run_did_not_produce_is_not_measured_with_the_reason():
     assert run_outcome(j.outcome for j in js) is RunOutcome.INVALID
 
 
-def test_a_run_with_a_criterion_not_measured_is_invalid_exit_3_and_a_junit_error(runs_dir, tmp_path):
+def test_a_run_with_a_criterion_not_measured_is_invalid_exit_3_and_a_junit_error(runs_dir, tmp_path, capsys):
     plan = tmp_path / "nm.toml"
     plan.write_text('name = "nm"\nduration_s = 1.5\ntransient_s = 0.5\ntransport = "virtual"\n'
                     '[[criteria]]\nmetric = "tracking_rms_m"\nmax = 1.0\n'
                     '[[criteria]]\nmetric = "latency_p99_us"\nmax = 500.0\n')
-    r = hil_bench("run", str(plan), "--runs-dir", str(runs_dir), "--quiet")
-    assert r.returncode == 3, r.stdout + r.stderr
-    assert "realtime runs only; this run was lockstep" in r.stdout  # the table says why
+    from bench.cli import main
+
+    code = main(["run", str(plan), "--runs-dir", str(runs_dir), "--quiet"])  # in-process: the virtual bus
+    out = capsys.readouterr().out
+    assert code == 3, out
+    assert "realtime runs only; this run was lockstep" in out  # the table says why
     (run_dir,) = runs_dir.iterdir()
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["verdict"] == "INVALID" and summary["exit_code"] == 3
