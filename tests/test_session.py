@@ -101,7 +101,8 @@ def _check_files(run_dir: Path) -> dict:
     for f in ("record.json", "summary.json", "junit.xml", "can.asc", "can.blf", "recording.rrd"):
         assert (run_dir / f).is_file(), f
     summary = json.loads((run_dir / "summary.json").read_text())
-    assert summary["verdict"] in ("PASS", "MARGINAL", "FAIL")
+    assert summary["verdict"] in ("PASS", "MARGINAL", "FAIL", "INVALID")  # INVALID: the bench could not measure
+    assert summary["exit_code"] == {"PASS": 0, "MARGINAL": 0, "FAIL": 1, "INVALID": 3}[summary["verdict"]]
     for key in ("tracking_rms_m", "tracking_max_m", "tracking_rms_after_transient_m", "tracking_rms_lvdt_m",
                 "control_effort_rms_rad_s", "saturation_time_s"):
         assert key in summary["metrics"], key

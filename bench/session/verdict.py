@@ -15,7 +15,7 @@ from bench import faults
 from bench import metrics as metrics_mod
 from bench.criteria import judge_all
 from bench.events import RunEvent
-from bench.outcomes import CriterionOutcome, run_outcome
+from bench.outcomes import RunOutcome, run_outcome
 from bench.plan import Plan
 from bench.recording import TelemetryStore
 from bench.session.ending import Ending
@@ -108,8 +108,8 @@ def judge(ev: Evidence, ending: Ending | None, events: list[RunEvent]) -> tuple[
     if ending is None and m.get("joined_rows", 0) < expected * floor:
         ending = Ending.bench(f"only {m.get('joined_rows', 0)} of {expected} samples recorded")
     judgements = judge_all(plan.criteria + faults.default_criteria(plan), m, plan.mode)
-    outcomes = [j.outcome for j in judgements]
     if ending is not None and not ending.bench_failed:
-        outcomes.append(CriterionOutcome.FAIL)  # the device under test ended the run
-    outcome = run_outcome(outcomes, bench_failed=ending is not None and ending.bench_failed)
+        outcome = RunOutcome.FAIL  # the device under test ended the run: that much is conclusive
+    else:
+        outcome = run_outcome((j.outcome for j in judgements), bench_failed=ending is not None)
     return outcome, tuple(j.as_dict() for j in judgements), m, procs, ending.reason if ending else ""
