@@ -8,13 +8,19 @@ override any default criterion by declaring the same metric themselves.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from bench.criteria import Criterion
-from bench.metrics import PC
-from bench.plan import Plan
+from bench.metrics import declare
+from protocols import faults as registry
+from protocols.exits import NodeExit
+from protocols.telemetry import PLANT as PC
+
+if TYPE_CHECKING:
+    from bench.events import RunEvent
+    from bench.plan import Plan
 
 SILENCING = (("controller", "fault", "silence"), ("controller", "kill", ""), ("bus", "fault", "silence"))
 LVDT_FAIL = ("plant", "fault", "lvdt_fail")
@@ -26,15 +32,32 @@ RECEIVER = {"to_controller": ("controller",), "to_plant": ("plant",), "both": ("
 SIDE = {"controller": "to_controller", "plant": "to_plant"}
 
 
-PACING = ("", "EHA_LVDT", "EHA_MotorSpeedCmd")
+declare("events_planned", "events", "scheduled events in the plan", needs="scheduled events")
+declare("events_confirmed", "events", "scheduled events their target confirmed", needs="scheduled events")
+declare("silent_side_reported", "", "1 when the plant reported the controller silent in lockstep", ("lockstep",),
+        "a silencing fault")
+declare("watchdog_detection_s", "s", "from a silencing fault to the plant's zeroed motor", ("realtime",),
+        "a silencing fault and a watchdog trip")
+declare("sensor_fault_reaction_s", "s", "from a failed LVDT to the controller's zero command", needs="an lvdt_fail fault")
+for _name, (_rx, _gw) in BUS_DETECTION.items():
+    declare(f"bus_{_name}_injected", "frames", f"frames the gateway {_gw}", needs=f"a bus {_name} fault")
+    declare(f"bus_{_name}_detected", "detected / injected", f"{_rx} counts at the receiver over frames {_gw}",
+            needs=f"a bus {_name} fault that injected a frame")
+declare("bus_flood_injected", "frames", "babbling-node frames sent", needs="a bus flood fault")
+declare("bus_flood_counted", "counted / sent", "flood frames the receivers counted and ignored",
+        needs="a bus flood fault that sent a frame")
+declare("bus_fuzz_injected", "frames", "random frames sent", needs="a bus fuzz fault")
+declare("bus_fuzz_counted", "counted / sent", "random frames rejected and counted by reason",
+        needs="a bus fuzz fault that sent a frame")
+declare("bus_fuzz_acted_on", "frames", "frames a node accepted beyond what its peer sent", needs="a bus fuzz fault")
+declare("bus_delayed", "frames", "frames the gateway delayed", needs="a bus delay fault")
 
 
 def may_stall_lockstep(e: Any) -> bool:
     """In lockstep the plant waits for the command echoing each sample: losing either frame ends the run."""
-    if e.target == "controller" and (e.action == "kill" or e.name == "silence"):
-        return True
-    return (e.target == "bus" and e.action == "fault" and e.frame in PACING
-            and e.name in ("drop", "corrupt", "reorder", "silence", "freeze", "freeze_stale"))
+    if e.action == "kill":
+        return e.target == "controller"
+    return e.action == "fault" and registry.lookup(e.target, e.name).stalls_lockstep(e)
 
 
 def _first_zero_after(plant: np.ndarray, sample: int) -> int | None:
@@ -45,7 +68,7 @@ def _first_zero_after(plant: np.ndarray, sample: int) -> int | None:
 
 
 def reaction_metrics(plan: Plan, plant: np.ndarray, processes: dict[str, Any],
-                     event_texts: list[str]) -> dict[str, Any]:
+                     run_events: list[RunEvent]) -> dict[str, Any]:
     events = plan.scheduled_events()
     if not events:
         return {}
@@ -53,14 +76,15 @@ def reaction_metrics(plan: Plan, plant: np.ndarray, processes: dict[str, Any],
     m: dict[str, Any] = {"events_planned": len(events)}
     m["events_confirmed"] = sum(
         1 for e in events
-        if e.action == "kill" or any(t.startswith(e.tag()) for t in event_texts)
+        if e.action == "kill" or any(r.code == "event_applied" and r.sample == e.sample and r.text.startswith(e.tag())
+                                     for r in run_events)
     )  # fmt: skip
-    plant_reason = processes.get("plant", {}).get("report", {}).get("exit_reason", "")
+    plant_exit = processes.get("plant", {}).get("exit_code")
     detections = []
     for e in events:
         if (e.target, e.action, e.name if e.action == "fault" else "") in SILENCING:
             if plan.mode == "lockstep":
-                m["silent_side_reported"] = 1.0 if plant_reason.startswith("lockstep: controller silent") else 0.0
+                m["silent_side_reported"] = 1.0 if plant_exit == NodeExit.PEER_SILENT else 0.0
             else:
                 k = _first_zero_after(plant, e.sample)
                 if k is not None:

@@ -21,11 +21,12 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import can
 import numpy as np
 
-from protocols import transport
+from protocols import faults, transport
 from protocols.codec import SAMPLE_MAX_GAP, Codec
 from protocols.e2e import ACCEPTED, SampleClock, SequenceChecker, frame_crc
 from protocols.realtime import StopFlag, set_gil_switch_interval, write_json_atomic
@@ -50,6 +51,13 @@ class DirectionStats:
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
+
+
+def _byte_span(signal: Any) -> slice:
+    """The bytes of a byte-aligned little-endian signal: read without decoding the whole frame."""
+    if signal.byte_order != "little_endian" or signal.start % 8 or signal.length % 8:
+        raise ValueError(f"{signal.name}: expected a byte-aligned little-endian signal in the DBC")
+    return slice(signal.start // 8, (signal.start + signal.length) // 8)
 
 
 @dataclass
@@ -82,7 +90,10 @@ class Gateway:
         self.active: list[Event] = []
         self.applied: list[str] = []
         self.sample = -1
-        self._lvdt = self.codec.spec("EHA_LVDT").frame_id
+        lvdt = self.codec.spec("EHA_LVDT")
+        self._lvdt = lvdt.frame_id
+        self._lvdt_length = lvdt.length
+        self._sample_bytes = _byte_span(lvdt.message.get_signal_by_name("Sample"))  # from the DBC, not hard-coded
         self._clock = SampleClock()
         self._sample_check = SequenceChecker(modulus=65536, max_gap=SAMPLE_MAX_GAP)  # the clock must not jump
         self.echoes = echoes
@@ -113,7 +124,7 @@ class Gateway:
 
     def _faults(self, frame: str, direction: str) -> list[Event]:
         with self.lock:
-            return [a for a in self.active if a.name not in ("flood", "fuzz") and a.matches(frame, direction)]
+            return [a for a in self.active if not faults.FAULTS[("bus", a.name)].junk and a.matches(frame, direction)]
 
     # --- forwarding ---
     def _send(self, side: _Side, msg: can.Message, forwarded: bool = True) -> bool:
@@ -131,7 +142,12 @@ class Gateway:
             _, _, msg = heapq.heappop(side.delayed)
             self._send(side, msg)
 
-    def _refresh(self, msg: can.Message, counter: int) -> can.Message:
+    @staticmethod
+    def frame(fid: int, data: bytes | bytearray) -> can.Message:
+        return can.Message(arbitration_id=fid, data=data, is_extended_id=False)
+
+    def refresh(self, msg: can.Message, counter: int) -> can.Message:
+        """The frame again with this alive counter and a CRC to match (a fresh-looking copy)."""
         data = bytearray(msg.data)
         data[1] = (data[1] & 0xF0) | (counter & 0x0F)
         data[0] = frame_crc(msg.arbitration_id, data)
@@ -141,59 +157,27 @@ class Gateway:
         fid = msg.arbitration_id
         spec = self.codec.by_id.get(fid)
         name = spec.name if spec else ""
-        if (fid == self._lvdt and side.name == TO_CONTROLLER and len(msg.data) == 8
+        if (fid == self._lvdt and side.name == TO_CONTROLLER and len(msg.data) == self._lvdt_length
                 and frame_crc(fid, msg.data) == msg.data[0]):
-            raw = int.from_bytes(msg.data[2:4], "little")
+            raw = int.from_bytes(msg.data[self._sample_bytes], "little")
             if self._sample_check.check(raw) in ACCEPTED:
                 self._on_sample(raw)
         out = [can.Message(arbitration_id=fid, data=bytes(msg.data), is_extended_id=False)]
         delay = 0.0
-        st = side.stats
-        rng = self.rng
-        faults = self._faults(name, side.name)
-        for f in faults:
+        active = self._faults(name, side.name)
+        for f in active:
             if not out:
                 break
-            if f.name == "silence":
-                st.silenced += len(out)
-                out = []
-            elif f.name == "drop":
-                key = f.tag()
-                if side.drop_left.get(key, 0) > 0 or rng.random() < f.value:
-                    side.drop_left[key] = (side.drop_left.get(key, 0) or max(f.burst, 1)) - 1
-                    st.dropped += len(out)
-                    out = []
-            elif f.name in ("freeze", "freeze_stale") and fid in side.last:
-                last = side.last[fid]
-                out = [last if f.name == "freeze_stale" else self._refresh(last, msg.data[1] & 0x0F)]
-                st.frozen += 1
-            elif f.name == "corrupt" and rng.random() < f.value:
-                data = bytearray(out[0].data)
-                for bit in rng.choice(8 * len(data), size=min(max(f.burst, 1), 8 * len(data)), replace=False):
-                    data[bit // 8] ^= 1 << (bit % 8)
-                out = [can.Message(arbitration_id=fid, data=data, is_extended_id=False)]
-                st.corrupted += 1
-            elif f.name == "duplicate" and rng.random() < f.value:
-                out = [*out, out[0]]
-                st.duplicated += 1
-            elif f.name == "reorder":
-                held = side.held.pop(fid, None)
-                if held is not None:
-                    out = [*out, held]  # the held one goes after its successor
-                    st.reordered += 1
-                elif rng.random() < f.value:
-                    side.held[fid] = out[0]
-                    out = []
-            elif f.name == "delay":
-                delay = f.value + (rng.random() * f.jitter_s if f.jitter_s > 0 else 0.0)
-        if not any(f.name in ("freeze", "freeze_stale") for f in faults):
+            out, extra = faults.lookup("bus", f.name).forward(self, side, f, out, msg)
+            delay = max(delay, extra)
+        if not any(issubclass(faults.FAULTS[("bus", f.name)], faults.Freeze) for f in active):
             side.last[fid] = msg
         if delay > 0:
             t = time.monotonic() + delay
             for m in out:
                 side.seq += 1
                 heapq.heappush(side.delayed, (t, side.seq, m))
-                st.delayed += 1
+                side.stats.delayed += 1
             return
         for m in out:
             self._send(side, m)
@@ -242,7 +226,7 @@ class Gateway:
         next_t = time.monotonic()
         while not self.stop:
             with self.lock:
-                junk = [a for a in self.active if a.name in ("flood", "fuzz")]
+                junk = [a for a in self.active if faults.FAULTS[("bus", a.name)].junk]
             if not junk:
                 time.sleep(0.01)
                 next_t = time.monotonic()
@@ -288,7 +272,7 @@ class Gateway:
                 "last_sample": self.sample, "exit_reason": self.stop.reason}
 
 
-def main(argv: list[str] | None = None) -> int:
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(prog="python -m bench.gateway", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--plant-side", required=True, help="transport of the plant's bus")
@@ -298,19 +282,32 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--report", type=Path, help="counters as JSON, written at exit")
     ap.add_argument("--ready", type=Path, help="touch this file when both buses are open")
     ap.add_argument("--allow-lan", action="store_true", help="let udp_multicast run outside a private namespace")
-    args = ap.parse_args(argv)
+    return ap.parse_args(argv)
+
+
+def launch(args: argparse.Namespace) -> Gateway:
+    """Both buses open and the schedule loaded: the same for a process and a thread of the bench."""
     a = transport.open_bus(transport.parse(args.plant_side), allow_lan=args.allow_lan)
     b = transport.open_bus(transport.parse(args.controller_side), allow_lan=args.allow_lan)
-    gw = Gateway(a, b, Schedule.from_json(args.events, "bus"), args.seed,
-                 echoes=transport.echoes_own_frames(transport.parse(args.plant_side)))
-    gw.stop.install()
+    return Gateway(a, b, Schedule.from_json(args.events, "bus"), args.seed,
+                   echoes=transport.echoes_own_frames(transport.parse(args.plant_side)))
+
+
+def serve(gw: Gateway, args: argparse.Namespace, parent: int | None = None) -> int:
     if args.ready:  # both buses are open: frames sent from now on are forwarded
         args.ready.write_text("ready\n")
-    gw.serve(args.report, parent=os.getppid())
-    a.shutdown()
-    b.shutdown()
+    gw.serve(args.report, parent=parent)
+    gw.sides[TO_CONTROLLER].src.shutdown()
+    gw.sides[TO_PLANT].src.shutdown()
     print(f"gateway: stopped ({gw.stop.reason}); {json.dumps(gw.report()['sides'])}", file=sys.stderr)
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    gw = launch(args)
+    gw.stop.install()
+    return serve(gw, args, parent=os.getppid())
 
 
 if __name__ == "__main__":

@@ -19,6 +19,15 @@ from bench import plan as plan_mod
 from bench.errors import PlanError
 from bench.session import Session
 from protocols.codec import Codec
+from protocols.telemetry import (
+    CONTROLLER,
+    CONTROLLER_COLUMNS,
+    CONTROLLER_TIMING,
+    PLANT,
+    PLANT_COLUMNS,
+    PLANT_TIMING,
+    deterministic,
+)
 from tests.conftest import needs_isolated
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -38,7 +47,7 @@ def hil_bench(*args: str, timeout: float = 240) -> subprocess.CompletedProcess:
     ({"duration_s": "long"}, "duration_s: expected float, got str"),
     ({"mode": "fast"}, "mode: expected 'realtime' or 'lockstep', got 'fast'"),
     ({"plant": {"preset": "nope"}}, "plant preset: expected one of"),
-    ({"plant": {"perturbation": {"fc": "x"}}}, "expected a number"),
+    ({"plant": {"perturbation": {"fc": "x"}}}, r"plant\.perturbation\.fc: expected float, got str"),
     ({"controller": {"kind": "bsc", "k9": 1.0}}, r"controller\.k9: unknown"),
     ({"criteria": [{"metric": "tracking_rms_m"}]}, r"criteria\[0\]: expected a min or a max"),
     ({"transport": "socketcan:a:b"}, "transport: expected socketcan"),
@@ -92,7 +101,8 @@ def _check_files(run_dir: Path) -> dict:
     for f in ("record.json", "summary.json", "junit.xml", "can.asc", "can.blf", "recording.rrd"):
         assert (run_dir / f).is_file(), f
     summary = json.loads((run_dir / "summary.json").read_text())
-    assert summary["verdict"] in ("PASS", "MARGINAL", "FAIL")
+    assert summary["verdict"] in ("PASS", "MARGINAL", "FAIL", "INVALID")  # INVALID: the bench could not measure
+    assert summary["exit_code"] == {"PASS": 0, "MARGINAL": 0, "FAIL": 1, "INVALID": 3}[summary["verdict"]]
     for key in ("tracking_rms_m", "tracking_max_m", "tracking_rms_after_transient_m", "tracking_rms_lvdt_m",
                 "control_effort_rms_rad_s", "saturation_time_s"):
         assert key in summary["metrics"], key
@@ -135,8 +145,11 @@ def test_lockstep_over_isolated_is_deterministic_and_logs_decode(runs_dir):
     assert a.error == "" and b.error == "", (a.error, b.error)
     for name in ("telemetry_plant.npy", "telemetry_controller.npy"):
         ta, tb = np.load(a.run_dir / name), np.load(b.run_dir / name)
-        compute_cols = [10] if "plant" in name else [12, 13]  # wall-clock timing columns differ
-        keep = [i for i in range(ta.shape[1]) if i not in compute_cols and i != 11]
+        # every column but the wall-clock timing ones (protocols/telemetry.py), the commands included
+        cols, timing, motor_cmd = ((PLANT_COLUMNS, PLANT_TIMING, PLANT["motor_cmd"]) if "plant" in name
+                                   else (CONTROLLER_COLUMNS, CONTROLLER_TIMING, CONTROLLER["motor_cmd"]))
+        keep = deterministic(cols, timing)
+        assert motor_cmd in keep and len(keep) == ta.shape[1] - len(timing)
         assert np.array_equal(ta[:, keep], tb[:, keep]), name
     summary = _check_files(a.run_dir)
     # both children end on their own or on SIGTERM, never need SIGKILL, and leave their reports
@@ -304,3 +317,53 @@ def test_sigkill_of_the_supervisor_leaves_readable_logs_and_no_process_behind(ru
 def _gateways() -> list[str]:
     out = subprocess.run(["pgrep", "-af", "python.*-m bench.gateway"], capture_output=True, text=True)
     return [line for line in out.stdout.splitlines() if "pgrep" not in line]
+
+
+def test_plan_schema_names_paths_rejects_unknown_metrics_and_short_runs(capsys):
+    with pytest.raises(PlanError, match=r"events\[0\]\.at_s: expected float, got str 'soon'"):
+        plan_mod.from_dict({"name": "t", "duration_s": 5.0, "events": [
+            {"at_s": "soon", "target": "plant", "action": "fault", "name": "stall"}]})
+    with pytest.raises(PlanError, match=r"criteria\[0\]\.metric: expected a declared metric.*'trackin_rms_m'"):
+        plan_mod.from_dict({"name": "t", "duration_s": 5.0, "criteria": [{"metric": "trackin_rms_m", "max": 1.0}]})
+    with pytest.raises(PlanError, match=r"duration_s: expected longer than transient_s \(2 s\)"):
+        plan_mod.from_dict({"name": "t", "duration_s": 2.0})
+    from bench.cli import main
+
+    assert main(["schema"]) == 0
+    schema = json.loads(capsys.readouterr().out)
+    props = schema["$defs"]["PlanTable"]["properties"]
+    assert sorted(props["mode"]["enum"]) == ["lockstep", "realtime"] and "duration_s" in schema["$defs"]["PlanTable"]["required"]
+    assert schema["$defs"]["PlantTable"]["properties"]["io_hz"]["maximum"] == 20000.0
+
+
+def test_a_criterion_the_run_did_not_produce_is_not_measured_with_the_reason():
+    from bench.criteria import Criterion, judge_all
+    from bench.outcomes import CriterionOutcome, RunOutcome, run_outcome
+
+    metrics = {"tracking_rms_m": 1e-4, "not_measured": {"tracking_rms_after_transient_m": "no joined sample after"}}
+    js = judge_all((Criterion("tracking_rms_m", max=1e-3), Criterion("tracking_rms_after_transient_m", max=1e-3),
+                    Criterion("latency_p99_us", max=500.0)), metrics, "lockstep")
+    assert [j.outcome for j in js] == [CriterionOutcome.PASS, CriterionOutcome.NOT_MEASURED,
+                                       CriterionOutcome.NOT_MEASURED]
+    assert js[1].reason.startswith("no joined sample after")
+    assert "realtime runs only; this run was lockstep" in js[2].reason
+    assert run_outcome(j.outcome for j in js) is RunOutcome.INVALID
+
+
+def test_a_run_with_a_criterion_not_measured_is_invalid_exit_3_and_a_junit_error(runs_dir, tmp_path, capsys):
+    plan = tmp_path / "nm.toml"
+    plan.write_text('name = "nm"\nduration_s = 1.5\ntransient_s = 0.5\ntransport = "virtual"\n'
+                    '[[criteria]]\nmetric = "tracking_rms_m"\nmax = 1.0\n'
+                    '[[criteria]]\nmetric = "latency_p99_us"\nmax = 500.0\n')
+    from bench.cli import main
+
+    code = main(["run", str(plan), "--runs-dir", str(runs_dir), "--quiet"])  # in-process: the virtual bus
+    out = capsys.readouterr().out
+    assert code == 3, out
+    assert "realtime runs only; this run was lockstep" in out  # the table says why
+    (run_dir,) = runs_dir.iterdir()
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["verdict"] == "INVALID" and summary["exit_code"] == 3
+    assert [c["outcome"] for c in summary["criteria"]] == ["PASS", "NOT_MEASURED"]
+    junit = (run_dir / "junit.xml").read_text()
+    assert 'failures="0" errors="1"' in junit and "<error message=\"latency_p99_us not measured" in junit
