@@ -1,4 +1,4 @@
-"""Encode and decode the bench's frames through cantools, with E2E counters and CRC.
+"""Encode and decode the bench's frames through cantools, protected by AUTOSAR E2E Profile 1.
 
 The DBC (protocols/eha.dbc) is the only definition of every frame. Measured on this machine:
 cantools encode 7 us (strict=False), decode 4.7 us per 8-byte frame; three frames per 1 kHz
@@ -15,7 +15,7 @@ from typing import Any
 import can
 import cantools
 
-from protocols.e2e import ACCEPTED, SequenceChecker, SequenceStats, Verdict, frame_crc
+from protocols.e2e import ACCEPTED, COUNTER_MODULUS, DataIdMode, SequenceChecker, SequenceStats, Verdict, frame_crc, p01_valid
 from protocols.errors import FrameError
 
 DBC_PATH = Path(str(resources.files("protocols") / "eha.dbc"))
@@ -36,6 +36,8 @@ class _FrameSpec:
     sequence_signal: str  # "Sample" where present, else the 4-bit counter
     sender: str
     cycle_ms: int
+    data_id: int  # E2EDataID: the AUTOSAR E2E P01 data ID (the CAN ID on this bus)
+    data_id_mode: DataIdMode  # E2EDataIDMode
 
 
 def _sequence_signal(m: Any) -> str:
@@ -48,6 +50,27 @@ def _sequence_signal(m: Any) -> str:
     return str(name)
 
 
+def _attr(m: Any, name: str, default: object) -> object:
+    attrs = m.dbc.attributes if m.dbc is not None else {}
+    return attrs[name].value if name in attrs else default
+
+
+def _e2e_config(m: Any) -> tuple[int, DataIdMode]:
+    """(data ID, mode) from the DBC's E2EDataID and E2EDataIDMode (defaults: the CAN ID, BOTH)."""
+    data_id = _attr(m, "E2EDataID", m.frame_id)
+    if not isinstance(data_id, int) or not 0 <= data_id <= 0xFFFF:
+        raise FrameError(f"{m.name}: E2EDataID: expected an integer 0-65535, got {data_id!r}")
+    raw = _attr(m, "E2EDataIDMode", "BOTH")
+    try:
+        mode = DataIdMode.parse(raw if isinstance(raw, int | str) else str(raw))
+    except ValueError as exc:
+        raise FrameError(f"{m.name}: {exc}") from None
+    if mode is DataIdMode.NIBBLE and any(s.start < 16 and s.start + s.length > 12 for s in m.signals):
+        raise FrameError(f"{m.name}: E2EDataIDMode NIBBLE: expected bits 12-15 free for the data-ID nibble, "
+                         f"got signals there")
+    return data_id, mode
+
+
 class Codec:
     """One per node: keeps its own transmit counters."""
 
@@ -57,10 +80,12 @@ class Codec:
         self.by_id: dict[int, _FrameSpec] = {}
         for m in self.db.messages:
             names = tuple(s.name for s in m.signals)
+            data_id, mode = _e2e_config(m)
             spec = _FrameSpec(
                 name=m.name, frame_id=m.frame_id, length=m.length, message=m, signals=names,
                 sequence_signal=_sequence_signal(m),
                 sender=m.senders[0] if m.senders else "", cycle_ms=int(m.cycle_time or 0),
+                data_id=data_id, data_id_mode=mode,
             )  # fmt: skip
             self.frames[m.name] = spec
             self.by_id[m.frame_id] = spec
@@ -76,18 +101,22 @@ class Codec:
         return frozenset(s.frame_id for s in self.frames.values() if s.sender == node)
 
     def encode(self, name: str, signals: dict[str, float], counter: int | None = None) -> can.Message:
-        """A frame with its alive counter advanced and its CRC computed."""
+        """A frame protected by AUTOSAR E2E P01: alive counter advanced (0..14), CRC computed."""
         spec = self.spec(name)
         if counter is None:
             counter = self._tx_counter[name]
-            self._tx_counter[name] = (counter + 1) & 0x0F
+            self._tx_counter[name] = (counter + 1) % COUNTER_MODULUS
+        elif not 0 <= counter < COUNTER_MODULUS:
+            raise FrameError(f"{name}: E2E counter: expected 0-{COUNTER_MODULUS - 1}, got {counter!r}")
         values = dict(signals)
         values["E2E_Counter"] = counter
         values["E2E_CRC"] = 0
         for sig in spec.signals:
             values.setdefault(sig, 0)
         data = bytearray(spec.message.encode(values, strict=False, scaling=True))
-        data[0] = frame_crc(spec.frame_id, data)
+        if spec.data_id_mode is DataIdMode.NIBBLE:
+            data[1] = (data[1] & 0x0F) | (((spec.data_id >> 8) & 0x0F) << 4)
+        data[0] = frame_crc(spec.data_id, data, spec.data_id_mode)
         return can.Message(arbitration_id=spec.frame_id, data=data, is_extended_id=False)
 
     def decode_raw(self, frame_id: int, data: bytes | bytearray) -> dict[str, float]:
@@ -113,7 +142,7 @@ class Receiver:
         for spec in self.codec.frames.values():
             if self.accept is None or spec.name in self.accept:
                 sampled = spec.sequence_signal == "Sample"
-                checker = SequenceChecker(modulus=65536 if sampled else 16, max_gap=SAMPLE_MAX_GAP if sampled else 0)
+                checker = SequenceChecker(modulus=65536 if sampled else COUNTER_MODULUS, max_gap=SAMPLE_MAX_GAP if sampled else 0)
                 self._checkers[spec.frame_id] = checker
                 self.stats[spec.name] = checker.stats
 
@@ -136,7 +165,7 @@ class Receiver:
             st.received += 1
             st.bad_length += 1
             return None
-        if frame_crc(fid, data) != data[0]:
+        if not p01_valid(spec.data_id, data, spec.data_id_mode):  # CRC, counter 0..14, data-ID nibble
             st.received += 1
             st.bad_crc += 1
             return None

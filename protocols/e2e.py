@@ -1,15 +1,21 @@
-"""End-to-end protection in the style of AUTOSAR E2E profile 1.
+"""End-to-end protection: AUTOSAR E2E Profile 1 (P01), exactly as the standard specifies it.
 
-CRC-8 SAE J1850 (poly 0x1D, init 0xFF, final XOR 0xFF) over the data ID (the CAN ID, low
-byte then high byte) and payload bytes 1..7; byte 0 carries the CRC, the low nibble of byte 1
-the alive counter. Where a frame has a 16-bit sample counter it, not the 4-bit counter, tells
-the size of a gap (a 4-bit counter wraps during a 16 ms stall).
+Byte 0 carries the CRC, the low nibble of byte 1 the alive counter (0..14; 15 is invalid in P01).
+The CRC is CRC-8 SAE J1850 (polynomial 0x1D) chained the way P01 chains AUTOSAR's
+Crc_CalculateCRC8: over the data ID (per the data-ID mode) and then every payload byte but the
+CRC slot, which makes the effective register start at 0x00 and end without a final XOR. The
+data ID and its inclusion mode are per frame (DBC attributes E2EDataID, E2EDataIDMode; the
+bench uses DATAID_BOTH with the data ID equal to the CAN ID). The independent implementation
+in PyPI's `autosar-e2e` accepts every frame this module protects (tests/test_e2e_standard.py).
+
+Where a frame has a 16-bit sample counter it, not the 4-bit counter, tells the size of a gap (an
+alive counter of 15 values wraps during a 15 ms stall).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from enum import Enum
+from enum import Enum, IntEnum
 
 
 def _table() -> list[int]:
@@ -23,22 +29,55 @@ def _table() -> list[int]:
 
 
 _TABLE = _table()
+COUNTER_MODULUS = 15  # P01's alive counter runs 0..14
+
+
+class DataIdMode(IntEnum):
+    """How P01 folds the 16-bit data ID into the CRC; values as AUTOSAR's E2E_P01DataIDMode."""
+
+    BOTH = 0  # low byte, then high byte
+    ALT = 1  # low byte with an even counter, high byte with an odd one
+    LOW = 2  # low byte only
+    NIBBLE = 3  # low byte, then 0x00; the high byte's low nibble is sent in bits 12..15
+
+    @classmethod
+    def parse(cls, text: str | int) -> DataIdMode:
+        try:
+            return cls[text] if isinstance(text, str) else cls(text)
+        except (KeyError, ValueError):
+            raise ValueError(f"E2EDataIDMode: expected one of {[m.name for m in cls]}, got {text!r}") from None
 
 
 def crc8_j1850(data: bytes | bytearray, crc: int = 0xFF) -> int:
-    """CRC-8 SAE J1850; crc8_j1850(b"123456789") == 0x4B."""
+    """CRC-8 SAE J1850 as catalogued (init 0xFF, final XOR 0xFF); crc8_j1850(b"123456789") == 0x4B."""
     for b in data:
         crc = _TABLE[crc ^ b]
     return crc ^ 0xFF
 
 
-def frame_crc(frame_id: int, payload: bytes | bytearray) -> int:
-    """The CRC of a frame whose byte 0 is the CRC slot (excluded)."""
-    crc = _TABLE[0xFF ^ (frame_id & 0xFF)]
-    crc = _TABLE[crc ^ ((frame_id >> 8) & 0xFF)]
+def frame_crc(data_id: int, payload: bytes | bytearray, mode: DataIdMode = DataIdMode.BOTH) -> int:
+    """The P01 CRC of a frame whose byte 0 is the CRC slot (excluded) and byte 1 holds the counter."""
+    lo, hi = data_id & 0xFF, (data_id >> 8) & 0xFF
+    if mode is DataIdMode.BOTH:
+        crc = _TABLE[_TABLE[lo] ^ hi]
+    elif mode is DataIdMode.LOW:
+        crc = _TABLE[lo]
+    elif mode is DataIdMode.ALT:
+        crc = _TABLE[hi if payload[1] & 0x01 else lo]
+    else:  # NIBBLE: the high byte counts as 0x00 in the CRC; its nibble travels in the frame
+        crc = _TABLE[_TABLE[lo]]
     for b in payload[1:]:
         crc = _TABLE[crc ^ b]
-    return crc ^ 0xFF
+    return crc
+
+
+def p01_valid(data_id: int, payload: bytes | bytearray, mode: DataIdMode = DataIdMode.BOTH) -> bool:
+    """The P01 check of one frame on its own: counter in range, data-ID nibble, CRC."""
+    if payload[1] & 0x0F >= COUNTER_MODULUS:
+        return False
+    if mode is DataIdMode.NIBBLE and payload[1] >> 4 != (data_id >> 8) & 0x0F:
+        return False
+    return frame_crc(data_id, payload, mode) == payload[0]
 
 
 class Verdict(Enum):
@@ -87,7 +126,7 @@ class SequenceChecker:
     that passed the CRC by chance would otherwise be accepted half the time on a 16-bit counter);
     `resync_after` consecutive frames that follow each other out there are taken as a real jump."""
 
-    modulus: int = 16
+    modulus: int = COUNTER_MODULUS
     max_gap: int = 0  # 0: anything up to half the modulus ahead is accepted
     resync_after: int = 3
     last: int | None = None
