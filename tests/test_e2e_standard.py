@@ -87,7 +87,8 @@ def test_both_reject_what_p01_rejects():
     counter15 = bytearray(good)
     counter15[1] |= 0x0F
     p01.e2e_p01_protect(counter15, spec.data_id, data_id_mode=mode, length=8, increment_counter=False)
-    cases = {"flipped bit": (flipped, spec.data_id), "other frame's data ID": (good, 0x100), "counter 15": (counter15, spec.data_id)}
+    cases = {"flipped bit": (flipped, spec.data_id), "other frame's data ID": (good, 0x100),
+             "counter 15": (counter15, spec.data_id)}
     for what, (data, data_id) in cases.items():
         assert not p01.e2e_p01_check(bytearray(data), data_id, data_id_mode=mode, length=8), what
         rx = Receiver(Codec())
