@@ -1,4 +1,4 @@
-"""Bus load of a configuration: frames from the DBC, their rates, the bitrate, worst-case stuffing."""
+"""Bus load of a configuration: frames and their cycle times from the DBC, the bitrate, worst-case stuffing."""
 
 from __future__ import annotations
 
@@ -13,18 +13,26 @@ def frame_bits(length: int, extended: bool = False) -> int:
     return stuffable + (stuffable - 1) // 4 + fixed_tail
 
 
-def default_rates(io_hz: float = 1000.0, stream_demand: bool = False) -> dict[str, float]:
-    """What the bench's nodes send: the plant and controller at io_hz, the rest at their defaults."""
-    rates = {"EHA_LVDT": io_hz, "EHA_MotorSpeedCmd": io_hz, "EHA_MotorSpeed": 100.0, "EHA_Pressures": 100.0,
-             "EHA_PlantStatus": 10.0, "EHA_ControllerStatus": 10.0}
-    if stream_demand:
-        rates["EHA_PositionDemand"] = io_hz
+NOMINAL_IO_HZ = 1000.0  # the loop rate the DBC's GenMsgCycleTime values are stated for
+
+
+def default_rates(io_hz: float = NOMINAL_IO_HZ, stream_demand: bool = False, codec: Codec | None = None) -> dict[str, float]:
+    """What the bench's nodes send, read from the DBC's GenMsgCycleTime: frames cycling at the
+    nominal I/O period (1 ms) follow the plan's io_hz, the others keep their own rate.
+    EHA_PositionDemand only counts when the bench streams it."""
+    codec = codec or Codec()
+    io_cycle_ms = 1000.0 / NOMINAL_IO_HZ
+    rates = {}
+    for name, spec in codec.frames.items():
+        if not spec.cycle_ms or (name == "EHA_PositionDemand" and not stream_demand):
+            continue
+        rates[name] = io_hz if spec.cycle_ms == io_cycle_ms else 1000.0 / spec.cycle_ms
     return rates
 
 
-def bus_load(rates: dict[str, float], bitrate: int) -> float:
+def bus_load(rates: dict[str, float], bitrate: int, codec: Codec | None = None) -> float:
     """Fraction of the bus (0..1) the frames at these rates occupy, worst case."""
-    codec = Codec()
+    codec = codec or Codec()
     bits = sum(frame_bits(codec.spec(name).length) * hz for name, hz in rates.items())
     return bits / bitrate
 

@@ -130,3 +130,38 @@ def test_a_far_jump_of_the_sample_counter_is_out_of_window_until_it_proves_itsel
         assert c.check(k) is Verdict.OUT_OF_WINDOW
     assert c.check(9002) is Verdict.OK  # three in a row out there: a real jump, resynchronised
     assert c.stats.out_of_window == 3 and c.stats.resynced == 1 and c.last == 9002
+
+
+def test_the_dbc_carries_the_standard_attributes_cantools_reads():
+    """BusType, Baudrate, GenMsgSendType, GenMsgCycleTime, GenSigStartValue, E2EDataID(+Mode), as
+    cantools itself reads them (Message.cycle_time, send_type, Signal.raw_initial)."""
+    import cantools
+
+    from protocols.codec import DBC_PATH
+
+    db = cantools.database.load_file(str(DBC_PATH))
+    assert db.dbc.attributes["BusType"].value == "CAN"
+    assert db.dbc.attributes["Baudrate"].value == 1_000_000
+    for m in db.messages:
+        assert m.send_type == "Cyclic" and m.cycle_time and m.cycle_time > 0, m.name
+        assert m.dbc.attributes["E2EDataID"].value == m.frame_id, m.name
+        assert m.dbc.attributes["E2EDataIDMode"].value == 0, m.name  # 0 = BOTH in the ENUM's order
+        for sig in m.signals:
+            assert sig.raw_initial is not None, (m.name, sig.name)
+            lo, hi = sig.minimum, sig.maximum
+            assert lo is None or hi is None or lo <= sig.raw_initial * sig.scale + sig.offset <= hi, (m.name, sig.name)
+    assert db.get_message_by_name("EHA_ControllerStatus").get_signal_by_name("Reason").initial == "Disarmed"
+    assert db.get_message_by_name("EHA_LVDT").cycle_time == 1
+
+
+def test_bus_load_reads_the_rates_from_the_dbc(tmp_path):
+    from protocols.busload import bus_load, default_rates
+    from protocols.codec import DBC_PATH
+
+    assert default_rates(2000.0)["EHA_LVDT"] == 2000.0  # the I/O-period frames follow io_hz
+    assert default_rates(2000.0)["EHA_MotorSpeed"] == 100.0  # GenMsgCycleTime 10 ms
+    changed = tmp_path / "eha.dbc"
+    changed.write_text(DBC_PATH.read_text().replace('BA_ "GenMsgCycleTime" BO_ 512 10;', 'BA_ "GenMsgCycleTime" BO_ 512 5;'))
+    codec = Codec(changed)
+    assert default_rates(1000.0, codec=codec)["EHA_MotorSpeed"] == 200.0
+    assert bus_load(default_rates(1000.0, codec=codec), 1_000_000, codec) > bus_load(default_rates(1000.0), 1_000_000)
