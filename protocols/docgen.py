@@ -15,6 +15,7 @@ from protocols.codec import DBC_PATH, Codec
 from protocols.e2e import frame_crc
 
 DOC_PATH = Path(__file__).resolve().parent.parent / "docs" / "protocol.md"
+P01_HEADER = DBC_PATH.parent / "c" / "e2e_p01.h"
 
 _HEADER = """# EHA bench CAN protocol
 
@@ -25,34 +26,91 @@ every frame; load it into any DBC-aware tool (cantools, SavvyCAN, CANoe, PCAN-Vi
 - Classic CAN 2.0A, 11-bit identifiers, 8 data bytes, little-endian (Intel) signals.
 - Physical value = raw * scale + offset. Ranges are the DBC's physical minimum and maximum.
 - Bit numbering: bit 0 is the least significant bit of byte 0; a signal's start bit is its LSB.
+- Standard attributes for CAN tools: `BusType` CAN, `Baudrate` 1 Mbit/s, per frame
+  `GenMsgSendType` and `GenMsgCycleTime` (stated for the nominal 1 kHz loop; the frames at 1 ms
+  follow the plan's `io_hz`), per signal `GenSigStartValue` (raw value before the first frame),
+  and per frame the E2E data ID and mode (`E2EDataID`, `E2EDataIDMode`).
 """
 
-_E2E = """## End-to-end protection (AUTOSAR E2E profile 1 style)
+_E2E = """## End-to-end protection: AUTOSAR E2E Profile 1
 
-Every frame carries, in byte 0, `E2E_CRC` and, in the low nibble of byte 1, `E2E_Counter`.
+Every frame is protected by AUTOSAR E2E Profile 1 (P01) exactly: `E2E_CRC` in byte 0,
+`E2E_Counter` in the low nibble of byte 1. Each frame's data ID and data-ID mode are DBC
+attributes (`E2EDataID`, `E2EDataIDMode`); on this bus every frame uses **DATAID_BOTH** with the
+data ID equal to its CAN ID (the NIBBLE mode would overwrite the signals in bits 12..15).
+Checked in the tests against the independent implementation in PyPI's `autosar-e2e` 1.0.0
+(`e2e.p01`), both ways, for every frame of the DBC.
 
-- **CRC**: CRC-8 SAE J1850: polynomial 0x1D, initial value 0xFF, final XOR 0xFF, no reflection
-  (catalogue check value: CRC of ASCII `123456789` = 0x4B). Computed over the data ID (the CAN ID
-  as two bytes, low byte then high byte) followed by payload bytes 1..7 (byte 0, the CRC slot, is
-  excluded).
-- **Alive counter**: +1 per transmitted frame of that ID, 0..15, wrapping to 0.
+- **CRC**: CRC-8 SAE J1850 (polynomial 0x1D, no reflection) chained as P01 chains AUTOSAR's
+  `Crc_CalculateCRC8`: over the data ID's low byte, then its high byte, then payload bytes 1..7
+  (byte 0, the CRC slot, is excluded). The effective register starts at 0x00 and the result has
+  no final XOR (not the catalogue's 0xFF/0xFF, whose check value for ASCII `123456789` is 0x4B).
+- **Alive counter**: +1 per transmitted frame of that ID, 0..14, wrapping to 0; 15 is invalid
+  and fails the check.
 - **Sample counter**: frames with a `Sample` (or `EchoSample`) signal carry the plant's 16-bit
   sample counter, +1 per I/O period. For frames sent every period (DBC attribute
-  `E2ESequenceSignal` = `Sample`) receivers use it, not the 4-bit counter, to size a gap: the
-  4-bit counter wraps during a 16 ms stall, which this class of host produces. Slower frames
+  `E2ESequenceSignal` = `Sample`) receivers use it, not the alive counter, to size a gap: the
+  alive counter wraps during a 15 ms stall, which this class of host produces. Slower frames
   are sequence-checked on their alive counter.
-- **Receiver checks**, counted per frame and reason: wrong length, bad CRC, duplicate (same
-  counter again), reordered (counter went back), lost (gap before an accepted frame). A frame
-  that fails a check is never acted on. Unknown IDs are ignored and counted.
+- **Receiver checks**, counted per frame and reason: wrong length, failed P01 check (CRC or
+  counter 15, counted as bad CRC), duplicate (same counter again), reordered (counter went
+  back), lost (gap before an accepted frame). A frame that fails a check is never acted on.
+  Unknown IDs are ignored and counted.
 - **Lockstep**: `EHA_MotorSpeedCmd.EchoSample` echoes the `EHA_LVDT.Sample` it answers; the plant
   advances one period only when that echo arrives, and the echo gap measures
   sensor-to-command latency.
 
 """
 
+_FIRMWARE = """## Firmware: the C codec
 
-_GENERIC = {"E2E_CRC": "CRC-8 SAE J1850, see End-to-end protection.",
-            "E2E_Counter": "Alive counter, +1 per frame of this ID, wraps at 15."}
+The DBC generates the C a firmware engineer links into a node; `tests/test_c_codec.py` compiles
+exactly this with `gcc -std=c99 -Wall -Wextra -Werror -pedantic` and checks it against the
+Python codec both ways, for every frame.
+
+```sh
+python -m cantools generate_c_source --database-name eha --use-round -o firmware/ protocols/eha.dbc
+cp protocols/c/e2e_p01.h firmware/     # P01 protection; cantools' C packs signals only
+gcc -std=c99 -Wall -Wextra -Werror -c firmware/eha.c   # link with -lm (--use-round calls round())
+```
+
+Per frame `NAME` the generated `eha.h` has `struct eha_<name>_t` (raw values as on the bus),
+`eha_<name>_pack()`/`_unpack()`, and per signal `eha_<name>_<signal>_encode(double)`/`_decode()`
+and `_is_in_range()`; names are cantools' snake case (`EHA_MotorSpeedCmd` ->
+`eha_eha_motor_speed_cmd`, `E2E_Counter` -> `e2_e_counter`). Send a command:
+
+```c
+#include "eha.h"
+#include "e2e_p01.h"
+
+static uint8_t cmd_counter;                 /* P01 sender state of this frame, from 0 */
+
+void send_speed_command(double rad_s, uint16_t echo_sample, int enable)
+{
+    struct eha_eha_motor_speed_cmd_t m;
+    uint8_t buf[8];
+    eha_eha_motor_speed_cmd_init(&m);
+    m.speed_cmd = eha_eha_motor_speed_cmd_speed_cmd_encode(rad_s);
+    m.echo_sample = echo_sample;            /* the EHA_LVDT.Sample this answers */
+    m.enable = (uint8_t)(enable != 0);
+    eha_eha_motor_speed_cmd_pack(buf, &m, sizeof buf);
+    eha_p01_protect(buf, sizeof buf, EHA_EHA_MOTOR_SPEED_CMD_FRAME_ID, &cmd_counter);  /* data ID = CAN ID */
+    can_send(EHA_EHA_MOTOR_SPEED_CMD_FRAME_ID, buf, sizeof buf);                        /* your driver */
+}
+```
+
+On receipt, check `eha_p01_valid(data, 8, frame_id)` before `_unpack()`, then the sequence
+(alive counter, or `Sample` where the frame's `E2ESequenceSignal` says so) as described above.
+`protocols/c/e2e_p01.h`:
+
+```c
+{p01_header}```
+
+"""
+
+
+_GENERIC = {"E2E_CRC": "AUTOSAR E2E P01 CRC-8, see End-to-end protection.",
+            "E2E_Counter": "AUTOSAR E2E P01 alive counter, +1 per frame of this ID, 0..14."}
 
 
 def _fmt_num(v: float | None) -> str:
@@ -81,7 +139,7 @@ Position 0.0123456 m, sample 42, sensor OK, alive counter 3:
 - bytes 2-3 = sample 42 (0x002A), little-endian.
 - bytes 4-7 = Position raw {raw_pos} (0.0123456 m / 1e-8 m), signed 32-bit little-endian.
 - CRC input (data ID 0x{fid:03X} low, high, then bytes 1..7): `{covered.hex(" ").upper()}`
-- CRC-8 SAE J1850 of that = 0x{data[0]:02X}, stored in byte 0.
+- P01's CRC-8 (register from 0x00, no final XOR) of that = 0x{data[0]:02X}, stored in byte 0.
 
 """
 
@@ -114,8 +172,10 @@ def render(codec: Codec | None = None) -> str:
                        f"{_fmt_num(sig.maximum)} | {sig.unit or ''} | {meaning} |\n")
     out.append("\n" + _E2E)
     out.append(_worked_example(codec))
+    out.append(_FIRMWARE.replace("{p01_header}", P01_HEADER.read_text()))
     out.append("## Bus load\n\nWorst-case bit stuffing, 3-bit interframe space, rates as the bench's nodes send "
-               "them (LVDT and command at the loop rate, motor speed and pressures at 100 Hz, statuses at 10 Hz):\n\n"
+               "them: each frame's `GenMsgCycleTime` from the DBC, the frames cycling at 1 ms (the nominal I/O period) "
+               "at the loop rate:\n\n"
                "| loop rate | demand streamed | 1 Mbit/s | 500 kbit/s |\n|---|---|---|---|\n")
     for hz in (1000.0, 2000.0):
         for stream in (False, True):

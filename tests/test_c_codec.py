@@ -23,6 +23,7 @@ p01 = pytest.importorskip("e2e.p01", reason="autosar-e2e is a dev dependency (pi
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc (.ci/run installs it)")
 
 DB = "eha"  # --database-name: the prefix of every generated identifier
+P01_HEADER = DBC_PATH.parent / "c" / "e2e_p01.h"  # the P01 routine docs/protocol.md gives firmware engineers
 CFLAGS = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic"]
 
 
@@ -42,19 +43,24 @@ def _values(codec: Codec, name: str, k: int) -> dict[str, float]:
 
 
 def _c_program(codec: Codec, cases: list[tuple[str, dict[str, float]]]) -> str:
-    """`pack`: pack each case with the generated encoders and print `NAME HEX`; `unpack`: read
+    """`pack`: pack each case with the generated encoders and print `NAME HEX`; `protect`: the same
+    with protocols/c/e2e_p01.h's P01 applied; `unpack`: read
     `NAME HEX` lines from stdin and print every signal the generated decoders give."""
-    lines = ["#include <stdio.h>", "#include <string.h>", f'#include "{DB}.h"', "",
+    lines = ["#include <stdio.h>", "#include <string.h>", f'#include "{DB}.h"', '#include "e2e_p01.h"', "",
              "static void put(const char *name, const uint8_t *d, int n) {",
              '    printf("%s ", name);', '    for (int i = 0; i < n; i++) printf("%02X", d[i]);', '    printf("\\n");', "}",
-             "", "static int pack(void) {", "    uint8_t buf[8];"]
+             "", "static int pack(int protect) {", "    uint8_t buf[8];",
+             f"    uint8_t counters[{len(codec.frames)}] = {{0}};"]
+    index = {name: i for i, name in enumerate(codec.frames)}
     for name, values in cases:
         msg = f"{DB}_{camel_to_snake_case(name)}"
         lines += ["    {", f"        struct {msg}_t m;", f"        {msg}_init(&m);"]
         for sig, v in values.items():
             field = camel_to_snake_case(sig)
             lines.append(f"        m.{field} = {msg}_{field}_encode({v!r});")
-        lines += [f"        if ({msg}_pack(buf, &m, sizeof buf) != {codec.spec(name).length}) return 1;",
+        n, data_id = codec.spec(name).length, codec.spec(name).data_id
+        lines += [f"        if ({msg}_pack(buf, &m, sizeof buf) != {n}) return 1;",
+                  f"        if (protect) eha_p01_protect(buf, {n}, 0x{data_id:X}u, &counters[{index[name]}]);",
                   f'        put("{name}", buf, {codec.spec(name).length});', "    }"]
     lines += ["    return 0;", "}", "", "static int unpack(void) {", "    char name[64], hex[17];", "    uint8_t d[8];",
               '    while (scanf("%63s %16s", name, hex) == 2) {',
@@ -69,7 +75,8 @@ def _c_program(codec: Codec, cases: list[tuple[str, dict[str, float]]]) -> str:
         lines += ['            printf("\\n");', "        }"]
     lines += ["    }", "    return 0;", "}", "",
               "int main(int argc, char **argv) {",
-              '    if (argc == 2 && strcmp(argv[1], "pack") == 0) return pack();',
+              '    if (argc == 2 && strcmp(argv[1], "pack") == 0) return pack(0);',
+              '    if (argc == 2 && strcmp(argv[1], "protect") == 0) return pack(1);',
               '    if (argc == 2 && strcmp(argv[1], "unpack") == 0) return unpack();',
               '    fprintf(stderr, "usage: %s pack|unpack\\n", argv[0]);', "    return 2;", "}", ""]
     return "\n".join(lines)
@@ -84,6 +91,7 @@ def c_codec(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[tuple[
     codec = Codec()
     cases = [(name, _values(codec, name, k)) for k in range(3) for name in codec.frames]
     (out / "check.c").write_text(_c_program(codec, cases))
+    shutil.copy(P01_HEADER, out / P01_HEADER.name)
     exe = out / "check"
     cc = subprocess.run(["gcc", *CFLAGS, "-o", str(exe), str(out / "check.c"), str(out / f"{DB}.c"), "-lm"],
                         capture_output=True, text=True, timeout=120)
@@ -132,3 +140,35 @@ def test_python_encoded_frames_decode_identically_in_c(c_codec):
         assert set(from_c) == set(expected), name
         for sig, v in expected.items():
             assert from_c[sig] == pytest.approx(float(v), rel=1e-15, abs=0.0), (name, sig)
+
+
+def test_the_documented_c_p01_routine_is_accepted_by_autosar_e2e(c_codec):
+    """protocols/c/e2e_p01.h (shown in docs/protocol.md) protects what the generated C packs."""
+    exe, cases = c_codec
+    run = subprocess.run([str(exe), "protect"], capture_output=True, text=True, timeout=30)
+    assert run.returncode == 0, run.stderr
+    codec, seen = Codec(), {}
+    for line in run.stdout.splitlines():
+        name, hexdata = line.split()
+        spec, data = codec.spec(name), bytearray.fromhex(hexdata)
+        assert data[1] & 0x0F == seen.get(name, 0), name  # counters 0, 1, 2 ... per frame
+        seen[name] = (data[1] & 0x0F) + 1
+        assert p01.e2e_p01_check(data, spec.data_id, data_id_mode=p01.E2E_P01_DATAID_BOTH, length=spec.length), name
+    assert set(seen) == set(codec.frames)
+
+
+def test_the_docs_c_example_compiles_against_the_generated_code(c_codec):
+    """The send example in docs/protocol.md, as a firmware engineer would paste it."""
+    import re
+
+    from protocols import docgen
+
+    exe, _ = c_codec
+    blocks = re.findall(r"```c\n(.*?)```", docgen.render(), flags=re.S)
+    example = next(b for b in blocks if "send_speed_command" in b)
+    src = exe.parent / "example.c"
+    src.write_text("#include <stddef.h>\n#include <stdint.h>\nvoid can_send(uint32_t id, const uint8_t *data, size_t len);\n"
+                   + example)
+    cc = subprocess.run(["gcc", *CFLAGS, "-I", str(exe.parent), "-c", "-o", str(exe.parent / "example.o"), str(src)],
+                        capture_output=True, text=True, timeout=60)
+    assert cc.returncode == 0, cc.stderr
