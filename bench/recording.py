@@ -1,8 +1,8 @@
 """What a session records while it runs: telemetry, every CAN frame, the Rerun stream.
 
-All of it happens in the supervisor, off the plant's and controller's loops. The ASC log is
-flushed every second and the .rrd is streamed in batches, so a killed supervisor leaves both
-readable up to about the kill.
+All of it happens in the supervisor, off the plant's and controller's loops. The candump .log
+is flushed every few ms, the ASC every second, and the .rrd is streamed in batches, so a killed
+supervisor leaves them readable up to about the kill.
 """
 
 from __future__ import annotations
@@ -72,18 +72,56 @@ class TelemetryStore:
 
 
 DRAIN_S = 0.005
+LOG_FORMATS = ("asc", "blf", "log")  # Vector ASC, Vector BLF, candump -L (read by cantools decode, can-utils)
+
+
+ROTATE_BYTES = 256 * 1024 * 1024  # per log file; a 1 kHz run fills that in about 20 minutes (a soak)
+
+
+class _RotatingLogger(can.SizedRotatingLogger):
+    """python-can's SizedRotatingLogger, asking the file's size once per frame per MiB of the limit
+    (at most every 512 frames) instead of every frame: that tell() tripled the per-frame cost of
+    three logs (measured 146 vs 51 us per frame)."""
+
+    def __init__(self, base_filename: str, max_bytes: int) -> None:
+        super().__init__(base_filename, max_bytes=max_bytes)
+        self._every = max(1, min(512, max_bytes >> 20))
+        self._seen = 0
+
+    def should_rollover(self, msg: can.Message) -> bool:
+        self._seen += 1
+        return self._seen % self._every == 0 and super().should_rollover(msg)
+
+
+def _writer(path: Path, rotate_bytes: int) -> can.Listener:
+    """python-can's Logger for the suffix, or its rotating logger (rotate_bytes > 0): a full part
+    is renamed `<stem>_<time>_#NNN.<suffix>` and a new base file started."""
+    if rotate_bytes > 0:
+        return _RotatingLogger(str(path), max_bytes=rotate_bytes)
+    return can.Logger(str(path))
+
+
+def _flush(writer: can.Listener) -> None:
+    target = getattr(writer, "writer", writer)  # a rotating logger's current part
+    file = getattr(target, "file", None)
+    if file is not None:
+        file.flush()
 
 
 class CanRecorder:
-    """Listens to the whole bus and writes ASC (flushed each second) and BLF."""
+    """Listens to the whole bus and writes it through python-can's Logger family: the candump
+    `.log` flushed after every drain (crash-safe to within a few ms), the ASC each second, the
+    BLF (whole once closed); every log rotates at `rotate_bytes` (0: never), for long soaks."""
 
     def __init__(self, bus: can.BusABC, run_dir: Path, write_blf: bool = True, stem: str = "can",
-                 channel: int = 1) -> None:
+                 channel: int = 1, rotate_bytes: int = ROTATE_BYTES, formats: tuple[str, ...] = LOG_FORMATS) -> None:
         self.bus = bus
-        self.channel = channel  # the log's channel number (1 plant side, 2 controller side of a gateway)
+        self.channel = channel  # the log's channel number as tools show it (1 plant side, 2 controller side)
         self.write_errors = 0
-        self.asc = can.ASCWriter(str(run_dir / f"{stem}.asc"))
-        self.blf = can.BLFWriter(str(run_dir / f"{stem}.blf")) if write_blf else None
+        wanted = [f for f in formats if f != "blf" or write_blf]
+        self.writers = {f: _writer(run_dir / f"{stem}.{f}", rotate_bytes) for f in wanted}
+        self._crash_safe = [w for f, w in self.writers.items() if f == "log"]
+        self._per_second = [w for f, w in self.writers.items() if f == "asc"]
         self.codec = Codec()
         self.frames = 0
         self.by_id: dict[int, int] = {}
@@ -97,13 +135,13 @@ class CanRecorder:
         """Never raises: a frame a writer cannot take is counted, and recording goes on."""
         self.frames += 1
         self.by_id[msg.arbitration_id] = self.by_id.get(msg.arbitration_id, 0) + 1
-        msg.channel = self.channel  # transports name channels freely; BLF wants a small integer
-        for writer in (self.asc, self.blf):
-            if writer is None:
-                continue
+        # python-can's channels are 0-based: ASCWriter and BLFWriter add 1 (so 1 is shown as 1),
+        # CanutilsLogWriter names it can0; transports name channels freely, the logs want a number
+        msg.channel = self.channel - 1
+        for writer in self.writers.values():
             try:
                 writer.on_message_received(msg)
-            except (ValueError, OverflowError, struct.error):
+            except (ValueError, OverflowError, struct.error, OSError):
                 self.write_errors += 1
 
     def _serve(self) -> None:
@@ -113,6 +151,7 @@ class CanRecorder:
         last_flush = time.monotonic()
         while True:
             stopping = self._stop.is_set()
+            drained = 0
             while True:
                 try:
                     msg = self.bus.recv(0.0)
@@ -121,20 +160,24 @@ class CanRecorder:
                 if msg is None:
                     break
                 self.record(msg)
+                drained += 1
             if stopping:  # the last drain ran after the stop was asked: nothing queued is lost
                 break
+            if drained:
+                for w in self._crash_safe:
+                    _flush(w)
             now = time.monotonic()
             if now - last_flush >= 1.0:
-                self.asc.file.flush()
+                for w in self._per_second:
+                    _flush(w)
                 last_flush = now
             self._stop.wait(DRAIN_S)
 
     def stop(self) -> None:
         self._stop.set()
         self._thread.join(timeout=3.0)
-        self.asc.stop()
-        if self.blf is not None:
-            self.blf.stop()
+        for writer in self.writers.values():
+            writer.stop()
         self.bus.shutdown()
 
     def counts_by_name(self) -> dict[str, int]:
@@ -145,18 +188,30 @@ class CanRecorder:
         return out
 
 
+def log_parts(run_dir: Path, stem: str, suffix: str) -> list[Path]:
+    """A log's files in order: rotated parts by their rollover number, then the current one."""
+    def number(p: Path) -> int:
+        tail = p.stem.rsplit("#", 1)[-1]
+        return int(tail) if tail.isdigit() else -1
+
+    parts = sorted(run_dir.glob(f"{stem}_*_#*.{suffix}"), key=number)
+    base = run_dir / f"{stem}.{suffix}"
+    return [*parts, base] if base.is_file() else parts
+
+
 def read_can_log(run_dir: Path, stem: str = "can") -> list[can.Message]:
-    """A run's CAN log: the BLF, or the ASC when the BLF is missing or incomplete (it is only whole
-    once closed; the ASC is flushed every second)."""
-    blf, asc = run_dir / f"{stem}.blf", run_dir / f"{stem}.asc"
-    if blf.is_file() and blf.stat().st_size > 0:
+    """A run's CAN log: the BLF, or the candump .log or ASC when the BLF is missing or incomplete
+    (it is only whole once closed; the .log is flushed every few ms, the ASC every second)."""
+    readers = (("blf", can.BLFReader), ("log", can.CanutilsLogReader), ("asc", can.ASCReader))
+    for suffix, reader in readers:
+        parts = log_parts(run_dir, stem, suffix)
+        if not parts or all(p.stat().st_size == 0 for p in parts):
+            continue
         try:
-            return list(can.BLFReader(str(blf)))
-        except Exception:
-            pass
-    if asc.is_file():
-        return list(can.ASCReader(str(asc)))
-    raise BenchError(f"{run_dir}: expected {stem}.blf or {stem}.asc, found neither")
+            return [msg for p in parts for msg in reader(str(p))]
+        except Exception:  # noqa: S112 - an unclosed BLF, a torn last line: the next format has it
+            continue
+    raise BenchError(f"{run_dir}: expected {stem}.blf, {stem}.log or {stem}.asc, found none readable")
 
 
 def blueprint() -> rrb.Blueprint:
