@@ -26,6 +26,7 @@ import can
 
 from bench import faults
 from bench import metrics as metrics_mod
+from bench.attach import record_bus  # issue 13
 from bench.criteria import Outcome, judge_all
 from bench.errors import BenchError
 from bench.plan import Plan
@@ -112,7 +113,7 @@ class Session:
         if spec.kind == "isolated" and spec.port == transport.DEFAULT_PORT:
             spec = spec.with_port(free_udp_port())  # one port per bus, per session
         if spec.kind == "virtual":
-            spec = TransportSpec("virtual", channel=f"eha-{uuid.uuid4().hex[:8]}")
+            spec = spec.with_channel(f"eha-{uuid.uuid4().hex[:8]}")  # issue 13: keeps the bus options
         return spec, why
 
     # --- children ---
@@ -305,6 +306,7 @@ class Session:
         plan = self.plan
         spec, why = self._transport()
         self.run_dir.mkdir(parents=True, exist_ok=False)
+        record_bus(self.run_dir, spec)  # issue 13: bus.json, for `hil-bench attach`
         started = datetime.now(UTC).isoformat()
         t_wall0 = time.monotonic()
         self._cpu0 = cpu_seconds()

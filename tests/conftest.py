@@ -22,3 +22,13 @@ def runs_dir(tmp_path):
     d = tmp_path / "runs"
     d.mkdir()
     return d
+
+
+@pytest.fixture(autouse=True)
+def _no_developer_can_config(tmp_path_factory, monkeypatch):
+    """python-can reads ~/.canrc, ~/can.conf, ~/.can and CAN_* variables: a developer's own must
+    never steer a test's bus (HOME is a fresh folder; the node processes inherit it)."""
+    home = tmp_path_factory.mktemp("home")
+    monkeypatch.setenv("HOME", str(home))
+    for var in ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_BITRATE", "CAN_CONFIG"):
+        monkeypatch.delenv(var, raising=False)

@@ -17,22 +17,30 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("plan", help="plans/NAME.toml, NAME (from plans/), or runs/<id>/record.json to repeat a run")
     p.add_argument("--runs-dir", type=Path, default=DEFAULT_RUNS, help="where run folders go (default: runs/)")
     p.add_argument("--duration", type=float, help="override the plan's duration in seconds")
-    p.add_argument("--transport", help="override the plan's transport (auto, socketcan[:CH], isolated, virtual, can:...)")
+    p.add_argument("--transport", help="override the plan's transport (auto, socketcan[:CH], isolated, virtual, can:...; "
+                                       "may end in python-can bus options, e.g. ,bitrate=500000,fd=true)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--live", nargs="?", const="spawn", default="", metavar="URL",
                    help="also stream to a Rerun viewer while the run goes: alone, spawn one; with a URL, connect to "
                         "it (e.g. rerun+http://127.0.0.1:9876/proxy). Off by default; recording.rrd is written anyway. "
                         "On the isolated transport the bench runs in a private network namespace, so a viewer "
                         "outside it is not reachable at 127.0.0.1: let the bench spawn one")
+    from protocols.transport import config
+
+    config.add_bus_arguments(p)
 
 
 def run(args: argparse.Namespace) -> int:
     from bench.cli._transport import enter
+    from protocols.transport import config
 
     plan = plan_mod.load(args.plan)
-    if args.duration is not None or args.transport:
-        plan = plan.with_overrides(args.duration, args.transport)
+    # command line > plan > python-can's configuration; the result is frozen into the run's record
+    resolved, sources = config.resolve(args.transport, config.cli_options(args), plan.transport)
+    plan = plan.with_overrides(args.duration, str(resolved))
     spec, why = enter(plan.transport)
+    if sources:
+        print("hil-bench: bus settings from " + ", ".join(f"{k}: {v}" for k, v in sources.items()))
     from bench.session import Session
 
     if plan.duration_s <= 0:

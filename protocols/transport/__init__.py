@@ -7,6 +7,11 @@
     virtual[:CHANNEL]             python-can's in-process bus
     can:INTERFACE:CHANNEL[:BITRATE]   any other python-can interface (pcan, kvaser, ...)
 
+Any of them may end in python-can bus options, `,bitrate=500000,fd=true,data_bitrate=2000000`
+or any other keyword of `can.Bus` (`,receive_own_messages=false`), so one string carries the
+whole resolved bus configuration to the node processes and into record.json. Where the
+command line, the plan and python-can's own configuration meet, see `protocols.transport.config`.
+
 One abstract base per backend (`Backend`), registered by kind, as python-can does for
 interfaces; the base does the generic work (parsing errors, availability reasons).
 """
@@ -36,9 +41,23 @@ class TransportSpec:
     bitrate: int | None = None
     group: str = DEFAULT_GROUP
     port: int = DEFAULT_PORT
+    fd: bool = False
+    data_bitrate: int | None = None
+    options: tuple[tuple[str, object], ...] = ()  # further can.Bus keyword arguments, sorted by name
 
     def __str__(self) -> str:
-        return BACKENDS[self.kind].format(self)
+        return BACKENDS[self.kind].format(self) + _format_options(self) if self.kind in BACKENDS else self.kind
+
+    def bus_options(self) -> dict[str, object]:
+        """The python-can keywords every backend passes on: bitrate, CAN FD, data bitrate, extras."""
+        out: dict[str, object] = dict(self.options)
+        if self.bitrate:
+            out["bitrate"] = self.bitrate
+        if self.fd:
+            out["fd"] = True
+        if self.data_bitrate:
+            out["data_bitrate"] = self.data_bitrate
+        return out
 
     @property
     def in_process_only(self) -> bool:
@@ -46,6 +65,9 @@ class TransportSpec:
 
     def with_port(self, port: int) -> TransportSpec:
         return replace(self, port=port)
+
+    def with_channel(self, channel: str) -> TransportSpec:
+        return replace(self, channel=channel)
 
 
 class Backend(ABC):
@@ -75,7 +97,7 @@ class Backend(ABC):
         if reason is not None:
             raise TransportUnavailable(f"transport {self.format(spec)}: {reason}")
         self.check_safe(spec, allow_lan)
-        return can.Bus(**self.bus_kwargs(spec))
+        return can.Bus(**bus_kwargs(spec))
 
 
 class SocketCan(Backend):
@@ -184,42 +206,80 @@ class AnyInterface(Backend):
         return f"can:{spec.interface}:{spec.channel}{tail}"
 
     def bus_kwargs(self, spec: TransportSpec) -> dict[str, object]:
-        kwargs: dict[str, object] = {"interface": spec.interface, "channel": spec.channel}
-        if spec.bitrate:
-            kwargs["bitrate"] = spec.bitrate
-        return kwargs
+        return {"interface": spec.interface, "channel": spec.channel}
 
 
 BACKENDS: dict[str, Backend] = {b.kind: b for b in (SocketCan(), Isolated(), Virtual(), AnyInterface())}
 KINDS = ("auto", *BACKENDS)
 
 
+def _format_options(spec: TransportSpec) -> str:
+    opts = {k: v for k, v in spec.bus_options().items() if not (spec.kind == "can" and k == "bitrate")}
+    return "".join(f",{k}={str(v).lower() if isinstance(v, bool) else v}" for k, v in sorted(opts.items()))
+
+
+def with_options(spec: TransportSpec, options: dict[str, object]) -> TransportSpec:
+    """`spec` with python-can bus options laid over its own (bitrate, fd, data_bitrate, extras)."""
+    extra = dict(spec.options)
+    fields: dict[str, object] = {}
+    for key, value in options.items():
+        if key in ("bitrate", "data_bitrate"):
+            if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value <= 0):
+                raise TransportConfigError(f"transport.{key}: expected a positive integer in bit/s, got {value!r}")
+            fields[key] = value
+        elif key == "fd":
+            if not isinstance(value, bool):
+                raise TransportConfigError(f"transport.fd: expected true or false, got {value!r}")
+            fields[key] = value
+        elif key in ("interface", "channel", "bustype"):
+            raise TransportConfigError(f"transport: {key} belongs in the spec itself, not in its options")
+        else:
+            extra[key] = value
+    return replace(spec, **fields, options=tuple(sorted(extra.items())))  # type: ignore[arg-type]
+
+
 def parse(text: str) -> TransportSpec:
     """Parse a transport spec; `auto` is resolved by `resolve_auto`, not here."""
     if not isinstance(text, str) or not text:
         raise TransportConfigError(f"transport: expected one of {list(KINDS)} (with options), got {text!r}")
-    parts = text.split(":")
+    head, *opts = text.split(",")
+    options: dict[str, object] = {}
+    for opt in opts:
+        key, sep, value = opt.partition("=")
+        if not sep or not key:
+            raise TransportConfigError(f"transport: expected ,KEY=VALUE bus options after the spec, got {opt!r} in {text!r}")
+        options[key.strip()] = can.util.cast_from_string(value.strip())
+    parts = head.split(":")
     kind = parts[0]
     if kind == "auto":
         if len(parts) > 1:
             raise TransportConfigError(f"transport: 'auto' takes no options, got {text!r}")
-        return TransportSpec("auto")
+        return with_options(TransportSpec("auto"), options)
     backend = BACKENDS.get(kind)
     if backend is None:
         raise TransportConfigError(f"transport: expected one of {list(KINDS)}, got {kind!r} in {text!r}")
-    return backend.parse(parts, text)
+    return with_options(backend.parse(parts, head), options)
 
 
 def resolve_auto(spec: TransportSpec) -> tuple[TransportSpec, str]:
     """(concrete spec, the reason it was chosen)."""
     if spec.kind != "auto":
         return spec, "given explicitly"
+    from protocols.transport import config  # python-can's configuration decides before the bench's auto
+
+    pycan = config.python_can_config()
+    if pycan.get("interface"):
+        named, _ = config.resolve(None, {}, str(spec), pycan)
+        return named, f"python-can's configuration names interface {pycan['interface']!r}"
+    keep = {"bitrate": spec.bitrate, "fd": spec.fd, "data_bitrate": spec.data_bitrate, "options": spec.options}
     vcan = TransportSpec("socketcan", channel="vcan0")
     if BACKENDS["socketcan"].unavailable_reason(vcan) is None:
-        return vcan, "vcan0 exists"
+        return replace(vcan, **keep), "vcan0 exists"  # type: ignore[arg-type]
     if netns.in_private_namespace() or netns.can_unshare():
-        return TransportSpec("isolated"), "no vcan0; a private network namespace can be made, so udp_multicast there"
-    return TransportSpec("virtual"), "no vcan0 and no network namespace: in-process virtual bus (functional only)"
+        return (replace(TransportSpec("isolated"), **keep),  # type: ignore[arg-type]
+                "no vcan0; a private network namespace can be made, so udp_multicast there")
+    return (replace(TransportSpec("virtual"), **keep),  # type: ignore[arg-type]
+            "no vcan0 and no network namespace: in-process virtual bus (functional only)")
 
 
 def open_bus(spec: TransportSpec, allow_lan: bool = False) -> can.BusABC:
@@ -229,7 +289,8 @@ def open_bus(spec: TransportSpec, allow_lan: bool = False) -> can.BusABC:
 
 
 def bus_kwargs(spec: TransportSpec) -> dict[str, object]:
-    return BACKENDS[spec.kind].bus_kwargs(spec)
+    """The can.Bus keywords: the backend's own, then the spec's options (interface and channel stay the backend's)."""
+    return {**BACKENDS[spec.kind].bus_kwargs(spec), **spec.bus_options()}
 
 
 def open_node_bus(spec: TransportSpec, own_ids: frozenset[int], listen_ids: frozenset[int] | None = None,
