@@ -124,7 +124,9 @@ def test_bad_transport_spec_names_the_field(text, field):
 
 
 def test_spec_round_trips_through_text():
-    for text in ("socketcan:vcan1", "isolated:239.1.2.3:40000", "virtual:x", "can:pcan:PCAN_USBBUS1:500000"):
+    for text in ("socketcan:vcan1", "isolated:239.1.2.3:40000", "virtual:x", "can:pcan:PCAN_USBBUS1:500000",
+                 "socketcan:can0,bitrate=500000,data_bitrate=2000000,fd=true", "isolated:239.1.2.3:40000,fd=true",
+                 "can:kvaser:0:1000000,accept_virtual=true"):
         assert str(transport.parse(text)) == text
 
 
