@@ -81,6 +81,12 @@ def test_python_can_logger_attached_from_outside_reads_the_sessions_frames(tmp_p
     # what the tool read is what the session itself recorded (which frames flow depends on the load)
     recorded = {(m.arbitration_id, bytes(m.data)) for m in can.CanutilsLogReader(str(run_dir / "can.log"))}
     assert {(m.arbitration_id, bytes(m.data)) for m in frames} <= recorded
+    # every frame of a real run's log passes the independent AUTOSAR E2E P01 check (it was 0% before issue 13)
+    p01 = pytest.importorskip("e2e.p01")
+    codec, logged = Codec(), list(can.CanutilsLogReader(str(run_dir / "can.log")))
+    failed = [m for m in logged if not p01.e2e_p01_check(bytearray(m.data), codec.by_id[m.arbitration_id].data_id,
+                                                           data_id_mode=p01.E2E_P01_DATAID_BOTH, length=8)]
+    assert logged and not failed, (len(logged), failed[:3])
     # the resolved bus settings are frozen into the record: CLI (--transport, --fd), python-can (CAN_BITRATE)
     record = json.loads((run_dir / "record.json").read_text())
     assert record["plan"]["transport"] == "isolated:239.74.163.2:43113,bitrate=250000,fd=true"

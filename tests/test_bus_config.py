@@ -71,7 +71,7 @@ def test_nothing_named_leaves_the_bench_auto():
     spec, sources = config.resolve(None, {}, "auto", {})
     assert spec.kind == "auto" and sources == {"interface": "bench auto (nothing named an interface)"}
     spec, _ = config.resolve(None, _cli("-b", "500000"), "auto", {})
-    assert (spec.kind, spec.bitrate) == ("auto", 500000)
+    assert (spec.kind, spec.bitrate) == ("auto", 500000) and transport.parse(str(spec)) == spec
     concrete, _ = transport.resolve_auto(spec)
     assert concrete.kind in ("socketcan", "isolated", "virtual") and concrete.bitrate == 500000
 

@@ -46,7 +46,8 @@ class TransportSpec:
     options: tuple[tuple[str, object], ...] = ()  # further can.Bus keyword arguments, sorted by name
 
     def __str__(self) -> str:
-        return BACKENDS[self.kind].format(self) + _format_options(self) if self.kind in BACKENDS else self.kind
+        head = BACKENDS[self.kind].format(self) if self.kind in BACKENDS else self.kind
+        return head + _format_options(self)
 
     def bus_options(self) -> dict[str, object]:
         """The python-can keywords every backend passes on: bitrate, CAN FD, data bitrate, extras."""
