@@ -9,7 +9,8 @@ import sys
 from bench.errors import BenchError
 from bench.outcomes import ExitCode
 
-SUBCOMMANDS = ("run", "list", "show", "view", "replay", "compare", "export", "reproduce", "bench", "soak", "schema")
+SUBCOMMANDS = ("run", "list", "show", "view", "replay", "compare", "export", "reproduce", "bench", "soak", "schema",
+               "attach")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -23,6 +23,7 @@ from typing import Any, TypeVar
 
 import can
 
+from bench.attach import record_bus
 from bench.events import RunEvent
 from bench.outcomes import RunOutcome
 from bench.plan import Plan
@@ -73,6 +74,7 @@ class Session:
         plan = self.plan
         top = plan_buses(plan)
         self.run_dir.mkdir(parents=True, exist_ok=False)
+        record_bus(self.run_dir, top.plant_bus)  # bus.json, for `hil-bench attach`
         started = datetime.now(UTC).isoformat()
         t_wall0, cpu0 = time.monotonic(), cpu_seconds()
         atomic_write(self.run_dir / "record.json", json.dumps(
