@@ -14,6 +14,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from bench import resources
 from bench.criteria import Criterion
 from bench.errors import PlanError
 from controller_target.config import ControllerConfig
@@ -26,12 +27,17 @@ from protocols import transport
 from protocols.errors import ProtocolError
 from protocols.schedule import Event, validate
 
-PLAN_DIR = Path(__file__).resolve().parent.parent / "plans"
+PLAN_DIR = resources.plan_dir()
+# the first HEARTBEAT of both children comes after their imports and numba's cached kernels load
+# (about 3-6 s here on a shared CPU); compiling afresh (an empty cache) takes about 20 s more.
+# The SocketCAN QEMU guest imports at emulated speed: give it minutes (plan key heartbeat_timeout_s).
+HEARTBEAT_TIMEOUT_S = 45.0
 
 _TOP = {
     "name": str, "description": str, "duration_s": float, "mode": str, "transport": str, "seed": int,
     "transient_s": float, "plant": dict, "controller": dict, "reference": dict, "criteria": list,
     "timeout_s": float, "events": list, "external": str, "demand": dict, "gateway": bool, "realtime": dict,
+    "heartbeat_timeout_s": float,
 }  # fmt: skip
 _REALTIME = {"fifo": int, "mlock": bool}
 _PLANT = {"preset": str, "perturbation": dict, "io_hz": float, "substeps": int, "speed_hz": float,
@@ -78,6 +84,7 @@ class Plan:
     demand: dict[str, Any] = field(default_factory=dict)  # reference the bench streams (reference.kind = "stream")
     gateway: bool = False  # force the gateway into the path without bus faults (to measure it)
     realtime: dict[str, Any] = field(default_factory=dict)  # {fifo = priority, mlock = true}: off by default
+    heartbeat_timeout_s: float = HEARTBEAT_TIMEOUT_S  # wait this long for the children's first HEARTBEAT
 
     def scheduled_events(self) -> list[Event]:
         return [_event(e, self.plant.io_hz, f"events[{i}]") for i, e in enumerate(self.events)]
@@ -245,7 +252,15 @@ def from_dict(data: dict[str, Any], source: str = "<plan>") -> Plan:
         plant=plant, controller=ctrl, reference=dict(reference), criteria=tuple(criteria),
         timeout_s=float(data.get("timeout_s", 0.0)), events=tuple(events), external=external, demand=dict(demand),
         gateway=bool(data.get("gateway", False)), realtime=dict(rt),
+        heartbeat_timeout_s=_positive(data, "heartbeat_timeout_s", HEARTBEAT_TIMEOUT_S),
     )  # fmt: skip
+
+
+def _positive(data: dict[str, Any], key: str, default: float) -> float:
+    value = float(data.get(key, default))
+    if not value > 0:
+        raise PlanError(f"{key}: expected a number of seconds > 0, got {data.get(key)!r}")
+    return value
 
 
 def load(path: str | Path) -> Plan:

@@ -37,7 +37,6 @@ from protocols.realtime import cpu_seconds
 from protocols.schedule import Schedule
 from protocols.transport import TransportSpec
 
-HEARTBEAT_TIMEOUT_S = 60.0  # children compile their numba kernels before the first heartbeat
 RSS_EVERY_S = 5.0  # resident memory of every process, sampled for soak runs
 
 
@@ -217,8 +216,9 @@ class Session:
         cnode = ControllerNode(self.plan.controller_config(), self.plan.reference,
                                schedule=Schedule.from_json(events, "controller"))
         addr = f"127.0.0.1:{port}"
-        plink = ComponentLink(addr, PLANT_SYSID, ParamTable())
-        clink = ComponentLink(addr, CONTROLLER_SYSID, cnode.params, command_handler=cnode.command)
+        plink = ComponentLink(addr, PLANT_SYSID, ParamTable(), status=pnode.heartbeat_status)
+        clink = ComponentLink(addr, CONTROLLER_SYSID, cnode.params, command_handler=cnode.command,
+                              status=cnode.heartbeat_status)
         pbus = transport.open_node_bus(spec, pnode.own_ids, pnode.listen_ids)
         cbus = transport.open_node_bus(ctrl_spec, cnode.own_ids, cnode.listen_ids)
         pstop, cstop = StopFlag(), StopFlag()
@@ -316,7 +316,8 @@ class Session:
         period = 1.0 / plan.plant.io_hz
         rrd = RerunWriter(self.run_dir / "recording.rrd", self.run_id, period, live=self.live)
         port = free_udp_port()
-        gcs = GroundStation(port, {PLANT_SYSID, CONTROLLER_SYSID}, telemetry_sink=store.sink)
+        gcs = GroundStation(port, {PLANT_SYSID, CONTROLLER_SYSID}, telemetry_sink=store.sink,
+                            tlog=self.run_dir / "mavlink.tlog")
         rec_bus = (can.Bus(interface="virtual", channel=spec.channel) if spec.kind == "virtual"
                    else transport.open_bus(spec, allow_lan=False))
         recorder = CanRecorder(rec_bus, self.run_dir)
@@ -412,17 +413,18 @@ class Session:
     def _start(self, gcs: GroundStation, streamer: Any = None) -> str:
         ext = self.plan.external
         wanted = {sysid for side, sysid in (("plant", PLANT_SYSID), ("controller", CONTROLLER_SYSID)) if side != ext}
-        missing = gcs.wait_heartbeats(wanted, HEARTBEAT_TIMEOUT_S)
+        missing = gcs.wait_heartbeats(wanted, self.plan.heartbeat_timeout_s)
         if missing:
             for name in self.children:
                 self._reap(name)
             crashed = [f"{c.name} exited {c.exit_code}" for c in self.children.values() if c.exit_code is not None]
-            return f"no heartbeat from system(s) {sorted(missing)} within {HEARTBEAT_TIMEOUT_S} s" + (
+            return f"no heartbeat from system(s) {sorted(missing)} within {self.plan.heartbeat_timeout_s} s" + (
                 f" ({', '.join(crashed)})" if crashed else "")
         if ext != "controller":
             cfg = self.plan.controller_config()
             from controller_target import laws
 
+            gcs.fetch_params(CONTROLLER_SYSID)  # the whole table, per the parameter protocol (types, count)
             # set every gain over MAVLink and check the echo (float32), then arm and start
             for name, (fld, _, _) in CTRL_PARAMS.items():
                 value = laws.KIND_NAMES[cfg.kind] if fld == "kind" else getattr(cfg, fld)

@@ -88,7 +88,8 @@ def _run(args: argparse.Namespace) -> int:
     print(f"controller: transport {spec} ({why}); {config.kind} at {config.rate_hz:g} Hz", file=sys.stderr, flush=True)
     link = None
     if args.mavlink:
-        link = ComponentLink(args.mavlink, args.sysid, node.params, command_handler=node.command)
+        link = ComponentLink(args.mavlink, args.sysid, node.params, command_handler=node.command,
+                             status=node.heartbeat_status)
         link.start()
     if args.arm:
         node.command("arm", [1.0])

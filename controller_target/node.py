@@ -19,7 +19,7 @@ from controller_target.config import ControllerConfig
 from controller_target.references import Streamed, make_reference
 from protocols.codec import Codec, Receiver
 from protocols.e2e import SampleClock
-from protocols.mavlink import ParamTable
+from protocols.mavlink import INT32, REAL32, ParamTable, Safety
 from protocols.schedule import Event, Schedule
 
 MODE_IDLE, MODE_RUNNING, MODE_LOCKSTEP, MODE_FAULT = range(4)
@@ -31,7 +31,8 @@ TELEMETRY_COLUMNS = (
     "lateness_us", "compute_us",
 )  # fmt: skip
 
-# parameters exposed over MAVLink: name -> (config field, lo, hi)
+# parameters exposed over MAVLink: name -> (config field, lo, hi); the enumerations travel as INT32
+INT32_PARAMS = frozenset({"CTRL_KIND", "CTRL_DOB", "REF_KIND"})
 PARAMS = {
     "CTRL_KIND": ("kind", 0, 3), "CTRL_K1": ("k1", 0, 1e5), "CTRL_K2": ("k2", 0, 1e5),
     "CTRL_K3": ("k3", 0, 1e5), "CTRL_GAMMA": ("gamma", -1e9, 1e9), "CTRL_DOB": ("dob", 0, 1),
@@ -113,10 +114,10 @@ class ControllerNode:
         c = self.config
         for name, (fld, lo, hi) in PARAMS.items():
             value = laws.KIND_NAMES[c.kind] if fld == "kind" else getattr(c, fld)
-            t.add(name, value, lo, hi)
+            t.add(name, value, lo, hi, mav_type=INT32 if name in INT32_PARAMS else REAL32)
         ref = self.reference_spec
         kind = REF_KINDS.index(ref.get("kind", "seed")) if ref.get("kind", "seed") in REF_KINDS else 0
-        t.add("REF_KIND", kind, *REF_PARAMS["REF_KIND"])
+        t.add_enum("REF_KIND", kind, len(REF_KINDS))
         t.add("REF_AMP", ref.get("amplitude_m", 0.01), *REF_PARAMS["REF_AMP"])
         freq = ref.get("frequency_hz", 1.0 / ref["period_s"] if "period_s" in ref else 0.125)
         t.add("REF_FREQ", freq, *REF_PARAMS["REF_FREQ"])
@@ -168,6 +169,12 @@ class ControllerNode:
             self.disarm(R_DISARMED)
             return True, "stopped"
         return False, f"unsupported command {name}"
+
+    def heartbeat_status(self) -> Safety:
+        """What the HEARTBEAT says (read on the link thread: plain attribute reads only)."""
+        protected = self.reason not in (R_NONE, R_DISARMED)
+        return Safety(armed=self.armed and not self.estop, active=self.armed and self.mode != MODE_IDLE,
+                      fault=protected, emergency=self.estop, custom_mode=self.mode)
 
     def disarm(self, reason: int) -> None:
         if self.armed:

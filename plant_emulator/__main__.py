@@ -153,7 +153,7 @@ def _run(args: argparse.Namespace) -> int:
     if args.mavlink:
         table = ParamTable()
         table.add("PLANT_WD_TIMEOUT", args.watchdog, 0.001, 10.0, "command watchdog timeout, s")
-        link = ComponentLink(args.mavlink, args.sysid or PLANT_SYSID, table)
+        link = ComponentLink(args.mavlink, args.sysid or PLANT_SYSID, table, status=node.heartbeat_status)
         link.start()
     for line in try_realtime(args.fifo, args.mlock):
         print(f"plant: {line}", file=sys.stderr)

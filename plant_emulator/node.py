@@ -15,6 +15,7 @@ import numpy as np
 from plant_emulator import model, sensors
 from plant_emulator.params import PlantParams
 from protocols.codec import Codec, Receiver
+from protocols.mavlink.component import Safety
 from protocols.schedule import Event, Schedule
 
 # FaultFlags bits (protocols/eha.dbc)
@@ -274,6 +275,11 @@ class PlantNode:
             "Mode": self.mode, "FaultFlags": self.fault_flags & 0xFFFF, "WatchdogState": self.wd_state,
             "CmdRejected": rejected & 0xFFFF, "Overruns": min(self.overruns, 255),
         })
+
+    def heartbeat_status(self) -> Safety:
+        """What the HEARTBEAT says: active while integrating, critical once the watchdog tripped."""
+        fault = self.mode == MODE_FAULT or self.wd_state == WD_TRIPPED
+        return Safety(active=self.mode not in (MODE_IDLE, MODE_FAULT), fault=fault, custom_mode=self.mode)
 
     def counters(self) -> dict[str, object]:
         return {

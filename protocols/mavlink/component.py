@@ -1,0 +1,220 @@
+"""The plant's or controller's end of the control plane, served by its own thread.
+
+The HEARTBEAT states the truth: `status` (the node's own callback) gives the safety state,
+mapped here to MAV_STATE and the armed flag of base_mode, so a ground station that knows only
+common.xml sees the controller armed, active, or in an emergency.
+"""
+
+from __future__ import annotations
+
+import collections
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from protocols.mavlink import params as param_codec
+from protocols.mavlink import stream
+from protocols.mavlink.link import COMPID, GCS_SYSID, HEARTBEAT_PERIOD_S, commands, connect, dialect
+from protocols.mavlink.params import ParamTable
+from protocols.mavlink.stream import TelemetryRing
+
+MAX_STATUSTEXT = 50
+
+
+@dataclass(frozen=True)
+class Safety:
+    """What a node says about itself; `heartbeat_fields` turns it into HEARTBEAT's words."""
+
+    armed: bool = False
+    active: bool = False  # running its loop on live samples
+    fault: bool = False  # disarmed by a protection (timeout, limit, lost supervisor)
+    emergency: bool = False  # e-stop latched
+    custom_mode: int = 0
+
+
+def heartbeat_fields(s: Safety) -> tuple[int, int, int]:
+    """(base_mode, custom_mode, system_status) per common.xml."""
+    m = dialect()
+    base = m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (m.MAV_MODE_FLAG_SAFETY_ARMED if s.armed else 0)
+    if s.emergency:
+        state = m.MAV_STATE_EMERGENCY
+    elif s.fault:
+        state = m.MAV_STATE_CRITICAL
+    elif s.active:
+        state = m.MAV_STATE_ACTIVE
+    else:
+        state = m.MAV_STATE_STANDBY
+    return base, s.custom_mode, state
+
+
+class ComponentLink:
+    """Commands are queued for the real-time loop (`pending_commands`), so nothing in the loop
+    runs on this thread; parameter writes are applied at once and bump the table version."""
+
+    def __init__(self, address: str, sysid: int, params: ParamTable, mav_type: int | None = None,
+                 command_handler: Callable[[str, list[float]], tuple[bool, str]] | None = None,
+                 status: Callable[[], Safety] | None = None) -> None:
+        self.m = dialect()
+        self.sysid = sysid
+        self.params = params
+        self.conn = connect(f"udpout:{address}", sysid, COMPID)
+        self.mav_type = self.m.MAV_TYPE_GENERIC if mav_type is None else mav_type
+        self.command_handler = command_handler
+        self.status = status
+        self.commands = {v: k for k, v in commands().items()}
+        self.pending_commands: collections.deque[tuple[str, list[float]]] = collections.deque()
+        self.rings: dict[str, TelemetryRing] = {}
+        self._tx_seq: dict[str, int] = {}
+        self.last_gcs_heartbeat: float | None = None
+        self.ignored_foreign = 0
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._lock = threading.Lock()
+        self.statustext_queue: collections.deque[tuple[int, str]] = collections.deque()
+
+    # --- real-time side (cheap, no I/O) ---
+    def ring(self, name: str, ncols: int) -> TelemetryRing:
+        if name not in stream.STREAM_IDS:
+            raise ValueError(f"telemetry stream: expected one of {sorted(stream.STREAM_IDS)}, got {name!r}")
+        self.rings[name] = TelemetryRing(ncols)
+        self._tx_seq[name] = 0
+        return self.rings[name]
+
+    def statustext(self, text: str, severity: int = 6) -> None:
+        self.statustext_queue.append((severity, text[:MAX_STATUSTEXT]))
+
+    def gcs_age(self, now: float) -> float:
+        return float("inf") if self.last_gcs_heartbeat is None else now - self.last_gcs_heartbeat
+
+    # --- link thread ---
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self._serve, name=f"mavlink-{self.sysid}", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+        self.flush()
+        self._heartbeat()  # the last word: what the node is as it leaves
+        self.conn.close()
+
+    def _serve(self) -> None:
+        next_hb = 0.0
+        while not self._stop.is_set():
+            now = time.monotonic()
+            if now >= next_hb:
+                self._heartbeat()
+                next_hb = now + HEARTBEAT_PERIOD_S
+            self.poll(0.02)
+            self.flush()
+
+    def heartbeat_fields(self) -> tuple[int, int, int]:
+        return heartbeat_fields(self.status() if self.status is not None else Safety())
+
+    def _heartbeat(self) -> None:
+        base, custom, state = self.heartbeat_fields()
+        with self._lock:
+            self.conn.mav.heartbeat_send(self.mav_type, self.m.MAV_AUTOPILOT_GENERIC, base, custom, state)
+
+    def flush(self) -> None:
+        """Send queued status texts and telemetry batches."""
+        with self._lock:
+            while self.statustext_queue:
+                sev, text = self.statustext_queue.popleft()
+                self.conn.mav.statustext_send(sev, text.encode()[:MAX_STATUSTEXT])
+            for name, ring in self.rings.items():
+                sid = stream.STREAM_IDS[name]
+                for sample, n, values in stream.batches(ring):
+                    seq = self._tx_seq[name]
+                    self._tx_seq[name] = (seq + 1) & 0xFFFF
+                    self.conn.mav.eha_telemetry_send(sample, seq, sid, n, ring.ncols - 1, values)
+
+    def poll(self, timeout: float) -> None:
+        self.conn.select(timeout)
+        while True:
+            try:
+                msg = self.conn.recv_msg()
+            except (OSError, ConnectionError):
+                return
+            if msg is None:
+                return
+            self._dispatch(msg)
+
+    def _dispatch(self, msg: Any) -> None:
+        mtype = msg.get_type()
+        if mtype == "BAD_DATA":
+            return
+        if msg.get_srcSystem() != GCS_SYSID:
+            self.ignored_foreign += 1
+            return
+        self.last_gcs_heartbeat = time.monotonic()  # any message proves the supervisor alive
+        if mtype == "HEARTBEAT":
+            return
+        target = getattr(msg, "target_system", None)
+        if target not in (None, 0, self.sysid):
+            return
+        with self._lock:
+            if mtype == "PARAM_REQUEST_LIST":
+                for i, name in enumerate(self.params.names()):
+                    self._param_value(name, i)
+            elif mtype == "PARAM_REQUEST_READ":
+                name = msg.param_id if msg.param_index < 0 else self._name_at(msg.param_index)
+                if name in self.params.params:
+                    self._param_value(name)
+            elif mtype == "PARAM_SET":
+                self._param_set(msg)
+            elif mtype == "COMMAND_LONG":
+                self._command(msg)
+
+    def _param_set(self, msg: Any) -> None:
+        name = msg.param_id
+        if name not in self.params.params:
+            self.statustext_queue.append((4, f"PARAM_SET refused: unknown {name!r}"[:MAX_STATUSTEXT]))
+            return
+        error = self.params.set(name, param_codec.decode(float(msg.param_value), self.params.type_of(name)))
+        if error is not None:
+            self.statustext_queue.append((4, f"PARAM_SET refused: {error}"[:MAX_STATUSTEXT]))
+        self._param_value(name)  # the current value, accepted or not
+
+    def _name_at(self, index: int) -> str:
+        names = self.params.names()
+        return names[index] if 0 <= index < len(names) else ""
+
+    def _param_value(self, name: str, index: int | None = None) -> None:
+        names = self.params.names()
+        idx = names.index(name) if index is None else index
+        kind = self.params.type_of(name)
+        self.conn.mav.param_value_send(name.encode(), param_codec.encode(self.params.get(name), kind), kind,
+                                       len(names), idx)
+
+    def _command(self, msg: Any) -> None:
+        if msg.command in (self.m.MAV_CMD_REQUEST_MESSAGE, self.m.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
+            self._capabilities(msg)
+            return
+        name = self.commands.get(msg.command)
+        args = [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7]
+        if name is None:
+            result = self.m.MAV_RESULT_UNSUPPORTED
+        else:
+            ok, why = (True, "") if self.command_handler is None else self.command_handler(name, args)
+            if ok:
+                self.pending_commands.append((name, args))
+            result = self.m.MAV_RESULT_ACCEPTED if ok else self.m.MAV_RESULT_DENIED
+            if why:
+                self.statustext_queue.append((4 if not ok else 6, why[:MAX_STATUSTEXT]))
+        self._ack(msg, result)
+
+    def _ack(self, msg: Any, result: int) -> None:
+        self.conn.mav.command_ack_send(msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
+
+    def _capabilities(self, msg: Any) -> None:
+        """AUTOPILOT_VERSION on request: says INT32 parameters are C-cast and the link is MAVLink 2."""
+        m = self.m
+        wanted = msg.command == m.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES or int(msg.param1) == m.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+        self._ack(msg, m.MAV_RESULT_ACCEPTED if wanted else m.MAV_RESULT_UNSUPPORTED)
+        if wanted:
+            caps = m.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST | m.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+            self.conn.mav.autopilot_version_send(caps, 0, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 0)
