@@ -73,9 +73,11 @@ class GroundStation:
         self._hb_now = False
         self._thread.start()
 
-    def close(self) -> None:
+    def close(self, drain_s: float = 2.0) -> None:
+        """Stop; what already arrived (queued in the socket while the thread lagged) is still dispatched."""
         self._stop.set()
         self._thread.join(timeout=2.0)
+        self._read_waiting(time.monotonic() + drain_s)
         self.conn.close()
         if self.tlog is not None:
             self.tlog.close()
@@ -97,14 +99,17 @@ class GroundStation:
                 if self.tlog is not None:
                     self.tlog.flush()
             self.conn.select(0.02)
-            while True:
-                try:
-                    msg = self.conn.recv_msg()
-                except (OSError, ConnectionError):
-                    break
-                if msg is None:
-                    break
-                self._dispatch(msg)
+            self._read_waiting()
+
+    def _read_waiting(self, deadline: float = float("inf")) -> None:
+        while time.monotonic() < deadline:
+            try:
+                msg = self.conn.recv_msg()
+            except (OSError, ConnectionError):
+                return
+            if msg is None:
+                return
+            self._dispatch(msg)
 
     def _dispatch(self, msg: Any) -> None:
         mtype = msg.get_type()
