@@ -28,10 +28,11 @@ from protocols.errors import ProtocolError
 from protocols.schedule import Event, validate
 
 PLAN_DIR = resources.plan_dir()
-# the first HEARTBEAT of both children comes after their imports and numba's cached kernels load
-# (about 3-6 s here on a shared CPU); compiling afresh (an empty cache) takes about 20 s more.
-# The SocketCAN QEMU guest imports at emulated speed: give it minutes (plan key heartbeat_timeout_s).
-HEARTBEAT_TIMEOUT_S = 45.0
+# The children's first HEARTBEAT comes after their imports and numba's cached kernels load:
+# about 2.5 s CPU each (it was 9.4 s when every child compiled its kernels; the default was 60 s).
+# 30 s leaves room for a heavily shared 2-core machine; the SocketCAN QEMU guest imports at
+# emulated speed and needs minutes: set the plan key heartbeat_timeout_s there.
+HEARTBEAT_TIMEOUT_S = 30.0
 
 _TOP = {
     "name": str, "description": str, "duration_s": float, "mode": str, "transport": str, "seed": int,
