@@ -31,6 +31,7 @@ from protocols.mavlink.link import (
 )
 from protocols.mavlink.tlog import TlogWriter
 
+READ_SLICE_S = 0.1  # longest the receive thread reads before it looks at the heartbeat clock again
 TelemetrySink = Callable[[int, str, int, int, np.ndarray], None]  # (sysid, stream, seq, first sample, rows)
 
 
@@ -99,7 +100,9 @@ class GroundStation:
                 if self.tlog is not None:
                     self.tlog.flush()
             self.conn.select(0.02)
-            self._read_waiting()
+            # bounded, so a flood of telemetry never starves our own heartbeat (the components
+            # stop when they miss it for 3 s): seen as a plant lost mid-run on a loaded machine
+            self._read_waiting(time.monotonic() + READ_SLICE_S)
 
     def _read_waiting(self, deadline: float = float("inf")) -> None:
         while time.monotonic() < deadline:
