@@ -23,7 +23,7 @@ def test_the_package_list_names_every_package_of_the_checkout():
     """pyproject lists packages by hand (two are mapped folders): a new package must be added there."""
     listed = set(tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
     on_disk = {".".join(p.parent.relative_to(ROOT).parts) for p in ROOT.glob("*/**/__init__.py")
-               if not p.relative_to(ROOT).parts[0].startswith((".", "tests", "runs"))}
+               if not p.relative_to(ROOT).parts[0].startswith((".", "tests", "runs", "build", "dist"))}
     assert on_disk <= listed, f"add to [tool.setuptools] packages: {sorted(on_disk - listed)}"
 
 
