@@ -18,7 +18,7 @@ from typing import Any
 import msgspec
 
 from bench import faults as _faults  # noqa: F401  (registers the faults' metrics)
-from bench import planschema
+from bench import planschema, resources
 from bench.criteria import Criterion
 from bench.errors import PlanError
 from bench.metrics import METRICS
@@ -32,7 +32,12 @@ from protocols import transport
 from protocols.errors import ProtocolError
 from protocols.schedule import Event, validate
 
-PLAN_DIR = Path(__file__).resolve().parent.parent / "plans"
+PLAN_DIR = resources.plan_dir()
+# The children's first HEARTBEAT comes after their imports and numba's cached kernels load:
+# about 2.5 s CPU each (it was 9.4 s when every child compiled its kernels; the default was 60 s).
+# 30 s leaves room for a heavily shared 2-core machine; the SocketCAN QEMU guest imports at
+# emulated speed and needs minutes: set the plan key heartbeat_timeout_s there.
+HEARTBEAT_TIMEOUT_S = planschema.HEARTBEAT_TIMEOUT_S
 
 @dataclass(frozen=True)
 class PlantSection:
@@ -68,6 +73,7 @@ class Plan:
     demand: dict[str, Any] = field(default_factory=dict)  # reference the bench streams (reference.kind = "stream")
     gateway: bool = False  # force the gateway into the path without bus faults (to measure it)
     realtime: dict[str, Any] = field(default_factory=dict)  # {fifo = priority, mlock = true}: off by default
+    heartbeat_timeout_s: float = HEARTBEAT_TIMEOUT_S  # wait this long for the children's first HEARTBEAT
 
     def scheduled_events(self) -> list[Event]:
         return [_event(e, self.plant.io_hz, f"events[{i}]") for i, e in enumerate(self.events)]
@@ -171,6 +177,7 @@ def from_dict(data: dict[str, Any], source: str = "<plan>") -> Plan:
         reference=dict(t.reference), criteria=criteria, timeout_s=float(t.timeout_s), events=tuple(events),
         external=t.external, demand=dict(t.demand), gateway=t.gateway,
         realtime={k: v for k, v in msgspec.structs.asdict(t.realtime).items() if v},
+        heartbeat_timeout_s=float(t.heartbeat_timeout_s),
     )  # fmt: skip
 
 

@@ -60,6 +60,9 @@ class CriterionTable(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
             raise ValueError("expected a min or a max limit")
 
 
+HEARTBEAT_TIMEOUT_S = 30.0  # see bench/plan.py
+
+
 class RealtimeTable(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     fifo: Annotated[int, Meta(ge=0, le=99, description="SCHED_FIFO priority, 0 = off")] = 0
     mlock: bool = False
@@ -83,6 +86,8 @@ class PlanTable(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     external: Literal["controller", "plant", ""] = ""
     gateway: bool = False
     realtime: RealtimeTable = msgspec.field(default_factory=RealtimeTable)
+    heartbeat_timeout_s: Annotated[float, Meta(gt=0.0, description="wait this long for the children's first "
+                                               "HEARTBEAT, s (the SocketCAN QEMU guest needs minutes)")] = HEARTBEAT_TIMEOUT_S
 
 
 def convert(data: Any, source: str) -> PlanTable:

@@ -172,7 +172,7 @@ def launch(args: argparse.Namespace, stop: Any = None, in_process: bool = False)
     if args.mavlink:
         table = ParamTable()
         table.add("PLANT_WD_TIMEOUT", args.watchdog, 0.001, 10.0, "command watchdog timeout, s")
-        link = ComponentLink(args.mavlink, args.sysid or PLANT_SYSID, table)
+        link = ComponentLink(args.mavlink, args.sysid or PLANT_SYSID, table, status=node.heartbeat_status)
         link.start()
     runner = PlantRunner(node, bus, RunOptions(args.mode, args.duration, args.lockstep_timeout,
                                                args.supervisor_timeout if link else 0.0), link,

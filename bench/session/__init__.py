@@ -96,7 +96,8 @@ class Session:
                 with ExitStack() as stack:  # unwound in reverse: children first, the ground station last
                     port = free_udp_port()
                     gcs = self.acquire("ground_station", lambda: GroundStation(
-                        port, {PLANT_SYSID, CONTROLLER_SYSID}, telemetry_sink=store.sink))
+                        port, {PLANT_SYSID, CONTROLLER_SYSID}, telemetry_sink=store.sink,
+                        tlog=self.run_dir / "mavlink.tlog"))
                     stack.callback(gcs.close)
                     self._recorders(top, stack, recorders)
                     streamer = self._streamer(top, stack)

@@ -13,8 +13,6 @@ from bench.session.children import Children
 from bench.session.ending import Ending
 from protocols.mavlink import CONTROLLER_SYSID, PLANT_SYSID, GroundStation
 
-HEARTBEAT_TIMEOUT_S = 60.0  # children compile their numba kernels before the first heartbeat
-
 
 def live_parameters(plan: Plan) -> dict[str, float]:
     """The controller's live settings as MAVLink parameters (name -> value)."""
@@ -30,13 +28,14 @@ def bring_up(plan: Plan, gcs: GroundStation, children: Children, log: Callable[[
              streamer: Any = None) -> Ending | None:
     ext = plan.external
     wanted = {sysid for side, sysid in (("plant", PLANT_SYSID), ("controller", CONTROLLER_SYSID)) if side != ext}
-    missing = gcs.wait_heartbeats(wanted, HEARTBEAT_TIMEOUT_S)
+    missing = gcs.wait_heartbeats(wanted, plan.heartbeat_timeout_s)
     if missing:
         children.reap()
         crashed = [f"{c.name} exited {c.exit_code}" for c in children.by_name.values() if c.exit_code is not None]
-        return Ending.bench(f"no heartbeat from system(s) {sorted(missing)} within {HEARTBEAT_TIMEOUT_S} s"
+        return Ending.bench(f"no heartbeat from system(s) {sorted(missing)} within {plan.heartbeat_timeout_s:g} s"
                             + (f" ({', '.join(crashed)})" if crashed else ""))
     if ext != "controller":
+        gcs.fetch_params(CONTROLLER_SYSID)  # the whole table, per the parameter protocol (types, count)
         params = live_parameters(plan)
         for name, value in params.items():  # set_param reads the echo back (float32) or raises
             gcs.set_param(CONTROLLER_SYSID, name, value)
