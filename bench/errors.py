@@ -11,3 +11,7 @@ class PlanError(BenchError, ValueError):
 
 class SessionError(BenchError):
     """A session could not start or ended abnormally (a child crashed, timed out...)."""
+
+
+class BusInUse(SessionError):
+    """Another session (or device) already sends this session's frames on the bus it asked for."""

@@ -24,7 +24,7 @@ from typing import Any
 
 import can
 
-from bench import faults
+from bench import busguard, faults
 from bench import metrics as metrics_mod
 from bench.criteria import Outcome, judge_all
 from bench.errors import BenchError
@@ -38,6 +38,11 @@ from protocols.schedule import Schedule
 from protocols.transport import TransportSpec
 
 HEARTBEAT_TIMEOUT_S = 60.0  # children compile their numba kernels before the first heartbeat
+HEARTBEAT_TIMEOUT_ENV = "HIL_BENCH_HEARTBEAT_TIMEOUT_S"  # longer under emulation (scripts/vcan-guest)
+
+
+def startup_timeout_s() -> float:
+    return float(os.environ.get(HEARTBEAT_TIMEOUT_ENV) or HEARTBEAT_TIMEOUT_S)
 RSS_EVERY_S = 5.0  # resident memory of every process, sampled for soak runs
 
 
@@ -161,10 +166,10 @@ class Session:
         if spec.kind != "virtual":
             self._spawn("gateway", self._gateway_argv(spec, ctrl_spec))
             ready = self.run_dir / "gateway.ready"
-            deadline = time.monotonic() + 30.0
+            deadline = time.monotonic() + startup_timeout_s()
             while not ready.exists():
                 if time.monotonic() > deadline or not self._alive("gateway"):
-                    raise BenchError("gateway did not come up within 30 s; see gateway.log")
+                    raise BenchError(f"gateway did not come up within {startup_timeout_s():g} s; see gateway.log")
                 time.sleep(0.05)
             return
         from bench.gateway import Gateway
@@ -304,6 +309,7 @@ class Session:
     def run(self) -> RunRecord:
         plan = self.plan
         spec, why = self._transport()
+        claim = busguard.claim({spec, self._controller_side(spec)}, busguard.session_ids(plan.external))
         self.run_dir.mkdir(parents=True, exist_ok=False)
         started = datetime.now(UTC).isoformat()
         t_wall0 = time.monotonic()
@@ -381,6 +387,7 @@ class Session:
         for j in record.judgements:
             rrd.event(n_total, f"{j['outcome']}: {j['metric']} = {j['value']} ({j['description']})")
         rrd.close()
+        claim.release()
         return record
 
     def _sample_rss(self, t: float) -> None:
@@ -412,12 +419,12 @@ class Session:
     def _start(self, gcs: GroundStation, streamer: Any = None) -> str:
         ext = self.plan.external
         wanted = {sysid for side, sysid in (("plant", PLANT_SYSID), ("controller", CONTROLLER_SYSID)) if side != ext}
-        missing = gcs.wait_heartbeats(wanted, HEARTBEAT_TIMEOUT_S)
+        missing = gcs.wait_heartbeats(wanted, startup_timeout_s())
         if missing:
             for name in self.children:
                 self._reap(name)
             crashed = [f"{c.name} exited {c.exit_code}" for c in self.children.values() if c.exit_code is not None]
-            return f"no heartbeat from system(s) {sorted(missing)} within {HEARTBEAT_TIMEOUT_S} s" + (
+            return f"no heartbeat from system(s) {sorted(missing)} within {startup_timeout_s():g} s" + (
                 f" ({', '.join(crashed)})" if crashed else "")
         if ext != "controller":
             cfg = self.plan.controller_config()

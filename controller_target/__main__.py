@@ -26,7 +26,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--reference", default='{"kind": "seed"}', help='reference as JSON, e.g. \'{"kind": "square"}\'')
     p.add_argument("--clock", choices=["trigger", "internal"], default="trigger",
                    help="step on each LVDT frame (default) or on the controller's own clock")
-    p.add_argument("--lvdt-timeout", type=float, default=0.05, help="s without a valid LVDT frame before zeroing")
+    p.add_argument("--lvdt-timeout", type=float, default=None,
+                   help="s without a valid LVDT frame before zeroing (default 0.05, or 5 periods when slower)")
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many s of samples (0 = never)")
     p.add_argument("--mavlink", default="", help="ground station HOST:PORT (udpout); empty = none")
     p.add_argument("--sysid", type=int, default=1, help="MAVLink system id (default 1)")

@@ -60,7 +60,7 @@ def reference_spec_from_params(kind: int, amp: float, freq: float, tau: float) -
 
 
 class ControllerNode:
-    def __init__(self, config: ControllerConfig, reference: dict[str, Any], lvdt_timeout_s: float = 0.05,
+    def __init__(self, config: ControllerConfig, reference: dict[str, Any], lvdt_timeout_s: float | None = None,
                  schedule: Schedule | None = None) -> None:
         self.codec = Codec()
         listen = ("EHA_LVDT", "EHA_MotorSpeed", "EHA_Pressures", "EHA_PlantStatus", "EHA_PositionDemand")
@@ -68,7 +68,8 @@ class ControllerNode:
         self.own_ids = self.codec.ids_sent_by("Controller")
         self.listen_ids = frozenset(self.codec.spec(n).frame_id for n in listen)
         self.kernels = laws.jit_kernels()
-        self.lvdt_timeout_s = lvdt_timeout_s
+        # default: 50 ms, or 5 periods at a slow rate (50 ms is 2.5 periods at 50 Hz: one late frame trips it)
+        self.lvdt_timeout_s = lvdt_timeout_s if lvdt_timeout_s is not None else max(0.05, 5.0 / config.rate_hz)
         self._lock = threading.Lock()
         self.config = config
         self.reference_spec = dict(reference)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
 
 from protocols.transport import netns
@@ -22,3 +24,17 @@ def runs_dir(tmp_path):
     d = tmp_path / "runs"
     d.mkdir()
     return d
+
+
+REQUIRE_SOCKETCAN = "HIL_REQUIRE_SOCKETCAN"  # set by the SocketCAN lane (scripts/socketcan-lane)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    """Where SocketCAN is required, a skipped `socketcan` test is a failure, never a quiet pass."""
+    outcome = yield
+    rep = outcome.get_result()
+    if rep.skipped and item.get_closest_marker("socketcan") and os.environ.get(REQUIRE_SOCKETCAN) == "1":
+        rep.outcome = "failed"
+        reason = rep.longrepr[2] if isinstance(rep.longrepr, tuple) else str(rep.longrepr)
+        rep.longrepr = f"skipped on the SocketCAN lane, where nothing may skip: {reason}"

@@ -1,0 +1,246 @@
+"""The bench on a real kernel's SocketCAN: what runs in the guest of scripts/socketcan-lane.
+
+Every test here needs vcan0 and vcan1 (vcan2, a 500 kbit/s bus with a 10-frame queue, for the
+ENOBUFS ones); scripts/vcan-guest makes all three. Under emulation the lane is functional:
+no timing is judged, sessions are short. On a machine with vcan run `pytest -m socketcan`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import can
+import pytest
+
+from bench import busguard
+from bench import plan as plan_mod
+from bench.errors import BusInUse
+from bench.session import Session
+from protocols import transport
+from protocols.codec import Codec
+from protocols.transport import TransportSpec
+from protocols.transport.nodebus import NodeBus
+from tests.test_protocol import SAMPLE_VALUES
+
+ROOT = Path(__file__).resolve().parent.parent
+pytestmark = [
+    pytest.mark.socketcan,
+    pytest.mark.skipif(not (os.path.exists("/sys/class/net/vcan0") and os.path.exists("/sys/class/net/vcan1")),
+                       reason="no vcan0/vcan1 here (run scripts/vcan-guest, or make them: see README)"),
+]
+QUEUE10 = "vcan2"  # scripts/guest-init: 500 kbit/s, queue of 10 frames
+needs_queue10 = pytest.mark.skipif(not os.path.exists(f"/sys/class/net/{QUEUE10}"),
+                                   reason=f"no {QUEUE10} (a rate-limited vcan, 10-frame queue, as scripts/guest-init makes)")
+
+
+def plan_of(name: str, duration: float | None = None, transport_text: str | None = None, **changes: object) -> plan_mod.Plan:
+    d = plan_mod.load(name).with_overrides(duration_s=duration, transport_text=transport_text).to_dict()
+    d.pop("resolved")
+    d.update(changes)
+    return plan_mod.from_dict(d)
+
+
+def frames_clean(rec: object) -> None:
+    """Every frame each node received passed its E2E check (nothing lost, repeated or corrupt)."""
+    for node, frames in rec.metrics["frames"].items():
+        for name, st in frames.items():
+            bad = {k: v for k, v in st.items() if k not in ("received", "accepted") and v}
+            assert not bad, f"{node} {name}: {bad}"
+
+
+def test_warm_the_numba_cache_in_process(runs_dir):
+    """First: the guest's CPU model is not the host's, so every kernel compiles once here (cached)."""
+    rec = Session(plan_of("seed-sine", 0.02, "virtual", transient_s=0.0, criteria=[]), runs_dir, progress=False).run()
+    assert rec.error == "", rec.error
+
+
+def test_auto_chooses_vcan0():
+    spec, why = transport.resolve_auto(transport.parse("auto"))
+    assert str(spec) == "socketcan:vcan0" and why == "vcan0 exists"
+
+
+def test_seed_sine_lockstep_on_vcan0_by_auto(runs_dir):
+    rec = Session(plan_of("seed-sine", 1.5, None, transient_s=0.5), runs_dir, progress=False).run()
+    assert rec.transport == "socketcan:vcan0" and rec.transport_reason == "vcan0 exists"
+    assert rec.error == "" and rec.verdict == "PASS", (rec.error, rec.judgements)
+    assert rec.metrics["samples_missing"] == 0
+    frames_clean(rec)
+
+
+def _inject_error_frames(channel: str, stop: threading.Event, sent: list[int]) -> None:
+    """can-utils' cansend with the error flag (CAN_ERR_FLAG 0x20000000): a bus error class frame."""
+    while not stop.wait(0.2):
+        r = subprocess.run(["cansend", channel, "20000004#0000000000000000"], capture_output=True, timeout=20)
+        assert r.returncode == 0, r.stderr
+        sent[0] += 1
+
+
+def test_realtime_50hz_with_error_frames_injected(runs_dir):
+    """The real-time runner and watchdog on SocketCAN at a rate the guest holds; error frames on the
+    bus throughout are counted by every node and never stop a loop."""
+    stop, sent = threading.Event(), [0]
+    inj = threading.Thread(target=_inject_error_frames, args=("vcan0", stop, sent), daemon=True)
+    inj.start()
+    try:
+        rec = Session(plan_mod.load("guest-realtime-50hz"), runs_dir, progress=False).run()
+    finally:
+        stop.set()
+        inj.join(30)
+    assert rec.transport == "socketcan:vcan0"
+    assert rec.error == "" and rec.verdict == "PASS", (rec.error, rec.judgements)
+    assert sent[0] > 0
+    for node in ("plant", "controller"):
+        rep = rec.processes[node]["report"]
+        assert rep["rx_bus"]["error_frames"] > 0, (node, rep["rx_bus"])
+        assert rec.processes[node]["exit_code"] == 0
+    frames = rec.metrics["frames"]
+    assert frames["plant"]["EHA_MotorSpeedCmd"]["accepted"] > 100 and frames["controller"]["EHA_LVDT"]["accepted"] > 100
+    frames_clean(rec)
+    plant = rec.processes["plant"]["report"]
+    assert plant["watchdog"] == "ok" and plant["fault_flags"] == 0, plant
+
+
+def test_bus_fault_plan_through_the_gateway_on_vcan0_vcan1(runs_dir):
+    rec = Session(plan_mod.load("guest-fault-bus"), runs_dir, progress=False).run()
+    assert rec.transport == "socketcan:vcan0"
+    assert any("gateway joins plant bus socketcan:vcan0 and controller bus socketcan:vcan1" in t for _, _, t in rec.events)
+    assert rec.error == "" and rec.verdict == "PASS", (rec.error, [j for j in rec.judgements if j["outcome"] != "PASS"])
+    assert rec.metrics["samples_missing"] == 0
+
+
+def _first_frame(channel: str, frame_id: int, timeout: float) -> bool:
+    bus = can.Bus(interface="socketcan", channel=channel, can_filters=[{"can_id": frame_id, "can_mask": 0x7FF}])
+    try:
+        return bus.recv(timeout) is not None
+    finally:
+        bus.shutdown()
+
+
+def test_external_controller_started_by_hand_on_vcan0(runs_dir):
+    """A standalone controller the bench did not start (no MAVLink), judged from the bus log."""
+    codec = Codec()
+    device = subprocess.Popen([sys.executable, "-m", "controller_target", "run", "--controller", "rbsc", "--preset",
+                               "tuned", "--arm", "--supervisor-timeout", "0", "--transport", "socketcan:vcan0"],
+                              cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:  # it is up once it sends its status (it answers LVDT frames from then on)
+        assert _first_frame("vcan0", codec.spec("EHA_ControllerStatus").frame_id, 300.0), "controller never spoke"
+        plan = plan_of("seed-sine", 1.0, "socketcan:vcan0", name="external-controller", external="controller",
+                       transient_s=0.5, criteria=[{"metric": "tracking_rms_after_transient_m", "max": 5e-3,
+                                                   "description": "tracks at all"}])
+        rec = Session(plan, runs_dir, progress=False).run()
+    finally:
+        device.terminate()
+        device.wait(30)
+    assert rec.error == "", rec.error
+    assert set(rec.processes) == {"plant"}
+    assert rec.verdict == "PASS", rec.judgements
+    assert rec.metrics["external"] == "controller"
+
+
+@needs_queue10
+def test_a_full_transmit_queue_gives_enobufs_that_are_retried_and_counted():
+    """A burst into a 10-frame queue at 500 kbit/s: the kernel says ENOBUFS; NodeBus retries it in
+    bounds and counts what it could not send. How many is not deterministic: the behaviour is."""
+    codec = Codec()
+    na = transport.open_node_bus(TransportSpec("socketcan", channel=QUEUE10), codec.ids_sent_by("Plant"))
+    rx = NodeBus(transport.open_bus(TransportSpec("socketcan", channel=QUEUE10)), frozenset())
+    try:
+        msg = codec.encode("EHA_LVDT", SAMPLE_VALUES["EHA_LVDT"])
+        ok = sum(na.send(msg) for _ in range(300))
+        assert na.tx.retried + na.tx.dropped > 0, na.tx  # the queue really filled
+        assert ok == na.tx.sent == 300 - na.tx.dropped
+        got = 0
+        while rx.recv(1.0) is not None:
+            got += 1
+        assert got == na.tx.sent  # what was reported sent arrived; the rest was counted as dropped
+    finally:
+        na.shutdown()
+        rx.shutdown()
+
+
+@needs_queue10
+def test_lockstep_on_a_10_frame_queue_loses_no_sample(runs_dir):
+    rec = Session(plan_of("seed-sine", 1.0, f"socketcan:{QUEUE10}", transient_s=0.5, criteria=[
+        {"metric": "samples_missing", "max": 0, "description": "every sample recorded"}]), runs_dir, progress=False).run()
+    assert rec.error == "" and rec.verdict == "PASS", (rec.error, rec.judgements)
+    for node in ("plant", "controller"):
+        tx = rec.metrics["frames_sent"][node]
+        assert set(tx) >= {"sent", "retried", "dropped"} and tx["sent"] > 0, tx  # reported, whatever the count
+        assert rec.processes[node]["exit_code"] == 0
+    print(f"ENOBUFS on {QUEUE10} in lockstep: " + json.dumps(rec.metrics["frames_sent"]))
+
+
+def test_two_sessions_at_once_on_one_vcan0_the_second_refuses(runs_dir):
+    argv = [sys.executable, "-m", "bench", "run", "seed-sine", "--duration", "0.3", "--transport", "socketcan:vcan0",
+            "--quiet", "--runs-dir", str(runs_dir)]
+    procs = [subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+             for _ in range(2)]
+    outs = [p.communicate(timeout=600)[0] for p in procs]
+    refused = [o for p, o in zip(procs, outs) if "in use by another session" in o]
+    assert len(refused) == 1, outs
+    assert "--transport socketcan:vcan1" in refused[0] or "--transport socketcan:vcan2" in refused[0], refused[0]
+    ran = [p for p, o in zip(procs, outs) if o not in refused]
+    assert len(ran) == 1 and "verdict" in outs[procs.index(ran[0])]
+    assert len(list(runs_dir.iterdir())) == 1  # the refused one left no run behind
+
+
+def test_a_foreign_sender_of_our_frames_is_detected_before_the_session_starts():
+    codec = Codec()
+    other = can.Bus(interface="socketcan", channel="vcan0")
+    stop = threading.Event()
+
+    def babble() -> None:
+        msg = codec.encode("EHA_LVDT", SAMPLE_VALUES["EHA_LVDT"])
+        while not stop.wait(0.02):
+            other.send(msg)
+
+    th = threading.Thread(target=babble, daemon=True)
+    th.start()
+    try:
+        with pytest.raises(BusInUse, match=r"already carries frame 0x110 \(EHA_LVDT\).*free: --transport socketcan:vcan1"):
+            busguard.claim([TransportSpec("socketcan", channel="vcan0")], busguard.session_ids(""), listen_s=2.0)
+        # an external controller's own frames are expected there; only the plant's side is ours then
+        assert codec.spec("EHA_LVDT").frame_id in busguard.session_ids("controller")
+        assert codec.spec("EHA_MotorSpeedCmd").frame_id not in busguard.session_ids("controller")
+    finally:
+        stop.set()
+        th.join(5)
+        other.shutdown()
+
+
+def test_figures_vcan_against_udp_multicast(tmp_path):
+    """Round trip and lockstep step period on vcan0 and on udp_multicast in a private namespace of
+    the same guest, as ratios (the guest's absolute times mean nothing). Measured, never judged."""
+    out = os.environ.get("HIL_LANE_FIGURES")
+    code = ("import json,sys; from pathlib import Path; from bench.benchmarks import suite; "
+            "from protocols import transport; spec = transport.parse(sys.argv[1]); "
+            "s = suite.Settings(spec=spec, round_trips=200, runs_dir=Path(sys.argv[2])); "
+            "rt = suite.bare_pingpong(s); ls = suite._session(s, 'lockstep', 0.5); "
+            "print(json.dumps({'round_trip': rt, 'lockstep_step_us': ls['step_us'], 'lockstep_error': ls['error']}))")
+    figs = {}
+    for name, text in (("vcan", "socketcan:vcan0"), ("udp_multicast", "isolated")):
+        argv = [sys.executable, "-c", code, text, str(tmp_path / name)]
+        if name == "udp_multicast":
+            r = transport.netns.run_in_private_namespace(argv, capture_output=True, text=True, timeout=600, cwd=ROOT)
+        else:
+            r = subprocess.run(argv, capture_output=True, text=True, timeout=600, cwd=ROOT)
+        assert r.returncode == 0, r.stderr[-2000:]
+        figs[name] = json.loads(r.stdout.strip().splitlines()[-1])
+        assert figs[name]["lockstep_error"] == "", figs[name]
+    rt = {k: v["round_trip"]["rtt"].get("p50_us") for k, v in figs.items()}
+    result = {"round_trip_p50_us": rt, "lockstep_step_us": {k: v["lockstep_step_us"] for k, v in figs.items()},
+              "raw": figs}
+    if rt["vcan"] and rt["udp_multicast"]:
+        result["round_trip_ratio_vcan_over_udp"] = rt["vcan"] / rt["udp_multicast"]
+    step = result["lockstep_step_us"]
+    if step["vcan"] and step["udp_multicast"]:
+        result["lockstep_step_ratio_vcan_over_udp"] = step["vcan"] / step["udp_multicast"]
+    print(json.dumps(result, indent=1))
+    if out:
+        Path(out).write_text(json.dumps(result, indent=1))
+    assert step["vcan"] > 0 and step["udp_multicast"] > 0
