@@ -216,8 +216,9 @@ class Gateway:
                 if seen.get(key):
                     seen[key] -= 1  # our own junk, handed back by the transport
                     continue
-            if msg.is_extended_id or msg.arbitration_id not in side.ids:
-                continue  # the other side's frames coming back, or not a frame this node sends
+            if msg.is_extended_id or msg.is_error_frame or msg.arbitration_id not in side.ids:
+                continue  # the other side's frames coming back, not a frame this node sends, or an error frame
+                # (a bus's own state: CAN_ERR_RESTARTED's class bits read as ID 0x100, a motor command)
             self._handle(side, msg)
 
     def _junk(self, f: Event, rng: np.random.Generator) -> can.Message:

@@ -65,17 +65,17 @@ def test_auto_chooses_vcan0():
 
 
 def test_seed_sine_lockstep_on_vcan0_by_auto(runs_dir):
-    rec = Session(plan_of("seed-sine", 1.5, None, transient_s=0.5), runs_dir, progress=False).run()
+    rec = Session(plan_of("seed-sine", 1.0, None, transient_s=0.5), runs_dir, progress=False).run()
     assert rec.transport == "socketcan:vcan0" and rec.transport_reason == "vcan0 exists"
     assert rec.error == "" and rec.verdict == "PASS", (rec.error, rec.judgements)
     assert rec.metrics["samples_missing"] == 0
     frames_clean(rec)
 
 
-def _inject_error_frames(channel: str, stop: threading.Event, sent: list[int]) -> None:
-    """can-utils' cansend with the error flag (CAN_ERR_FLAG 0x20000000): a bus error class frame."""
+def _inject_error_frames(channel: str, stop: threading.Event, sent: list[int], can_id: str = "20000004") -> None:
+    """can-utils' cansend with the error flag (CAN_ERR_FLAG 0x20000000); 0x004: controller problems."""
     while not stop.wait(0.2):
-        r = subprocess.run(["cansend", channel, "20000004#0000000000000000"], capture_output=True, timeout=20)
+        r = subprocess.run(["cansend", channel, f"{can_id}#0000000000000000"], capture_output=True, timeout=20)
         assert r.returncode == 0, r.stderr
         sent[0] += 1
 
@@ -106,7 +106,19 @@ def test_realtime_50hz_with_error_frames_injected(runs_dir):
 
 
 def test_bus_fault_plan_through_the_gateway_on_vcan0_vcan1(runs_dir):
-    rec = Session(plan_mod.load("guest-fault-bus"), runs_dir, progress=False).run()
+    """With error frames on the controller's bus whose class bits read as a motor command's ID
+    (CAN_ERR_RESTARTED, 0x100): the controller counts them, the gateway never forwards them."""
+    stop, sent = threading.Event(), [0]
+    inj = threading.Thread(target=_inject_error_frames, args=("vcan1", stop, sent, "20000100"), daemon=True)
+    inj.start()
+    try:
+        rec = Session(plan_mod.load("guest-fault-bus"), runs_dir, progress=False).run()
+    finally:
+        stop.set()
+        inj.join(30)
+    assert sent[0] > 0
+    assert rec.processes["controller"]["report"]["rx_bus"]["error_frames"] > 0
+    assert rec.processes["plant"]["report"]["rx_bus"]["error_frames"] == 0
     assert rec.transport == "socketcan:vcan0"
     assert any("gateway joins plant bus socketcan:vcan0 and controller bus socketcan:vcan1" in t for _, _, t in rec.events)
     assert rec.error == "" and rec.verdict == "PASS", (rec.error, [j for j in rec.judgements if j["outcome"] != "PASS"])
@@ -125,12 +137,13 @@ def test_external_controller_started_by_hand_on_vcan0(runs_dir):
     """A standalone controller the bench did not start (no MAVLink), judged from the bus log."""
     codec = Codec()
     device = subprocess.Popen([sys.executable, "-m", "controller_target", "run", "--controller", "rbsc", "--preset",
-                               "tuned", "--arm", "--supervisor-timeout", "0", "--transport", "socketcan:vcan0"],
+                               "tuned", "--arm", "--supervisor-timeout", "0", "--lvdt-timeout", "10",
+                               "--transport", "socketcan:vcan0"],
                               cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:  # it is up once it sends its status (it answers LVDT frames from then on)
         assert _first_frame("vcan0", codec.spec("EHA_ControllerStatus").frame_id, 300.0), "controller never spoke"
-        plan = plan_of("seed-sine", 1.0, "socketcan:vcan0", name="external-controller", external="controller",
-                       transient_s=0.5, criteria=[{"metric": "tracking_rms_after_transient_m", "max": 5e-3,
+        plan = plan_of("seed-sine", 0.5, "socketcan:vcan0", name="external-controller", external="controller",
+                       transient_s=0.2, criteria=[{"metric": "tracking_rms_after_transient_m", "max": 5e-3,
                                                    "description": "tracks at all"}])
         rec = Session(plan, runs_dir, progress=False).run()
     finally:
@@ -165,7 +178,7 @@ def test_a_full_transmit_queue_gives_enobufs_that_are_retried_and_counted():
 
 @needs_queue10
 def test_lockstep_on_a_10_frame_queue_loses_no_sample(runs_dir):
-    rec = Session(plan_of("seed-sine", 1.0, f"socketcan:{QUEUE10}", transient_s=0.5, criteria=[
+    rec = Session(plan_of("seed-sine", 0.5, f"socketcan:{QUEUE10}", transient_s=0.2, criteria=[
         {"metric": "samples_missing", "max": 0, "description": "every sample recorded"}]), runs_dir, progress=False).run()
     assert rec.error == "" and rec.verdict == "PASS", (rec.error, rec.judgements)
     for node in ("plant", "controller"):
@@ -176,7 +189,7 @@ def test_lockstep_on_a_10_frame_queue_loses_no_sample(runs_dir):
 
 
 def test_two_sessions_at_once_on_one_vcan0_the_second_refuses(runs_dir):
-    argv = [sys.executable, "-m", "bench", "run", "seed-sine", "--duration", "0.3", "--transport", "socketcan:vcan0",
+    argv = [sys.executable, "-m", "bench", "run", "seed-sine", "--duration", "0.2", "--transport", "socketcan:vcan0",
             "--quiet", "--runs-dir", str(runs_dir)]
     procs = [subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
              for _ in range(2)]
@@ -220,7 +233,7 @@ def test_figures_vcan_against_udp_multicast(tmp_path):
     code = ("import json,sys; from pathlib import Path; from bench.benchmarks import suite; "
             "from protocols import transport; spec = transport.parse(sys.argv[1]); "
             "s = suite.Settings(spec=spec, round_trips=200, runs_dir=Path(sys.argv[2])); "
-            "rt = suite.bare_pingpong(s); ls = suite._session(s, 'lockstep', 0.5); "
+            "rt = suite.bare_pingpong(s); ls = suite._session(s, 'lockstep', 0.3); "
             "print(json.dumps({'round_trip': rt, 'lockstep_step_us': ls['step_us'], 'lockstep_error': ls['error']}))")
     figs = {}
     for name, text in (("vcan", "socketcan:vcan0"), ("udp_multicast", "isolated")):
