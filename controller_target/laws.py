@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from functools import partial
 from types import SimpleNamespace
 
 import numpy as np
@@ -179,5 +180,5 @@ _JIT: SimpleNamespace | None = None
 def jit_kernels() -> SimpleNamespace:
     global _JIT
     if _JIT is None:
-        _JIT = build_kernels(njit)
+        _JIT = build_kernels(partial(njit, cache=True))  # cached: a guest compiles them once (minutes under emulation)
     return _JIT

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from functools import partial
 from types import SimpleNamespace
 
 import numpy as np
@@ -158,7 +159,7 @@ def jit_kernels() -> SimpleNamespace:
     """The compiled kernels, built on first use (never at import)."""
     global _JIT
     if _JIT is None:
-        _JIT = build_kernels(njit)
+        _JIT = build_kernels(partial(njit, cache=True))  # cached: a guest compiles them once (minutes under emulation)
     return _JIT
 
 
