@@ -23,6 +23,7 @@ from typing import Any, TypeVar
 
 import can
 
+from bench import busguard
 from bench.attach import record_bus
 from bench.events import RunEvent
 from bench.outcomes import RunOutcome
@@ -71,8 +72,16 @@ class Session:
         self.events.append(ev)
 
     def run(self) -> RunRecord:
+        top = plan_buses(self.plan)
+        # a SocketCAN channel is this session's alone while it runs (bench/busguard.py)
+        claim = busguard.claim({top.plant_bus, top.controller_bus}, busguard.session_ids(self.plan.external))
+        try:
+            return self._run(top)
+        finally:
+            claim.release()
+
+    def _run(self, top: Topology) -> RunRecord:
         plan = self.plan
-        top = plan_buses(plan)
         self.run_dir.mkdir(parents=True, exist_ok=False)
         record_bus(self.run_dir, top.plant_bus)  # bus.json, for `hil-bench attach`
         started = datetime.now(UTC).isoformat()

@@ -3,6 +3,7 @@ parameters, arm, start. Returns "" when the run is under way, else why not (an `
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable
 from typing import Any
@@ -12,6 +13,13 @@ from bench.plan import Plan
 from bench.session.children import Children
 from bench.session.ending import Ending
 from protocols.mavlink import CONTROLLER_SYSID, PLANT_SYSID, GroundStation
+
+STARTUP_TIMEOUT_ENV = "HIL_BENCH_HEARTBEAT_TIMEOUT_S"  # the SocketCAN QEMU guest (scripts/vcan-guest) sets minutes
+
+
+def startup_timeout_s(plan: Plan) -> float:
+    """How long the children may take to come up: the plan's key, or longer where the lane says so."""
+    return max(plan.heartbeat_timeout_s, float(os.environ.get(STARTUP_TIMEOUT_ENV) or 0.0))
 
 
 def live_parameters(plan: Plan) -> dict[str, float]:
@@ -28,11 +36,11 @@ def bring_up(plan: Plan, gcs: GroundStation, children: Children, log: Callable[[
              streamer: Any = None) -> Ending | None:
     ext = plan.external
     wanted = {sysid for side, sysid in (("plant", PLANT_SYSID), ("controller", CONTROLLER_SYSID)) if side != ext}
-    missing = gcs.wait_heartbeats(wanted, plan.heartbeat_timeout_s)
+    missing = gcs.wait_heartbeats(wanted, startup_timeout_s(plan))
     if missing:
         children.reap()
         crashed = [f"{c.name} exited {c.exit_code}" for c in children.by_name.values() if c.exit_code is not None]
-        return Ending.bench(f"no heartbeat from system(s) {sorted(missing)} within {plan.heartbeat_timeout_s:g} s"
+        return Ending.bench(f"no heartbeat from system(s) {sorted(missing)} within {startup_timeout_s(plan):g} s"
                             + (f" ({', '.join(crashed)})" if crashed else ""))
     if ext != "controller":
         gcs.fetch_params(CONTROLLER_SYSID)  # the whole table, per the parameter protocol (types, count)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import importlib
 import json
+import os
 import sys
 import time
 from dataclasses import asdict, dataclass
@@ -18,6 +19,7 @@ from pathlib import Path
 
 from bench.errors import BenchError
 from bench.plan import Plan
+from bench.session.bringup import STARTUP_TIMEOUT_ENV
 from bench.session.children import Child, Children
 from bench.session.topology import Topology
 from protocols.mavlink import CONTROLLER_SYSID, PLANT_SYSID
@@ -105,8 +107,9 @@ def start(launch: Launch, children: Children, as_thread: bool) -> Child:
 
 
 def _wait_ready(children: Children, ready: Path) -> None:
-    deadline = time.monotonic() + GATEWAY_READY_S
+    wait_s = max(GATEWAY_READY_S, float(os.environ.get(STARTUP_TIMEOUT_ENV) or 0.0))
+    deadline = time.monotonic() + wait_s
     while not ready.exists():
         if time.monotonic() > deadline or not children.alive("gateway"):
-            raise BenchError(f"gateway did not come up within {GATEWAY_READY_S:g} s; see gateway.log")
+            raise BenchError(f"gateway did not come up within {wait_s:g} s; see gateway.log")
         time.sleep(0.05)
