@@ -1,0 +1,126 @@
+"""One run of a campaign: a case's plan with the run's values applied, simulated in-process, judged.
+
+This is what the workers execute; it imports nothing of the engines. The metrics are
+`bench.metrics.compute` on the simulation laid out as the nodes' telemetry, so a campaign's
+metric means exactly what the same metric of a HIL session means.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import traceback
+from typing import Any
+
+import numpy as np
+
+from bench import metrics as metrics_mod
+from bench.campaign.sampling import RunSpec
+from bench.campaign.spec import Campaign, Variable
+from bench.outcomes import CriterionOutcome, RunOutcome, run_outcome
+from bench.plan import Plan
+from bench.simulate import SimResult, simulate
+from controller_target.config import ControllerConfig
+from controller_target.node import TELEMETRY_COLUMNS as CTRL_COLUMNS
+from plant_emulator.node import TELEMETRY_COLUMNS as PLANT_COLUMNS
+from plant_emulator.params import PlantParams
+
+
+def apply(plan: Plan, values: dict[str, Any], variables: tuple[Variable, ...]) -> tuple[PlantParams, ControllerConfig,
+                                                                                      dict[str, Any]]:
+    """The plant, controller and reference of `plan` with `values` set (relative ones multiply the plan's)."""
+    rel = {v.name: v.relative for v in variables}
+    by = {s: {k.split(".", 1)[1]: x for k, x in values.items() if k.startswith(s + ".")}
+          for s in ("plant", "sensors", "perturbation", "controller", "reference")}
+    pert = {**plan.plant.perturbation, **by["perturbation"]}
+    plant = dataclasses.replace(plan.plant, perturbation=pert).params()
+
+    def resolved(section: str, base: Any) -> dict[str, Any]:
+        out = {}
+        for k, x in by[section].items():
+            old = getattr(base, k)
+            x = x * old if rel.get(f"{section}.{k}") else x
+            out[k] = int(round(x)) if isinstance(old, int) and not isinstance(old, bool) else float(x)
+        return out
+
+    sensors = dataclasses.replace(plant.sensors, **resolved("sensors", plant.sensors))
+    plant = dataclasses.replace(plant, **resolved("plant", plant), sensors=sensors)
+    cfg = plan.controller_config()
+    cfg = cfg.replace(**resolved("controller", cfg))
+    ref = dict(plan.reference)
+    kind = by["reference"].get("kind", ref.get("kind", "seed"))
+    if kind != ref.get("kind", "seed"):
+        ref = {"kind": kind, **{k: v for k, v in ref.items() if k == "amplitude_m"}}
+    for k, x in by["reference"].items():
+        if k != "kind":
+            old = ref.get(k)
+            ref[k] = x * old if rel.get(f"reference.{k}") and isinstance(old, int | float) else x
+    return plant, cfg, ref
+
+
+def telemetry(res: SimResult) -> tuple[np.ndarray, np.ndarray]:
+    """The simulation as the plant's and controller's telemetry tables (timing columns zero)."""
+    n = res.data.shape[0]
+    k = np.arange(n, dtype=float)
+    plant = np.zeros((n, len(PLANT_COLUMNS)))
+    ctrl = np.zeros((n, len(CTRL_COLUMNS)))
+    plant[:, 0] = ctrl[:, 0] = k
+    for i, name in enumerate(PLANT_COLUMNS[1:], 1):
+        if name in ("lateness_us", "compute_us", "latency_us"):
+            continue
+        plant[:, i] = res.col(name)
+    for i, name in enumerate(CTRL_COLUMNS[1:], 1):
+        if name not in ("lateness_us", "compute_us"):
+            ctrl[:, i] = res.col(name)
+    return plant, ctrl
+
+
+def judge(case_criteria: tuple[Any, ...], metrics: dict[str, Any]) -> tuple[RunOutcome, list[CriterionOutcome]]:
+    """Per-run verdict in bench.outcomes terms: a metric that diverged (NaN) fails, a missing one is not measured."""
+    outs = []
+    for c in case_criteria:
+        v = metrics.get(c.metric)
+        if v is None:
+            outs.append(CriterionOutcome.NOT_MEASURED)
+        elif not math.isfinite(v):
+            outs.append(CriterionOutcome.FAIL)
+        else:
+            outs.append(CriterionOutcome(c.judge(metrics)[0].value))
+    return run_outcome(outs), outs
+
+
+def run_one(c: Campaign, spec: RunSpec) -> dict[str, Any]:
+    """The run's row: run, case, point, draw, seed, the varied values, every metric, verdict, error."""
+    case = c.cases[spec.case]
+    row: dict[str, Any] = {"run": spec.run, "case": case.name, "point": spec.point, "draw": spec.draw, "seed": spec.seed}
+    row.update(spec.values)
+    metrics: dict[str, Any] = {}
+    error = ""
+    try:
+        plan = case.load_plan()
+        plant, cfg, ref = apply(plan, spec.value_map, c.variables)
+        with np.errstate(all="ignore"):  # a draw that destabilises the loop gives NaN: judged FAIL, not a crash
+            res = simulate(plant, cfg, ref, c.duration_s, seed=spec.seed, substeps=plan.plant.substeps)
+            p, k = telemetry(res)
+            m = metrics_mod.compute(p, k, res.period, plan.transient_s, "lockstep", cfg.model.omega_max,
+                                    ref.get("kind", "seed"))
+        metrics = {name: m.get(name) for name in c.metrics}
+    except Exception as exc:  # a crash of the bench on one run: that run is INVALID, the campaign goes on
+        error = f"{type(exc).__name__}: {exc} | {traceback.format_exc(limit=2).splitlines()[-1]}"
+    verdict, _ = judge(case.criteria, metrics)
+    if error:
+        verdict = run_outcome([], bench_failed=True)
+    row.update({name: metrics.get(name) for name in c.metrics})
+    row["verdict"] = verdict.value
+    row["error"] = error
+    return row
+
+
+def run_batch(c: Campaign, specs: list[RunSpec]) -> list[dict[str, Any]]:
+    return [run_one(c, s) for s in specs]
+
+
+def warm() -> str:
+    """Compile the in-process loop in this worker process once, before its first run."""
+    simulate(PlantParams(), ControllerConfig(kind="absc"), {"kind": "seed"}, 0.01)
+    return "warm"

@@ -1,0 +1,412 @@
+"""The campaign file: a plan (or several cases) plus what varies, validated whole before anything runs.
+
+Every error names the field path, what was expected and what came. A valid file resolves into a
+frozen `Campaign` whose `to_dict` goes into the campaign folder, so `--resume` needs the folder
+alone and every row is reproducible from it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from statistics import NormalDist
+from typing import Any
+
+from bench import plan as plan_mod
+from bench.campaign.errors import CampaignError
+from bench.criteria import Criterion
+from bench.errors import PlanError
+from controller_target.config import TUNABLE
+from controller_target.errors import ControllerError
+from controller_target.references import Reference, make_reference
+from plant_emulator.params import PlantParams, SensorParams
+
+# What the compiled in-process path measures (bench.metrics.compute on its telemetry): no bus,
+# no events, no streamed demand, so no latency, lateness, frames or fault-reaction metrics.
+INPROCESS_METRICS = {
+    "tracking_rms_m": "m", "tracking_max_m": "m", "tracking_rms_after_transient_m": "m",
+    "tracking_max_after_transient_m": "m", "tracking_rms_lvdt_m": "m", "control_effort_rms_rad_s": "rad/s",
+    "saturation_time_s": "s",
+}  # fmt: skip
+SQUARE_METRICS = {"steady_state_rms_m": "m", "steady_state_max_m": "m"}  # only with a square reference
+DISTRIBUTIONS = ("uniform", "normal", "log-uniform")
+STATISTICS = ("yield", "p50", "p95", "max", "mean")
+GRID_MODES = ("product", "one-at-a-time")
+MAX_RUNS = 1_000_000
+
+_PLANT_FIELDS = {f.name for f in fields(PlantParams)} - {"sensors"}
+_SENSOR_FIELDS = {f.name for f in fields(SensorParams)}
+_POSITIVE = {"v0a", "v0b", "area", "mass", "beta", "cp", "omega_max", "vs"}  # zero or below is not a plant
+_SECTIONS = {
+    "plant": _PLANT_FIELDS, "sensors": _SENSOR_FIELDS, "perturbation": _PLANT_FIELDS,
+    "controller": set(TUNABLE) - {"rate_hz"},  # the rate is tied to the plan's plant.io_hz
+    "reference": None,  # keys depend on the reference kind; checked by building each reference
+}  # fmt: skip
+_TOP = {"name": str, "description": str, "seed": int, "runs": int, "duration_s": float, "plan": str, "case": list,
+        "criteria": list, "campaign_criteria": list, "vary": dict, "grid_mode": str, "worst": int, "rank_by": str,
+        "compare_to": str}
+_VAR = {"dist": str, "low": float, "high": float, "mean": float, "sd": float, "grid": list, "relative": bool}
+_CASE = {"name": str, "plan": str, "criteria": list, "description": str}
+_CCRIT = {"statistic": str, "metric": str, "min": float, "max": float, "description": str}
+
+
+@dataclass(frozen=True)
+class Variable:
+    """One thing that varies: `section.key`, drawn from a distribution or stepped over a grid."""
+
+    name: str  # "plant.fc", "sensors.lvdt_noise_m", "controller.k1", "reference.amplitude_m", ...
+    dist: str  # one of DISTRIBUTIONS, or "grid"
+    low: float | None = None
+    high: float | None = None
+    mean: float | None = None
+    sd: float | None = None
+    grid: tuple[Any, ...] = ()
+    relative: bool = False  # the value multiplies the case's plan value instead of replacing it
+
+    @property
+    def section(self) -> str:
+        return self.name.split(".", 1)[0]
+
+    @property
+    def key(self) -> str:
+        return self.name.split(".", 1)[1]
+
+    def extremes(self) -> tuple[Any, ...]:
+        """The values validation tries: the bounds of a distribution, every point of a grid."""
+        return self.grid if self.dist == "grid" else (self.low, self.high)
+
+
+@dataclass(frozen=True)
+class CampaignCriterion:
+    """A limit on the whole campaign (or on each case): yield, or a statistic of a metric."""
+
+    statistic: str  # one of STATISTICS
+    metric: str = ""  # none for yield
+    min: float | None = None
+    max: float | None = None
+    description: str = ""
+
+    @property
+    def label(self) -> str:
+        return "yield" if self.statistic == "yield" else f"{self.statistic}({self.metric})"
+
+    def as_criterion(self) -> Criterion:
+        return Criterion(metric=self.label, min=self.min, max=self.max, description=self.description)
+
+
+@dataclass(frozen=True)
+class Case:
+    """One plan of the campaign, with the per-run criteria its runs are judged by."""
+
+    name: str
+    plan: dict[str, Any]  # Plan.to_dict() of the resolved plan (kept, so a folder resumes without the plans/ dir)
+    criteria: tuple[Criterion, ...]
+
+    def load_plan(self) -> plan_mod.Plan:
+        return plan_mod.from_dict(self.plan, source=f"case {self.name}")
+
+
+@dataclass(frozen=True)
+class Campaign:
+    name: str
+    description: str
+    seed: int
+    runs: int  # draws per case and grid point
+    duration_s: float
+    cases: tuple[Case, ...]
+    variables: tuple[Variable, ...]
+    grid_mode: str = "product"
+    campaign_criteria: tuple[CampaignCriterion, ...] = ()
+    worst: int = 5
+    rank_by: str = ""
+    compare_to: str = ""  # a case name: other cases' rank_by metric as a change from it, draw by draw
+    source: str = ""
+    metrics: tuple[str, ...] = field(default=())
+
+    @property
+    def distributions(self) -> tuple[Variable, ...]:
+        return tuple(sorted((v for v in self.variables if v.dist != "grid"), key=lambda v: v.name))
+
+    @property
+    def grids(self) -> tuple[Variable, ...]:
+        return tuple(v for v in self.variables if v.dist == "grid")
+
+    def rank_lower_is_worse(self) -> bool:
+        """Whether a small rank_by value is the bad end (a criterion with only a min on it)."""
+        crit = next((c for case in self.cases for c in case.criteria if c.metric == self.rank_by), None)
+        return crit is not None and crit.max is None and crit.min is not None
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def with_runs(self, runs: int) -> Campaign:
+        if not 1 <= runs <= MAX_RUNS:
+            raise CampaignError(f"--runs: expected 1 to {MAX_RUNS}, got {runs}")
+        return dataclasses.replace(self, runs=runs)
+
+
+def _check_table(data: Any, schema: dict[str, type], where: str) -> dict[str, Any]:
+    if not isinstance(data, dict):
+        raise CampaignError(f"{where}: expected a table, got {data!r}")
+    for key, value in data.items():
+        if key not in schema:
+            raise CampaignError(f"{where}.{key}: unknown key; expected one of {sorted(schema)}")
+        want = schema[key]
+        if want is float:
+            ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+        else:
+            ok = isinstance(value, want) and not (want is int and isinstance(value, bool))
+        if not ok:
+            raise CampaignError(f"{where}.{key}: expected {want.__name__}, got {type(value).__name__} {value!r}")
+    return data
+
+
+def _variable(name: str, data: Any) -> Variable:
+    where = f"vary.{name}"
+    d = _check_table(data, _VAR, where)
+    if ("dist" in d) == ("grid" in d):
+        raise CampaignError(f"{where}: expected exactly one of dist (a distribution) or grid (a list of values), got {sorted(d)}")
+    rel = bool(d.get("relative", False))
+    if "grid" in d:
+        grid = d["grid"]
+        extra = set(d) - {"grid", "relative"}
+        if extra:
+            raise CampaignError(f"{where}: a grid takes no {sorted(extra)}")
+        if not grid:
+            raise CampaignError(f"{where}.grid: expected at least one value, got []")
+        strings = name == "reference.kind"
+        for i, g in enumerate(grid):
+            ok = isinstance(g, str) if strings else isinstance(g, int | float) and not isinstance(g, bool) and math.isfinite(g)
+            if not ok:
+                raise CampaignError(f"{where}.grid[{i}]: expected {'a reference kind' if strings else 'a finite number'}, got {g!r}")
+        return Variable(name, "grid", grid=tuple(grid), relative=rel)
+    dist = d["dist"]
+    if dist not in DISTRIBUTIONS:
+        raise CampaignError(f"{where}.dist: expected one of {list(DISTRIBUTIONS)}, got {dist!r}")
+    if "low" not in d or "high" not in d:
+        raise CampaignError(f"{where}: expected bounds low and high for a {dist} distribution, got {sorted(d)}")
+    lo, hi = float(d["low"]), float(d["high"])
+    if not lo < hi:
+        raise CampaignError(f"{where}: expected low < high, got low {lo!r}, high {hi!r}")
+    if dist == "log-uniform" and lo <= 0:
+        raise CampaignError(f"{where}.low: expected > 0 for a log-uniform distribution, got {lo!r}")
+    mean = sd = None
+    if dist == "normal":
+        if "mean" not in d or "sd" not in d:
+            raise CampaignError(f"{where}: expected mean and sd for a normal distribution, got {sorted(d)}")
+        mean, sd = float(d["mean"]), float(d["sd"])
+        if not sd > 0:
+            raise CampaignError(f"{where}.sd: expected > 0, got {sd!r}")
+        nd = NormalDist(mean, sd)
+        if nd.cdf(hi) - nd.cdf(lo) < 1e-6:
+            raise CampaignError(f"{where}: expected bounds holding some of the normal's mass, got [{lo:g}, {hi:g}] "
+                                f"around mean {mean:g}, sd {sd:g}")
+    elif set(d) & {"mean", "sd"}:
+        raise CampaignError(f"{where}: mean and sd belong to a normal distribution, not {dist!r}")
+    return Variable(name, dist, low=lo, high=hi, mean=mean, sd=sd, relative=rel)
+
+
+def _variables(vary: Any) -> tuple[Variable, ...]:
+    out = []
+    for section, table in _check_table(vary, dict.fromkeys(_SECTIONS, dict), "vary").items():
+        known = _SECTIONS[section]
+        for key, spec in table.items():
+            if known is not None and key not in known:
+                raise CampaignError(f"vary.{section}.{key}: unknown parameter; expected one of {sorted(known)}")
+            var = _variable(f"{section}.{key}", spec)
+            if var.relative and section == "perturbation":
+                raise CampaignError(f"vary.{var.name}.relative: a perturbation is already a factor on the preset")
+            if var.relative and var.key == "kind":
+                raise CampaignError(f"vary.{var.name}.relative: expected false for the reference kind")
+            out.append(var)
+    if not out:
+        raise CampaignError("vary: expected at least one parameter to vary")
+    return tuple(out)
+
+
+def _plan_path(text: str, base: Path) -> str:
+    p = Path(text)
+    if p.suffix and not p.is_absolute() and (base / p).is_file():
+        return str(base / p)
+    return text
+
+
+def _criteria(data: Any, where: str) -> tuple[Criterion, ...]:
+    if not isinstance(data, list):
+        raise CampaignError(f"{where}: expected an array of tables, got {data!r}")
+    out = []
+    for i, c in enumerate(data):
+        c = _check_table(c, {"metric": str, "min": float, "max": float, "marginal": float, "units": str,
+                             "description": str}, f"{where}[{i}]")
+        if "metric" not in c or ("min" not in c and "max" not in c):
+            raise CampaignError(f"{where}[{i}]: expected a metric and a min or max limit, got {sorted(c)}")
+        out.append(Criterion(**{k: (float(v) if k in ("min", "max", "marginal") else v) for k, v in c.items()}))
+    return tuple(out)
+
+
+def _check_values(case: Case, plan: plan_mod.Plan, variables: tuple[Variable, ...]) -> None:
+    """Every bound or grid value must give a plant, a controller and a reference that can be built."""
+    from bench.campaign.runner import apply  # the same code the runs use
+
+    kinds = next((v.grid for v in variables if v.name == "reference.kind"), (plan.reference.get("kind", "seed"),))
+    for kind in kinds:
+        if kind not in Reference._registry or kind in ("stream", "file"):
+            raise CampaignError(f"vary.reference.kind: expected a generated reference kind in-process, got {kind!r}")
+    for var in variables:
+        for value in var.extremes():
+            if var.name == "reference.kind":
+                continue
+            where = f"vary.{var.name} = {value!r} in case {case.name}"
+            if var.section in ("plant", "sensors", "perturbation"):
+                base = _plant_value(plan, var)
+                if isinstance(base, int) and not isinstance(base, bool) and (var.dist != "grid" or value != int(value)):
+                    raise CampaignError(f"vary.{var.name}: expected a grid of integers (an integer parameter), got {value!r}")
+                v = value * base if var.relative else value
+                if var.section == "perturbation" and value < 0:
+                    raise CampaignError(f"{where}: expected a factor >= 0")
+                if var.key in _POSITIVE and var.section != "perturbation" and not v > 0:
+                    raise CampaignError(f"{where}: expected a value giving {var.key} > 0, got {v!r}")
+                if var.section != "perturbation" and base >= 0 and v < 0:
+                    raise CampaignError(f"{where}: expected a value giving {var.key} >= 0, got {v!r}")
+            for kind in kinds:
+                try:
+                    _, _, ref = apply(plan, {var.name: value, "reference.kind": kind}, variables)
+                    make_reference(ref)
+                except (ControllerError, PlanError, ValueError, TypeError) as exc:
+                    raise CampaignError(f"{where}: {exc}") from exc
+
+
+def _plant_value(plan: plan_mod.Plan, var: Variable) -> Any:
+    if var.section == "perturbation":
+        return 1.0
+    params = plan.plant.params()
+    return getattr(params.sensors if var.section == "sensors" else params, var.key)
+
+
+def _metrics_for(plan: plan_mod.Plan, variables: tuple[Variable, ...]) -> set[str]:
+    kinds = next((v.grid for v in variables if v.name == "reference.kind"), (plan.reference.get("kind", "seed"),))
+    return set(INPROCESS_METRICS) | (set(SQUARE_METRICS) if all(k == "square" for k in kinds) else set())
+
+
+def _case(data: Any, where: str, base: Path, default_criteria: tuple[Criterion, ...]) -> tuple[Case, plan_mod.Plan]:
+    d = _check_table(data, _CASE, where)
+    if "plan" not in d:
+        raise CampaignError(f"{where}.plan: missing; expected a plan name or a .toml path")
+    try:
+        plan = plan_mod.load(_plan_path(d["plan"], base))
+    except PlanError as exc:
+        raise CampaignError(f"{where}.plan: {exc}") from exc
+    why = ("events (no bus in-process)" if plan.events else "an external device" if plan.external else
+           "a streamed demand" if plan.demand else "the bus gateway" if plan.gateway else "")
+    if why:
+        raise CampaignError(f"{where}.plan: expected a plan the in-process path can run, got {plan.name!r} with {why}")
+    crit = _criteria(d["criteria"], f"{where}.criteria") if "criteria" in d else default_criteria
+    if not crit:
+        raise CampaignError(f"{where}.criteria: expected per-run criteria here or at the top level (a campaign "
+                            "judges by its own, not by the plan's)")
+    plan_dict = plan.to_dict()
+    plan_dict.pop("resolved")
+    return Case(d.get("name", plan.name), plan_dict, crit), plan
+
+
+def from_dict(data: dict[str, Any], source: str = "<campaign>", base: Path | None = None) -> Campaign:
+    base = base or Path.cwd()
+    _check_table(data, _TOP, source)
+    if "name" not in data:
+        raise CampaignError(f"{source}: name: missing; expected a string")
+    if ("plan" in data) == ("case" in data):
+        raise CampaignError(f"{source}: expected exactly one of plan (one plan) or [[case]] (several), got neither or both")
+    default_crit = _criteria(data.get("criteria", []), "criteria")
+    raw_cases = [{"plan": data["plan"]}] if "plan" in data else data["case"]
+    if not raw_cases:
+        raise CampaignError("case: expected at least one [[case]]")
+    pairs = [_case(c, f"case[{i}]", base, default_crit) for i, c in enumerate(raw_cases)]
+    names = [c.name for c, _ in pairs]
+    if len(set(names)) != len(names):
+        raise CampaignError(f"case: expected distinct case names, got {names}")
+    variables = _variables(data.get("vary", {}))
+    grid_mode = data.get("grid_mode", "product")
+    if grid_mode not in GRID_MODES:
+        raise CampaignError(f"grid_mode: expected one of {list(GRID_MODES)}, got {grid_mode!r}")
+    has_dist = any(v.dist != "grid" for v in variables)
+    if has_dist and "runs" not in data:
+        raise CampaignError("runs: missing; expected the number of draws (distributions are varied)")
+    runs = int(data.get("runs", 1))
+    durations = {p.duration_s for _, p in pairs}
+    duration = float(data.get("duration_s", max(durations)))
+    if not 0 < duration <= 3600:
+        raise CampaignError(f"duration_s: expected > 0 and at most 3600 s, got {duration!r}")
+    for case, plan in pairs:
+        _check_values(case, plan, variables)
+    produced = set.intersection(*(_metrics_for(p, variables) for _, p in pairs))
+    for case, _ in pairs:
+        for c in case.criteria:
+            if c.metric not in produced:
+                raise CampaignError(f"case {case.name}: criterion metric {c.metric!r}: the in-process path does not "
+                                    f"produce it here; expected one of {sorted(produced)}")
+    ccrit = []
+    for i, c in enumerate(data.get("campaign_criteria", [])):
+        c = _check_table(c, _CCRIT, f"campaign_criteria[{i}]")
+        st = c.get("statistic")
+        if st not in STATISTICS:
+            raise CampaignError(f"campaign_criteria[{i}].statistic: expected one of {list(STATISTICS)}, got {st!r}")
+        if (st == "yield") == ("metric" in c):
+            raise CampaignError(f"campaign_criteria[{i}]: expected a metric for {st} (and none for yield), got {sorted(c)}")
+        if st != "yield" and c["metric"] not in produced:
+            raise CampaignError(f"campaign_criteria[{i}].metric: expected one of {sorted(produced)}, got {c['metric']!r}")
+        if "min" not in c and "max" not in c:
+            raise CampaignError(f"campaign_criteria[{i}]: expected a min or max limit")
+        if st == "yield" and not all(0 <= c.get(k, 0) <= 1 for k in ("min", "max")):
+            raise CampaignError(f"campaign_criteria[{i}]: yield is a fraction of runs; expected limits 0 to 1")
+        ccrit.append(CampaignCriterion(**{k: (float(v) if k in ("min", "max") else v) for k, v in c.items()}))
+    rank_by = data.get("rank_by", pairs[0][0].criteria[0].metric)
+    if rank_by not in produced:
+        raise CampaignError(f"rank_by: expected one of {sorted(produced)}, got {rank_by!r}")
+    compare_to = data.get("compare_to", "")
+    if compare_to and compare_to not in names:
+        raise CampaignError(f"compare_to: expected one of the case names {names}, got {compare_to!r}")
+    campaign = Campaign(
+        name=data["name"], description=data.get("description", ""), seed=int(data.get("seed", 0)), runs=runs,
+        duration_s=duration, cases=tuple(c for c, _ in pairs), variables=variables, grid_mode=grid_mode,
+        campaign_criteria=tuple(ccrit), worst=int(data.get("worst", 5)), rank_by=rank_by, compare_to=compare_to,
+        source=source, metrics=tuple(m for m in (*INPROCESS_METRICS, *SQUARE_METRICS) if m in produced),
+    )  # fmt: skip
+    if not 0 <= campaign.worst <= 100:
+        raise CampaignError(f"worst: expected 0 to 100 worst runs to keep as plans, got {campaign.worst}")
+    from bench.campaign.sampling import n_points
+
+    campaign.with_runs(runs)  # the bounds on runs
+    if len(campaign.cases) * n_points(campaign) * runs > MAX_RUNS:
+        raise CampaignError(f"runs: expected at most {MAX_RUNS} runs in all, got "
+                            f"{len(campaign.cases)} cases x {n_points(campaign)} grid points x {runs} draws")
+    return campaign
+
+
+def load(path: str | Path) -> Campaign:
+    """A campaign from TOML; plan paths in it are relative to the file, names are from plans/."""
+    p = Path(path)
+    if not p.exists() and not p.suffix:
+        p = plan_mod.PLAN_DIR / "campaigns" / f"{path}.toml"
+    if not p.is_file():
+        raise CampaignError(f"campaign: expected a .toml file or a name in {plan_mod.PLAN_DIR / 'campaigns'}, got {str(path)!r}")
+    try:
+        data = tomllib.loads(p.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise CampaignError(f"{p}: invalid TOML: {exc}") from exc
+    return from_dict(data, source=str(p), base=p.parent)
+
+
+def from_record(data: dict[str, Any]) -> Campaign:
+    """The frozen campaign a folder stored (campaign.json's "campaign"), for --resume."""
+    try:
+        d = dict(data)
+        d["cases"] = tuple(Case(c["name"], c["plan"], tuple(Criterion(**x) for x in c["criteria"])) for c in d["cases"])
+        d["variables"] = tuple(Variable(**{**v, "grid": tuple(v["grid"])}) for v in d["variables"])
+        d["campaign_criteria"] = tuple(CampaignCriterion(**c) for c in d["campaign_criteria"])
+        d["metrics"] = tuple(d["metrics"])
+        return Campaign(**d)
+    except (KeyError, TypeError) as exc:
+        raise CampaignError(f"campaign record: expected the campaign a folder stores, got a bad entry ({exc})") from exc
