@@ -17,26 +17,28 @@ from typing import Any
 AGREE_REL = 1e-3  # lockstep over the bus computes what the in-process loop computes, up to the codec's rounding
 
 
-def confirm(worst: list[dict[str, Any]], plans: list[Path], metric: str, runs_dir: Path) -> list[dict[str, Any]]:
+def confirm(worst: list[dict[str, Any]], plans: list[Path], runs_dir: Path) -> list[dict[str, Any]]:
     out = []
     runs_dir.mkdir(parents=True, exist_ok=True)
     for w, plan in zip(worst, plans):
+        metric = w["metric"]
         before = set(runs_dir.iterdir())
         proc = subprocess.run([sys.executable, "-m", "bench", "run", str(plan), "--runs-dir", str(runs_dir), "--quiet"],
                               capture_output=True, text=True)
         new = sorted(set(runs_dir.iterdir()) - before)
         record_path = next((p / "summary.json" for p in new if (p / "summary.json").is_file()), None)
         entry: dict[str, Any] = {"rank": w["rank"], "plan": str(plan), "exit_code": proc.returncode,
-                                 "inprocess": {metric: w.get(metric), "verdict": w["verdict"]}}
+                                 "metric": metric,
+                                 "inprocess": {"value": w["value"], "verdict": w["verdict"]}}
         if record_path is None:
             entry.update(agrees=False, error=(proc.stderr or proc.stdout).strip()[-500:] or "no run folder written")
             out.append(entry)
             continue
         rec = json.loads(record_path.read_text())
         bus_value = rec.get("metrics", {}).get(metric)
-        entry["bus"] = {metric: bus_value, "verdict": rec.get("verdict"), "run": str(record_path.parent),
+        entry["bus"] = {"value": bus_value, "verdict": rec.get("verdict"), "run": str(record_path.parent),
                         "transport": rec.get("transport")}
-        a, b = w.get(metric), bus_value
+        a, b = w["value"], bus_value
         rel = abs(b - a) / abs(a) if isinstance(a, float) and isinstance(b, float) and a and math.isfinite(a) else None
         entry["relative_difference"] = rel
         entry["agrees"] = rel is not None and rel <= AGREE_REL and rec.get("verdict") == w["verdict"]

@@ -121,7 +121,7 @@ class Campaign:
     grid_mode: str = "product"
     campaign_criteria: tuple[CampaignCriterion, ...] = ()
     worst: int = 5
-    rank_by: str = ""
+    rank_by: str = ""  # "": each case by its first criterion's metric
     compare_to: str = ""  # a case name: other cases' rank_by metric as a change from it, draw by draw
     source: str = ""
     metrics: tuple[str, ...] = field(default=())
@@ -134,10 +134,25 @@ class Campaign:
     def grids(self) -> tuple[Variable, ...]:
         return tuple(v for v in self.variables if v.dist == "grid")
 
-    def rank_lower_is_worse(self) -> bool:
-        """Whether a small rank_by value is the bad end (a criterion with only a min on it)."""
-        crit = next((c for case in self.cases for c in case.criteria if c.metric == self.rank_by), None)
-        return crit is not None and crit.max is None and crit.min is not None
+    def case(self, name: str) -> Case:
+        return next(x for x in self.cases if x.name == name)
+
+    def key_metric(self, case: str) -> str:
+        """The metric a case's runs are ranked and compared by: rank_by, else its first criterion's."""
+        return self.rank_by or self.case(case).criteria[0].metric
+
+    def badness(self, row: dict[str, Any]) -> float:
+        """How far a run is from its key criterion's limit, comparable across cases: value / max (or min / value)."""
+        m = self.key_metric(row["case"])
+        v = row.get(m)
+        if v is None or not math.isfinite(v):
+            return math.inf
+        crit = next((c for c in self.case(row["case"]).criteria if c.metric == m), None)
+        if crit is None or (crit.max is None and crit.min is None):
+            return v
+        if crit.max is not None:
+            return v / crit.max if crit.max else v
+        return crit.min / v if v else math.inf
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -181,7 +196,8 @@ def _variable(name: str, data: Any) -> Variable:
         for i, g in enumerate(grid):
             ok = isinstance(g, str) if strings else isinstance(g, int | float) and not isinstance(g, bool) and math.isfinite(g)
             if not ok:
-                raise CampaignError(f"{where}.grid[{i}]: expected {'a reference kind' if strings else 'a finite number'}, got {g!r}")
+                want = "a reference kind" if strings else "a finite number"
+                raise CampaignError(f"{where}.grid[{i}]: expected {want}, got {g!r}")
         return Variable(name, "grid", grid=tuple(grid), relative=rel)
     dist = d["dist"]
     if dist not in DISTRIBUTIONS:
@@ -362,8 +378,8 @@ def from_dict(data: dict[str, Any], source: str = "<campaign>", base: Path | Non
         if st == "yield" and not all(0 <= c.get(k, 0) <= 1 for k in ("min", "max")):
             raise CampaignError(f"campaign_criteria[{i}]: yield is a fraction of runs; expected limits 0 to 1")
         ccrit.append(CampaignCriterion(**{k: (float(v) if k in ("min", "max") else v) for k, v in c.items()}))
-    rank_by = data.get("rank_by", pairs[0][0].criteria[0].metric)
-    if rank_by not in produced:
+    rank_by = data.get("rank_by", "")
+    if rank_by and rank_by not in produced:
         raise CampaignError(f"rank_by: expected one of {sorted(produced)}, got {rank_by!r}")
     compare_to = data.get("compare_to", "")
     if compare_to and compare_to not in names:

@@ -74,19 +74,16 @@ def _figures(c: Campaign, rows: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def worst(c: Campaign, rows: list[dict[str, Any]], n: int) -> list[dict[str, Any]]:
-    """Failed runs first, then by rank_by at its bad end (a diverged run is the worst)."""
-    low_bad = c.rank_lower_is_worse()
+    """Failed runs first, then by distance to the key criterion's limit (a diverged run is the worst)."""
 
-    def badness(r: dict[str, Any]) -> tuple[int, float]:
-        v = r.get(c.rank_by)
-        if v is None or not math.isfinite(v):
-            return (0, -math.inf)
-        return (1 if _passed(r) else 0, v if low_bad else -v)
+    def order(r: dict[str, Any]) -> tuple[int, float, int]:
+        return (1 if _passed(r) else 0, -c.badness(r), r["run"])
 
     names = [v.name for v in c.variables]
     return [{"rank": i + 1, "run": r["run"], "case": r["case"], "point": r["point"], "draw": r["draw"], "seed": r["seed"],
-             "parameters": {k: r.get(k) for k in names if r.get(k) is not None}, c.rank_by: r.get(c.rank_by),
-             "verdict": r["verdict"], "error": r["error"]} for i, r in enumerate(sorted(rows, key=badness)[:n])]
+             "parameters": {k: r.get(k) for k in names if r.get(k) is not None}, "metric": c.key_metric(r["case"]),
+             "value": r.get(c.key_metric(r["case"])), "of_limit": c.badness(r), "verdict": r["verdict"],
+             "error": r["error"]} for i, r in enumerate(sorted(rows, key=order)[:n])]
 
 
 def paired(c: Campaign, rows: list[dict[str, Any]]) -> dict[str, Any]:
@@ -96,7 +93,8 @@ def paired(c: Campaign, rows: list[dict[str, Any]]) -> dict[str, Any]:
     out: dict[str, Any] = {}
 
     def change(r: dict[str, Any], base: dict[str, Any] | None) -> float | None:
-        a, b = r.get(c.rank_by), (base or {}).get(c.rank_by)
+        m = c.key_metric(r["case"])
+        a, b = r.get(m), (base or {}).get(m)
         if a is None or b is None or not b or not math.isfinite(a) or not math.isfinite(b):
             return None
         return 100.0 * (a / b - 1.0)
@@ -113,7 +111,7 @@ def paired(c: Campaign, rows: list[dict[str, Any]]) -> dict[str, Any]:
                 (r, change(r, base), bool(base) and _passed(r) and _passed(base)))
     for key, items in groups.items():
         ch = [x for _, x, _ in items]
-        out[key] = {"metric": c.rank_by, "change_pct": stats(ch), "n": len(items),
+        out[key] = {"metric": c.key_metric(items[0][0]["case"]), "change_pct": stats(ch), "n": len(items),
                     "both_passed": sum(ok for _, _, ok in items)}
     return out
 
@@ -128,9 +126,10 @@ def paired_rows(c: Campaign, rows: list[dict[str, Any]]) -> list[dict[str, Any]]
         base = index.get((c.compare_to, r["point"], r["draw"]))
         if r["case"] == c.compare_to or base is None:
             continue
-        a, b = r.get(c.rank_by), base.get(c.rank_by)
+        m = c.key_metric(r["case"])
+        a, b = r.get(m), base.get(m)
         ch = 100.0 * (a / b - 1.0) if a is not None and b and math.isfinite(a) and math.isfinite(b) else None
-        out.append({"draw": r["draw"], "point": r["point"], "case": r["case"], f"{c.compare_to}": b, "value": a,
+        out.append({"draw": r["draw"], "point": r["point"], "case": r["case"], "metric": m, c.compare_to: b, "value": a,
                     "change_pct": ch, "both_passed": _passed(r) and _passed(base),
                     **{v.name: r.get(v.name) for v in c.variables}})
     return out
@@ -149,5 +148,6 @@ def summarise(c: Campaign, rows: list[dict[str, Any]], planned: int) -> dict[str
     invalid = any(r["verdict"] == RunOutcome.INVALID.value for r in rows) or len(rows) < planned
     verdict = run_outcome(outcomes, bench_failed=invalid)
     return {"name": c.name, "n_runs": len(rows), "n_planned": planned, **_figures(c, rows), "groups": group_out,
-            "verdict": verdict.value, "rank_by": c.rank_by, "worst": worst(c, rows, max(c.worst, 1)),
+            "verdict": verdict.value, "key_metrics": {x.name: c.key_metric(x.name) for x in c.cases},
+            "worst": worst(c, rows, max(c.worst, 1)),
             "paired": paired(c, rows)}

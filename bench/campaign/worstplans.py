@@ -55,15 +55,16 @@ def dumps(d: dict[str, Any]) -> str:
 
 def plan_for(c: Campaign, row: dict[str, Any], name: str, folder: Path) -> dict[str, Any]:
     """The plan of one run: the case's plan with the run's values, duration and noise seed, lockstep over the bus."""
-    case = next(x for x in c.cases if x.name == row["case"])
+    case = c.case(row["case"])
     plan = case.load_plan()
     names = {v.name for v in c.variables}
     values = {k: row[k] for k in names if row.get(k) is not None}
     plant, cfg, ref = apply(plan, values, c.variables)
     d = dict(case.plan)
+    key = c.key_metric(row["case"])
     d.update(name=name, mode="lockstep", transport="auto", duration_s=c.duration_s, seed=int(row["seed"]),
              description=f"campaign {c.name}, run {row['run']} ({row['case']}, draw {row['draw']}): "
-                         f"{c.rank_by} {row.get(c.rank_by)!r} in-process, verdict {row['verdict']}")
+                         f"{key} {row.get(key)!r} in-process, verdict {row['verdict']}")
     plant_section = dict(d["plant"])
     if any(n.split(".")[0] in ("plant", "sensors") for n in values):
         preset = folder / f"{name}.plant.toml"

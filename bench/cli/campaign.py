@@ -71,12 +71,12 @@ def run(args: argparse.Namespace) -> int:
         from bench.campaign.confirm import confirm
 
         doc["confirm_worst"] = confirm(doc["worst"], [Path(p) for p in doc["worst_plans"]][: args.confirm_worst],
-                                       c.rank_by, out / "sessions")
+                                       out / "sessions")
         (out / folder_mod.CAMPAIGN_JSON).write_text(json.dumps(doc, indent=2, default=str))
         for e in doc["confirm_worst"]:
             bus = e.get("bus", {})
-            print(f"worst-{e['rank']}: in-process {c.rank_by} {e['inprocess'][c.rank_by]!r} {e['inprocess']['verdict']}, "
-                  f"bus {bus.get(c.rank_by)!r} {bus.get('verdict')} -> {'agrees' if e['agrees'] else 'DIFFERS'}"
+            print(f"worst-{e['rank']}: in-process {e['metric']} {e['inprocess']['value']!r} {e['inprocess']['verdict']}, "
+                  f"bus {bus.get('value')!r} {bus.get('verdict')} -> {'agrees' if e['agrees'] else 'DIFFERS'}"
                   f"{' (' + e['error'] + ')' if e.get('error') else ''}")
     print(f"saved {out}/runs.csv, campaign.json, plots, worst-N.toml")
     return int(exit_code(RunOutcome(doc["verdict"])))
@@ -87,19 +87,21 @@ def _num(v: Any) -> str:
 
 
 def format_summary(doc: dict[str, Any]) -> str:
-    m = doc["rank_by"]
     lines = [f"campaign {doc['name']}: {doc['n_runs']}/{doc['n_planned']} runs, {doc['state']}, engine {doc['engine']} "
              f"x{doc['workers']}, {_num(doc['this_session']['runs_per_s'])} runs/s; verdict {doc['verdict']}",
-             f"| group | runs | yield | {m} p50 | p95 | max | campaign criteria |", "|---|---|---|---|---|---|---|"]
+             "| group | runs | yield | metric | p50 | p95 | max | campaign criteria |", "|---|---|---|---|---|---|---|---|"]
     for key, g in doc["groups"].items():
+        m = doc["key_metrics"][key.split(" | ")[0]]
         s = g["metrics"].get(m, {})
         crit = "; ".join(f"{j['criterion']} {_num(j['value'])} {j['outcome']}" for j in g["campaign_criteria"]) or "-"
         y = "-" if g["yield"] is None else f"{100 * g['yield']:.1f}%"
-        lines.append(f"| {key} | {g['n_runs']} | {y} | {_num(s.get('p50'))} | {_num(s.get('p95'))} | {_num(s.get('max'))} "
+        lines.append(f"| {key} | {g['n_runs']} | {y} | {m} | {_num(s.get('p50'))} | {_num(s.get('p95'))} | {_num(s.get('max'))} "
                      f"| {crit} |")
     for key, p in doc.get("paired", {}).items():
         ch = p["change_pct"]
-        lines.append(f"{key}: {m} change p50 {_num(ch.get('p50'))}%, min {_num(ch.get('min'))}%, max {_num(ch.get('max'))}%")
+        lines.append(f"{key}: {p['metric']} change p50 {_num(ch.get('p50'))}%, "
+                     f"min {_num(ch.get('min'))}%, max {_num(ch.get('max'))}%")
     for w in doc["worst"][:3]:
-        lines.append(f"worst {w['rank']}: run {w['run']} ({w['case']}) {m} {_num(w.get(m))} {w['verdict']} {w['parameters']}")
+        lines.append(f"worst {w['rank']}: run {w['run']} ({w['case']}) {w['metric']} {_num(w['value'])} {w['verdict']} "
+                     f"{w['parameters']}")
     return "\n".join(lines)

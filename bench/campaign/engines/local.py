@@ -15,7 +15,7 @@ from bench.campaign.engines.base import Engine
 
 def _init_worker() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and stops the pool
-    runner.warm()  # compile once per worker process, never per run
+    runner.warm()  # compiled already when forked from a warm parent; else once per worker, never per run
 
 
 class LocalPool(Engine):
@@ -23,8 +23,10 @@ class LocalPool(Engine):
 
     def start(self) -> int:
         n = self.requested_workers or len(os.sched_getaffinity(0))
-        # fork: the workers inherit the imported bench instead of importing it again
-        ctx = multiprocessing.get_context("fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn")
+        fork = "fork" in multiprocessing.get_all_start_methods()
+        if fork:
+            runner.warm()  # compile once here: every forked worker inherits the compiled loop
+        ctx = multiprocessing.get_context("fork" if fork else "spawn")
         self._pool = ProcessPoolExecutor(max_workers=n, mp_context=ctx, initializer=_init_worker)
         return n
 
@@ -36,4 +38,6 @@ class LocalPool(Engine):
             yield fut.result()
 
     def stop(self, cancel: bool) -> None:
-        self._pool.shutdown(wait=not cancel, cancel_futures=cancel)
+        # wait even when cancelling: the running batches end in seconds, and no pool thread may
+        # outlive the pool (a later fork would copy its held locks)
+        self._pool.shutdown(wait=True, cancel_futures=cancel)
