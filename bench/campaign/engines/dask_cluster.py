@@ -9,6 +9,7 @@ see `loopback.py`).
 
 from __future__ import annotations
 
+import queue
 from collections.abc import Callable, Iterator
 from typing import Any, ClassVar
 
@@ -44,10 +45,11 @@ class DaskCluster(Engine):
         return fut
 
     def finished(self, handles: list[Any]) -> Iterator[Any]:
-        from distributed import as_completed
-
-        for fut in as_completed(handles):
-            yield fut.result()
+        done: queue.Queue = queue.Queue()  # distributed.as_completed would want a process-wide default client
+        for fut in handles:
+            fut.add_done_callback(done.put)
+        for _ in handles:
+            yield done.get().result()
 
     def stop(self, cancel: bool) -> None:
         if cancel and self._handles:
