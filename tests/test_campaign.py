@@ -186,3 +186,14 @@ def test_resume_refuses_a_folder_that_is_not_a_campaign(tmp_path, capsys):
     assert main(["campaign", "--resume", str(tmp_path)]) == 2
     assert "expected a campaign folder" in capsys.readouterr().err
     shutil.rmtree(tmp_path)
+
+
+def test_the_default_path_imports_no_cluster_engine():
+    import subprocess
+    import sys
+
+    code = ("import sys; from bench.cli import main; import bench.cli.campaign, bench.campaign.folder, "
+            "bench.campaign.benchmark; from bench.campaign.engines import get_engine; get_engine('local'); "
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in ('dask', 'distributed', 'ray')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"

@@ -5,11 +5,11 @@ from __future__ import annotations
 import json
 
 import pytest
+from test_campaign import small
 
 from bench.campaign import folder
 from bench.campaign.engines import get_engine
 from bench.campaign.errors import EngineError
-from test_campaign import small
 
 pytest.importorskip("distributed", reason="the cluster extra is not installed: pip install -e '.[dev,cluster]'")
 

@@ -8,6 +8,7 @@ on an interrupt, so every engine treats runs the same way (python-can's BusABC p
 from __future__ import annotations
 
 import importlib
+import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterator
 from typing import Any, ClassVar
@@ -47,11 +48,14 @@ class Engine(ABC):
 
     def describe(self) -> dict[str, Any]:
         return {"engine": self.name, "workers": getattr(self, "workers", self.requested_workers),
-                "address": self.address or None}
+                "address": self.address or None, "timing": getattr(self, "timing", {})}
 
     def run(self, campaign: Campaign, specs: list[RunSpec], on_rows: Callable[[list[dict[str, Any]]], None]) -> None:
         """Run every spec; call on_rows with each finished batch's rows (in the order batches finish)."""
+        t0 = time.monotonic()
         self.workers = self.start()
+        t1 = time.monotonic()
+        self.timing = {"start_s": t1 - t0}  # workers up and warm
         cancel = True
         try:
             if not specs:
@@ -64,6 +68,7 @@ class Engine(ABC):
                 on_rows(rows)
             cancel = False
         finally:
+            self.timing["runs_s"] = time.monotonic() - t1
             self.stop(cancel)
 
 
