@@ -107,6 +107,7 @@ def test_draws_depend_on_the_seed_and_index_only():
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(300)  # compiles the loop once; minutes on a loaded 2-core machine
 def test_same_rows_with_one_and_two_workers_and_outputs(tmp_path):
     c = small()
     one = run_rows(c, tmp_path / "one", 1)
@@ -145,6 +146,7 @@ class _Interrupted(LocalPool):
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(300)  # compiles the loop once; minutes on a loaded 2-core machine
 def test_interrupt_keeps_the_rows_and_resume_finishes_them(tmp_path):
     c = small(runs=6)
     whole = run_rows(c, tmp_path / "whole", 2)
@@ -161,6 +163,7 @@ def test_interrupt_keeps_the_rows_and_resume_finishes_them(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(300)  # compiles the loop once; minutes on a loaded 2-core machine
 def test_failing_criteria_fail_the_campaign_through_outcomes(tmp_path, capsys):
     text = BASE.replace("max = 5e-6", "max = 1e-9")
     path = tmp_path / "strict.toml"

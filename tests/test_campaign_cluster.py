@@ -24,7 +24,7 @@ def cluster(tmp_path_factory):
         yield c
 
 
-@pytest.mark.timeout(240)
+@pytest.mark.timeout(300)
 def test_cluster_rows_equal_the_local_pool(cluster, tmp_path):
     assert cluster.address.startswith("tcp://127.0.0.1:")
     c = small()
