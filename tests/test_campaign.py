@@ -200,3 +200,20 @@ def test_the_default_path_imports_no_cluster_engine():
             "print(sorted(m for m in sys.modules if m.split('.')[0] in ('dask', 'distributed', 'ray')))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
+
+
+def test_values_reach_every_section_of_the_plan():
+    plan = plan_mod.load("table2-absc-perturbed")  # fc, mu, leak x1.5 on seed-table1
+    variables = (spec.Variable("perturbation.fc", "grid", grid=(2.0,)),
+                 spec.Variable("plant.mass", "grid", grid=(1.1,), relative=True),
+                 spec.Variable("plant.motor_tau", "grid", grid=(0.004,)),
+                 spec.Variable("sensors.lvdt_delay_samples", "grid", grid=(2,)),
+                 spec.Variable("controller.k1", "grid", grid=(0.5,), relative=True),
+                 spec.Variable("reference.kind", "grid", grid=("sine",)),
+                 spec.Variable("reference.frequency_hz", "grid", grid=(0.3,)))
+    values = {v.name: v.grid[0] for v in variables}
+    plant, cfg, ref = apply(plan, values, variables)
+    assert plant.fc == 370.0 * 2.0 and plant.mu == 2318.0 * 1.5 and plant.mass == 5.0 * 1.1
+    assert plant.motor_tau == 0.004 and plant.sensors.lvdt_delay_samples == 2
+    assert cfg.k1 == 25.0 and cfg.k2 == 40.0 and cfg.rate_hz == 10000.0  # seed-table2's k1 = 50, halved
+    assert ref == {"kind": "sine", "frequency_hz": 0.3}
