@@ -18,7 +18,7 @@ from bench.campaign.errors import EngineError
 from bench.campaign.sampling import RunSpec
 from bench.campaign.spec import Campaign
 
-MAX_BATCH = 8  # runs per task: few enough that an interrupt loses little, enough to hide the per-task cost
+MAX_BATCH = 4  # runs per task: few enough that an interrupt loses little, enough to hide the per-task cost
 
 
 class Engine(ABC):
@@ -61,6 +61,8 @@ class Engine(ABC):
             if not specs:
                 cancel = False
                 return
+            # draw by draw across cases and grid points: an interrupted campaign has every case equally far
+            specs = sorted(specs, key=lambda s: (s.draw, s.case, s.point))
             size = max(1, min(MAX_BATCH, len(specs) // (4 * self.workers) or 1))
             batches = [specs[i : i + size] for i in range(0, len(specs), size)]
             handles = [self.submit(runner.run_batch, campaign, b) for b in batches]

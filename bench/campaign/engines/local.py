@@ -38,6 +38,12 @@ class LocalPool(Engine):
             yield fut.result()
 
     def stop(self, cancel: bool) -> None:
-        # wait even when cancelling: the running batches end in seconds, and no pool thread may
-        # outlive the pool (a later fork would copy its held locks)
-        self._pool.shutdown(wait=True, cancel_futures=cancel)
+        if cancel:  # an interrupt: end the running batches now (their runs are not in runs.csv; resume redoes them)
+            procs = list(getattr(self._pool, "_processes", {}).values())
+            self._pool.shutdown(wait=False, cancel_futures=True)
+            for p in procs:
+                p.terminate()
+            for p in procs:
+                p.join(timeout=10)
+        # then wait: no pool thread may outlive the pool (a later fork would copy its held locks)
+        self._pool.shutdown(wait=True)
