@@ -16,7 +16,8 @@ import numpy as np
 
 from bench import metrics as metrics_mod
 from bench.campaign.sampling import RunSpec
-from bench.campaign.spec import Campaign, Variable
+from bench.campaign.spec import Campaign
+from bench.campaign.variables import Variable
 from bench.outcomes import CriterionOutcome, RunOutcome, run_outcome
 from bench.plan import Plan
 from bench.simulate import SimResult, simulate

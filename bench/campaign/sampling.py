@@ -17,7 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from bench.campaign.spec import Campaign, Variable
+from bench.campaign.spec import Campaign
+from bench.campaign.variables import Variable
 
 
 @dataclass(frozen=True)

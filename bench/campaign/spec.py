@@ -10,19 +10,15 @@ from __future__ import annotations
 import dataclasses
 import math
 import tomllib
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from pathlib import Path
-from statistics import NormalDist
 from typing import Any
 
 from bench import plan as plan_mod
 from bench.campaign.errors import CampaignError
+from bench.campaign.variables import Variable, check_table, check_values, parse_vary
 from bench.criteria import Criterion
 from bench.errors import PlanError
-from controller_target.config import TUNABLE
-from controller_target.errors import ControllerError
-from controller_target.references import Reference, make_reference
-from plant_emulator.params import PlantParams, SensorParams
 
 # What the compiled in-process path measures (bench.metrics.compute on its telemetry): no bus,
 # no events, no streamed demand, so no latency, lateness, frames or fault-reaction metrics.
@@ -32,51 +28,16 @@ INPROCESS_METRICS = {
     "saturation_time_s": "s",
 }  # fmt: skip
 SQUARE_METRICS = {"steady_state_rms_m": "m", "steady_state_max_m": "m"}  # only with a square reference
-DISTRIBUTIONS = ("uniform", "normal", "log-uniform")
+
 STATISTICS = ("yield", "p50", "p95", "max", "mean")
 GRID_MODES = ("product", "one-at-a-time")
 MAX_RUNS = 1_000_000
 
-_PLANT_FIELDS = {f.name for f in fields(PlantParams)} - {"sensors"}
-_SENSOR_FIELDS = {f.name for f in fields(SensorParams)}
-_POSITIVE = {"v0a", "v0b", "area", "mass", "beta", "cp", "omega_max", "vs"}  # zero or below is not a plant
-_SECTIONS = {
-    "plant": _PLANT_FIELDS, "sensors": _SENSOR_FIELDS, "perturbation": _PLANT_FIELDS,
-    "controller": set(TUNABLE) - {"rate_hz"},  # the rate is tied to the plan's plant.io_hz
-    "reference": None,  # keys depend on the reference kind; checked by building each reference
-}  # fmt: skip
 _TOP = {"name": str, "description": str, "seed": int, "runs": int, "duration_s": float, "plan": str, "case": list,
         "criteria": list, "campaign_criteria": list, "vary": dict, "grid_mode": str, "worst": int, "rank_by": str,
         "compare_to": str}
-_VAR = {"dist": str, "low": float, "high": float, "mean": float, "sd": float, "grid": list, "relative": bool}
 _CASE = {"name": str, "plan": str, "criteria": list, "description": str}
 _CCRIT = {"statistic": str, "metric": str, "min": float, "max": float, "description": str}
-
-
-@dataclass(frozen=True)
-class Variable:
-    """One thing that varies: `section.key`, drawn from a distribution or stepped over a grid."""
-
-    name: str  # "plant.fc", "sensors.lvdt_noise_m", "controller.k1", "reference.amplitude_m", ...
-    dist: str  # one of DISTRIBUTIONS, or "grid"
-    low: float | None = None
-    high: float | None = None
-    mean: float | None = None
-    sd: float | None = None
-    grid: tuple[Any, ...] = ()
-    relative: bool = False  # the value multiplies the case's plan value instead of replacing it
-
-    @property
-    def section(self) -> str:
-        return self.name.split(".", 1)[0]
-
-    @property
-    def key(self) -> str:
-        return self.name.split(".", 1)[1]
-
-    def extremes(self) -> tuple[Any, ...]:
-        """The values validation tries: the bounds of a distribution, every point of a grid."""
-        return self.grid if self.dist == "grid" else (self.low, self.high)
 
 
 @dataclass(frozen=True)
@@ -163,86 +124,6 @@ class Campaign:
         return dataclasses.replace(self, runs=runs)
 
 
-def _check_table(data: Any, schema: dict[str, type], where: str) -> dict[str, Any]:
-    if not isinstance(data, dict):
-        raise CampaignError(f"{where}: expected a table, got {data!r}")
-    for key, value in data.items():
-        if key not in schema:
-            raise CampaignError(f"{where}.{key}: unknown key; expected one of {sorted(schema)}")
-        want = schema[key]
-        if want is float:
-            ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
-        else:
-            ok = isinstance(value, want) and not (want is int and isinstance(value, bool))
-        if not ok:
-            raise CampaignError(f"{where}.{key}: expected {want.__name__}, got {type(value).__name__} {value!r}")
-    return data
-
-
-def _variable(name: str, data: Any) -> Variable:
-    where = f"vary.{name}"
-    d = _check_table(data, _VAR, where)
-    if ("dist" in d) == ("grid" in d):
-        raise CampaignError(f"{where}: expected exactly one of dist (a distribution) or grid (a list of values), got {sorted(d)}")
-    rel = bool(d.get("relative", False))
-    if "grid" in d:
-        grid = d["grid"]
-        extra = set(d) - {"grid", "relative"}
-        if extra:
-            raise CampaignError(f"{where}: a grid takes no {sorted(extra)}")
-        if not grid:
-            raise CampaignError(f"{where}.grid: expected at least one value, got []")
-        strings = name == "reference.kind"
-        for i, g in enumerate(grid):
-            ok = isinstance(g, str) if strings else isinstance(g, int | float) and not isinstance(g, bool) and math.isfinite(g)
-            if not ok:
-                want = "a reference kind" if strings else "a finite number"
-                raise CampaignError(f"{where}.grid[{i}]: expected {want}, got {g!r}")
-        return Variable(name, "grid", grid=tuple(grid), relative=rel)
-    dist = d["dist"]
-    if dist not in DISTRIBUTIONS:
-        raise CampaignError(f"{where}.dist: expected one of {list(DISTRIBUTIONS)}, got {dist!r}")
-    if "low" not in d or "high" not in d:
-        raise CampaignError(f"{where}: expected bounds low and high for a {dist} distribution, got {sorted(d)}")
-    lo, hi = float(d["low"]), float(d["high"])
-    if not lo < hi:
-        raise CampaignError(f"{where}: expected low < high, got low {lo!r}, high {hi!r}")
-    if dist == "log-uniform" and lo <= 0:
-        raise CampaignError(f"{where}.low: expected > 0 for a log-uniform distribution, got {lo!r}")
-    mean = sd = None
-    if dist == "normal":
-        if "mean" not in d or "sd" not in d:
-            raise CampaignError(f"{where}: expected mean and sd for a normal distribution, got {sorted(d)}")
-        mean, sd = float(d["mean"]), float(d["sd"])
-        if not sd > 0:
-            raise CampaignError(f"{where}.sd: expected > 0, got {sd!r}")
-        nd = NormalDist(mean, sd)
-        if nd.cdf(hi) - nd.cdf(lo) < 1e-6:
-            raise CampaignError(f"{where}: expected bounds holding some of the normal's mass, got [{lo:g}, {hi:g}] "
-                                f"around mean {mean:g}, sd {sd:g}")
-    elif set(d) & {"mean", "sd"}:
-        raise CampaignError(f"{where}: mean and sd belong to a normal distribution, not {dist!r}")
-    return Variable(name, dist, low=lo, high=hi, mean=mean, sd=sd, relative=rel)
-
-
-def _variables(vary: Any) -> tuple[Variable, ...]:
-    out = []
-    for section, table in _check_table(vary, dict.fromkeys(_SECTIONS, dict), "vary").items():
-        known = _SECTIONS[section]
-        for key, spec in table.items():
-            if known is not None and key not in known:
-                raise CampaignError(f"vary.{section}.{key}: unknown parameter; expected one of {sorted(known)}")
-            var = _variable(f"{section}.{key}", spec)
-            if var.relative and section == "perturbation":
-                raise CampaignError(f"vary.{var.name}.relative: a perturbation is already a factor on the preset")
-            if var.relative and var.key == "kind":
-                raise CampaignError(f"vary.{var.name}.relative: expected false for the reference kind")
-            out.append(var)
-    if not out:
-        raise CampaignError("vary: expected at least one parameter to vary")
-    return tuple(out)
-
-
 def _plan_path(text: str, base: Path) -> str:
     p = Path(text)
     if p.suffix and not p.is_absolute() and (base / p).is_file():
@@ -255,51 +136,12 @@ def _criteria(data: Any, where: str) -> tuple[Criterion, ...]:
         raise CampaignError(f"{where}: expected an array of tables, got {data!r}")
     out = []
     for i, c in enumerate(data):
-        c = _check_table(c, {"metric": str, "min": float, "max": float, "marginal": float, "units": str,
+        c = check_table(c, {"metric": str, "min": float, "max": float, "marginal": float, "units": str,
                              "description": str}, f"{where}[{i}]")
         if "metric" not in c or ("min" not in c and "max" not in c):
             raise CampaignError(f"{where}[{i}]: expected a metric and a min or max limit, got {sorted(c)}")
         out.append(Criterion(**{k: (float(v) if k in ("min", "max", "marginal") else v) for k, v in c.items()}))
     return tuple(out)
-
-
-def _check_values(case: Case, plan: plan_mod.Plan, variables: tuple[Variable, ...]) -> None:
-    """Every bound or grid value must give a plant, a controller and a reference that can be built."""
-    from bench.campaign.runner import apply  # the same code the runs use
-
-    kinds = next((v.grid for v in variables if v.name == "reference.kind"), (plan.reference.get("kind", "seed"),))
-    for kind in kinds:
-        if kind not in Reference._registry or kind in ("stream", "file"):
-            raise CampaignError(f"vary.reference.kind: expected a generated reference kind in-process, got {kind!r}")
-    for var in variables:
-        for value in var.extremes():
-            if var.name == "reference.kind":
-                continue
-            where = f"vary.{var.name} = {value!r} in case {case.name}"
-            if var.section in ("plant", "sensors", "perturbation"):
-                base = _plant_value(plan, var)
-                if isinstance(base, int) and not isinstance(base, bool) and (var.dist != "grid" or value != int(value)):
-                    raise CampaignError(f"vary.{var.name}: expected a grid of integers (an integer parameter), got {value!r}")
-                v = value * base if var.relative else value
-                if var.section == "perturbation" and value < 0:
-                    raise CampaignError(f"{where}: expected a factor >= 0")
-                if var.key in _POSITIVE and var.section != "perturbation" and not v > 0:
-                    raise CampaignError(f"{where}: expected a value giving {var.key} > 0, got {v!r}")
-                if var.section != "perturbation" and base >= 0 and v < 0:
-                    raise CampaignError(f"{where}: expected a value giving {var.key} >= 0, got {v!r}")
-            for kind in kinds:
-                try:
-                    _, _, ref = apply(plan, {var.name: value, "reference.kind": kind}, variables)
-                    make_reference(ref)
-                except (ControllerError, PlanError, ValueError, TypeError) as exc:
-                    raise CampaignError(f"{where}: {exc}") from exc
-
-
-def _plant_value(plan: plan_mod.Plan, var: Variable) -> Any:
-    if var.section == "perturbation":
-        return 1.0
-    params = plan.plant.params()
-    return getattr(params.sensors if var.section == "sensors" else params, var.key)
 
 
 def _metrics_for(plan: plan_mod.Plan, variables: tuple[Variable, ...]) -> set[str]:
@@ -308,7 +150,7 @@ def _metrics_for(plan: plan_mod.Plan, variables: tuple[Variable, ...]) -> set[st
 
 
 def _case(data: Any, where: str, base: Path, default_criteria: tuple[Criterion, ...]) -> tuple[Case, plan_mod.Plan]:
-    d = _check_table(data, _CASE, where)
+    d = check_table(data, _CASE, where)
     if "plan" not in d:
         raise CampaignError(f"{where}.plan: missing; expected a plan name or a .toml path")
     try:
@@ -330,7 +172,7 @@ def _case(data: Any, where: str, base: Path, default_criteria: tuple[Criterion, 
 
 def from_dict(data: dict[str, Any], source: str = "<campaign>", base: Path | None = None) -> Campaign:
     base = base or Path.cwd()
-    _check_table(data, _TOP, source)
+    check_table(data, _TOP, source)
     if "name" not in data:
         raise CampaignError(f"{source}: name: missing; expected a string")
     if ("plan" in data) == ("case" in data):
@@ -343,7 +185,7 @@ def from_dict(data: dict[str, Any], source: str = "<campaign>", base: Path | Non
     names = [c.name for c, _ in pairs]
     if len(set(names)) != len(names):
         raise CampaignError(f"case: expected distinct case names, got {names}")
-    variables = _variables(data.get("vary", {}))
+    variables = parse_vary(data.get("vary", {}))
     grid_mode = data.get("grid_mode", "product")
     if grid_mode not in GRID_MODES:
         raise CampaignError(f"grid_mode: expected one of {list(GRID_MODES)}, got {grid_mode!r}")
@@ -356,7 +198,7 @@ def from_dict(data: dict[str, Any], source: str = "<campaign>", base: Path | Non
     if not 0 < duration <= 3600:
         raise CampaignError(f"duration_s: expected > 0 and at most 3600 s, got {duration!r}")
     for case, plan in pairs:
-        _check_values(case, plan, variables)
+        check_values(case, plan, variables)
     produced = set.intersection(*(_metrics_for(p, variables) for _, p in pairs))
     for case, _ in pairs:
         for c in case.criteria:
@@ -365,7 +207,7 @@ def from_dict(data: dict[str, Any], source: str = "<campaign>", base: Path | Non
                                     f"produce it here; expected one of {sorted(produced)}")
     ccrit = []
     for i, c in enumerate(data.get("campaign_criteria", [])):
-        c = _check_table(c, _CCRIT, f"campaign_criteria[{i}]")
+        c = check_table(c, _CCRIT, f"campaign_criteria[{i}]")
         st = c.get("statistic")
         if st not in STATISTICS:
             raise CampaignError(f"campaign_criteria[{i}].statistic: expected one of {list(STATISTICS)}, got {st!r}")
