@@ -26,10 +26,17 @@ def write(c: Campaign, rows: list[dict[str, Any]], folder: Path) -> list[Path]:
     paths = []
     for m in metrics:
         fig, ax = plt.subplots(figsize=(8, 4.5))
+        every = _finite([r.get(m) for r in rows])
+        log = bool(every) and min(every) > 0 and max(every) > 100 * min(every)  # cases decades apart
         for name in cases:
             vals = _finite([r.get(m) for r in rows if r["case"] == name])
             if vals:
-                ax.hist(vals, bins=min(60, max(5, len(vals) // 10)), alpha=0.55, label=f"{name} (n={len(vals)})")
+                n_bins = min(60, max(5, len(vals) // 10))
+                lo, hi = min(vals), max(vals)
+                bins = [lo * (hi / lo) ** (i / n_bins) for i in range(n_bins + 1)] if log and hi > lo else n_bins
+                ax.hist(vals, bins=bins, alpha=0.55, label=f"{name} (n={len(vals)})")
+        if log:
+            ax.set_xscale("log")
         limits = {x for case in c.cases for cr in case.criteria if cr.metric == m for x in (cr.min, cr.max) if x is not None}
         for lim in sorted(limits):
             ax.axvline(lim, color="k", ls="--", lw=0.8)
@@ -54,6 +61,8 @@ def write(c: Campaign, rows: list[dict[str, Any]], folder: Path) -> list[Path]:
                        and isinstance(r.get(m), float) and math.isfinite(r[m])]
                 if pts:
                     ax.scatter(*zip(*pts), s=4, alpha=0.5, label=name)
+            if log:
+                ax.set_yscale("log")
             ax.set_xlabel(p + (" (factor)" if any(v.relative for v in c.variables if v.name == p) else ""))
             ax.set_ylabel(m)
             ax.grid(alpha=0.3)
