@@ -217,3 +217,10 @@ def test_values_reach_every_section_of_the_plan():
     assert plant.motor_tau == 0.004 and plant.sensors.lvdt_delay_samples == 2
     assert cfg.k1 == 25.0 and cfg.k2 == 40.0 and cfg.rate_hz == 10000.0  # seed-table2's k1 = 50, halved
     assert ref == {"kind": "sine", "frequency_hz": 0.3}
+
+
+def test_the_benchmark_scenario_is_a_valid_campaign():
+    from bench.campaign.benchmark import SCENARIO
+
+    c = spec.from_dict(SCENARIO, source="benchmark")
+    assert c.runs == 1000 and c.duration_s == 40.0 and c.cases[0].load_plan().plant.preset == "realistic"

@@ -21,7 +21,7 @@ from bench.campaign import folder, spec
 from bench.campaign.engines import get_engine
 
 SCENARIO = {
-    "name": "benchmark", "plan": "seed-sine", "seed": 1, "duration_s": 40.0, "worst": 0,
+    "name": "benchmark", "plan": "seed-sine", "seed": 1, "runs": 1000, "duration_s": 40.0, "worst": 0,
     "criteria": [{"metric": "tracking_rms_after_transient_m", "max": 1e-6}],
     "vary": {"plant": {k: {"dist": "uniform", "low": 1 - r, "high": 1 + r, "relative": True}
                        for k, r in (("fc", 0.5), ("mu", 0.5), ("leak", 0.5), ("beta", 0.3), ("mass", 0.2))}},
