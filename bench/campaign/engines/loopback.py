@@ -31,7 +31,7 @@ def _dask_command() -> list[str]:
 
 class LoopbackCluster:
     def __init__(self, folder: Path, workers: int = 2) -> None:
-        self.folder = folder
+        self.folder = folder.resolve()  # the processes run in it: every path given to them is absolute
         self.n_workers = workers
         self.procs: list[subprocess.Popen] = []
         self.address = ""
