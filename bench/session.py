@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 import os
 import platform
-import re
 import signal
 import subprocess
 import sys
@@ -372,14 +371,7 @@ class Session:
             who = {PLANT_SYSID: "plant", CONTROLLER_SYSID: "controller"}.get(sysid, str(sysid))
             self.events.append((t, who, text))
         record = self._finish(plan, spec, why, started, t_wall0, store, recorder, gcs, error)
-        for ev in plan.scheduled_events():
-            rrd.event(ev.sample, f"scheduled: {ev.describe()}", level="WARN")
-        for t, who, text in sorted(self.events):
-            at = re.search(r"at sample (\d+)", text) or re.match(r"ev (\d+) ", text)
-            rrd.event(int(at.group(1)) if at else 0, f"[{who}] {text}")
-        rrd.event(n_total, f"verdict {record.verdict}", level="INFO" if record.verdict != "FAIL" else "ERROR")
-        for j in record.judgements:
-            rrd.event(n_total, f"{j['outcome']}: {j['metric']} = {j['value']} ({j['description']})")
+        rrd.log_run(record, plan.scheduled_events(), n_total)  # issue 18: events at their sample, verdict, properties, bus
         rrd.close()
         return record
 

@@ -1,4 +1,6 @@
-"""hil-bench view RUN: open the run's recording in the Rerun viewer."""
+"""hil-bench view RUN [RUN2]: open one run's recording, or two side by side as two recordings of
+one viewer; with --check, open them headless, check every view from the viewer's side and save
+a screenshot into each run folder."""
 
 from __future__ import annotations
 
@@ -11,17 +13,38 @@ from bench.errors import BenchError
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("view", help="open recording.rrd in the Rerun viewer")
+    p = sub.add_parser("view", help="open recording.rrd of one run (or two) in the Rerun viewer")
     p.add_argument("run", help="a run folder (runs/<id>) or its id")
+    p.add_argument("run2", nargs="?", help="a second run, opened as a second recording in the same viewer")
     p.add_argument("--runs-dir", type=Path, default=Path("runs"), help="where run folders are (default: runs/)")
+    p.add_argument("--check", action="store_true",
+                   help="no window: open headless, check that every view shows data, save viewer.png in each run folder")
+
+
+def recordings(args: argparse.Namespace) -> list[Path]:
+    out = []
+    for run in (args.run, args.run2):
+        if run is None:
+            continue
+        rrd = resolve_run(run, args.runs_dir) / "recording.rrd"
+        if not rrd.is_file():
+            raise BenchError(f"{rrd}: expected a recording in this run, found none")
+        out.append(rrd)
+    return out
 
 
 def run(args: argparse.Namespace) -> int:
-    rrd = resolve_run(args.run, args.runs_dir) / "recording.rrd"
-    if not rrd.is_file():
-        raise BenchError(f"{rrd}: no recording in this run")
-    from bench.recording import viewer_argv
+    rrds = recordings(args)
+    if args.check:
+        from bench.rrd.check import check_runs
 
-    cmd = viewer_argv(str(rrd))
+        bad = 0
+        for rrd, report in check_runs(rrds):
+            print(f"{rrd.parent.name}: {report.summary()}")
+            bad += 0 if report.ok else 1
+        return 1 if bad else 0
+    from bench.rrd.writer import viewer_argv
+
+    cmd = viewer_argv(*map(str, rrds))
     print(" ".join(cmd))
     return subprocess.call(cmd)

@@ -1,0 +1,2 @@
+"""The Rerun side of a run: what is streamed to recording.rrd, how the viewer lays it out, and
+the viewer itself driven headless (for tests, screenshots and `hil-bench view`)."""

@@ -1,0 +1,141 @@
+"""A recording checked from the viewer's side: it loaded, its timelines span the run, every view
+of the blueprint is there without an error report, and every view shows data.
+
+"Shows data" is read from the viewer's own rendering: a time-series view's screenshot must hold a
+line in the colour of one of the series it is meant to show (a legend dot alone is far below the
+pixel count a drawn line makes); a text or bar-chart view's entity must be in the viewer's schema
+of the recording with its component."""
+
+from __future__ import annotations
+
+import io
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from bench.rrd import layout
+from bench.rrd.viewer import Viewer
+
+MIN_LINE_PIXELS = 150  # a legend dot is ~60 pixels; a line across a view is thousands
+COLOUR_TOLERANCE = 30
+NON_SERIES = {  # view name -> (entity, component the viewer must hold)
+    "Events, faults and verdict": (f"/{layout.EVENTS}", "TextLog:text"),
+    "Bus: frames recorded per frame type": (f"/{layout.BUS}/frames", "BarChart:values"),
+    "Bus and run statistics": (f"/{layout.BUS}/statistics", "TextDocument:text"),
+    "Run": (f"/{layout.RUN}", "TextDocument:text"),
+}
+
+
+@dataclass
+class ViewCheck:
+    name: str
+    found: bool = False
+    reports: list[str] = field(default_factory=list)
+    line_pixels: int = 0  # time series: pixels in the colours of the view's series
+    has_component: bool = False  # text and bar charts
+
+    @property
+    def ok(self) -> bool:
+        data = self.line_pixels >= MIN_LINE_PIXELS if self.name not in NON_SERIES else self.has_component
+        return self.found and not self.reports and data
+
+
+@dataclass
+class RecordingCheck:
+    rrd: Path
+    store_id: str = ""
+    timelines: dict[str, tuple[int | None, int | None]] = field(default_factory=dict)
+    views: list[ViewCheck] = field(default_factory=list)
+    screenshot: Path | None = None
+    viewer_version: str = ""
+
+    @property
+    def ok(self) -> bool:
+        return bool(self.store_id) and {"sample", "t"} <= set(self.timelines) and all(v.ok for v in self.views)
+
+    def summary(self) -> str:
+        bad = [v.name for v in self.views if not v.ok]
+        span = self.timelines.get("sample", (None, None))
+        head = f"viewer {self.viewer_version}: {len(self.views)} views, samples {span[0]}..{span[1]}"
+        return head + (f"; EMPTY or failing: {bad}" if bad else "; every view shows data") + (
+            f"; screenshot {self.screenshot}" if self.screenshot else "")
+
+
+def _series_colours() -> dict[str, list[tuple[int, int, int]]]:
+    out = {}
+    for _, group in layout.VIEWS:
+        for view in group:
+            cols = []
+            for entity, shown in view.shows:
+                style = layout.series_colours(entity)
+                cols += [style[c] for c in shown]
+            out[view.name] = cols
+    return out
+
+
+def line_pixels(png: bytes, colours: list[tuple[int, int, int]]) -> int:
+    from PIL import Image
+
+    img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(np.int16)
+    best = 0
+    for c in colours:
+        near = np.abs(img - np.array(c, dtype=np.int16)).max(axis=2) <= COLOUR_TOLERANCE
+        best = max(best, int(near.sum()))
+    return best
+
+
+def screenshot(viewer: Viewer, view_id: str | None = None, tries: int = 4) -> bytes:
+    """A PNG from the viewer; a software renderer on a busy machine may miss the 15 s deadline of one try."""
+    assert viewer.client is not None
+    for i in range(tries):
+        try:
+            return viewer.client.take_screenshot(view_id)
+        except TimeoutError:
+            if i == tries - 1:
+                raise
+    raise AssertionError("unreachable")
+
+
+def check_loaded(viewer: Viewer, rrd: Path, store_id: str, shot: Path | None) -> RecordingCheck:
+    client = viewer.client
+    assert client is not None
+    state = client.get_state()
+    rec = next(r for r in state.recordings if r.store_id == store_id)
+    if state.active_recording != store_id:
+        client.set_location(rec.location)
+        state = client.get_state()
+    end = {t.name: t.end for t in rec.timelines}.get("t")
+    if end is not None:
+        client.set_time("t", duration=end / 1e9, play_state="paused")  # the cursor at the end: the whole run
+    out = RecordingCheck(rrd, store_id, {t.name: (t.start, t.end) for t in rec.timelines},
+                         viewer_version=state.viewer_version or "")
+    schema = client.get_recording_schema(store_id)
+    components = {e.entity_path: {c.component for c in e.components} for e in schema.entities}
+    colours = _series_colours()
+    by_name = {v.name: v for v in state.views}
+    for name in layout.all_view_names():
+        check = ViewCheck(name)
+        view = by_name.get(name)
+        if view is not None:
+            check.found = True
+            check.reports = [f"{r.severity}: {r.summary}" for r in view.reports]
+            if name in NON_SERIES:
+                entity, comp = NON_SERIES[name]
+                check.has_component = comp in components.get(entity, set())
+            else:
+                check.line_pixels = line_pixels(screenshot(viewer, view.view_id), colours[name])
+        out.views.append(check)
+    if shot is not None:
+        shot.write_bytes(screenshot(viewer))
+        out.screenshot = shot
+    return out
+
+
+def check_runs(rrds: list[Path], log: Path | None = None) -> Iterator[tuple[Path, RecordingCheck]]:
+    """Open every recording in one headless viewer; check each; save viewer.png beside each .rrd."""
+    with Viewer(headless=True, log=log) as viewer:
+        ids = viewer.open(*rrds)
+        for rrd, store_id in zip(rrds, ids):
+            yield rrd, check_loaded(viewer, rrd, store_id, rrd.parent / "viewer.png")
