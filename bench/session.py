@@ -625,4 +625,6 @@ def write_junit(rec: RunRecord) -> None:
     _atomic_write(rec.run_dir / "junit.xml", xml)
 
 
-WRITERS = (write_record, write_summary, write_junit)
+from bench.report.run import write_report  # noqa: E402  (issue 18: report.html of every run)
+
+WRITERS = (write_record, write_summary, write_junit, write_report)  # issue 18: write_report added

@@ -8,7 +8,7 @@ import sys
 
 from bench.errors import BenchError
 
-SUBCOMMANDS = ("run", "list", "show", "view", "replay", "compare", "export", "reproduce", "bench", "soak")
+SUBCOMMANDS = ("run", "list", "show", "view", "report", "replay", "compare", "export", "reproduce", "bench", "soak")
 
 
 def main(argv: list[str] | None = None) -> int:
