@@ -94,9 +94,10 @@ def criterion_outcome(c: dict[str, Any]) -> str:
 def describe(c: dict[str, Any]) -> str:
     limits = " and ".join(p for p in (f">= {c['min']:g}" if c.get("min") is not None else "",
                                       f"<= {c['max']:g}" if c.get("max") is not None else "") if p) or "no limits"
-    value = "not measured" if c.get("value") is None else f"{c['value']:.6g}"
+    units = f" {c['units']}" if c.get("units") else ""
+    value = "not measured" if c.get("value") is None else f"{c['value']:.6g}{units}"
     reason = f" ({c['reason']})" if c.get("reason") else ""
-    return f"{c.get('metric')} = {value} {c.get('units', '')}, limits {limits} {c.get('units', '')}".strip() + reason
+    return f"{c.get('metric')} = {value}, limits {limits}{units}{reason}"
 
 
 def run_plan(plan: str | Path, runs_dir: Path, transport: str | None = None, duration: float | None = None,
@@ -154,6 +155,7 @@ class _Runs:
         return self._dir
 
     def get(self, plan: Path, transport: str | None = None, duration: float | None = None) -> HilRun:
+        __tracebackhide__ = True
         transport = transport or self.config.getoption("hil_transport")
         duration = duration if duration is not None else self.config.getoption("hil_duration")
         key = (str(plan.resolve()), transport, duration)
@@ -178,6 +180,7 @@ def _kind(outcome: str) -> str | None:
 
 def judge(run: HilRun) -> None:
     """Raise HilBenchError (pytest error) or HilFailure (pytest failure); warn on MARGINAL."""
+    __tracebackhide__ = True
     bad = [c for c in run.criteria if _kind(c["outcome"]) == "error"]
     if run.summary.get("error") or bad or run.verdict is RunOutcome.INVALID:
         why = run.summary.get("error") or "; ".join(f"{c['outcome']}: {describe(c)}" for c in bad) or "run INVALID"
@@ -246,6 +249,7 @@ class PlanItem(pytest.Item):
         self.run: HilRun | None = None
 
     def setup(self) -> None:
+        __tracebackhide__ = True
         self.run = self.config.stash[_RUNS].get(self.path)
         self.add_report_section("call", "hil-bench criteria", criteria_table(self.run))
         for c in self.run.criteria:

@@ -99,7 +99,7 @@ def test_pytest_collects_plans_and_reports_each_criterion(tmp_path):
     _plan(plans, "unmeasured", '[[criteria]]\nmetric = "tracking_rms_after_transient_m"\nmax = 1e-6\n'
                                '[[criteria]]\nmetric = "demand_late"\nmax = 0\n')  # only streamed-demand runs have it
     junit = tmp_path / "junit.xml"
-    r = subprocess.run([sys.executable, "-m", "pytest", str(plans), "--hil-duration", "2", "--hil-runs-dir",
+    r = subprocess.run([sys.executable, "-m", "pytest", str(plans), "--hil-duration", "3", "--hil-runs-dir",
                         str(tmp_path / "runs"), f"--junitxml={junit}", "-p", "no:cacheprovider", "-q", "-rA",
                         "-o", "addopts=", "--rootdir", str(tmp_path)],
                        capture_output=True, text=True, timeout=840, cwd=tmp_path)
