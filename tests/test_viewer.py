@@ -70,7 +70,7 @@ def test_events_sit_at_their_sample_and_the_file_keeps_its_budget(hil_run, tmp_p
 @pytest.mark.timeout(900)
 def test_the_viewer_opens_two_runs_and_every_view_shows_data(hil_run):
     runs = [hil_run("seed-sine", duration=10.0), hil_run("tuned-sine-perturbed", duration=10.0)]
-    checks = list(check_runs([r.run_dir / "recording.rrd" for r in runs], log=runs[0].run_dir / "viewer.log"))
+    checks = list(check_runs([r.run_dir / "recording.rrd" for r in runs], log=runs[0].run_dir / "viewer.log", per_view=1))
     assert len(checks) == 2 and len({c.store_id for _, c in checks}) == 2  # two recordings in one viewer
     for rrd, check in checks:
         assert check.viewer_version.startswith("0.41"), check.viewer_version

@@ -63,16 +63,12 @@ class RecordingCheck:
             f"; screenshot {self.screenshot}" if self.screenshot else "")
 
 
-def _series_colours() -> dict[str, list[tuple[int, int, int]]]:
-    out = {}
-    for _, group in layout.VIEWS:
-        for view in group:
-            cols = []
-            for entity, shown in view.shows:
-                style = layout.series_colours(entity)
-                cols += [style[c] for c in shown]
-            out[view.name] = cols
-    return out
+def _series_views() -> dict[str, layout.SeriesView]:
+    return {v.name: v for _, group in layout.VIEWS for v in group}
+
+
+def _colours(view: layout.SeriesView) -> list[tuple[int, int, int]]:
+    return [layout.series_colours(entity)[c] for entity, shown in view.shows for c in shown]
 
 
 def line_pixels(png: bytes, colours: list[tuple[int, int, int]]) -> int:
@@ -98,7 +94,9 @@ def screenshot(viewer: Viewer, view_id: str | None = None, tries: int = 4) -> by
     raise AssertionError("unreachable")
 
 
-def check_loaded(viewer: Viewer, rrd: Path, store_id: str, shot: Path | None) -> RecordingCheck:
+def check_loaded(viewer: Viewer, rrd: Path, store_id: str, shot: Path | None, per_view: bool = True) -> RecordingCheck:
+    """per_view=False: the views and their reports only, no screenshot of each (a software renderer
+    paints one in 1-10 s); the recording's timelines and its whole-viewer screenshot are still checked."""
     client = viewer.client
     assert client is not None
     state = client.get_state()
@@ -113,7 +111,7 @@ def check_loaded(viewer: Viewer, rrd: Path, store_id: str, shot: Path | None) ->
                          viewer_version=state.viewer_version or "")
     schema = client.get_recording_schema(store_id)
     components = {e.entity_path: {c.component for c in e.components} for e in schema.entities}
-    colours = _series_colours()
+    series_views = _series_views()
     by_name = {v.name: v for v in state.views}
     for name in layout.all_view_names():
         check = ViewCheck(name)
@@ -124,8 +122,12 @@ def check_loaded(viewer: Viewer, rrd: Path, store_id: str, shot: Path | None) ->
             if name in NON_SERIES:
                 entity, comp = NON_SERIES[name]
                 check.has_component = comp in components.get(entity, set())
+            elif not per_view:
+                entities = series_views[name].entities()
+                has = all("Scalars:scalars" in components.get(f"/{e}", set()) for e in entities)
+                check.line_pixels = MIN_LINE_PIXELS if has else 0
             else:
-                check.line_pixels = line_pixels(screenshot(viewer, view.view_id), colours[name])
+                check.line_pixels = line_pixels(screenshot(viewer, view.view_id), _colours(series_views[name]))
         out.views.append(check)
     if shot is not None:
         shot.write_bytes(screenshot(viewer))
@@ -133,9 +135,10 @@ def check_loaded(viewer: Viewer, rrd: Path, store_id: str, shot: Path | None) ->
     return out
 
 
-def check_runs(rrds: list[Path], log: Path | None = None) -> Iterator[tuple[Path, RecordingCheck]]:
-    """Open every recording in one headless viewer; check each; save viewer.png beside each .rrd."""
+def check_runs(rrds: list[Path], log: Path | None = None, per_view: int | None = None) -> Iterator[tuple[Path, RecordingCheck]]:
+    """Open every recording in one headless viewer; check each (the first `per_view` ones view by view
+    on screenshots, the others from the viewer's schema); save viewer.png beside each .rrd."""
     with Viewer(headless=True, log=log) as viewer:
         ids = viewer.open(*rrds)
-        for rrd, store_id in zip(rrds, ids):
-            yield rrd, check_loaded(viewer, rrd, store_id, rrd.parent / "viewer.png")
+        for i, (rrd, store_id) in enumerate(zip(rrds, ids)):
+            yield rrd, check_loaded(viewer, rrd, store_id, rrd.parent / "viewer.png", per_view is None or i < per_view)
