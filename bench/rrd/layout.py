@@ -75,7 +75,9 @@ VIEWS: tuple[tuple[str, tuple[SeriesView, ...]], ...] = (
         _v("LuGre bristle deflection z [m]", plant=("z",)),
     )),
     ("Timing", (
-        _v("Loop lateness and compute [us]", plant=("lateness_us", "compute_us"), ctrl=("lateness_us", "compute_us")),
+        _v("Loop compute time: plant, controller [us]", plant=("compute_us",), ctrl=("compute_us",)),
+        _v("Loop lateness: plant, controller [us] (real time; lockstep waits by design)",
+           plant=("lateness_us",), ctrl=("lateness_us",)),
         _v("Sensor-to-command latency [us]", plant=("latency_us",)),
     )),
 )  # fmt: skip
