@@ -226,12 +226,4 @@ def _merged_counts(recorders: list[CanRecorder]) -> dict[str, int]:
 
 
 def _rrd_events(rrd: RerunWriter, plan: Plan, record: RunRecord) -> None:
-    n_total = round(plan.duration_s * plan.plant.io_hz)
-    for ev in plan.scheduled_events():
-        rrd.event(ev.sample, f"scheduled: {ev.describe()}", level="WARN")
-    for e in record.events:
-        rrd.event(e.sample if e.sample is not None else 0, f"[{e.source}] {e.text}")
-    rrd.event(n_total, f"verdict {record.verdict}", level="INFO" if record.outcome.passed else "ERROR")
-    for j in record.judgements:
-        rrd.event(n_total, f"{j['outcome']}: {j['metric']} = {j['value']} ({j['description']})"
-                  + (f": {j['reason']}" if j.get("reason") else ""))
+    rrd.log_run(record, plan.scheduled_events(), round(plan.duration_s * plan.plant.io_hz))

@@ -8,6 +8,7 @@ from collections.abc import Callable
 from xml.sax.saxutils import quoteattr
 
 from bench.outcomes import CriterionOutcome, RunOutcome, junit_kind
+from bench.report.run import write_report
 from bench.session.record import RunRecord, atomic_write
 
 
@@ -65,4 +66,4 @@ def write_junit(rec: RunRecord) -> None:
     atomic_write(rec.run_dir / "junit.xml", xml)
 
 
-WRITERS: tuple[Callable[[RunRecord], None], ...] = (write_record, write_summary, write_junit)
+WRITERS: tuple[Callable[[RunRecord], None], ...] = (write_record, write_summary, write_junit, write_report)
