@@ -23,7 +23,7 @@ name = "small"
 plan = "seed-sine"
 seed = 11
 runs = 4
-duration_s = 0.3
+duration_s = 2.3
 [[criteria]]
 metric = "tracking_rms_m"
 max = 5e-6
@@ -79,6 +79,7 @@ def run_rows(c: spec.Campaign, out: Path, workers: int) -> str:
     ({"plan": "no-such-plan"}, "plan: expected a .toml file"),
     ({"runs": 0}, "--runs: expected 1 to"),
     ({"colour": "red"}, "test.colour: unknown key"),
+    ({"duration_s": 2.0}, "duration_s: expected longer than the plans' transient_s"),
 ])  # fmt: skip
 def test_refused_at_load_with_a_clear_error(edit, message):
     with pytest.raises(CampaignError, match=message.replace("(", r"\(").replace(".", r"\.")):

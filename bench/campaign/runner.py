@@ -86,7 +86,7 @@ def judge(case_criteria: tuple[Any, ...], metrics: dict[str, Any]) -> tuple[RunO
         elif not math.isfinite(v):
             outs.append(CriterionOutcome.FAIL)
         else:
-            outs.append(CriterionOutcome(c.judge(metrics)[0].value))
+            outs.append(c.judge(metrics).outcome)
     return run_outcome(outs), outs
 
 

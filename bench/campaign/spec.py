@@ -197,6 +197,9 @@ def from_dict(data: dict[str, Any], source: str = "<campaign>", base: Path | Non
     duration = float(data.get("duration_s", max(durations)))
     if not 0 < duration <= 3600:
         raise CampaignError(f"duration_s: expected > 0 and at most 3600 s, got {duration!r}")
+    transient = max(p.transient_s for _, p in pairs)
+    if duration <= transient:  # the plans' own rule: each run and each worst-N.toml must be a valid plan
+        raise CampaignError(f"duration_s: expected longer than the plans' transient_s ({transient:g} s), got {duration:g}")
     for case, plan in pairs:
         check_values(case, plan, variables)
     produced = set.intersection(*(_metrics_for(p, variables) for _, p in pairs))

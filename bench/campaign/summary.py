@@ -60,7 +60,7 @@ def judge_group(c: Campaign, rows: list[dict[str, Any]]) -> list[dict[str, Any]]
         elif not math.isfinite(value):
             outcome = CriterionOutcome.FAIL
         else:
-            outcome = CriterionOutcome(cc.as_criterion().judge({cc.label: value})[0].value)
+            outcome = cc.as_criterion().judge({cc.label: value}).outcome
         out.append({"criterion": cc.label, "min": cc.min, "max": cc.max, "value": value, "outcome": outcome.value,
                     "description": cc.description})
     return out
