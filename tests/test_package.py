@@ -2,7 +2,8 @@
 
 Affordable on purpose: the venv borrows the dev venv's already-installed dependencies through a
 .pth line (not its editable bench: .pth files of a borrowed folder are not processed), so only
-the bench itself is built and installed; pip's cache holds the build backend.
+the bench itself is built and installed. The build backend is the dev venv's setuptools (no build
+isolation: the tests' network namespace reaches no package index).
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ def test_the_package_list_names_every_package_of_the_checkout():
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(600)  # the wheel build (build isolation from pip's cache) is most of it
+@pytest.mark.timeout(600)  # the wheel build is most of it
 def test_pip_install_into_a_fresh_venv_then_run_plans_by_name_from_another_folder(tmp_path):
     venv, work = tmp_path / "venv", tmp_path / "elsewhere"
     work.mkdir()
@@ -37,7 +38,7 @@ def test_pip_install_into_a_fresh_venv_then_run_plans_by_name_from_another_folde
     site = subprocess.run([str(py), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
                           check=True, capture_output=True, text=True).stdout.strip()
     Path(site, "borrowed_dependencies.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
-    subprocess.run([sys.executable, "-m", "pip", "--python", str(py), "install", "-q", "--no-deps", str(ROOT)],
+    subprocess.run([sys.executable, "-m", "pip", "--python", str(py), "install", "-q", "--no-deps", "--no-build-isolation", str(ROOT)],
                    check=True, cwd=work)
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
 
