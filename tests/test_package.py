@@ -50,7 +50,7 @@ def test_pip_install_into_a_fresh_venv_then_run_plans_by_name_from_another_folde
     where = run(str(py), "-c", "import bench, bench.resources as r; print(bench.__file__); print(r.plan_dir())")
     assert str(ROOT) not in where and str(venv) in where  # the installed copy, its own plans
     assert "seed-sine" in run(str(venv / "bin" / "hil-bench"), "list")
-    out = run(str(venv / "bin" / "hil-bench"), "run", "seed-sine", "--duration", "0.2", "--transport", "virtual",
+    out = run(str(venv / "bin" / "hil-bench"), "run", "seed-sine", "--duration", "2.2", "--transport", "virtual",
               "--quiet")
     assert "verdict" in out and (work / "runs").is_dir()
     assert '"max_position_error_m"' in run(str(py), "-m", "plant_emulator", "validate", "--duration", "0.05")
