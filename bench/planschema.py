@@ -61,6 +61,8 @@ class CriterionTable(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
 
 
 HEARTBEAT_TIMEOUT_S = 30.0  # see bench/plan.py
+MAVLINK_TIMEOUT_S = 3.0  # a parameter table or a command's ACK; a host answers in milliseconds
+STOP_GRACE_S = 5.0  # a child writes its report in well under a second on a host; an emulated guest takes longer
 
 
 class RealtimeTable(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
@@ -88,6 +90,11 @@ class PlanTable(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     realtime: RealtimeTable = msgspec.field(default_factory=RealtimeTable)
     heartbeat_timeout_s: Annotated[float, Meta(gt=0.0, description="wait this long for the children's first "
                                                "HEARTBEAT, s (the SocketCAN QEMU guest needs minutes)")] = HEARTBEAT_TIMEOUT_S
+    mavlink_timeout_s: Annotated[float, Meta(gt=0.0, description="wait this long for each control-plane answer at "
+                                             "bring-up (parameter table, PARAM_SET echo, ACK), and the nodes at least "
+                                             "this long for the bench's heartbeat, s")] = MAVLINK_TIMEOUT_S
+    stop_grace_s: Annotated[float, Meta(gt=0.0, description="at the end, a child may take this long after SIGTERM "
+                                        "to write its report and exit before SIGKILL, s")] = STOP_GRACE_S
 
 
 def convert(data: Any, source: str) -> PlanTable:

@@ -33,14 +33,24 @@ pytestmark = [
     pytest.mark.skipif(not (os.path.exists("/sys/class/net/vcan0") and os.path.exists("/sys/class/net/vcan1")),
                        reason="no vcan0/vcan1 here (run scripts/vcan-guest, or make them: see README)"),
 ]
+# upper bounds, never reached on a native vcan: under TCG imports take a minute, reports seconds
+GUEST_HEARTBEAT_S, GUEST_STOP_GRACE_S, GUEST_MAVLINK_S = 600.0, 60.0, 60.0
 QUEUE10 = "vcan2"  # scripts/guest-init: 500 kbit/s, queue of 10 frames
 needs_queue10 = pytest.mark.skipif(not os.path.exists(f"/sys/class/net/{QUEUE10}"),
                                    reason=f"no {QUEUE10} (a rate-limited vcan, 10-frame queue, as scripts/guest-init makes)")
 
 
 def plan_of(name: str, duration: float | None = None, transport_text: str | None = None, **changes: object) -> plan_mod.Plan:
-    d = plan_mod.load(name).with_overrides(duration_s=duration, transport_text=transport_text).to_dict()
+    """The named plan with its duration, transport and any other key changed in one step (a short
+    duration with a shorter transient is valid only together)."""
+    d = plan_mod.load(name).to_dict()
     d.pop("resolved")
+    if duration is not None:
+        d["duration_s"] = duration
+    if transport_text is not None:
+        d["transport"] = transport_text
+    d.update({"heartbeat_timeout_s": GUEST_HEARTBEAT_S, "stop_grace_s": GUEST_STOP_GRACE_S,
+              "mavlink_timeout_s": GUEST_MAVLINK_S})
     d.update(changes)
     return plan_mod.from_dict(d)
 
@@ -80,14 +90,14 @@ def _inject_error_frames(channel: str, stop: threading.Event, sent: list[int], c
         sent[0] += 1
 
 
-def test_realtime_50hz_with_error_frames_injected(runs_dir):
+def test_realtime_10hz_with_error_frames_injected(runs_dir):
     """The real-time runner and watchdog on SocketCAN at a rate the guest holds; error frames on the
     bus throughout are counted by every node and never stop a loop."""
     stop, sent = threading.Event(), [0]
     inj = threading.Thread(target=_inject_error_frames, args=("vcan0", stop, sent), daemon=True)
     inj.start()
     try:
-        rec = Session(plan_mod.load("guest-realtime-50hz"), runs_dir, progress=False).run()
+        rec = Session(plan_mod.load("guest-realtime-10hz"), runs_dir, progress=False).run()
     finally:
         stop.set()
         inj.join(30)
@@ -188,8 +198,13 @@ def test_lockstep_on_a_10_frame_queue_loses_no_sample(runs_dir):
     print(f"ENOBUFS on {QUEUE10} in lockstep: " + json.dumps(rec.metrics["frames_sent"]))
 
 
-def test_two_sessions_at_once_on_one_vcan0_the_second_refuses(runs_dir):
-    argv = [sys.executable, "-m", "bench", "run", "seed-sine", "--duration", "0.2", "--transport", "socketcan:vcan0",
+def test_two_sessions_at_once_on_one_vcan0_the_second_refuses(runs_dir, tmp_path):
+    short = tmp_path / "short-seed-sine.toml"  # seed-sine cut to 0.3 s, its transient to 0.1 s
+    text = (ROOT / "plans" / "seed-sine.toml").read_text()
+    short.write_text(text.replace("duration_s = 40.0", "duration_s = 0.3").replace("transient_s = 2.0", "transient_s = 0.1")
+                     .replace("[plant]", f"heartbeat_timeout_s = {GUEST_HEARTBEAT_S}\n"
+                              f"stop_grace_s = {GUEST_STOP_GRACE_S}\nmavlink_timeout_s = {GUEST_MAVLINK_S}\n\n[plant]"))
+    argv = [sys.executable, "-m", "bench", "run", str(short), "--transport", "socketcan:vcan0",
             "--quiet", "--runs-dir", str(runs_dir)]
     procs = [subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
              for _ in range(2)]

@@ -30,11 +30,12 @@ from bench.outcomes import RunOutcome
 from bench.plan import Plan
 from bench.recording import CanRecorder, RerunWriter, TelemetryStore
 from bench.session import launch
+from bench.session import outputs as output_writers
 from bench.session.bringup import bring_up
 from bench.session.children import Children
 from bench.session.ending import Ending
 from bench.session.monitor import Monitor
-from bench.session.outputs import WRITERS
+from bench.session.outputs import Writer
 from bench.session.record import RunRecord, atomic_write, machine, versions
 from bench.session.topology import Topology, plan_buses
 from bench.session.verdict import Evidence, judge
@@ -57,6 +58,7 @@ class Session:
     progress: bool = True
     run_id: str = field(default="")
     live: str = ""  # stream to a Rerun viewer as well: "spawn" or a gRPC URL (RerunWriter)
+    outputs: tuple[Writer, ...] | None = None  # the callbacks over the finished record; None: outputs.WRITERS
 
     def __post_init__(self) -> None:
         stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S.%fZ")
@@ -91,7 +93,7 @@ class Session:
              "transport_reason": top.why, "started_utc": started, "versions": versions(), "machine": machine(),
              "command": sys.argv}, indent=2, default=str))
         store = TelemetryStore()
-        children = Children(self.run_dir, self.log)
+        children = Children(self.run_dir, self.log, self.plan.stop_grace_s)
         monitor: Monitor | None = None
         gcs: GroundStation | None = None
         recorders: list[CanRecorder] = []
@@ -134,7 +136,7 @@ class Session:
                 record = RunRecord(self.run_id, self.run_dir, plan.to_dict(), str(top.plant_bus), top.why, started,
                                    time.monotonic() - t_wall0, RunOutcome.INVALID, (), {}, {},
                                    tuple(self.events), why)
-            for writer in WRITERS:
+            for writer in output_writers.WRITERS if self.outputs is None else self.outputs:
                 writer(record)
             if rrd is not None:
                 _rrd_events(rrd, plan, record)

@@ -43,19 +43,20 @@ def bring_up(plan: Plan, gcs: GroundStation, children: Children, log: Callable[[
         return Ending.bench(f"no heartbeat from system(s) {sorted(missing)} within {startup_timeout_s(plan):g} s"
                             + (f" ({', '.join(crashed)})" if crashed else ""))
     if ext != "controller":
-        gcs.fetch_params(CONTROLLER_SYSID)  # the whole table, per the parameter protocol (types, count)
+        wait = plan.mavlink_timeout_s
+        gcs.fetch_params(CONTROLLER_SYSID, timeout=wait)  # the whole table, per the parameter protocol (types, count)
         params = live_parameters(plan)
         for name, value in params.items():  # set_param reads the echo back (float32) or raises
-            gcs.set_param(CONTROLLER_SYSID, name, value)
+            gcs.set_param(CONTROLLER_SYSID, name, value, timeout=wait)
         log(RunEvent(time.time(), "bench", "params_set", f"{len(params)} controller parameters set and checked",
                      fields={"count": len(params)}))
-        if not gcs.command(CONTROLLER_SYSID, "arm", 1.0):
+        if not gcs.command(CONTROLLER_SYSID, "arm", 1.0, timeout=wait):
             return Ending.device("controller refused to arm")
-        if not gcs.command(CONTROLLER_SYSID, "start", 1.0 if plan.mode == "lockstep" else 0.0):
+        if not gcs.command(CONTROLLER_SYSID, "start", 1.0 if plan.mode == "lockstep" else 0.0, timeout=wait):
             return Ending.device("controller refused to start")
     if streamer is not None:
         streamer.start()
-    if ext != "plant" and not gcs.command(PLANT_SYSID, "start"):
+    if ext != "plant" and not gcs.command(PLANT_SYSID, "start", timeout=plan.mavlink_timeout_s):
         return Ending.bench("plant refused to start")
     log(RunEvent(time.time(), "bench", "started", "started"))
     return None

@@ -33,8 +33,9 @@ class Child:
 
 
 class Children:
-    def __init__(self, run_dir: Path, log: Callable[[RunEvent], None]) -> None:
+    def __init__(self, run_dir: Path, log: Callable[[RunEvent], None], stop_grace_s: float = 5.0) -> None:
         self.run_dir = run_dir
+        self.stop_grace_s = stop_grace_s
         self.by_name: dict[str, Child] = {}
         self.planned_kills: dict[str, int] = {}  # name -> sample
         self._log = log
@@ -103,7 +104,7 @@ class Children:
             time.sleep(0.05)
         # SIGTERM is the normal way out of a process child (it writes its report and exits 0);
         # SIGKILL only for one that ignores it
-        for sig, wait in ((signal.SIGTERM, 5.0), (signal.SIGKILL, 2.0)):
+        for sig, wait in ((signal.SIGTERM, self.stop_grace_s), (signal.SIGKILL, 2.0)):
             pending = [c for c in self.by_name.values() if c.proc is not None and c.proc.poll() is None]
             if not pending:
                 break
@@ -113,7 +114,8 @@ class Children:
                 except ProcessLookupError:
                     pass
                 if sig == signal.SIGKILL:
-                    self._log(RunEvent(time.time(), "bench", "sigkill", f"{c.name} ignored SIGTERM for 5 s; sent SIGKILL",
+                    text = f"{c.name} ignored SIGTERM for {self.stop_grace_s:g} s; sent SIGKILL"
+                    self._log(RunEvent(time.time(), "bench", "sigkill", text,
                                        fields={"target": c.name}))
             t_end = time.monotonic() + wait
             while time.monotonic() < t_end and any(c.proc.poll() is None for c in pending):

@@ -48,6 +48,11 @@ def _rt_flags(plan: Plan) -> list[str]:
     return (["--fifo", str(rt["fifo"])] if rt.get("fifo") else []) + (["--mlock"] if rt.get("mlock") else [])
 
 
+def _supervisor_flags(plan: Plan) -> list[str]:
+    """A node stops when the bench's heartbeat is older than this: the control plane's patience."""
+    return ["--supervisor-timeout", repr(max(3.0, plan.mavlink_timeout_s))]
+
+
 def plant(plan: Plan, top: Topology, port: int, run_dir: Path) -> Launch:
     ps = plan.plant
     args = ["--transport", str(top.plant_bus), "--preset", ps.preset, "--mode", plan.mode, "--rate", repr(ps.io_hz),
@@ -55,7 +60,7 @@ def plant(plan: Plan, top: Topology, port: int, run_dir: Path) -> Launch:
             "--status-hz", repr(ps.status_hz), "--watchdog", repr(ps.watchdog_s), "--seed", str(plan.seed),
             "--duration", repr(plan.duration_s), "--mavlink", f"127.0.0.1:{port}", "--sysid", str(PLANT_SYSID),
             "--wait-start", "--report", str(run_dir / "plant.report.json"), "--events", _events_json(plan),
-            *_rt_flags(plan)]
+            *_rt_flags(plan), *_supervisor_flags(plan)]
     for k, v in ps.perturbation.items():
         args += ["--perturb", f"{k}={v!r}"]
     return Launch("plant", "plant_emulator", tuple(args))
@@ -66,7 +71,7 @@ def controller(plan: Plan, top: Topology, port: int, run_dir: Path) -> Launch:
     args = ["--transport", str(top.controller_bus), "--config", json.dumps(cfg),
             "--reference", json.dumps(plan.reference), "--mavlink", f"127.0.0.1:{port}",
             "--sysid", str(CONTROLLER_SYSID), "--report", str(run_dir / "controller.report.json"),
-            "--events", _events_json(plan), *_rt_flags(plan)]
+            "--events", _events_json(plan), *_rt_flags(plan), *_supervisor_flags(plan)]
     return Launch("controller", "controller_target", tuple(args))
 
 
