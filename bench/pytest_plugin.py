@@ -101,10 +101,12 @@ def describe(c: dict[str, Any]) -> str:
 
 
 def run_plan(plan: str | Path, runs_dir: Path, transport: str | None = None, duration: float | None = None,
-             timeout: float | None = None) -> HilRun:
+             timeout: float | None = None, plots: bool = True) -> HilRun:
     """`hil-bench run PLAN` in a subprocess; the run folder it made, read back."""
     runs_dir.mkdir(parents=True, exist_ok=True)
     argv = [sys.executable, "-m", "bench", "run", str(plan), "--runs-dir", str(runs_dir), "--quiet"]
+    if not plots:
+        argv.append("--no-plots")
     if transport:
         argv += ["--transport", transport]
     if duration is not None:
@@ -161,7 +163,8 @@ class _Runs:
         key = (str(plan.resolve()), transport, duration)
         if key not in self._done:
             try:
-                self._done[key] = run_plan(plan, self.runs_dir(), transport, duration, _timeout_for(plan, duration))
+                self._done[key] = run_plan(plan, self.runs_dir(), transport, duration, _timeout_for(plan, duration),
+                                           plots=not self.config.getoption("hil_no_plots"))
             except HilBenchError as exc:
                 self._done[key] = exc
         got = self._done[key]
@@ -205,6 +208,8 @@ def pytest_addoption(parser: pytest.Parser) -> None:
     group.addoption("--hil-transport", default=None, help="override every plan's transport (auto, isolated, socketcan:can0, ...)")
     group.addoption("--hil-runs-dir", default=None, help="where run folders go (default: a temporary folder of the session)")
     group.addoption("--hil-duration", type=float, default=None, help="override every plan's duration in seconds")
+    group.addoption("--hil-no-plots", action="store_true",
+                    help="report.html of each run without its signal plots (`hil-bench report RUN` draws them)")
     parser.addini("hil_plans", type="paths", default=[], help="plan .toml files collected wherever they are")
 
 

@@ -6,6 +6,7 @@ a lockstep run over a bus reproduces it. Used by `hil-bench reproduce`, tuning a
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -25,65 +26,61 @@ COLUMNS = (
 )  # fmt: skip
 COL = {name: i for i, name in enumerate(COLUMNS)}
 
-_LOOP: Any = None
+@functools.cache
+def _quanta() -> tuple[float, float]:
+    """The DBC's resolutions of the LVDT position (m) and of the speed command (rad/s)."""
+    from protocols.codec import Codec
+
+    codec = Codec()
+    return codec.scale("EHA_LVDT", "Position"), codec.scale("EHA_MotorSpeedCmd", "SpeedCmd")
 
 
-def _build_loop() -> Any:
-    pk = model.jit_kernels()
-    ck = laws.jit_kernels()
-    rk4 = pk.rk4_substeps
-    fric = pk.friction
-    cstep = ck.step
-    lsb_x = sensors.LVDT_LSB
-    lsb_u = 1e-5
-
-    @njit
-    def loop(n, nsub, h, s, pp, cst, cp, cg, ref, fex, noise, sp, delay, rec):  # noqa: ANN001
-        cmds = np.zeros(nsub)
-        work = np.zeros((6, s.shape[0]))
-        internals = np.zeros(laws.N_INTERNALS)
-        hist = np.zeros(delay + 1)
-        period = nsub * h
-        for k in range(n):
-            t = k * period
-            y = s[0] + sp[2] + sp[0] * noise[k]
-            if sp[1] > 0.0:
-                y = math.floor(y / sp[1] + 0.5) * sp[1]
-            y = min(max(y, -sp[3]), sp[3])
-            y = math.floor(y / lsb_x + 0.5) * lsb_x
-            for j in range(delay):
-                hist[j] = hist[j + 1]
-            hist[delay] = y
-            if k >= delay:
-                y = hist[0]
-            u = cstep(cst, cp, cg, y, ref[k], internals)
-            u = math.floor(u / lsb_u + 0.5) * lsb_u
-            ff, _ = fric(s[1], s[4], pp)
-            rec[k, 0] = t
-            rec[k, 1] = s[0]
-            rec[k, 2] = s[1]
-            rec[k, 3] = s[2]
-            rec[k, 4] = s[3]
-            rec[k, 5] = s[4]
-            rec[k, 6] = ff
-            rec[k, 7] = s[5] if pp[14] > 0.0 else min(max(u, -pp[13]), pp[13])
-            rec[k, 8] = u
-            rec[k, 9] = ref[k, 0]
-            rec[k, 10] = y
-            for j in range(laws.N_INTERNALS):
-                rec[k, 11 + j] = internals[j]
-            for j in range(nsub):
-                cmds[j] = u
-            rk4(t, s, cmds, fex[k], h, pp, work)
-
-    return loop
+@njit(cache=True)
+def _loop(n, nsub, h, s, pp, cst, cp, cg, ref, fex, noise, sp, delay, lsb_x, lsb_u, internals, rec):  # noqa: ANN001
+    """The closed loop, one row of rec per control period. Module-level and free of captured values,
+    so numba's disk cache keeps it between processes (campaign workers, test runs) like the kernels;
+    every constant comes in as an argument, so a change of the DBC's scale cannot hide in a stale cache."""
+    cmds = np.zeros(nsub)
+    work = np.zeros((6, s.shape[0]))
+    hist = np.zeros(delay + 1)
+    n_int = internals.shape[0]
+    period = nsub * h
+    for k in range(n):
+        t = k * period
+        y = s[0] + sp[2] + sp[0] * noise[k]
+        if sp[1] > 0.0:
+            y = math.floor(y / sp[1] + 0.5) * sp[1]
+        y = min(max(y, -sp[3]), sp[3])
+        y = math.floor(y / lsb_x + 0.5) * lsb_x
+        for j in range(delay):
+            hist[j] = hist[j + 1]
+        hist[delay] = y
+        if k >= delay:
+            y = hist[0]
+        u = laws.step(cst, cp, cg, y, ref[k], internals)
+        u = math.floor(u / lsb_u + 0.5) * lsb_u
+        ff, _ = model._friction(s[1], s[4], pp)
+        rec[k, 0] = t
+        rec[k, 1] = s[0]
+        rec[k, 2] = s[1]
+        rec[k, 3] = s[2]
+        rec[k, 4] = s[3]
+        rec[k, 5] = s[4]
+        rec[k, 6] = ff
+        rec[k, 7] = s[5] if pp[14] > 0.0 else min(max(u, -pp[13]), pp[13])
+        rec[k, 8] = u
+        rec[k, 9] = ref[k, 0]
+        rec[k, 10] = y
+        for j in range(n_int):
+            rec[k, 11 + j] = internals[j]
+        for j in range(nsub):
+            cmds[j] = u
+        model._rk4_substeps(t, s, cmds, fex[k], h, pp, work)
 
 
 def compiled_loop() -> Any:
-    global _LOOP
-    if _LOOP is None:
-        _LOOP = _build_loop()
-    return _LOOP
+    """The compiled closed loop (numba compiles it, or loads it from its disk cache, on the first call)."""
+    return _loop
 
 
 @dataclass(frozen=True)
@@ -125,6 +122,6 @@ def simulate(
     compiled_loop()(
         n, substeps, period / substeps, s, plant.as_array(), cst, controller.params_array(),
         controller.gains_array(), ref, fex, noise, sensors.sensor_array(plant.sensors),
-        int(plant.sensors.lvdt_delay_samples), rec,
+        int(plant.sensors.lvdt_delay_samples), *_quanta(), np.zeros(laws.N_INTERNALS), rec,
     )  # fmt: skip
     return SimResult(rec, period)

@@ -36,6 +36,16 @@ def _no_developer_can_config(tmp_path_factory, monkeypatch):
         monkeypatch.delenv(var, raising=False)
 
 
+@pytest.fixture(autouse=True)
+def _sessions_draw_no_plots(request, monkeypatch):
+    """A session's report.html without its signal plots (matplotlib costs seconds per run, about a
+    minute of the suite); a test marked `plots` gets them. `hil-bench report` draws them in any case."""
+    if request.node.get_closest_marker("plots") is None:
+        from bench.session import outputs
+
+        monkeypatch.setattr(outputs, "WRITERS", outputs.WRITERS_WITHOUT_PLOTS)
+
+
 REQUIRE_SOCKETCAN = "HIL_REQUIRE_SOCKETCAN"  # set by the SocketCAN lane (scripts/socketcan-lane)
 
 

@@ -83,6 +83,7 @@ def test_bad_config_names_the_field():
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(330)  # about 30 s alone; minutes on a loaded 2-core machine
 def test_reproduce_writes_the_chapter_comparison_and_meets_the_preset_targets(tmp_path):
     """hil-bench reproduce --no-bus: Table 2 and the square wave in-process, the full 40 s."""
     import json
@@ -92,7 +93,7 @@ def test_reproduce_writes_the_chapter_comparison_and_meets_the_preset_targets(tm
 
     root = Path(__file__).resolve().parent.parent
     r = subprocess.run([sys.executable, "-m", "bench", "reproduce", "--no-bus", "--runs-dir", str(tmp_path)],
-                       capture_output=True, text=True, timeout=110, cwd=root)
+                       capture_output=True, text=True, timeout=300, cwd=root)
     assert r.returncode == 0, r.stderr
     (out,) = tmp_path.iterdir()
     cases = {c["plan"]: c for c in json.loads((out / "reproduce.json").read_text())}

@@ -23,6 +23,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--transport", help="override the plan's transport (auto, socketcan[:CH], isolated, virtual, can:...; "
                                        "may end in python-can bus options, e.g. ,bitrate=500000,fd=true)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--no-plots", action="store_true",
+                   help="report.html without its signal plots (seconds saved per run; `hil-bench report RUN` draws them)")
     p.add_argument("--live", nargs="?", const="spawn", default="", metavar="URL",
                    help="also stream to a Rerun viewer while the run goes: alone, spawn one; with a URL, connect to "
                         "it (e.g. rerun+http://127.0.0.1:9876/proxy). Off by default; recording.rrd is written anyway. "
@@ -47,6 +49,9 @@ def run(args: argparse.Namespace) -> int:
     from bench.session import Session
 
     print(f"hil-bench: plan {plan.name}: {plan.mode}, {plan.duration_s:g} s, transport {spec} ({why})")
-    record = Session(plan, args.runs_dir, progress=not args.quiet, live=args.live).run()
+    from bench.session import outputs
+
+    record = Session(plan, args.runs_dir, progress=not args.quiet, live=args.live,
+                     outputs=outputs.WRITERS_WITHOUT_PLOTS if args.no_plots else None).run()
     print_summary(record.run_dir)
     return int(record.exit_code)

@@ -93,8 +93,9 @@ def _files(run_dir: Path) -> str:
     return "<ul>" + "\n".join(items) + "</ul>"
 
 
-def render_run_report(run_dir: Path) -> Path:
-    """Writes run_dir/report.html and returns its path."""
+def render_run_report(run_dir: Path, with_plots: bool = True) -> Path:
+    """Writes run_dir/report.html and returns its path. Without plots it costs milliseconds, not seconds
+    (matplotlib draws about 20 axes): `hil-bench report RUN` draws them later."""
     run_dir = Path(run_dir)
     record, summary = _load(run_dir)
     plan = record.get("plan", {})
@@ -112,7 +113,10 @@ def render_run_report(run_dir: Path) -> Path:
     body.append(section("Verdict and criteria", criteria_table(crit) if crit else "<p>no criteria judged</p>"))
     ev_rows, marks = _events(summary, record)
     plant_p, ctrl_p = run_dir / "telemetry_plant.npy", run_dir / "telemetry_controller.npy"
-    if plant_p.is_file() and ctrl_p.is_file():
+    if not with_plots:
+        body.append(section("Signals", f"<p>not drawn at the end of this run: <code>hil-bench report "
+                                       f"{run_dir}</code> draws them</p>"))
+    elif plant_p.is_file() and ctrl_p.is_file():
         plant, ctrl = np.load(plant_p), np.load(ctrl_p)
         if plant.size and ctrl.size:
             period = 1.0 / float(plan.get("plant", {}).get("io_hz", 1000.0))
@@ -136,11 +140,11 @@ def render_run_report(run_dir: Path) -> Path:
     return out
 
 
-def write_report(record: Any) -> None:
+def write_report(record: Any, with_plots: bool = True) -> None:
     """A session output (callback over the run record): report.html beside the other files. A report
     that cannot be drawn never fails the run: the page then says why (`hil-bench report` redraws it)."""
     try:
-        render_run_report(record.run_dir)
+        render_run_report(record.run_dir, with_plots)
     except Exception as exc:
         from html import escape
 

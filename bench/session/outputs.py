@@ -1,5 +1,5 @@
 """Outputs: callbacks over the one immutable run record (the OpenHTF output pattern). Each
-writes one file; `WRITERS` is the list the session calls, in order."""
+writes one file; `WRITERS` is the list a session calls by default, in order."""
 
 from __future__ import annotations
 
@@ -66,4 +66,11 @@ def write_junit(rec: RunRecord) -> None:
     atomic_write(rec.run_dir / "junit.xml", xml)
 
 
-WRITERS: tuple[Callable[[RunRecord], None], ...] = (write_record, write_summary, write_junit, write_report)
+def write_report_without_plots(rec: RunRecord) -> None:
+    """report.html with every table and no signal plots (`hil-bench run --no-plots`, the test suite)."""
+    write_report(rec, with_plots=False)
+
+
+Writer = Callable[[RunRecord], None]
+WRITERS: tuple[Writer, ...] = (write_record, write_summary, write_junit, write_report)
+WRITERS_WITHOUT_PLOTS: tuple[Writer, ...] = (write_record, write_summary, write_junit, write_report_without_plots)
