@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from bench.benchfaults import OUTSIDE
 from protocols.telemetry import CONTROLLER as CC
 from protocols.telemetry import PLANT as PC
 
@@ -91,6 +92,27 @@ declare("demand_late", "frames", "position demands that came after their sample"
 declare("external", "", "the side that is a real device", needs="an external device")
 declare("true_position_recorded", "", "false when x is the LVDT of a real rig", needs="an external device")
 declare("gateway", "", "the gateway's per-direction counts (dict)", needs="the gateway in the path")
+declare("lvdt_never_sent", "frames", "LVDT frames the plant never sent: periods a plant stall swallowed",
+        modes=("realtime",))
+declare("lvdt_lost_on_wire", "frames", "LVDT frames sent and not received by the controller (0 outside planned "
+        "faults)", modes=("realtime",))
+declare("commands_lost_on_wire", "frames", "command frames sent and not received by the plant (0 outside planned "
+        "faults)", modes=("realtime",))
+declare("bench_faults", "", "the bench's own timing faults: windows of samples, kinds, fraction (dict)")
+declare("bench_fault_fraction", "", "share of the run's samples inside bench-fault windows (bench/benchfaults.py)")
+declare("bench_fault_windows", "windows", "bench-fault windows found (plant late, stalls, telemetry lost, "
+        "supervisor behind)")
+
+# every metric `compute` produces, judged again on the samples outside the bench-fault windows
+# (bench/benchfaults.py): a plan picks that form by the name, e.g. tracking_rms_m_outside_bench_faults
+PER_SAMPLE = ("joined_rows", "duration_recorded_s", "tracking_rms_m", "tracking_max_m", "tracking_rms_after_transient_m",
+              "tracking_max_after_transient_m", "tracking_rms_lvdt_m", "control_effort_rms_rad_s", "saturation_time_s",
+              "samples_missing", "steady_state_rms_m", "steady_state_max_m", "plant_overrun_cycles",
+              *(n for n in METRICS if n.endswith(("_p50_us", "_p99_us", "_max_us"))))
+for _name in PER_SAMPLE:
+    _m = METRICS[_name]
+    declare(_name + OUTSIDE, _m.units, f"{_m.description}, on the samples outside bench-fault windows", _m.modes,
+            _m.needs)
 
 
 def _pct(values: np.ndarray, prefix: str, unit: str = "us") -> dict[str, float]:
@@ -108,14 +130,15 @@ def joined(plant: np.ndarray, ctrl: np.ndarray) -> tuple[np.ndarray, np.ndarray,
 
 
 def compute(plant: np.ndarray, ctrl: np.ndarray, period: float, transient_s: float, mode: str,
-            omega_max: float, reference_kind: str) -> dict[str, Any]:
+            omega_max: float, reference_kind: str, k_start: float | None = None) -> dict[str, Any]:
+    """k_start: the run's first sample, where the rows given start later (windows excluded)."""
     m: dict[str, Any] = {"plant_rows": int(plant.shape[0]), "controller_rows": int(ctrl.shape[0])}
     k, p, c = joined(plant, ctrl)
     m["joined_rows"] = int(k.size)
     if k.size == 0:
         m[NOT_MEASURED_KEY] = {"*": "no sample was recorded by both the plant and the controller"}
         return m
-    k0 = k[0]
+    k0 = k[0] if k_start is None else k_start
     t = (k - k0) * period
     e = p[:, PC["x"]] - c[:, CC["x_ref"]]
     e_lvdt = c[:, CC["y_lvdt"]] - c[:, CC["x_ref"]]

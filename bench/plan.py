@@ -74,6 +74,7 @@ class Plan:
     gateway: bool = False  # force the gateway into the path without bus faults (to measure it)
     realtime: dict[str, Any] = field(default_factory=dict)  # {fifo = priority, mlock = true}: off by default
     heartbeat_timeout_s: float = HEARTBEAT_TIMEOUT_S  # wait this long for the children's first HEARTBEAT
+    bench_faults: dict[str, Any] = field(default_factory=dict)  # bench/benchfaults.Tolerance, every key given
 
     def scheduled_events(self) -> list[Event]:
         return [_event(e, self.plant.io_hz, f"events[{i}]") for i, e in enumerate(self.events)]
@@ -178,6 +179,7 @@ def from_dict(data: dict[str, Any], source: str = "<plan>") -> Plan:
         external=t.external, demand=dict(t.demand), gateway=t.gateway,
         realtime={k: v for k, v in msgspec.structs.asdict(t.realtime).items() if v},
         heartbeat_timeout_s=float(t.heartbeat_timeout_s),
+        bench_faults=msgspec.structs.asdict(t.bench_faults),
     )  # fmt: skip
 
 

@@ -13,6 +13,7 @@ from typing import Annotated, Any, Literal
 import msgspec
 from msgspec import Meta
 
+from bench import benchfaults
 from bench.errors import PlanError
 
 
@@ -68,6 +69,17 @@ class RealtimeTable(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     mlock: bool = False
 
 
+class BenchFaultsTable(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
+    """The bench's own timing faults (bench/benchfaults.py): judged apart from the device's."""
+
+    max_fraction: Annotated[float, Meta(ge=0.0, le=1.0, description="bench-fault windows may cover at most this "
+                                        "share of the samples; more: the run is INVALID")] = benchfaults.MAX_FRACTION
+    late_periods: Annotated[float, Meta(ge=1.0, le=1000.0, description="a plant period later than this many "
+                                        "periods is a bench fault")] = benchfaults.LATE_PERIODS
+    settle_s: Annotated[float, Meta(ge=0.0, le=60.0, description="each window extends this long after its fault, "
+                                    "s")] = benchfaults.SETTLE_S
+
+
 class PlanTable(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     name: str
     duration_s: Annotated[float, Meta(gt=0.0, le=86400.0, description="run length, s (at most a day)")]
@@ -86,6 +98,7 @@ class PlanTable(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     external: Literal["controller", "plant", ""] = ""
     gateway: bool = False
     realtime: RealtimeTable = msgspec.field(default_factory=RealtimeTable)
+    bench_faults: BenchFaultsTable = msgspec.field(default_factory=BenchFaultsTable)
     heartbeat_timeout_s: Annotated[float, Meta(gt=0.0, description="wait this long for the children's first "
                                                "HEARTBEAT, s (the SocketCAN QEMU guest needs minutes)")] = HEARTBEAT_TIMEOUT_S
 

@@ -89,6 +89,7 @@ class PlantNode:
         self.echo_window = echo_window
         self.f_ex = 0.0
         self.overruns = 0
+        self.periods_swallowed = 0  # real time: periods a stall swallowed, integrated but never sent
         self.events: list[str] = []
         sp = params.sensors
         self._sp = sensors.sensor_array(sp)
@@ -276,6 +277,7 @@ class PlantNode:
             "commands": self.cmd_stats.as_dict(),
             "nonfinite_substeps": self.nonfinite_rejected,
             "overruns": self.overruns,
+            "periods_swallowed": self.periods_swallowed,
             "fault_flags": self.fault_flags,
             "watchdog": ["ok", "waiting", "tripped"][self.wd_state],
             "samples": self.sample,

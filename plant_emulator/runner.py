@@ -1,8 +1,10 @@
 """The plant's loops: real time on absolute deadlines, and lockstep paced by the controller.
 
 Real time: a command is applied from the substep it arrived in (so sensor-to-command latency
-is physical); after a stall the missed periods are integrated with the held command and
-counted as overruns, simulated time follows wall time, and the sample counter shows the gap.
+is physical); after a stall the missed periods are integrated with the held command, counted
+as overruns and as periods swallowed (never sent), reported as a bench fault, and kept out of
+the watchdog's count; simulated time follows wall time, and the sample counter shows the gap
+(MODEL.md, "After a stall").
 Lockstep: publish sample k, wait for the command echoing k, advance exactly one period.
 """
 
@@ -144,13 +146,17 @@ class PlantRunner(NodeRunner):
             now = time.monotonic()
             lateness = now - deadline
             c0 = time.perf_counter()
+            missed = int(lateness / period)
+            if missed > 0 and node.last_valid_cmd_time is not None:
+                node.last_valid_cmd_time += missed * period  # the bench's stall is not the controller's silence
             if node.check_watchdog(now):
                 cmds[:] = 0.0
             applied = float(cmds[-1])
             node.advance(cmds)
-            missed = int(lateness / period)
             if missed > 0:  # a stall: integrate what the rig lived through, do not burst frames
                 node.overruns += missed
+                node.periods_swallowed += missed
+                node.events.append(f"bench fault at sample {node.sample}: stall, {missed} swallowed")
                 for _ in range(missed):
                     cmds[:] = node.held_cmd
                     node.advance(cmds)

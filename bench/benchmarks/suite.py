@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from bench import plan as plan_mod
+from bench.benchfaults import OUTSIDE
 from protocols import transport
 from protocols.transport import TransportSpec
 
@@ -98,8 +99,12 @@ def _session_plan(mode: str, duration_s: float, rate_hz: float, spec: TransportS
                   extra: dict[str, Any] | None = None, fifo: int = 0) -> plan_mod.Plan:
     d = plan_mod.load("seed-sine").to_dict()
     d.pop("resolved")
+    # the real-time session at the plan's rate is judged by its tracking criterion, outside the
+    # bench's own timing faults (a stall of the machine is not the controller's; issue 16)
+    tracking = [dict(c, metric=c["metric"] + OUTSIDE) for c in d["criteria"]
+                if c["metric"] == "tracking_rms_after_transient_m"] if mode == "realtime" and not extra else []
     d.update(name=f"bench-{mode}-{rate_hz / 1000:g}khz", mode=mode, duration_s=duration_s, transport=str(spec),
-             criteria=[], timeout_s=duration_s * (1.5 if mode == "realtime" else 40.0) + 120.0, **(extra or {}))
+             criteria=tracking, timeout_s=duration_s * (1.5 if mode == "realtime" else 40.0) + 120.0, **(extra or {}))
     if fifo:
         d["realtime"] = {"fifo": fifo, "mlock": True}
     d["plant"]["io_hz"] = rate_hz
@@ -137,6 +142,9 @@ def _session(settings: Settings, mode: str, duration_s: float, rate_hz: float = 
         "criteria": {j["metric"]: (j["value"], j["outcome"]) for j in rec.judgements},
         "gateway": m.get("gateway"),
         "bus_faults": {k: v for k, v in m.items() if k.startswith("bus_")},
+        **{k: m.get(k) for k in ("lvdt_never_sent", "lvdt_lost_on_wire", "commands_lost_on_wire", "bench_faults",
+                                 "bench_fault_fraction", "bench_fault_windows",
+                                 "tracking_rms_after_transient_m" + OUTSIDE)},
     }
     out["rrd_mb_per_min"] = out["rrd_bytes"] / 1e6 / (duration_s / 60.0)
     period_us = 1e6 / rate_hz

@@ -60,6 +60,7 @@ def run(args: argparse.Namespace) -> int:
         raise BenchError("transport: expected a bus two processes can share (isolated, socketcan, can:...); "
                          "got virtual, which is in-process only")
     from bench.benchmarks import suite
+    from bench.benchmarks.rates import sustained
 
     quick = args.quick
     stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
@@ -111,11 +112,11 @@ def run(args: argparse.Namespace) -> int:
             step(f"sweep {hz:g} Hz, {settings.sweep_s:g} s")
             bare = suite.bare_sleep(settings, hz, settings.sweep_s)
             sess = suite._session(settings, "realtime", settings.sweep_s, rate_hz=hz)
-            floor = 1.0 / max(bare["cycles"], 1)
-            ok = not sess["error"] and sess["overrun_rate"] <= 1.5 * max(bare["overrun_rate"], floor)
+            ok = sustained(sess["overrun_rate"], bare["overrun_rate"], bare["cycles"], sess["error"])
             from protocols.busload import bus_load, default_rates
 
-            sweep.append({"rate_hz": hz, "sustained": ok, "bare_overrun_rate": bare["overrun_rate"],
+            sweep.append({"rate_hz": hz, "sustained": ok.sustained, "sustained_why": ok.why,
+                          "bare_overrun_rate": bare["overrun_rate"],
                           "bench_overrun_rate": sess["overrun_rate"], "bare_lateness": bare["lateness"],
                           "plant_lateness": sess["plant_lateness"], "error": sess["error"],
                           "bus_load_1mbit": bus_load(default_rates(hz), 1_000_000),
@@ -185,9 +186,14 @@ def format_table(out: dict[str, Any]) -> str:
             ("sensor-to-command latency p50", us(lat, "p50_us"), us(rtt, "p50_us") + " round trip", _fmt(r.get("latency_p50"))),
             ("sensor-to-command latency p99", us(lat, "p99_us"), us(rtt, "p99_us") + " round trip", _fmt(r.get("latency_p99"))),
             ("commands missing (no answer in period)", _fmt(rt.get("commands_missing")), "", ""),
-            ("frames lost (controller rx / plant rx)",
-             f"{sum(rt.get('frames_lost', {}).get('controller', {}).values())} / "
-             f"{sum(rt.get('frames_lost', {}).get('plant', {}).values())}", "", ""),
+            ("LVDT never sent (periods a plant stall swallowed)", _fmt(rt.get("lvdt_never_sent")), "", ""),
+            ("lost on the wire: LVDT / commands (0 outside faults)",
+             f"{_fmt(rt.get('lvdt_lost_on_wire'))} / {_fmt(rt.get('commands_lost_on_wire'))}", "", ""),
+            ("bench-fault windows / samples excluded",
+             f"{_fmt(rt.get('bench_fault_windows'))} / {_fmt(rt.get('bench_fault_fraction'))}", "", ""),
+            ("tracking RMS after transient: all / outside bench faults",
+             f"{_fmt(rt.get('tracking_rms_after_transient_m'), ' m')} / "
+             f"{_fmt(rt.get('tracking_rms_after_transient_m_outside_bench_faults'), ' m')}", "", ""),
             ("CPU share plant / controller", f"{_fmt(rt['cpu_share'].get('plant'))} / {_fmt(rt['cpu_share'].get('controller'))}",
              _fmt(per.get("echo", {}).get("cpu_share")) + " bare echo", _fmt(r.get("plant_cpu_vs_bare_echo"))),
             ("CPU share supervisor (with Rerun)", _fmt(rt.get("supervisor_cpu_share")), "", ""),
@@ -218,7 +224,8 @@ def format_table(out: dict[str, Any]) -> str:
                      f"{_fmt(fz.get('counted_ratio'))} / {fz.get('acted_on')}", "", "no crash" if not fz["error"]
                      else fz["error"][:30]))
     for s in out.get("sweep", []):
-        rows.append((f"sweep {s['rate_hz'] / 1000:g} kHz: overrun rate", _fmt(s["bench_overrun_rate"]),
+        rows.append((f"sweep {s['rate_hz'] / 1000:g} kHz: overrun rate (bus load 1 Mbit/s)",
+                     f"{_fmt(s['bench_overrun_rate'])} ({s['bus_load_1mbit']:.0%})",
                      _fmt(s["bare_overrun_rate"]) + " sleep", "sustained" if s["sustained"] else "NOT sustained"))
     if "highest_rate_sustained_hz" in out:
         rows.append(("highest rate sustained", _fmt(out["highest_rate_sustained_hz"], " Hz"), "", ""))

@@ -93,6 +93,19 @@ def _files(run_dir: Path) -> str:
     return "<ul>" + "\n".join(items) + "</ul>"
 
 
+def _bench_faults(bf: dict[str, Any]) -> str:
+    """The bench's own timing faults: which samples the `*_outside_bench_faults` metrics left out."""
+    if not bf:
+        return "<p>not assessed (a run recorded before bench faults were)</p>"
+    head = (f"<p>{len(bf['windows'])} bench-fault windows cover {bf['excluded_samples']} of {bf['samples']} samples "
+            f"({100 * bf['fraction']:.3f}%; the plan allows {100 * bf['max_fraction']:g}%, beyond it the run is "
+            f"INVALID). Criteria are judged on all samples; metrics named *_outside_bench_faults leave these out.</p>")
+    rows = [[w["first_sample"], w["last_sample"], w["samples"], ", ".join(w["kinds"]), w["periods_swallowed"],
+             round(w["worst_late_us"])] for w in bf["windows"]]
+    return head + (table(["first sample", "last sample", "samples", "kinds", "periods swallowed", "worst late [us]"],
+                         rows) if rows else "")
+
+
 def render_run_report(run_dir: Path) -> Path:
     """Writes run_dir/report.html and returns its path."""
     run_dir = Path(run_dir)
@@ -110,6 +123,7 @@ def render_run_report(run_dir: Path) -> Path:
         body.append("<p><b>summary.json is missing: the run did not finish.</b></p>")
     crit = summary.get("criteria", [])
     body.append(section("Verdict and criteria", criteria_table(crit) if crit else "<p>no criteria judged</p>"))
+    body.append(section("Bench faults", _bench_faults(metrics.get("bench_faults") or {})))
     ev_rows, marks = _events(summary, record)
     plant_p, ctrl_p = run_dir / "telemetry_plant.npy", run_dir / "telemetry_controller.npy"
     if plant_p.is_file() and ctrl_p.is_file():

@@ -20,6 +20,7 @@ from plant_emulator.node import TELEMETRY_COLUMNS as PLANT_COLUMNS
 
 PLANT, CTRL, ERROR = "plant", "controller", "error"
 EVENTS, RUN, BUS = "events", "run", "bus"
+BENCH_FAULTS = "bench_faults"  # 1 inside a bench-fault window (bench/benchfaults.py), else 0
 TIMELINES = ("sample", "t")  # the sample index and seconds since the start, on every row
 
 # column -> legend name (with units); the order is the entity's series order

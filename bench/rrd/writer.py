@@ -15,7 +15,7 @@ import numpy as np
 import rerun as rr
 
 from bench.rrd import layout
-from bench.rrd.layout import BUS, CTRL, ERROR, EVENTS, PLANT, RUN
+from bench.rrd.layout import BENCH_FAULTS, BUS, CTRL, ERROR, EVENTS, PLANT, RUN
 
 BATCH_ROWS = 1000
 LIVE_URL = "rerun+http://127.0.0.1:9876/proxy"  # loopback only, like every listener of the bench
@@ -132,6 +132,8 @@ class RerunWriter:
         for ev in scheduled:
             self.event(ev.sample, f"scheduled: {ev.describe()}", level="WARN")
         for ev in record.events:  # bench.events.RunEvent: its sample where the event says one, else its arrival
+            if ev.code == "bench_fault":  # logged live by the monitor, at its sample
+                continue
             at = _AT_SAMPLE.search(ev.text)
             sample = (ev.sample if ev.sample is not None else int(at.group(1) or at.group(2)) if at
                       else self.sample_at(ev.t))
@@ -144,8 +146,24 @@ class RerunWriter:
             level = {"PASS": "INFO", "MARGINAL": "WARN"}.get(str(j.get("outcome")), "ERROR")
             self.event(end, f"{j.get('outcome')}: {j.get('metric')} = {j.get('value')} ({j.get('description', '')})"
                        + (f": {j['reason']}" if j.get("reason") else ""), level=level)
+        self._log_bench_faults(record.metrics.get("bench_faults") or {})
         self._log_properties(record)
         self._log_bus(record.metrics)
+
+    def _log_bench_faults(self, bench_faults: dict[str, Any]) -> None:
+        """Each bench-fault window as a 0/1 series on its own entity, and its end as an event (its
+        start is the `bench_fault_window` event): what `*_outside_bench_faults` metrics left out."""
+        wins = bench_faults.get("windows", [])
+        if not wins:
+            return
+        k, v = [], []
+        for w in wins:
+            a, b = int(w["first_sample"]), int(w["last_sample"])
+            k += [a - 1, a, b, b + 1]
+            v += [0.0, 1.0, 1.0, 0.0]
+            self.event(b, f"bench fault window ends at sample {b} ({w['samples']} samples excluded)", level="WARN")
+        self.rec.log(BENCH_FAULTS, rr.SeriesLines(names=["inside a bench-fault window"]), static=True)
+        self._send(BENCH_FAULTS, np.array(k), np.array(v)[:, None])
 
     def _log_properties(self, record: Any) -> None:
         plan = record.plan

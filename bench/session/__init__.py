@@ -112,7 +112,7 @@ class Session:
                     streamer = self._streamer(top, stack)
                     stack.callback(time.sleep, 0.3)  # the last telemetry batches, after the children stop
                     stack.callback(children.stop_all, lambda: _ask_stop(gcs))
-                    monitor = Monitor(plan, children, store, rrd, self.progress)
+                    monitor = Monitor(plan, children, store, rrd, self.progress, self.log)
                     ending = self._drive(top, port, gcs, children, monitor, streamer)
             except Exception as exc:  # the bench failed: record it, judge what there is
                 ending = Ending.bench(f"bench error: {type(exc).__name__}: {exc}")
@@ -127,7 +127,8 @@ class Session:
                                     {n: (c.exit_code, c.exit_signal) for n, c in children.by_name.items()},
                                     monitor.rss if monitor else {}, _merged_counts(recorders),
                                     sum(r.write_errors for r in recorders),
-                                    (cpu_seconds() - cpu0) / max(time.monotonic() - t_wall0, 1e-9))
+                                    (cpu_seconds() - cpu0) / max(time.monotonic() - t_wall0, 1e-9),
+                                    tuple(monitor.supervisor_faults) if monitor else ())
                 record = self._record(evidence, ending, top, started, t_wall0)
             except Exception as exc:  # even gathering the evidence failed: the record still ends, INVALID
                 why = (ending.reason + "; " if ending else "") + f"bench error after the run: {type(exc).__name__}: {exc}"

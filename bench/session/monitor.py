@@ -6,13 +6,17 @@ from __future__ import annotations
 import os
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
+from bench import benchfaults as bf
 from bench import faults
+from bench.events import RunEvent
 from bench.plan import Plan
 from bench.recording import RerunWriter, TelemetryStore
 from bench.session.children import Children
 from bench.session.ending import Ending
+from protocols.telemetry import PLANT as PC
 
 RSS_EVERY_S = 5.0  # resident memory of every process, sampled for soak runs
 
@@ -29,7 +33,7 @@ def may_end_early(plan: Plan) -> bool:
 
 class Monitor:
     def __init__(self, plan: Plan, children: Children, store: TelemetryStore, rrd: RerunWriter,
-                 progress: bool) -> None:
+                 progress: bool, log: Callable[[RunEvent], None] | None = None) -> None:
         self.plan = plan
         self.children = children
         self.store = store
@@ -37,6 +41,25 @@ class Monitor:
         self.progress = progress
         self.interrupted = False  # set by the session's SIGINT handler
         self.rss: dict[str, list[tuple[float, int]]] = {}  # process -> (s since start, resident KiB)
+        self.log = log
+        self.scanner = bf.LiveScanner(1.0 / plan.plant.io_hz, bf.Tolerance.from_dict(plan.bench_faults))
+        self.supervisor_faults: list[bf.Fault] = []  # the monitor's own lateness, judged with the plant's
+
+    def bench_faults(self, plant_rows: object, tick_late_s: float, k_before: int | None) -> None:
+        """Bench timing faults as they happen: in the plant's new rows, and this loop's own lateness."""
+        if self.plan.mode != "realtime" or self.plan.external == "plant":
+            return
+        found = self.scanner.feed(plant_rows, 0, PC["lateness_us"])  # type: ignore[arg-type]
+        if tick_late_s > bf.SUPERVISOR_BEHIND_S and k_before is not None and self.scanner.k_last is not None:
+            f = bf.Fault(k_before + 1, self.scanner.k_last, bf.SUPERVISOR_BEHIND, worst_late_us=tick_late_s * 1e6)
+            self.supervisor_faults.append(f)
+            found.append(f)
+        for f in found:
+            self.rrd.event(f.first, f.describe(), level="WARN")
+            if self.log is not None:
+                self.log(RunEvent(time.time(), "bench", "bench_fault", f.describe(), f.first,
+                                  {"kind": f.kind, "last_sample": f.last, "swallowed": f.swallowed,
+                                   "worst_late_us": f.worst_late_us}))
 
     def sample_rss(self, t: float) -> None:
         for name, pid in {"supervisor": os.getpid(), **self.children.pids()}.items():
@@ -53,12 +76,14 @@ class Monitor:
         kills = sorted((e for e in plan.scheduled_events() if e.action == "kill"), key=lambda e: e.sample)
         k_first: int | None = None
         while True:
+            t_tick = time.monotonic() + 0.2
             time.sleep(0.2)
             if time.monotonic() >= next_rss:  # memory of every process, for soak runs and leaks
                 self.sample_rss(time.monotonic() - t0)
                 next_rss = time.monotonic() + RSS_EVERY_S
             plant_rows, ctrl_rows = self.store.new_rows("plant"), self.store.new_rows("ctrl")
             self.rrd.push(plant_rows, ctrl_rows)
+            self.bench_faults(plant_rows, time.monotonic() - t_tick, self.scanner.k_last)
             progress_rows = ctrl_rows if plan.external == "plant" else plant_rows
             if progress_rows is not None and progress_rows.size:
                 k_first = k_first if k_first is not None else int(progress_rows[0, 0])

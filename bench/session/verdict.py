@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from bench import benchfaults as bf
 from bench import faults
 from bench import metrics as metrics_mod
 from bench.criteria import judge_all
@@ -34,6 +35,7 @@ class Evidence:
     frames_recorded: dict[str, int]
     log_write_errors: int
     cpu_share: float
+    supervisor_faults: tuple[bf.Fault, ...] = ()  # the monitor's: it fell behind (bench/benchfaults.py)
 
 
 def telemetry(ev: Evidence) -> tuple[np.ndarray, np.ndarray]:
@@ -90,7 +92,67 @@ def assemble(ev: Evidence, plant_t: np.ndarray, ctrl_t: np.ndarray, procs: dict[
     if "gateway" in procs:
         m["gateway"] = procs["gateway"]["report"].get("sides", {})
     m.update(faults.reaction_metrics(plan, plant_t, procs, events))
+    m.update(wire_counts(procs))
     return m
+
+
+def wire_counts(procs: dict[str, Any]) -> dict[str, int]:
+    """What was never sent (periods a plant stall swallowed: no LVDT frame exists for them) apart
+    from what was sent and lost on the wire (sequence gaps at the receiver, minus the former)."""
+    plant = procs.get("plant", {}).get("report", {})
+    out: dict[str, int] = {}
+    if "periods_swallowed" in plant:
+        out["lvdt_never_sent"] = int(plant["periods_swallowed"])
+        ctrl_rx = procs.get("controller", {}).get("report", {}).get("rx", {}).get("frames", {})
+        if "EHA_LVDT" in ctrl_rx:
+            out["lvdt_lost_on_wire"] = max(0, int(ctrl_rx["EHA_LVDT"].get("lost", 0)) - out["lvdt_never_sent"])
+    cmd_rx = plant.get("rx", {}).get("frames", {}).get("EHA_MotorSpeedCmd")
+    if cmd_rx is not None:
+        out["commands_lost_on_wire"] = int(cmd_rx.get("lost", 0))
+    return out
+
+
+def bench_fault_metrics(ev: Evidence, plant_t: np.ndarray, ctrl_t: np.ndarray) -> tuple[dict[str, Any], list[bf.Window]]:
+    """The bench-fault windows, the fraction they cover, and every per-sample metric again on the
+    samples outside them (`<metric>_outside_bench_faults`): reported beside, never instead."""
+    plan = ev.plan
+    period = 1.0 / plan.plant.io_hz
+    tol = bf.Tolerance.from_dict(plan.bench_faults)
+    found = list(ev.supervisor_faults)
+    if plan.mode == "realtime" and plan.external != "plant" and plant_t.size:  # a real rig's timing is its own
+        found += bf.faults_in(plant_t[:, 0], plant_t[:, metrics_mod.PC["lateness_us"]], period, tol.late_periods)
+    k = metrics_mod.joined(plant_t, ctrl_t)[0] if plant_t.size and ctrl_t.size else np.zeros(0)
+    k_first, k_last = (int(k[0]), int(k[-1])) if k.size else (0, -1)
+    wins = bf.windows(found, round(tol.settle_s * plan.plant.io_hz), k_last if k.size else None)
+    span = k_last - k_first + 1
+    excluded = bf.covered(k_first, k_last, wins) if k.size else 0
+    fraction = excluded / span if span > 0 else 0.0
+    out: dict[str, Any] = {
+        "bench_faults": {"windows": [w.as_dict() for w in wins], "excluded_samples": excluded, "samples": span,
+                         "fraction": fraction, "max_fraction": tol.max_fraction,
+                         "late_bound_us": tol.late_periods * period * 1e6, "settle_s": tol.settle_s},
+        "bench_fault_fraction": fraction, "bench_fault_windows": len(wins)}
+    inside_p = bf.mask(plant_t[:, 0], wins) if plant_t.size else np.zeros(0, dtype=bool)
+    inside_c = bf.mask(ctrl_t[:, 0], wins) if ctrl_t.size else np.zeros(0, dtype=bool)
+    mo = metrics_mod.compute(plant_t[~inside_p], ctrl_t[~inside_c], period, plan.transient_s, plan.mode,
+                             plan.controller_config().model.omega_max,
+                             (plan.demand or plan.reference).get("kind", "seed"), k_start=k_first if k.size else None)
+    for name in metrics_mod.PER_SAMPLE:
+        if name in mo:
+            out[name + bf.OUTSIDE] = mo[name]
+    if k.size and "samples_missing" in mo:  # samples neither recorded nor inside a window
+        out["samples_missing" + bf.OUTSIDE] = (span - excluded) - int(np.sum(~bf.mask(k, wins)))
+    why = mo.get(metrics_mod.NOT_MEASURED_KEY, {})
+    out[metrics_mod.NOT_MEASURED_KEY] = {(n if n == "*" else n + bf.OUTSIDE): r for n, r in why.items()}
+    return out, wins
+
+
+def window_events(wins: list[bf.Window]) -> list[RunEvent]:
+    """One event per window: never a window excluded silently."""
+    return [RunEvent(time.time(), "bench", "bench_fault_window",
+                     f"bench fault window at sample {w.first}: samples {w.first}-{w.last} "
+                     f"({', '.join(w.as_dict()['kinds'])}) excluded from *{bf.OUTSIDE}", w.first, w.as_dict())
+            for w in wins]
 
 
 def judge(ev: Evidence, ending: Ending | None, events: list[RunEvent]) -> tuple[Any, ...]:
@@ -101,6 +163,12 @@ def judge(ev: Evidence, ending: Ending | None, events: list[RunEvent]) -> tuple[
     for tag in procs.get("gateway", {}).get("report", {}).get("applied", []):
         events.append(RunEvent.from_statustext(time.time(), "gateway", tag))
     m = assemble(ev, plant_t, ctrl_t, procs, events)
+    outside, wins = bench_fault_metrics(ev, plant_t, ctrl_t)
+    nm = {**outside.pop(metrics_mod.NOT_MEASURED_KEY), **m.get(metrics_mod.NOT_MEASURED_KEY, {})}
+    m.update(outside)
+    if nm:
+        m[metrics_mod.NOT_MEASURED_KEY] = nm
+    events.extend(window_events(wins))
     expected = round(plan.duration_s * plan.plant.io_hz)
     # lockstep must record every sample; in real time the plant integrates the periods a stall
     # swallowed without a telemetry row (counted as overruns, judged by `samples_missing` criteria)
@@ -112,4 +180,8 @@ def judge(ev: Evidence, ending: Ending | None, events: list[RunEvent]) -> tuple[
         outcome = RunOutcome.FAIL  # the device under test ended the run: that much is conclusive
     else:
         outcome = run_outcome((j.outcome for j in judgements), bench_failed=ending is not None)
-    return outcome, tuple(j.as_dict() for j in judgements), m, procs, ending.reason if ending else ""
+    error = ending.reason if ending else ""
+    invalid = bf.invalid_reason(m["bench_fault_fraction"], wins, bf.Tolerance.from_dict(plan.bench_faults))
+    if invalid:  # the bench, not the device, shaped this run: never a FAIL of the device
+        outcome, error = RunOutcome.INVALID, "; ".join(x for x in (error, invalid) if x)
+    return outcome, tuple(j.as_dict() for j in judgements), m, procs, error
