@@ -24,6 +24,7 @@ LATE, STALL, TELEMETRY_LOST, SUPERVISOR_BEHIND = "late", "stall", "telemetry_los
 # VM covers about 0.4% of a run; 5% leaves room for a loaded machine and still says "invalid"
 # where the bench, not the device, shaped the result
 MAX_FRACTION, LATE_PERIODS, SETTLE_S = 0.05, 3.0, 0.1
+SETTLE_PER_SAMPLE = 10  # a fault of n samples settles for 10 n samples, at most settle_s
 SUPERVISOR_BEHIND_S = 1.0  # the monitor's 0.2 s tick this late: the supervisor fell behind
 
 
@@ -33,7 +34,7 @@ class Tolerance:
 
     max_fraction: float = MAX_FRACTION  # windows may cover at most this share of the run's samples
     late_periods: float = LATE_PERIODS  # a plant period later than this many periods is a bench fault
-    settle_s: float = SETTLE_S  # each window extends this long after its fault: the loop settles again
+    settle_s: float = SETTLE_S  # a window extends at most this long after its fault: the loop settles again
 
     @staticmethod
     def from_dict(d: dict[str, Any]) -> Tolerance:
@@ -49,6 +50,10 @@ class Fault:
     kind: str
     swallowed: int = 0  # periods the plant integrated without sending (stall) or rows lost (telemetry)
     worst_late_us: float = 0.0
+
+    def significant(self, late_periods: float) -> bool:
+        """Worth an event of its own as it happens (every fault is in a window either way)."""
+        return self.kind in (LATE, SUPERVISOR_BEHIND) or self.last - self.first + 1 >= late_periods
 
     def describe(self) -> str:
         what = {LATE: f"plant period {self.worst_late_us / 1000:.1f} ms late",
@@ -75,10 +80,11 @@ class Window:
 
 def faults_in(k: np.ndarray, late_us: np.ndarray, period_s: float, late_periods: float,
               k_before: int | None = None) -> list[Fault]:
-    """The faults in consecutive plant rows (sample numbers `k`, lateness in us). A gap in the
-    samples is a stall when the row after it is late by about the gap (the plant integrated the
-    swallowed periods, runner.py), else telemetry lost on the way. `k_before`: the sample of the
-    row before these (the live scanner's previous batch)."""
+    """The faults in consecutive plant rows (sample numbers `k`, lateness in us). A row later than
+    `late_periods` is a fault: a stall when the samples before it are missing (the plant swallowed
+    those periods, integrating them, runner.py), else a late period. A period or two swallowed
+    within the bound is jitter, counted (never sent) but not a fault. A gap the plant was not
+    late for is telemetry lost on the way. `k_before`: the sample of the row before these."""
     out: list[Fault] = []
     if k.size == 0:
         return out
@@ -87,21 +93,24 @@ def faults_in(k: np.ndarray, late_us: np.ndarray, period_s: float, late_periods:
     prev = np.concatenate([[k[0] - 1 if k_before is None else k_before], k[:-1]])
     gap = k - prev - 1
     bound = late_periods * period_us
-    for i in np.flatnonzero((gap > 0) | (late_us > bound)):
+    stalled = late_us >= 0.5 * gap * period_us  # the plant was late for the gap: it swallowed those periods
+    for i in np.flatnonzero((late_us > bound) | ((gap > 0) & ~stalled)):
         g, late = int(gap[i]), float(late_us[i])
         if g > 0:
-            kind = STALL if late >= 0.5 * g * period_us else TELEMETRY_LOST
-            out.append(Fault(int(prev[i]) + 1, int(k[i]), kind, g, late))
+            out.append(Fault(int(prev[i]) + 1, int(k[i]), STALL if stalled[i] else TELEMETRY_LOST, g, late))
         else:
             out.append(Fault(int(k[i]), int(k[i]), LATE, 0, late))
     return out
 
 
 def windows(faults: list[Fault], settle_samples: int, k_last: int | None = None) -> list[Window]:
-    """Faults widened by the settling time and merged where they touch."""
+    """Faults widened by a settling time and merged where they touch. A fault of n samples
+    settles for SETTLE_PER_SAMPLE * n samples, at most `settle_samples` (the plan's settle_s): one
+    swallowed period disturbs the loop far less than a 50 ms stall."""
     out: list[Window] = []
     for f in sorted(faults, key=lambda f: f.first):
-        end = f.last + settle_samples if k_last is None else min(f.last + settle_samples, k_last)
+        end = f.last + min(settle_samples, SETTLE_PER_SAMPLE * (f.last - f.first + 1))
+        end = end if k_last is None else min(end, k_last)
         if out and f.first <= out[-1].last + 1:
             w = out[-1]
             out[-1] = Window(w.first, max(w.last, end), (*w.faults, f))

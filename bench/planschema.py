@@ -76,8 +76,8 @@ class BenchFaultsTable(msgspec.Struct, forbid_unknown_fields=True, kw_only=True)
                                         "share of the samples; more: the run is INVALID")] = benchfaults.MAX_FRACTION
     late_periods: Annotated[float, Meta(ge=1.0, le=1000.0, description="a plant period later than this many "
                                         "periods is a bench fault")] = benchfaults.LATE_PERIODS
-    settle_s: Annotated[float, Meta(ge=0.0, le=60.0, description="each window extends this long after its fault, "
-                                    "s")] = benchfaults.SETTLE_S
+    settle_s: Annotated[float, Meta(ge=0.0, le=60.0, description="a window extends after its fault by 10 times "
+                                    "the fault's length, at most this long, s")] = benchfaults.SETTLE_S
 
 
 class PlanTable(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):

@@ -21,6 +21,8 @@ from protocols.noderunner import NodeRunner
 from protocols.realtime import StopFlag
 from protocols.transport.nodebus import NodeBus
 
+STALL_REPORT_S = 0.01  # a stall this long is reported as it happens (STATUSTEXT); every one is counted
+
 
 @dataclass
 class RunOptions:
@@ -156,7 +158,8 @@ class PlantRunner(NodeRunner):
             if missed > 0:  # a stall: integrate what the rig lived through, do not burst frames
                 node.overruns += missed
                 node.periods_swallowed += missed
-                node.events.append(f"bench fault at sample {node.sample}: stall, {missed} swallowed")
+                if missed * period >= STALL_REPORT_S:  # at the first sample it swallowed
+                    node.events.append(f"bench fault at sample {node.sample}: stall, {missed} swallowed")
                 for _ in range(missed):
                     cmds[:] = node.held_cmd
                     node.advance(cmds)

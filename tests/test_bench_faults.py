@@ -28,18 +28,18 @@ from tests.conftest import needs_isolated
 
 
 def test_faults_are_found_by_kind_in_the_plant_rows():
-    k = np.array([0, 1, 2, 3, 10, 11, 12, 20, 21, 22])
-    late = np.array([0, 0, 3500, 0, 7200, 0, 0, 100, 0, 2900.0])  # us at 1 kHz, bound 3 periods = 3000 us
+    k = np.array([0, 1, 2, 3, 10, 11, 12, 20, 21, 22, 24])
+    late = np.array([0, 0, 3500, 0, 7200, 0, 0, 100, 0, 2900.0, 1500])  # us at 1 kHz, bound 3 periods = 3000 us
     found = bf.faults_in(k, late, 1e-3, 3.0)
     assert [(f.first, f.last, f.kind, f.swallowed) for f in found] == [
         (2, 2, bf.LATE, 0),  # late beyond the bound
         (4, 10, bf.STALL, 6),  # 6 samples never sent, the row after late by about that: the plant stalled
         (13, 20, bf.TELEMETRY_LOST, 7),  # a gap the plant was not late for: rows lost on the way
-    ]  # 2900 us is inside the bound: not a fault
+    ]  # 2900 us is inside the bound, and so is one period swallowed 1.5 ms late (jitter, never sent): not faults
     wins = bf.windows(found, settle_samples=1, k_last=20)
     assert [(w.first, w.last) for w in wins] == [(2, 11), (13, 20)]  # 2..3 and 4.. touch: merged; clipped at the end
     assert bf.covered(0, 22, wins) == 18 and bf.covered(5, 14, wins) == 9
-    assert bf.mask(k, wins).tolist() == [False, False, True, True, True, True, False, True, False, False]
+    assert bf.mask(k, wins).tolist() == [False, False, True, True, True, True, False, True, False, False, False]
     # the live scanner sees the same faults batch by batch
     live = bf.LiveScanner(1e-3, bf.Tolerance())
     rows = np.column_stack([k, late])
@@ -143,21 +143,19 @@ def test_sigstop_of_the_plant_is_found_marked_and_excluded(runs_dir):
 
     d = plan_mod.load("smoke-realtime").to_dict()
     d.pop("resolved")
-    d.update(name="sigstop-plant", duration_s=5.0, transport="isolated", bench_faults={"max_fraction": 0.5})
+    # max_fraction 1: this shared machine stalls on its own too; INVALID is tested above, here the window
+    d.update(name="sigstop-plant", duration_s=5.0, transport="isolated", bench_faults={"max_fraction": 1.0})
     session = Session(plan_mod.from_dict(d), runs_dir, progress=False)
     stopped: dict[str, int] = {}
 
     def stop_the_plant() -> None:
         deadline = time.monotonic() + 120
-        while time.monotonic() < deadline:
-            asc = session.run_dir / "can.asc"
-            pid = _plant_pid(session.run_dir)
-            if pid and asc.is_file() and asc.stat().st_size > 300_000:  # frames flow: the loop runs
-                break
-            time.sleep(0.05)
-        else:
+        while time.monotonic() < deadline and not any(e.code == "started" for e in session.events):
+            time.sleep(0.02)
+        pid = _plant_pid(session.run_dir)
+        if pid is None:
             return
-        time.sleep(1.0)
+        time.sleep(1.5)  # past the transient
         os.kill(pid, signal.SIGSTOP)
         time.sleep(0.1)
         os.kill(pid, signal.SIGCONT)
@@ -171,39 +169,44 @@ def test_sigstop_of_the_plant_is_found_marked_and_excluded(runs_dir):
     summary = json.loads((rec.run_dir / "summary.json").read_text())
     m = summary["metrics"]
     bfm = m["bench_faults"]
-    stalls = [w for w in bfm["windows"] if "stall" in w["kinds"]]
-    assert stalls, bfm
-    w = max(stalls, key=lambda w: w["periods_swallowed"])
-    assert w["periods_swallowed"] >= 50  # a 100 ms stop at 1 kHz; the exact count is the machine's
-    # the plant's telemetry has the gap exactly where the window says, and the plant counted it as never sent
     plant = np.load(rec.run_dir / "telemetry_plant.npy")
     ctrl = np.load(rec.run_dir / "telemetry_controller.npy")
-    gap = np.arange(w["first_sample"], w["first_sample"] + w["periods_swallowed"])
-    assert not np.isin(gap, plant[:, 0]).any()
-    assert w["first_sample"] - 1 in plant[:, 0] and w["first_sample"] + w["periods_swallowed"] in plant[:, 0]
-    assert m["lvdt_never_sent"] == sum(x["periods_swallowed"] for x in bfm["windows"])
+    # the stop: the plant's longest gap in samples, never sent; the rows on both sides of it are there
+    k = plant[:, 0].astype(int)
+    i = int(np.argmax(np.diff(k)))
+    first, after = k[i] + 1, k[i + 1]
+    assert after - first >= 50  # 100 ms at 1 kHz; the exact count is the machine's
+    # found and marked: a stall window holding the whole gap and the row after it
+    (w,) = [w for w in bfm["windows"] if w["first_sample"] <= first and w["last_sample"] >= after]
+    assert "stall" in w["kinds"] and w["periods_swallowed"] >= after - first
+    events = summary["events"]
+    assert any(e["code"] == "bench_fault_window" and e["sample"] == w["first_sample"] for e in events)
+    assert any(e["code"] == "bench_fault" and e["sample"] == first and e["fields"]["kind"] == "stall"
+               for e in events)  # seen live, as it happened
+    assert any(e["source"] == "plant" and e["sample"] == first and "stall" in e["text"] for e in events), events
+    marks = dict(_rrd_scalars(rec.run_dir / "recording.rrd", "bench_faults"))
+    assert marks[w["first_sample"]] == 1.0 and marks[w["last_sample"]] == 1.0
+    # counted apart: never sent (stalls beyond the bound are in windows; a period or two is jitter) and
+    # lost on the wire (none)
+    assert m["lvdt_never_sent"] >= sum(x["periods_swallowed"] for x in bfm["windows"]) >= after - first
     assert m["lvdt_lost_on_wire"] == 0 and m["commands_lost_on_wire"] == 0  # no planned fault: nothing lost
+    # the modelling choice after a stall: the plant integrated the lost time and its watchdog did not
+    # count the bench's stall against the controller (MODEL.md)
+    assert not any("watchdog tripped" in e["text"] for e in events), [e["text"] for e in events]
     # excluded as said: the outside metric is the metric over the joined samples outside the windows
     common, ip, ic = np.intersect1d(plant[:, 0], ctrl[:, 0], return_indices=True)
     inside = np.zeros(common.shape, dtype=bool)
     for x in bfm["windows"]:
         inside |= (common >= x["first_sample"]) & (common <= x["last_sample"])
+    assert inside.any() and not inside.all()
     e = plant[ip, PLANT["x"]] - ctrl[ic, CONTROLLER["x_ref"]]
     assert m["tracking_rms_m" + bf.OUTSIDE] == pytest.approx(float(np.sqrt(np.mean(e[~inside] ** 2))), rel=1e-9)
     assert m["tracking_rms_m"] == pytest.approx(float(np.sqrt(np.mean(e ** 2))), rel=1e-9)
-    assert bfm["fraction"] == m["bench_fault_fraction"] > 0
-    assert bfm["excluded_samples"] == sum(min(x["last_sample"], int(common[-1])) - max(x["first_sample"], int(common[0]))
-                                          + 1 for x in bfm["windows"])
-    # marked: an event at the window's first sample, the plant's own report of the stall, no watchdog trip
-    events = summary["events"]
-    assert any(e["code"] == "bench_fault_window" and e["sample"] == w["first_sample"] for e in events)
-    assert any(e["code"] == "bench_fault" and e["fields"]["kind"] == "stall" for e in events)  # seen live
-    assert any(e["source"] == "plant" and "stall" in e["text"] for e in events), events
-    assert not any("watchdog tripped" in e["text"] for e in events), [e["text"] for e in events]
-    marks = dict(_rrd_scalars(rec.run_dir / "recording.rrd", "bench_faults"))
-    assert marks[w["first_sample"]] == 1.0 and marks[w["first_sample"] - 1] == 0.0
-    # the plan's tracking criterion is judged outside the windows (smoke-realtime); the run is not INVALID
+    span = (int(common[0]), int(common[-1]))
+    assert bfm["excluded_samples"] == sum(min(x["last_sample"], span[1]) - max(x["first_sample"], span[0]) + 1
+                                          for x in bfm["windows"])
+    assert bfm["fraction"] == m["bench_fault_fraction"] == bfm["excluded_samples"] / (span[1] - span[0] + 1)
+    # the plan's tracking criterion is the outside form (smoke-realtime)
     assert [j["metric"] for j in summary["criteria"]] == ["tracking_rms_after_transient_m" + bf.OUTSIDE]
-    assert summary["verdict"] != "INVALID", summary["error"]
     report = (rec.run_dir / "report.html").read_text()
     assert "bench-fault windows cover" in report

@@ -54,7 +54,7 @@ class Monitor:
             f = bf.Fault(k_before + 1, self.scanner.k_last, bf.SUPERVISOR_BEHIND, worst_late_us=tick_late_s * 1e6)
             self.supervisor_faults.append(f)
             found.append(f)
-        for f in found:
+        for f in (f for f in found if f.significant(self.scanner.tol.late_periods)):
             self.rrd.event(f.first, f.describe(), level="WARN")
             if self.log is not None:
                 self.log(RunEvent(time.time(), "bench", "bench_fault", f.describe(), f.first,

@@ -147,12 +147,22 @@ def bench_fault_metrics(ev: Evidence, plant_t: np.ndarray, ctrl_t: np.ndarray) -
     return out, wins
 
 
+WINDOW_EVENTS = 50  # events for the first windows; the rest in one event (all of them in summary.json)
+
+
 def window_events(wins: list[bf.Window]) -> list[RunEvent]:
-    """One event per window: never a window excluded silently."""
-    return [RunEvent(time.time(), "bench", "bench_fault_window",
-                     f"bench fault window at sample {w.first}: samples {w.first}-{w.last} "
-                     f"({', '.join(w.as_dict()['kinds'])}) excluded from *{bf.OUTSIDE}", w.first, w.as_dict())
-            for w in wins]
+    """An event per window: never a window excluded silently."""
+    out = [RunEvent(time.time(), "bench", "bench_fault_window",
+                    f"bench fault window at sample {w.first}: samples {w.first}-{w.last} "
+                    f"({', '.join(w.as_dict()['kinds'])}) excluded from *{bf.OUTSIDE}", w.first, w.as_dict())
+           for w in wins[:WINDOW_EVENTS]]
+    if len(wins) > WINDOW_EVENTS:
+        rest = wins[WINDOW_EVENTS:]
+        out.append(RunEvent(time.time(), "bench", "bench_fault_windows_more",
+                            f"{len(rest)} more bench fault windows from sample {rest[0].first}, "
+                            f"{sum(w.last - w.first + 1 for w in rest)} samples: summary.json metrics.bench_faults",
+                            rest[0].first, {"windows": len(rest)}))
+    return out
 
 
 def judge(ev: Evidence, ending: Ending | None, events: list[RunEvent]) -> tuple[Any, ...]:
