@@ -232,8 +232,9 @@ def _external_plan(side: str, transport: str) -> plan_mod.Plan:
     d = plan_mod.load("seed-sine").to_dict()
     d.pop("resolved")
     d.update(name=f"external-{side}", mode="realtime", duration_s=3.0, transport=transport, external=side,
-             transient_s=1.0, bench_faults={"max_fraction": 1.0}, criteria=[{"metric": "tracking_rms_after_transient_m", "max": 5e-3,
-                                         "description": "tracks at all (real time on a loaded VM: function only)"}])
+             transient_s=1.0, bench_faults={"max_fraction": 1.0},  # function only: a loaded VM stalls
+             criteria=[{"metric": "tracking_rms_after_transient_m", "max": 5e-3,
+                        "description": "tracks at all (real time on a loaded VM: function only)"}])
     return plan_mod.from_dict(d)
 
 

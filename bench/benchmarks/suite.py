@@ -160,7 +160,9 @@ def _session(settings: Settings, mode: str, duration_s: float, rate_hz: float = 
         out["commands_missing"] = int(np.sum(lat < 0))
         plant_rep = rec.processes.get("plant", {}).get("report", {})
         out["overruns"] = int(plant_rep.get("overruns", 0))
-        out["overrun_rate"] = out["overruns"] / max(samples, 1)
+        # per period of the run, as the sleep loop counts them: swallowed periods have no telemetry row
+        out["periods"] = int(plant_rep.get("samples", samples))
+        out["overrun_rate"] = out["overruns"] / max(out["periods"], samples, 1)
         out["stalls_over_10ms"] = int(np.sum(late_p > 10_000))
     else:
         wall = out["loop_wall_s"].get("plant") or 0.0

@@ -189,8 +189,9 @@ def format_table(out: dict[str, Any]) -> str:
             ("LVDT never sent (periods a plant stall swallowed)", _fmt(rt.get("lvdt_never_sent")), "", ""),
             ("lost on the wire: LVDT / commands (0 outside faults)",
              f"{_fmt(rt.get('lvdt_lost_on_wire'))} / {_fmt(rt.get('commands_lost_on_wire'))}", "", ""),
-            ("bench-fault windows / samples excluded",
-             f"{_fmt(rt.get('bench_fault_windows'))} / {_fmt(rt.get('bench_fault_fraction'))}", "", ""),
+            ("bench-fault windows / share of samples excluded", f"{_fmt(rt.get('bench_fault_windows'))} / "
+             f"{_fmt(100 * rt['bench_fault_fraction'] if rt.get('bench_fault_fraction') is not None else None, '%')}",
+             "", rt.get("verdict", "")),
             ("tracking RMS after transient: all / outside bench faults",
              f"{_fmt(rt.get('tracking_rms_after_transient_m'), ' m')} / "
              f"{_fmt(rt.get('tracking_rms_after_transient_m_outside_bench_faults'), ' m')}", "", ""),
