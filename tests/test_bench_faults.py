@@ -193,6 +193,13 @@ def test_sigstop_of_the_plant_is_found_marked_and_excluded(runs_dir):
     # the modelling choice after a stall: the plant integrated the lost time and its watchdog did not
     # count the bench's stall against the controller (MODEL.md)
     assert not any("watchdog tripped" in e["text"] for e in events), [e["text"] for e in events]
+    row = {int(r[0]): r for r in plant}
+    before, resumed = row[first - 1], row[after]
+    held = {before[PLANT["motor_cmd"]], *ctrl[ctrl[:, 0] == first - 1, CONTROLLER["motor_cmd"]]}
+    assert resumed[PLANT["motor_cmd"]] in held  # the controller's last output, kept through the stall
+    dt = (after - first + 1) / 1000.0  # the plant moved on through the swallowed periods
+    dx, v = resumed[PLANT["x"]] - before[PLANT["x"]], 0.5 * (before[PLANT["v"]] + resumed[PLANT["v"]])
+    assert abs(dx - v * dt) <= 0.3 * abs(v * dt) + 2e-6, (dx, v * dt)
     # excluded as said: the outside metric is the metric over the joined samples outside the windows
     common, ip, ic = np.intersect1d(plant[:, 0], ctrl[:, 0], return_indices=True)
     inside = np.zeros(common.shape, dtype=bool)
@@ -210,3 +217,28 @@ def test_sigstop_of_the_plant_is_found_marked_and_excluded(runs_dir):
     assert [j["metric"] for j in summary["criteria"]] == ["tracking_rms_after_transient_m" + bf.OUTSIDE]
     report = (rec.run_dir / "report.html").read_text()
     assert "bench-fault windows cover" in report
+
+
+class _Marks:
+    def __init__(self) -> None:
+        self.marked: list[tuple[int, str]] = []
+
+    def event(self, sample: int, text: str, level: str = "INFO") -> None:
+        self.marked.append((sample, text))
+
+
+def test_the_supervisor_falling_behind_is_a_bench_fault_found_as_it_happens():
+    from bench.session.monitor import Monitor
+
+    d = plan_mod.load("smoke-realtime").to_dict()
+    d.pop("resolved")
+    logged: list = []
+    mon = Monitor(plan_mod.from_dict(d), None, None, _Marks(), False, logged.append)  # type: ignore[arg-type]
+    rows = np.zeros((400, len(PLANT_COLUMNS)))
+    rows[:, 0] = np.arange(400)
+    mon.bench_faults(rows[:200], 0.01, None)  # on time, the plant on time: nothing
+    mon.bench_faults(rows[200:], 2 * bf.SUPERVISOR_BEHIND_S, mon.scanner.k_last)  # the monitor woke 2 s late
+    assert [(f.first, f.last, f.kind) for f in mon.supervisor_faults] == [(200, 399, bf.SUPERVISOR_BEHIND)]
+    assert [(e.code, e.sample, e.fields["kind"]) for e in logged] == [("bench_fault", 200, bf.SUPERVISOR_BEHIND)]
+    assert mon.rrd.marked == [(200, "bench fault at sample 200: supervisor fell behind")]
+
