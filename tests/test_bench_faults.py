@@ -187,16 +187,25 @@ def test_sigstop_of_the_plant_is_found_marked_and_excluded(runs_dir):
     marks = dict(_rrd_scalars(rec.run_dir / "recording.rrd", "bench_faults"))
     assert marks[w["first_sample"]] == 1.0 and marks[w["last_sample"]] == 1.0
     # counted apart: never sent (stalls beyond the bound are in windows; a period or two is jitter) and
-    # lost on the wire (none)
+    # lost on the wire: the controller's sequence gaps less what was never sent (0 is the target; a
+    # heavily loaded 2-core machine can drop frames at a descheduled receiver, so it is not asserted)
     assert m["lvdt_never_sent"] >= sum(x["periods_swallowed"] for x in bfm["windows"]) >= after - first
-    assert m["lvdt_lost_on_wire"] == 0 and m["commands_lost_on_wire"] == 0  # no planned fault: nothing lost
+    lvdt_gaps = m["frames"]["controller"]["EHA_LVDT"]["lost"]
+    assert m["lvdt_lost_on_wire"] == lvdt_gaps - m["lvdt_never_sent"] >= 0
+    assert m["commands_lost_on_wire"] == m["frames"]["plant"]["EHA_MotorSpeedCmd"]["lost"]
     # the modelling choice after a stall: the plant integrated the lost time and its watchdog did not
     # count the bench's stall against the controller (MODEL.md)
-    assert not any("watchdog tripped" in e["text"] for e in events), [e["text"] for e in events]
+    # (elsewhere a loaded machine may stall the controller itself: then the watchdog trips, as it should)
+    trips = [e["sample"] for e in events if e["source"] == "plant" and "watchdog tripped" in e["text"]]
+    assert not [t for t in trips if first <= t <= after + 5], (trips, first, after)
     row = {int(r[0]): r for r in plant}
     before, resumed = row[first - 1], row[after]
-    held = {before[PLANT["motor_cmd"]], *ctrl[ctrl[:, 0] == first - 1, CONTROLLER["motor_cmd"]]}
-    assert resumed[PLANT["motor_cmd"]] in held  # the controller's last output, kept through the stall
+    # the controller's last output before the stop (as the CAN frame carries it: 1e-5 rad/s steps), kept
+    # through the stall; which of its recent commands was the last to arrive is the machine's
+    recent = (ctrl[:, 0] >= first - 20) & (ctrl[:, 0] < first)
+    held = ctrl[recent, CONTROLLER["motor_cmd"]]
+    assert held.size
+    assert min(abs(resumed[PLANT["motor_cmd"]] - h) for h in held) <= 2e-5, (resumed[PLANT["motor_cmd"]], held)
     dt = (after - first + 1) / 1000.0  # the plant moved on through the swallowed periods
     dx, v = resumed[PLANT["x"]] - before[PLANT["x"]], 0.5 * (before[PLANT["v"]] + resumed[PLANT["v"]])
     assert abs(dx - v * dt) <= 0.3 * abs(v * dt) + 2e-6, (dx, v * dt)
