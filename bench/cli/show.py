@@ -41,16 +41,21 @@ def print_summary(run_dir: Path) -> None:
     if s.get("error"):
         print(f"  error: {s['error']}")
     if s["criteria"]:
-        print(f"  {'criterion':36s} {'value':>14s}  {'limits':28s} outcome")
+        w = max(36, *(len(c["metric"]) for c in s["criteria"]))  # the *_outside_bench_faults names are long
+        print(f"  {'criterion':{w}s} {'value':>14s}  {'limits':28s} outcome")
         for c in s["criteria"]:
             limits = " ".join(x for x in (f">= {c['min']:g}" if c["min"] is not None else "",
                                          f"<= {c['max']:g}" if c["max"] is not None else "") if x)
             value = "n/a" if c["value"] is None else f"{c['value']:.6g}"
-            print(f"  {c['metric']:36s} {value:>14s}  {limits + ' ' + c['units']:28s} {c['outcome']}")
+            print(f"  {c['metric']:{w}s} {value:>14s}  {limits + ' ' + c['units']:28s} {c['outcome']}")
             if c.get("reason"):
                 print(f"      {c['reason']}")
     m = s["metrics"]
     print("  metrics: " + ", ".join(f"{k}={m[k]:.4g}" for k in KEY_METRICS if isinstance(m.get(k), int | float)))
+    bf = m.get("bench_faults")
+    if bf and bf["windows"]:  # never excluded silently
+        print(f"  bench faults: {len(bf['windows'])} windows, {bf['excluded_samples']} of {bf['samples']} samples "
+              f"({100 * bf['fraction']:.2f}%, at most {100 * bf['max_fraction']:g}%) left out of *_outside_bench_faults")
     print(f"  verdict: {s['verdict']}   files in {run_dir}")
 
 
