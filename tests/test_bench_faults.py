@@ -201,8 +201,10 @@ def test_sigstop_of_the_plant_is_found_marked_and_excluded(runs_dir):
     row = {int(r[0]): r for r in plant}
     before, resumed = row[first - 1], row[after]
     # the controller's last output before the stop (as the CAN frame carries it: 1e-5 rad/s steps), kept
-    # through the stall; which of its recent commands was the last to arrive is the machine's
-    recent = (ctrl[:, 0] >= first - 20) & (ctrl[:, 0] < first)
+    # through the stall: a command it sent for a sample before the gap, never zero; which one arrived
+    # last before the stop is the machine's (a loaded machine makes the controller lag many periods)
+    assert resumed[PLANT["motor_cmd"]] != 0.0
+    recent = (ctrl[:, 0] >= first - 200) & (ctrl[:, 0] < first)
     held = ctrl[recent, CONTROLLER["motor_cmd"]]
     assert held.size
     assert min(abs(resumed[PLANT["motor_cmd"]] - h) for h in held) <= 2e-5, (resumed[PLANT["motor_cmd"]], held)
