@@ -74,12 +74,9 @@ class Plan:
     gateway: bool = False  # force the gateway into the path without bus faults (to measure it)
     realtime: dict[str, Any] = field(default_factory=dict)  # {fifo = priority, mlock = true}: off by default
     heartbeat_timeout_s: float = HEARTBEAT_TIMEOUT_S  # wait this long for the children's first HEARTBEAT
-<<<<<<< HEAD
     stop_grace_s: float = planschema.STOP_GRACE_S  # SIGTERM to SIGKILL at the end
     mavlink_timeout_s: float = planschema.MAVLINK_TIMEOUT_S  # each control-plane answer at bring-up
-=======
     bench_faults: dict[str, Any] = field(default_factory=dict)  # bench/benchfaults.Tolerance, every key given
->>>>>>> j16
 
     def scheduled_events(self) -> list[Event]:
         return [_event(e, self.plant.io_hz, f"events[{i}]") for i, e in enumerate(self.events)]
@@ -183,13 +180,8 @@ def from_dict(data: dict[str, Any], source: str = "<plan>") -> Plan:
         reference=dict(t.reference), criteria=criteria, timeout_s=float(t.timeout_s), events=tuple(events),
         external=t.external, demand=dict(t.demand), gateway=t.gateway,
         realtime={k: v for k, v in msgspec.structs.asdict(t.realtime).items() if v},
-<<<<<<< HEAD
         heartbeat_timeout_s=float(t.heartbeat_timeout_s), stop_grace_s=float(t.stop_grace_s),
-        mavlink_timeout_s=float(t.mavlink_timeout_s),
-=======
-        heartbeat_timeout_s=float(t.heartbeat_timeout_s),
-        bench_faults=msgspec.structs.asdict(t.bench_faults),
->>>>>>> j16
+        mavlink_timeout_s=float(t.mavlink_timeout_s), bench_faults=msgspec.structs.asdict(t.bench_faults),
     )  # fmt: skip
 
 
