@@ -18,7 +18,7 @@ from typing import Any
 import msgspec
 
 from bench import faults as _faults  # noqa: F401  (registers the faults' metrics)
-from bench import planschema, resources
+from bench import names, planschema, resources
 from bench.criteria import Criterion
 from bench.errors import PlanError
 from bench.metrics import METRICS
@@ -168,6 +168,7 @@ def from_dict(data: dict[str, Any], source: str = "<plan>") -> Plan:
         if c.metric not in METRICS:
             raise PlanError(f"criteria[{i}].metric: expected a declared metric (bench/metrics.py, bench/faults.py), "
                             f"got {c.metric!r}; known: {', '.join(sorted(METRICS))}")
+    names.check(t.name, "name")  # it becomes the run folder's name
     if t.duration_s <= t.transient_s:
         raise PlanError(f"duration_s: expected longer than transient_s ({t.transient_s:g} s): nothing after the "
                         f"transient would be measured, got {t.duration_s:g}")

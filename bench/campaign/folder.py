@@ -14,6 +14,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from bench import names
 from bench.campaign import plots, rows, summary, worstplans
 from bench.campaign.engines import Engine
 from bench.campaign.errors import CampaignError
@@ -28,7 +29,7 @@ PAIRED_CSV = "paired.csv"
 
 def new_folder(runs_dir: Path, c: Campaign) -> Path:
     stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
-    return runs_dir / f"{stamp}-campaign-{c.name}"
+    return names.child(runs_dir, f"{stamp}-campaign-{c.name}", "campaign name")
 
 
 def load_folder(folder: Path) -> Campaign:

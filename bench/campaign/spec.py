@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from bench import names as path_names
 from bench import plan as plan_mod
 from bench.campaign.errors import CampaignError
 from bench.campaign.variables import Variable, check_table, check_values, parse_vary
@@ -175,6 +176,8 @@ def from_dict(data: dict[str, Any], source: str = "<campaign>", base: Path | Non
     check_table(data, _TOP, source)
     if "name" not in data:
         raise CampaignError(f"{source}: name: missing; expected a string")
+    # room for the worst-N plans' names, `<campaign>-worst-N`
+    path_names.check(data["name"], f"{source}: name", path_names.MAX_LEN - 16, CampaignError)
     if ("plan" in data) == ("case" in data):
         raise CampaignError(f"{source}: expected exactly one of plan (one plan) or [[case]] (several), got neither or both")
     default_crit = _criteria(data.get("criteria", []), "criteria")

@@ -23,7 +23,7 @@ from typing import Any, TypeVar
 
 import can
 
-from bench import busguard
+from bench import busguard, names
 from bench.attach import record_bus
 from bench.events import RunEvent
 from bench.outcomes import RunOutcome
@@ -60,8 +60,8 @@ class Session:
 
     def __post_init__(self) -> None:
         stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S.%fZ")
-        self.run_id = self.run_id or f"{stamp}-{self.plan.name}"
-        self.run_dir = self.runs_dir / self.run_id
+        self.run_id = self.run_id or f"{stamp}-{names.check(self.plan.name, 'plan name')}"
+        self.run_dir = names.child(self.runs_dir, self.run_id, "run id")
         self.events: list[RunEvent] = []
 
     def acquire(self, name: str, make: Callable[[], T]) -> T:
