@@ -14,6 +14,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from bench import lifetime
+
 # Lockstep over the bus runs the same kernels; a 2.5 s realistic run measured 0.6% apart on the RMS
 # after the transient (0.5 s of it), so agreement is the same verdict and the metric within 1%.
 AGREE_REL = 0.01
@@ -26,7 +28,7 @@ def confirm(worst: list[dict[str, Any]], plans: list[Path], runs_dir: Path) -> l
         metric = w["metric"]
         before = set(runs_dir.iterdir())
         proc = subprocess.run([sys.executable, "-m", "bench", "run", str(plan), "--runs-dir", str(runs_dir), "--quiet"],
-                              capture_output=True, text=True)
+                              capture_output=True, text=True, preexec_fn=lifetime.preexec())
         new = sorted(set(runs_dir.iterdir()) - before)
         record_path = next((p / "summary.json" for p in new if (p / "summary.json").is_file()), None)
         entry: dict[str, Any] = {"rank": w["rank"], "plan": str(plan), "exit_code": proc.returncode,

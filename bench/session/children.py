@@ -1,7 +1,8 @@
 """Process supervision: the session's children (processes, or threads on an in-process bus).
 
 Each process runs in its own process group. Nothing is left behind: at the end of the run,
-on Ctrl-C, a timeout or a crash, every child is asked to stop, then terminated, then killed.
+on Ctrl-C, a timeout or a crash, every child is asked to stop, then terminated, then killed;
+if the supervisor itself is killed, the kernel kills each child (bench/lifetime.py).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from bench import lifetime
 from bench.events import RunEvent
 
 
@@ -50,7 +52,7 @@ class Children:
             env = dict(os.environ)
             env.pop("HIL_BENCH_NETNS", None)
             proc = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                    start_new_session=True, env=env)
+                                    start_new_session=True, env=env, preexec_fn=lifetime.preexec())
         self.by_name[name] = Child(name, proc=proc)
         return self.by_name[name]
 

@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 from types import TracebackType
 
+from bench import lifetime
 from bench.campaign.errors import EngineError
 
 START_TIMEOUT_S = 60.0
@@ -38,7 +39,8 @@ class LoopbackCluster:
 
     def _spawn(self, name: str, argv: list[str]) -> None:
         log = (self.folder / f"{name}.log").open("wb")
-        self.procs.append(subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, cwd=self.folder))
+        self.procs.append(subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, cwd=self.folder,
+                                           preexec_fn=lifetime.preexec()))
         log.close()
 
     def __enter__(self) -> LoopbackCluster:
