@@ -22,25 +22,26 @@ LEAD = 20
 
 
 class DemandStreamer:
-    def __init__(self, spec: TransportSpec, demand: dict[str, Any], n_samples: int, period: float) -> None:
+    def __init__(self, spec: TransportSpec, demand: dict[str, Any], n_samples: int, period: float,
+                 first_sample: int = 0) -> None:
         self.codec = Codec()
         self.table = reference_table(demand, n_samples + LEAD + 1, period)[:, 0]
         lvdt = self.codec.spec("EHA_LVDT").frame_id
         self.bus = transport.open_node_bus(spec, self.codec.ids_sent_by("Bench"), frozenset({lvdt}))
         self.rx = Receiver(self.codec, accept=frozenset({"EHA_LVDT"}))
         self.sent = 0
-        self._clock = SampleClock()
+        self._clock = SampleClock(origin=first_sample)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._serve, name="demand", daemon=True)
 
     def _send(self, k: int) -> None:
-        value = float(self.table[min(k, self.table.size - 1)])
+        value = float(self.table[min(k - self._clock.origin, self.table.size - 1)])
         self.bus.send(self.codec.encode("EHA_PositionDemand", {"Sample": k & 0xFFFF, "Demand": value}))
         self.sent += 1
 
     def start(self) -> None:
         """Prime the controller's buffer, then answer the plant's samples (call before the plant starts)."""
-        for k in range(LEAD):
+        for k in range(self._clock.origin, self._clock.origin + LEAD):
             self._send(k)
         self._thread.start()
 

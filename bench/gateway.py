@@ -78,7 +78,7 @@ class _Side:
 
 class Gateway:
     def __init__(self, plant_bus: can.BusABC, controller_bus: can.BusABC, schedule: Schedule, seed: int = 0,
-                 echoes: bool = False) -> None:
+                 echoes: bool = False, first_sample: int = 0) -> None:
         """echoes: the transport hands every socket its own frames back (udp_multicast); then the
         junk this gateway injects must not be taken for a node's frame when it comes back."""
         self.codec = Codec()
@@ -94,7 +94,7 @@ class Gateway:
         self._lvdt = lvdt.frame_id
         self._lvdt_length = lvdt.length
         self._sample_bytes = _byte_span(lvdt.message.get_signal_by_name("Sample"))  # from the DBC, not hard-coded
-        self._clock = SampleClock()
+        self._clock = SampleClock(origin=first_sample)
         self._sample_check = SequenceChecker(modulus=65536, max_gap=SAMPLE_MAX_GAP)  # the clock must not jump
         self.echoes = echoes
         self._injected: dict[int, collections.Counter] = {id(plant_bus): collections.Counter(),
@@ -113,8 +113,9 @@ class Gateway:
         k = self._clock.update(raw)
         with self.lock:
             self.sample = k
-            if 0 <= self.schedule.next_sample <= k:
-                for ev in self.schedule.due(k):
+            n = k - self._clock.origin  # events are keyed to the run's own samples
+            if 0 <= self.schedule.next_sample <= n:
+                for ev in self.schedule.due(n):
                     if ev.action == "fault":
                         self.active.append(ev)
                     else:
@@ -280,6 +281,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--controller-side", required=True, help="transport of the controller's bus")
     ap.add_argument("--events", default="", help="scheduled events as JSON (bus faults are taken)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the fault generator (the plan's seed)")
+    ap.add_argument("--first-sample", type=int, default=0, metavar="N",
+                    help="the plant's first sample: the 16-bit counter is unwrapped from it; --events stay relative")
     ap.add_argument("--report", type=Path, help="counters as JSON, written at exit")
     ap.add_argument("--ready", type=Path, help="touch this file when both buses are open")
     ap.add_argument("--allow-lan", action="store_true", help="let udp_multicast run outside a private namespace")
@@ -291,7 +294,7 @@ def launch(args: argparse.Namespace) -> Gateway:
     a = transport.open_bus(transport.parse(args.plant_side), allow_lan=args.allow_lan)
     b = transport.open_bus(transport.parse(args.controller_side), allow_lan=args.allow_lan)
     return Gateway(a, b, Schedule.from_json(args.events, "bus"), args.seed,
-                   echoes=transport.echoes_own_frames(transport.parse(args.plant_side)))
+                   echoes=transport.echoes_own_frames(transport.parse(args.plant_side)), first_sample=args.first_sample)
 
 
 def serve(gw: Gateway, args: argparse.Namespace, parent: int | None = None) -> int:

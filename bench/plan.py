@@ -74,6 +74,7 @@ class Plan:
     gateway: bool = False  # force the gateway into the path without bus faults (to measure it)
     realtime: dict[str, Any] = field(default_factory=dict)  # {fifo = priority, mlock = true}: off by default
     heartbeat_timeout_s: float = HEARTBEAT_TIMEOUT_S  # wait this long for the children's first HEARTBEAT
+    first_sample: int = 0  # the plant's counter starts here; samples in events, metrics and telemetry stay run-relative
 
     def scheduled_events(self) -> list[Event]:
         return [_event(e, self.plant.io_hz, f"events[{i}]") for i, e in enumerate(self.events)]
@@ -94,9 +95,12 @@ class Plan:
                          "controller_config": self.controller_config().to_dict()}
         return d
 
-    def with_overrides(self, duration_s: float | None = None, transport_text: str | None = None) -> Plan:
+    def with_overrides(self, duration_s: float | None = None, transport_text: str | None = None,
+                       first_sample: int | None = None) -> Plan:
         d = self.to_dict()
         d.pop("resolved")
+        if first_sample is not None:
+            d["first_sample"] = first_sample
         if duration_s is not None:
             d["duration_s"] = duration_s
         if transport_text is not None:
@@ -178,7 +182,7 @@ def from_dict(data: dict[str, Any], source: str = "<plan>") -> Plan:
         reference=dict(t.reference), criteria=criteria, timeout_s=float(t.timeout_s), events=tuple(events),
         external=t.external, demand=dict(t.demand), gateway=t.gateway,
         realtime={k: v for k, v in msgspec.structs.asdict(t.realtime).items() if v},
-        heartbeat_timeout_s=float(t.heartbeat_timeout_s),
+        heartbeat_timeout_s=float(t.heartbeat_timeout_s), first_sample=t.first_sample,
     )  # fmt: skip
 
 

@@ -88,6 +88,8 @@ class PlanTable(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     realtime: RealtimeTable = msgspec.field(default_factory=RealtimeTable)
     heartbeat_timeout_s: Annotated[float, Meta(gt=0.0, description="wait this long for the children's first "
                                                "HEARTBEAT, s (the SocketCAN QEMU guest needs minutes)")] = HEARTBEAT_TIMEOUT_S
+    first_sample: Annotated[int, Meta(ge=0, lt=2**48, description="the plant's sample counter starts here (to "
+                                      "cross the counters' wrap points in a short run); events stay run-relative")] = 0
 
 
 def convert(data: Any, source: str) -> PlanTable:

@@ -27,7 +27,8 @@ class TelemetryStore:
     Batches arrive 4 rows at a time; each hand-out to Rerun consolidates them into one array, so
     a long run costs 4 bytes per value, not a numpy object per batch."""
 
-    def __init__(self) -> None:
+    def __init__(self, first_sample: int = 0) -> None:
+        self.first_sample = first_sample  # the plant's counter starts here; rows are kept run-relative
         self._lock = threading.Lock()
         self._fresh: dict[str, list[np.ndarray]] = {"plant": [], "ctrl": []}
         self._done: dict[str, list[np.ndarray]] = {"plant": [], "ctrl": []}
@@ -43,7 +44,9 @@ class TelemetryStore:
             if last is not None and (seq - last) % 65536 != 1:
                 self.batch_gaps[name] += (seq - last - 1) % 65536
             self._last_seq[name] = seq
-            self._fresh[name].append(rows.copy())
+            rows = rows.copy()
+            rows[:, 0] -= self.first_sample  # exact: the index came as uint64, the rows are float64 below 2**53
+            self._fresh[name].append(rows)
             self.batches[name] += 1
 
     def new_rows(self, name: str) -> np.ndarray | None:

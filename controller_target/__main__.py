@@ -54,6 +54,9 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--arm", action="store_true", help="arm and start at once (standalone, no ground station)")
     p.add_argument("--supervisor-timeout", type=float, default=3.0, help="disarm after this long without heartbeat")
     p.add_argument("--report", type=Path, help="write counters as JSON here at exit")
+    p.add_argument("--first-sample", type=int, default=0, metavar="N",
+                   help="the plant's first sample (its --first-sample): the 16-bit counter is unwrapped from it; "
+                   "--events stay relative to it")
     p.add_argument("--allow-lan", action="store_true", help="let udp_multicast run outside a private namespace")
     p.add_argument("--fifo", type=int, default=0, help="SCHED_FIFO priority (needs privileges; default off)")
     p.add_argument("--mlock", action="store_true", help="mlockall the process (needs privileges; default off)")
@@ -101,7 +104,8 @@ def launch(args: argparse.Namespace, stop: Any = None, in_process: bool = False)
         schedule = Schedule.from_json(args.events, "controller")
     except ProtocolError as exc:
         raise ConfigError(str(exc)) from exc
-    node = ControllerNode(config, reference, lvdt_timeout_s=args.lvdt_timeout, schedule=schedule)
+    node = ControllerNode(config, reference, lvdt_timeout_s=args.lvdt_timeout, schedule=schedule,
+                          first_sample=args.first_sample)
     try:
         spec, why = transport.resolve_auto(transport.parse(args.transport))
         if spec.in_process_only and not in_process:

@@ -60,7 +60,7 @@ def reference_spec_from_params(kind: int, amp: float, freq: float, tau: float) -
 
 class ControllerNode:
     def __init__(self, config: ControllerConfig, reference: dict[str, Any], lvdt_timeout_s: float | None = None,
-                 schedule: Schedule | None = None) -> None:
+                 schedule: Schedule | None = None, first_sample: int = 0) -> None:
         self.codec = Codec()
         listen = ("EHA_LVDT", "EHA_MotorSpeed", "EHA_Pressures", "EHA_PlantStatus", "EHA_PositionDemand")
         self.receiver = Receiver(self.codec, accept=frozenset(listen))
@@ -82,7 +82,7 @@ class ControllerNode:
         self.last_lvdt_time: float | None = None
         self.k0: int | None = None
         self.k = 0  # unwrapped plant sample
-        self.clock = SampleClock()  # the plant's sample counter, unwrapped
+        self.clock = SampleClock(origin=first_sample)  # the plant's sample counter, unwrapped
         self.last_cmd = 0.0
         self.last_ref = 0.0
         self.saturated = False
@@ -203,8 +203,9 @@ class ControllerNode:
         y = float(values["Position"])
         if self.k0 is None:
             self.k0 = self.k
-        if 0 <= self.schedule.next_sample <= self.k:
-            for ev in self.schedule.due(self.k):
+        n = self.k - self.clock.origin  # events are keyed to the run's own samples
+        if 0 <= self.schedule.next_sample <= n:
+            for ev in self.schedule.due(n):
                 self.apply_event(ev)
         with self._lock:
             p, g = self.p, self.g

@@ -39,6 +39,8 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--supervisor-timeout", type=float, default=3.0,
                    help="stop when the ground station's heartbeat is lost this long (0 = ignore)")
     p.add_argument("--report", type=Path, help="write counters as JSON here at exit")
+    p.add_argument("--first-sample", type=int, default=0, metavar="N",
+                   help="the sample counter starts at N (default 0); --events and --duration stay relative to it")
     p.add_argument("--allow-lan", action="store_true", help="let udp_multicast run outside a private namespace")
     p.add_argument("--events", default="", help="scheduled events as a JSON list (what hil-bench passes; see "
                    "protocols/schedule.py), applied at their sample index")
@@ -159,7 +161,7 @@ def launch(args: argparse.Namespace, stop: Any = None, in_process: bool = False)
     except ProtocolError as exc:
         raise PlantError(str(exc)) from exc
     node = PlantNode(params, rates, seed=args.seed, watchdog=WatchdogConfig(args.watchdog, args.watchdog_recovery),
-                     schedule=schedule)
+                     schedule=schedule, first_sample=args.first_sample)
     try:
         spec, why = transport.resolve_auto(transport.parse(args.transport))
         if spec.in_process_only and not in_process:

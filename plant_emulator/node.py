@@ -13,6 +13,7 @@ import can
 import numpy as np
 
 from plant_emulator import model, sensors
+from plant_emulator.errors import PlantError
 from plant_emulator.params import PlantParams
 from protocols import faults
 from protocols.codec import Codec, Receiver
@@ -62,7 +63,7 @@ class WatchdogConfig:
 class PlantNode:
     def __init__(self, params: PlantParams, rates: PlantRates, seed: int = 0,
                  watchdog: WatchdogConfig | None = None, echo_window: int = 64,
-                 schedule: Schedule | None = None) -> None:
+                 schedule: Schedule | None = None, first_sample: int = 0) -> None:
         self.params = params
         self.p = params.as_array()
         self.rates = rates
@@ -76,8 +77,11 @@ class PlantNode:
         self.h = 1.0 / rates.io_hz / rates.substeps
         self.kernels = model.jit_kernels()
         self.cmds = np.zeros(rates.substeps)
-        self.sample = 0  # unwrapped sample counter (the frame carries it mod 65536)
-        self.t = 0.0
+        if not 0 <= first_sample < 2**48:  # telemetry carries the index as float64 in memory: exact below 2**53
+            raise PlantError(f"--first-sample: expected 0 to 2**48 - 1, got {first_sample}")
+        self.first_sample = first_sample
+        self.sample = first_sample  # unwrapped sample counter (the frame carries it mod 65536)
+        self.t = 0.0  # the run's own time: from the first sample, whatever its index
         self.held_cmd = 0.0
         self.last_echo = -1
         self.last_valid_cmd_time: float | None = None
@@ -180,10 +184,11 @@ class PlantNode:
             cmds[:] = 0.0
         self.nonfinite_rejected += self.kernels.rk4_substeps(self.t, self.state, cmds, self.f_ex, self.h, self.p, self.work)
         self.sample += 1
-        self.t = self.sample / self.rates.io_hz
+        n = self.sample - self.first_sample
+        self.t = n / self.rates.io_hz
         self._update_flags()
-        if 0 <= self.schedule.next_sample <= self.sample:
-            for ev in self.schedule.due(self.sample):
+        if 0 <= self.schedule.next_sample <= n:
+            for ev in self.schedule.due(n):
                 self.apply_event(ev)
 
     def apply_event(self, ev: Event) -> None:
@@ -236,23 +241,24 @@ class PlantNode:
     def frames(self) -> list[can.Message]:
         """The frames due at the current sample (LVDT every sample, the others at their rates)."""
         k = self.sample
+        n = k - self.first_sample  # frame rates keep their phase to the run's start
         sensor_ok = "pressure_fail" not in self.overrides
         self.lvdt_published += 1
         lvdt_ok = 0 if "lvdt_fail" in self.overrides else 1
         out = [self.codec.encode("EHA_LVDT", {"Sample": k & 0xFFFF, "SensorOK": lvdt_ok, "Position": self.lvdt()})]
-        if self._every_speed and k % self._every_speed == 0:
+        if self._every_speed and n % self._every_speed == 0:
             sp = self.params.sensors
             w = self.motor_speed() + sp.encoder_noise_rad_s * self._noise_enc.next()
             w = sensors.quantise(w, sp.encoder_resolution_rad_s)
             out.append(self.codec.encode("EHA_MotorSpeed", {"Sample": k & 0xFFFF, "Speed": w}))
-        if self._every_pressure and k % self._every_pressure == 0 and sensor_ok:
+        if self._every_pressure and n % self._every_pressure == 0 and sensor_ok:
             sp = self.params.sensors
             pa = sensors.quantise(self.state[2] + sp.pressure_noise_pa * self._noise_pa.next(), sp.pressure_resolution_pa)
             pb = sensors.quantise(self.state[3] + sp.pressure_noise_pa * self._noise_pb.next(), sp.pressure_resolution_pa)
             lim = 8.0e7
             out.append(self.codec.encode("EHA_Pressures", {"PressureA": min(max(pa, -1e6), lim),
                                                            "PressureB": min(max(pb, -1e6), lim)}))
-        if self._every_status and k % self._every_status == 0:
+        if self._every_status and n % self._every_status == 0:
             out.append(self.status_frame())
         return out
 
@@ -278,6 +284,7 @@ class PlantNode:
             "overruns": self.overruns,
             "fault_flags": self.fault_flags,
             "watchdog": ["ok", "waiting", "tripped"][self.wd_state],
-            "samples": self.sample,
+            "samples": self.sample - self.first_sample,
+            "first_sample": self.first_sample,
         }
 

@@ -86,7 +86,7 @@ class PlantRunner(NodeRunner):
             node.events.clear()
             if self.opt.supervisor_timeout_s > 0 and link.gcs_age(time.monotonic()) > self.opt.supervisor_timeout_s:
                 self.stop.set("supervisor heartbeat lost")
-        if self.opt.duration_s > 0 and node.sample >= round(self.opt.duration_s * node.rates.io_hz):
+        if self.opt.duration_s > 0 and node.sample - node.first_sample >= round(self.opt.duration_s * node.rates.io_hz):
             self.stop.set("duration reached")
         return not self.stop
 
@@ -160,7 +160,7 @@ class PlantRunner(NodeRunner):
             compute = time.perf_counter() - c0  # the model (and any catch-up), not the sends
             self._publish()
             self._telemetry(applied, lateness, compute, latency)
-            if node.sample % 50 == 0 and not self._housekeeping():
+            if (node.sample - node.first_sample) % 50 == 0 and not self._housekeeping():
                 break
 
     def _run_lockstep(self) -> None:
@@ -194,5 +194,5 @@ class PlantRunner(NodeRunner):
             compute = time.perf_counter() - c0
             self._publish()
             self._telemetry(float(cmds[-1]), 0.0, compute, latency)
-            if node.sample % 50 == 0 and not self._housekeeping():
+            if (node.sample - node.first_sample) % 50 == 0 and not self._housekeeping():
                 break

@@ -178,16 +178,18 @@ class SampleClock:
 
     k: int = 0
     last_raw: int | None = None
+    origin: int = 0  # the run's first sample (`--first-sample`): the first frame is read near it
 
     def update(self, raw: int) -> int:
         """The unwrapped sample of an accepted frame carrying `raw`."""
-        self.k = raw if self.last_raw is None else self.k + (raw - self.last_raw) % 65536
+        self.k = self.nearest(raw) if self.last_raw is None else self.k + (raw - self.last_raw) % 65536
         self.last_raw = raw
         return self.k
 
     def nearest(self, raw: int) -> int:
         """The unwrapped sample closest to the current one for a counter value that may lie a
-        little ahead or behind (an echo, a demand sent ahead); `raw` itself before any sample."""
+        little ahead or behind (an echo, a demand sent ahead); before any sample, the one
+        at or after the origin."""
         if self.last_raw is None:
-            return raw
+            return self.origin + (raw - self.origin) % 65536
         return self.k + ((raw - self.last_raw + 32768) % 65536) - 32768

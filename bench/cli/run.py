@@ -23,6 +23,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--transport", help="override the plan's transport (auto, socketcan[:CH], isolated, virtual, can:...; "
                                        "may end in python-can bus options, e.g. ,bitrate=500000,fd=true)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--first-sample", type=int, metavar="N", help="override the plan's first_sample: the plant's "
+                   "sample counter starts at N (e.g. near 2**32, to cross the counters' wrap points in a short run)")
     p.add_argument("--live", nargs="?", const="spawn", default="", metavar="URL",
                    help="also stream to a Rerun viewer while the run goes: alone, spawn one; with a URL, connect to "
                         "it (e.g. rerun+http://127.0.0.1:9876/proxy). Off by default; recording.rrd is written anyway. "
@@ -40,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
     plan = plan_mod.load(args.plan)
     # command line > plan > python-can's configuration; the result is frozen into the run's record
     resolved, sources = config.resolve(args.transport, config.cli_options(args), plan.transport)
-    plan = plan.with_overrides(args.duration, str(resolved))
+    plan = plan.with_overrides(args.duration, str(resolved), args.first_sample)
     spec, why = enter(plan.transport)
     if sources:
         print("hil-bench: bus settings from " + ", ".join(f"{k}: {v}" for k, v in sources.items()))

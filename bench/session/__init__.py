@@ -90,7 +90,7 @@ class Session:
             {"run_id": self.run_id, "status": "running", "plan": plan.to_dict(), "transport": str(top.plant_bus),
              "transport_reason": top.why, "started_utc": started, "versions": versions(), "machine": machine(),
              "command": sys.argv}, indent=2, default=str))
-        store = TelemetryStore()
+        store = TelemetryStore(plan.first_sample)
         children = Children(self.run_dir, self.log)
         monitor: Monitor | None = None
         gcs: GroundStation | None = None
@@ -163,7 +163,8 @@ class Session:
         from bench.demand import DemandStreamer
 
         streamer = self.acquire("demand_streamer", lambda: DemandStreamer(
-            top.controller_bus, plan.demand, round(plan.duration_s * plan.plant.io_hz), 1.0 / plan.plant.io_hz))
+            top.controller_bus, plan.demand, round(plan.duration_s * plan.plant.io_hz), 1.0 / plan.plant.io_hz,
+            plan.first_sample))
 
         def stop() -> None:
             streamer.stop()

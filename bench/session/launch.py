@@ -48,6 +48,10 @@ def _rt_flags(plan: Plan) -> list[str]:
     return (["--fifo", str(rt["fifo"])] if rt.get("fifo") else []) + (["--mlock"] if rt.get("mlock") else [])
 
 
+def _first_sample(plan: Plan) -> list[str]:
+    return ["--first-sample", str(plan.first_sample)] if plan.first_sample else []
+
+
 def plant(plan: Plan, top: Topology, port: int, run_dir: Path) -> Launch:
     ps = plan.plant
     args = ["--transport", str(top.plant_bus), "--preset", ps.preset, "--mode", plan.mode, "--rate", repr(ps.io_hz),
@@ -55,7 +59,7 @@ def plant(plan: Plan, top: Topology, port: int, run_dir: Path) -> Launch:
             "--status-hz", repr(ps.status_hz), "--watchdog", repr(ps.watchdog_s), "--seed", str(plan.seed),
             "--duration", repr(plan.duration_s), "--mavlink", f"127.0.0.1:{port}", "--sysid", str(PLANT_SYSID),
             "--wait-start", "--report", str(run_dir / "plant.report.json"), "--events", _events_json(plan),
-            *_rt_flags(plan)]
+            *_rt_flags(plan), *_first_sample(plan)]
     for k, v in ps.perturbation.items():
         args += ["--perturb", f"{k}={v!r}"]
     return Launch("plant", "plant_emulator", tuple(args))
@@ -66,14 +70,15 @@ def controller(plan: Plan, top: Topology, port: int, run_dir: Path) -> Launch:
     args = ["--transport", str(top.controller_bus), "--config", json.dumps(cfg),
             "--reference", json.dumps(plan.reference), "--mavlink", f"127.0.0.1:{port}",
             "--sysid", str(CONTROLLER_SYSID), "--report", str(run_dir / "controller.report.json"),
-            "--events", _events_json(plan), *_rt_flags(plan)]
+            "--events", _events_json(plan), *_rt_flags(plan), *_first_sample(plan)]
     return Launch("controller", "controller_target", tuple(args))
 
 
 def gateway(plan: Plan, top: Topology, run_dir: Path) -> Launch:
     args = ["--plant-side", str(top.plant_bus), "--controller-side", str(top.controller_bus),
             "--events", _events_json(plan), "--seed", str(plan.seed),
-            "--report", str(run_dir / "gateway.report.json"), "--ready", str(run_dir / "gateway.ready")]
+            "--report", str(run_dir / "gateway.report.json"), "--ready", str(run_dir / "gateway.ready"),
+            *_first_sample(plan)]
     return Launch("gateway", "bench.gateway", tuple(args))
 
 
