@@ -54,6 +54,9 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--arm", action="store_true", help="arm and start at once (standalone, no ground station)")
     p.add_argument("--supervisor-timeout", type=float, default=3.0, help="disarm after this long without heartbeat")
     p.add_argument("--report", type=Path, help="write counters as JSON here at exit")
+    p.add_argument("--lockstep", action="store_true",
+                   help="the plant paces the run (its --mode lockstep): no wall-clock LVDT timeout, and a streamed "
+                   "demand is awaited for its sample, so the run does not depend on wall time")
     p.add_argument("--first-sample", type=int, default=0, metavar="N",
                    help="the plant's first sample (its --first-sample): the 16-bit counter is unwrapped from it; "
                    "--events stay relative to it")
@@ -123,7 +126,8 @@ def launch(args: argparse.Namespace, stop: Any = None, in_process: bool = False)
         node.command("arm", [1.0])
         node.command("start", [0.0])
     runner = ControllerRunner(node, bus, RunOptions(args.clock, args.duration,
-                                                    args.supervisor_timeout if link else 0.0), link,
+                                                    args.supervisor_timeout if link else 0.0,
+                                                    lockstep=args.lockstep), link,
                               stop if stop is not None else StopFlag())
     return Launched(node, bus, link, runner, args)
 

@@ -229,6 +229,10 @@ class Streamed(_Prefiltered):
         if len(self._pending) < 4096:
             self._pending[sample] = demand
 
+    def has(self, sample: int) -> bool:
+        """The demand for `sample` has come (lockstep waits for it: bench/demand.py)."""
+        return sample in self._pending
+
     def at(self, sample: int) -> float:
         value = self._pending.pop(sample, None)
         if value is None:

@@ -15,6 +15,7 @@ from controller_target.node import (
     TELEMETRY_COLUMNS,
     ControllerNode,
 )
+from controller_target.references import Streamed
 from protocols.mavlink import ComponentLink
 from protocols.noderunner import NodeRunner
 from protocols.realtime import StopFlag
@@ -22,6 +23,7 @@ from protocols.transport.nodebus import NodeBus
 
 HOUSEKEEPING_S = 0.01
 STATUS_S = 0.1
+DEMAND_WAIT_S = 1.0  # lockstep: wait this long for a streamed demand (less than the plant's lockstep timeout)
 
 
 @dataclass
@@ -30,6 +32,7 @@ class RunOptions:
     duration_s: float = 0.0
     supervisor_timeout_s: float = 3.0
     exit_on_supervisor_loss_s: float = 6.0
+    lockstep: bool = False  # the plant paces the run: nothing here may depend on wall time
 
 
 class ControllerRunner(NodeRunner):
@@ -73,6 +76,8 @@ class ControllerRunner(NodeRunner):
         if self.opt.clock == "internal":
             self._latest = values
             return False
+        if self.opt.lockstep:
+            self._await_demand(int(values["Sample"]))
         c0 = time.perf_counter()
         self._last_y = float(values["Position"])
         cmd = self.node.on_lvdt(values, now)
@@ -86,9 +91,27 @@ class ControllerRunner(NodeRunner):
         self._telemetry(now - expected, compute)
         return True
 
+    def _await_demand(self, raw: int) -> None:
+        """Lockstep: the streamed demand for this sample is an input like the LVDT, so wait for it
+        (the plant waits for this command); a demand still missing after DEMAND_WAIT_S is late."""
+        ref = self.node.reference
+        if not isinstance(ref, Streamed):
+            return
+        k = self.node.clock.nearest(raw)
+        deadline = time.monotonic() + DEMAND_WAIT_S
+        while not ref.has(k) and not self.stop:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return
+            msg = self.bus.recv(left)
+            got = self.node.receiver.receive(msg) if msg is not None else None
+            if got is not None and got[0] != "EHA_LVDT":  # no other LVDT comes before this one is answered
+                self.node.on_other(got[0], got[1])
+
     def _housekeeping(self, now: float) -> None:
         node, link = self.node, self.link
-        if node.check_lvdt_timeout(now) and not node.silent:
+        # in lockstep a slow plant is not a lost LVDT: the plant declares a silent side, on samples
+        if not self.opt.lockstep and node.check_lvdt_timeout(now) and not node.silent:
             self.bus.send(node.zero_command())
         if now >= self._next_status:
             self.bus.send(node.status_frame())

@@ -70,7 +70,8 @@ def controller(plan: Plan, top: Topology, port: int, run_dir: Path) -> Launch:
     args = ["--transport", str(top.controller_bus), "--config", json.dumps(cfg),
             "--reference", json.dumps(plan.reference), "--mavlink", f"127.0.0.1:{port}",
             "--sysid", str(CONTROLLER_SYSID), "--report", str(run_dir / "controller.report.json"),
-            "--events", _events_json(plan), *_rt_flags(plan), *_first_sample(plan)]
+            "--events", _events_json(plan), *_rt_flags(plan), *_first_sample(plan),
+            *(["--lockstep"] if plan.mode == "lockstep" else [])]
     return Launch("controller", "controller_target", tuple(args))
 
 
