@@ -15,7 +15,7 @@ from typing import Any
 from controller_target.references import reference_table
 from protocols import transport
 from protocols.codec import Codec, Receiver
-from protocols.e2e import SampleClock
+from protocols.e2e import SampleClock, Verdict
 from protocols.transport import TransportSpec
 
 LEAD = 20
@@ -51,7 +51,7 @@ class DemandStreamer:
             if msg is None:
                 continue
             got = self.rx.receive(msg)
-            if got is None:
+            if got is None or got[2] is Verdict.REPEAT:  # a lockstep re-send: its demand went already
                 continue
             self._send(self._clock.update(int(got[1]["Sample"])) + LEAD)
 

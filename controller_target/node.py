@@ -85,6 +85,8 @@ class ControllerNode:
         self.clock = SampleClock(origin=first_sample)  # the plant's sample counter, unwrapped
         self.last_cmd = 0.0
         self.last_ref = 0.0
+        self._answer: dict[str, float] | None = None  # the last command's signals (repeated, never recomputed)
+        self.answers_repeated = 0
         self.saturated = False
         self.events: list[str] = []
         self.pressures = (0.0, 0.0)
@@ -224,7 +226,16 @@ class ControllerNode:
             u = 0.0
         self.last_cmd = u
         self.commands_sent += 1
-        return self.codec.encode("EHA_MotorSpeedCmd", {"EchoSample": raw, "SpeedCmd": u, "Enable": 1 if drive else 0})
+        self._answer = {"EchoSample": raw, "SpeedCmd": u, "Enable": 1 if drive else 0}
+        return self.codec.encode("EHA_MotorSpeedCmd", self._answer)
+
+    def repeat_answer(self) -> can.Message | None:
+        """The command already computed for the last sample, for the plant's re-send of it (a
+        lockstep recovery): the same signals, the next alive counter; nothing is computed again."""
+        if self._answer is None:
+            return None
+        self.answers_repeated += 1
+        return self.codec.encode("EHA_MotorSpeedCmd", self._answer)
 
     def apply_event(self, ev: Event) -> None:
         """A scheduled parameter change or fault, at the LVDT sample it names."""
@@ -277,5 +288,6 @@ class ControllerNode:
         demand = ({"received": self.reference.received, "late": self.reference.late}
                   if isinstance(self.reference, Streamed) else None)
         return {"rx": self.receiver.summary(), "commands_sent": self.commands_sent, "demand": demand,
+                "answers_repeated": self.answers_repeated,
                 "nonfinite_commands": int(self.state[laws.S_NAN]), "reason": REASONS[self.reason],
                 "armed": self.armed, "estop": self.estop, "samples": self.k}

@@ -16,6 +16,7 @@ from controller_target.node import (
     ControllerNode,
 )
 from controller_target.references import Streamed
+from protocols.e2e import Verdict
 from protocols.mavlink import ComponentLink
 from protocols.noderunner import NodeRunner
 from protocols.realtime import StopFlag
@@ -69,9 +70,14 @@ class ControllerRunner(NodeRunner):
         got = self.node.receiver.receive(msg)  # type: ignore[arg-type]
         if got is None:
             return False
-        name, values, _ = got
+        name, values, verdict = got
         if name != "EHA_LVDT":
             self.node.on_other(name, values)
+            return False
+        if verdict is Verdict.REPEAT:  # the plant re-sends a sample whose answer it missed: answer again
+            again = self.node.repeat_answer()
+            if again is not None and not self.node.silent:
+                self.bus.send(again)
             return False
         if self.opt.clock == "internal":
             self._latest = values

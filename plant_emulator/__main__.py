@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from plant_emulator.errors import PlantError
+from protocols.e2e import MAX_REPEATS
 from protocols.exits import NodeExit
 
 
@@ -36,6 +37,9 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--sysid", type=int, default=2, help="MAVLink system id (default 2)")
     p.add_argument("--wait-start", action="store_true", help="wait for the ground station's start command")
     p.add_argument("--lockstep-timeout", type=float, default=2.0, help="s to wait for an answer in lockstep")
+    p.add_argument("--lockstep-repeats", type=int, default=MAX_REPEATS, metavar="N",
+                   help=f"re-send an unanswered sample (marked Repeat) up to N times within the timeout before the "
+                   f"controller is declared silent (default {MAX_REPEATS}; 0 = none)")
     p.add_argument("--supervisor-timeout", type=float, default=3.0,
                    help="stop when the ground station's heartbeat is lost this long (0 = ignore)")
     p.add_argument("--report", type=Path, help="write counters as JSON here at exit")
@@ -177,7 +181,8 @@ def launch(args: argparse.Namespace, stop: Any = None, in_process: bool = False)
         link = ComponentLink(args.mavlink, args.sysid or PLANT_SYSID, table, status=node.heartbeat_status)
         link.start()
     runner = PlantRunner(node, bus, RunOptions(args.mode, args.duration, args.lockstep_timeout,
-                                               args.supervisor_timeout if link else 0.0), link,
+                                               lockstep_repeats=args.lockstep_repeats,
+                                               supervisor_timeout_s=args.supervisor_timeout if link else 0.0), link,
                          stop if stop is not None else StopFlag())
     return Launched(node, bus, link, runner, args)
 

@@ -102,6 +102,9 @@ class PlantNode:
         self._noise_enc = sensors.NoiseSource(seed, sensors.STREAM_ENC)
         self._lvdt_hist = [0.0] * sp.lvdt_delay_samples  # delay line; empty = no delay
         self.lvdt_published = 0
+        self.lvdt_repeats = 0  # lockstep re-sends of a sample whose answer did not come in time
+        self.recoveries = 0  # samples answered after a re-send
+        self._lvdt_signals: dict[str, float] = {}
         self.overrides: dict[str, float] = {}  # fault injection: lvdt_stuck, lvdt_offset, speed_limit, ...
         self.schedule = schedule or Schedule([])
         self._noise_fault = sensors.NoiseSource(seed, sensors.STREAM_FAULT)
@@ -245,7 +248,8 @@ class PlantNode:
         sensor_ok = "pressure_fail" not in self.overrides
         self.lvdt_published += 1
         lvdt_ok = 0 if "lvdt_fail" in self.overrides else 1
-        out = [self.codec.encode("EHA_LVDT", {"Sample": k & 0xFFFF, "SensorOK": lvdt_ok, "Position": self.lvdt()})]
+        self._lvdt_signals = {"Sample": k & 0xFFFF, "SensorOK": lvdt_ok, "Position": self.lvdt()}
+        out = [self.codec.encode("EHA_LVDT", self._lvdt_signals)]
         if self._every_speed and n % self._every_speed == 0:
             sp = self.params.sensors
             w = self.motor_speed() + sp.encoder_noise_rad_s * self._noise_enc.next()
@@ -261,6 +265,12 @@ class PlantNode:
         if self._every_status and n % self._every_status == 0:
             out.append(self.status_frame())
         return out
+
+    def repeat_lvdt(self) -> can.Message:
+        """The current sample's LVDT frame again, marked as a repeat (lockstep recovery): the same
+        sample and position (no new noise drawn), the next alive counter."""
+        self.lvdt_repeats += 1
+        return self.codec.encode("EHA_LVDT", {**self._lvdt_signals, "Repeat": 1})
 
     def status_frame(self) -> can.Message:
         rejected = self.receiver.rejected()
@@ -279,6 +289,7 @@ class PlantNode:
         return {
             "rx": self.receiver.summary(),
             "lvdt_published": self.lvdt_published,
+            "lockstep": {"repeats_sent": self.lvdt_repeats, "recoveries": self.recoveries},
             "commands": self.cmd_stats.as_dict(),
             "nonfinite_substeps": self.nonfinite_rejected,
             "overruns": self.overruns,

@@ -3,7 +3,10 @@
 Real time: a command is applied from the substep it arrived in (so sensor-to-command latency
 is physical); after a stall the missed periods are integrated with the held command and
 counted as overruns, simulated time follows wall time, and the sample counter shows the gap.
-Lockstep: publish sample k, wait for the command echoing k, advance exactly one period.
+Lockstep: publish sample k, wait for the command echoing k, advance exactly one period. An
+answer that does not come within timeout / (repeats + 1) gets sample k re-sent (its LVDT frame
+marked Repeat, same data, next alive counter), up to `repeats` times, before the controller is
+declared silent: a lost pacing frame costs time, never the run or its trajectory.
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from plant_emulator.node import MODE_LOCKSTEP, MODE_REALTIME, TELEMETRY_COLUMNS, PlantNode
+from protocols.e2e import MAX_REPEATS
 from protocols.mavlink import ComponentLink
 from protocols.noderunner import NodeRunner
 from protocols.realtime import StopFlag
@@ -24,7 +28,8 @@ from protocols.transport.nodebus import NodeBus
 class RunOptions:
     mode: str = "realtime"  # or "lockstep"
     duration_s: float = 0.0  # 0 = until stopped
-    lockstep_timeout_s: float = 2.0
+    lockstep_timeout_s: float = 2.0  # no answer to a sample within this: the controller is silent
+    lockstep_repeats: int = MAX_REPEATS  # re-sends of the sample within that time (0 = none)
     supervisor_timeout_s: float = 3.0  # no GCS heartbeat for this long: stop (0 = ignore)
 
 
@@ -168,25 +173,34 @@ class PlantRunner(NodeRunner):
         node.mode = MODE_LOCKSTEP
         cmds = node.cmds
         timeout = self.opt.lockstep_timeout_s
+        repeats = max(0, self.opt.lockstep_repeats)
+        wait = timeout / (repeats + 1)
         self._publish()
         while True:
             k = node.sample
-            deadline = time.monotonic() + timeout
             answered = False
             latency = 0.0
-            while not answered:
-                left = deadline - time.monotonic()
-                if left <= 0:
+            for attempt in range(repeats + 1):
+                if attempt:
+                    bus.send(node.repeat_lvdt())
+                deadline = time.monotonic() + wait
+                while not answered:
+                    left = deadline - time.monotonic()
+                    if left <= 0:
+                        break
+                    msg = bus.recv(left)
+                    if msg is None:
+                        continue
+                    now = time.monotonic()
+                    if node.on_frame(msg, now) is not None and node.last_echo == k:
+                        answered = True
+                        latency = now - self._publish_time[k & 1023]
+                if answered:
+                    node.recoveries += attempt > 0
                     break
-                msg = bus.recv(left)
-                if msg is None:
-                    continue
-                now = time.monotonic()
-                if node.on_frame(msg, now) is not None and node.last_echo == k:
-                    answered = True
-                    latency = now - self._publish_time[k & 1023]
             if not answered:
-                self.stop.set(f"lockstep: controller silent, no command echoing sample {k} within {timeout} s")
+                self.stop.set(f"lockstep: controller silent, no command echoing sample {k} within {timeout} s "
+                              f"({repeats} re-sends)")
                 break
             c0 = time.perf_counter()
             cmds[:] = node.held_cmd

@@ -137,6 +137,7 @@ class Receiver:
     unknown_id: int = 0
     ignored: int = 0
     _checkers: dict[int, SequenceChecker] = field(default_factory=dict)
+    _alive: dict[int, int] = field(default_factory=dict)  # last E2E alive counter per ID (a repeat has a fresh one)
 
     def __post_init__(self) -> None:
         for spec in self.codec.frames.values():
@@ -148,6 +149,8 @@ class Receiver:
 
     def receive(self, msg: can.Message) -> tuple[str, dict[str, float], Verdict] | None:
         """(frame name, signals, verdict) for an accepted frame; None for anything rejected.
+        A REPEAT (a lockstep re-send of the last sample) comes back too: its receiver answers it
+        again and must not act on it as a new sample.
 
         Never raises on bad input: that is counted instead."""
         fid = msg.arbitration_id
@@ -175,9 +178,12 @@ class Receiver:
             st.received += 1
             st.decode_error += 1
             return None
-        verdict = checker.check(int(values[spec.sequence_signal]))
-        if verdict not in ACCEPTED:
+        alive = data[1] & 0x0F
+        repeat = bool(values.get("Repeat")) and alive != self._alive.get(fid)
+        verdict = checker.check(int(values[spec.sequence_signal]), repeat)
+        if verdict not in ACCEPTED and verdict is not Verdict.REPEAT:
             return None
+        self._alive[fid] = alive
         return spec.name, values, verdict
 
     def rejected(self) -> int:

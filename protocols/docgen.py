@@ -59,6 +59,13 @@ Checked in the tests against the independent implementation in PyPI's `autosar-e
 - **Lockstep**: `EHA_MotorSpeedCmd.EchoSample` echoes the `EHA_LVDT.Sample` it answers; the plant
   advances one period only when that echo arrives, and the echo gap measures
   sensor-to-command latency.
+- **Lockstep recovery**: when the answer to sample k does not come within the lockstep timeout
+  / (repeats + 1), the plant re-sends k's `EHA_LVDT` (same sample and data, next alive counter,
+  `Repeat` = 1), up to 3 times, then declares the controller silent. A receiver that already has
+  sample k classifies the re-send REPEAT (counted as `repeated`, not rejected; at most 3 per
+  sample, then duplicates), and the controller answers it with the command it already computed;
+  one that missed k's original takes the re-send as k and counts the original lost. A copy with
+  `Repeat` = 0 and a fresh counter (the gateway's `freeze`) stays a duplicate.
 
 """
 

@@ -88,9 +88,11 @@ class Verdict(Enum):
     BAD_CRC = "bad_crc"
     BAD_LENGTH = "bad_length"
     OUT_OF_WINDOW = "out_of_window"
+    REPEAT = "repeat"  # a lockstep re-send of the last sample (its Repeat signal set): answer it again, never recompute
 
 
 ACCEPTED = (Verdict.OK, Verdict.LOST)
+MAX_REPEATS = 3  # lockstep re-sends of one sample before the plant declares its peer silent
 
 
 @dataclass
@@ -106,6 +108,7 @@ class SequenceStats:
     bad_length: int = 0
     decode_error: int = 0
     out_of_window: int = 0  # a jump ahead larger than any credible gap (a forged or garbled frame)
+    repeated: int = 0  # lockstep re-sends of a sample already received (not rejected: answered again)
     resynced: int = 0
 
     def as_dict(self) -> dict[str, int]:
@@ -129,18 +132,26 @@ class SequenceChecker:
     modulus: int = COUNTER_MODULUS
     max_gap: int = 0  # 0: anything up to half the modulus ahead is accepted
     resync_after: int = 3
+    max_repeats: int = MAX_REPEATS  # re-sends of one sample taken as REPEAT; any more are duplicates
     last: int | None = None
     stats: SequenceStats = field(default_factory=SequenceStats)
     _candidate: int | None = None
     _run: int = 0
+    _repeats: int = 0
 
-    def check(self, counter: int) -> Verdict:
+    def check(self, counter: int, repeat: bool = False) -> Verdict:
+        """`repeat`: the frame says it re-sends its sample with a fresh alive counter (a lockstep
+        recovery); the same sample is then REPEAT (bounded), and a new one means its original was lost."""
         self.stats.received += 1
         if self.last is None:
             self.last = counter
             self.stats.accepted += 1
             return Verdict.OK
         delta = (counter - self.last) % self.modulus
+        if delta == 0 and repeat and self._repeats < self.max_repeats:
+            self._repeats += 1
+            self.stats.repeated += 1
+            return Verdict.REPEAT
         if delta == 0:
             self.stats.duplicate += 1
             return Verdict.DUPLICATE
@@ -156,11 +167,12 @@ class SequenceChecker:
             self.stats.resynced += 1
             self._run, self._candidate = 0, None
             delta = 1  # the gap itself was counted as out of window frame by frame
-        self._candidate, self._run = None, 0
+        self._candidate, self._run, self._repeats = None, 0, 0
         self.last = counter
         self.stats.accepted += 1
-        if delta > 1:
-            self.stats.lost += delta - 1
+        lost = delta - 1 + repeat  # a re-send that comes first: its sample's original was lost too
+        if lost:
+            self.stats.lost += lost
             return Verdict.LOST
         return Verdict.OK
 

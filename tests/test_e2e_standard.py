@@ -35,6 +35,8 @@ def _values(codec: Codec, name: str, rng: random.Random, k: int = 0) -> dict[str
         out[sig.name] = round(rng.uniform(lo, hi) / sig.scale) * sig.scale if sig.scale != 1 else rng.randint(int(lo), int(hi))
     if "Sample" in out:
         out["Sample"] = k
+    if "Repeat" in out:  # a first send, as a sender's is; lockstep re-sends: tests/test_lockstep.py
+        out["Repeat"] = 0
     return out
 
 
