@@ -15,6 +15,7 @@ from pathlib import Path
 import can
 import numpy as np
 
+from bench import telemetry_stream
 from bench.errors import BenchError
 from protocols.codec import Codec
 from protocols.telemetry import CONTROLLER_COLUMNS as CTRL_COLUMNS
@@ -25,10 +26,14 @@ class TelemetryStore:
     """Rows by source ('plant', 'ctrl'), as they arrive from the ground station's thread.
 
     Batches arrive 4 rows at a time; each hand-out to Rerun consolidates them into one array, so
-    a long run costs 4 bytes per value, not a numpy object per batch."""
+    a long run costs 4 bytes per value, not a numpy object per batch. With a `stream` file every
+    batch goes to disk as it arrives (bench/telemetry_stream.py) and memory holds only the rows
+    not yet handed out: the run's length no longer costs memory; `table` reads the file."""
 
-    def __init__(self, first_sample: int = 0) -> None:
+    def __init__(self, first_sample: int = 0, stream: Path | None = None) -> None:
         self.first_sample = first_sample  # the plant's counter starts here; rows are kept run-relative
+        self.stream = stream
+        self._writer = telemetry_stream.StreamWriter(stream) if stream is not None else None
         self._lock = threading.Lock()
         self._fresh: dict[str, list[np.ndarray]] = {"plant": [], "ctrl": []}
         self._done: dict[str, list[np.ndarray]] = {"plant": [], "ctrl": []}
@@ -47,6 +52,8 @@ class TelemetryStore:
             rows = rows.copy()
             rows[:, 0] -= self.first_sample  # exact: the index came as uint64, the rows are float64 below 2**53
             self._fresh[name].append(rows)
+            if self._writer is not None:
+                self._writer.append(name, rows)
             self.batches[name] += 1
 
     def new_rows(self, name: str) -> np.ndarray | None:
@@ -57,13 +64,24 @@ class TelemetryStore:
                 return None
             rows = np.concatenate(fresh)
             self._fresh[name] = []
-            self._done[name].append(rows)
+            if self._writer is None:  # on disk already otherwise
+                self._done[name].append(rows)
         return rows
+
+    def close(self) -> None:
+        """No more batches: the stream file is complete (safe to call twice)."""
+        with self._lock:
+            if self._writer is not None:
+                self._writer.close()
+                self._writer = None
 
     def table(self, name: str) -> np.ndarray:
         """All rows, sorted by sample and de-duplicated, as float64."""
         with self._lock:
-            chunks = [*self._done[name], *self._fresh[name]]
+            if self.stream is not None:
+                chunks = [c for c in [telemetry_stream.read(self.stream)[0][name]] if c.size]
+            else:
+                chunks = [*self._done[name], *self._fresh[name]]
         ncols = len(PLANT_COLUMNS if name == "plant" else CTRL_COLUMNS)
         if not chunks:
             return np.zeros((0, ncols))

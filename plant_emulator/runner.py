@@ -168,6 +168,20 @@ class PlantRunner(NodeRunner):
             if (node.sample - node.first_sample) % 50 == 0 and not self._housekeeping():
                 break
 
+    def _answer_to(self, k: int, deadline: float) -> float:
+        """Lockstep: the latency of the command echoing sample k, or -1 when none came by the deadline."""
+        node, bus = self.node, self.bus
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return -1.0
+            msg = bus.recv(left)
+            if msg is None:
+                continue
+            now = time.monotonic()
+            if node.on_frame(msg, now) is not None and node.last_echo == k:
+                return now - self._publish_time[k & 1023]
+
     def _run_lockstep(self) -> None:
         node, bus = self.node, self.bus
         node.mode = MODE_LOCKSTEP
@@ -178,27 +192,15 @@ class PlantRunner(NodeRunner):
         self._publish()
         while True:
             k = node.sample
-            answered = False
-            latency = 0.0
+            latency = -1.0
             for attempt in range(repeats + 1):
                 if attempt:
                     bus.send(node.repeat_lvdt())
-                deadline = time.monotonic() + wait
-                while not answered:
-                    left = deadline - time.monotonic()
-                    if left <= 0:
-                        break
-                    msg = bus.recv(left)
-                    if msg is None:
-                        continue
-                    now = time.monotonic()
-                    if node.on_frame(msg, now) is not None and node.last_echo == k:
-                        answered = True
-                        latency = now - self._publish_time[k & 1023]
-                if answered:
+                latency = self._answer_to(k, time.monotonic() + wait)
+                if latency >= 0:
                     node.recoveries += attempt > 0
                     break
-            if not answered:
+            if latency < 0:
                 self.stop.set(f"lockstep: controller silent, no command echoing sample {k} within {timeout} s "
                               f"({repeats} re-sends)")
                 break

@@ -23,7 +23,7 @@ from typing import Any, TypeVar
 
 import can
 
-from bench import busguard, names
+from bench import busguard, names, telemetry_stream
 from bench.attach import record_bus
 from bench.events import RunEvent
 from bench.outcomes import RunOutcome
@@ -90,7 +90,7 @@ class Session:
             {"run_id": self.run_id, "status": "running", "plan": plan.to_dict(), "transport": str(top.plant_bus),
              "transport_reason": top.why, "started_utc": started, "versions": versions(), "machine": machine(),
              "command": sys.argv}, indent=2, default=str))
-        store = TelemetryStore(plan.first_sample)
+        store = TelemetryStore(plan.first_sample, self.run_dir / telemetry_stream.FILE_NAME)
         children = Children(self.run_dir, self.log)
         monitor: Monitor | None = None
         gcs: GroundStation | None = None
@@ -117,6 +117,7 @@ class Session:
             except Exception as exc:  # the bench failed: record it, judge what there is
                 ending = Ending.bench(f"bench error: {type(exc).__name__}: {exc}")
             try:
+                store.close()  # the ground station is closed: no batch comes after this
                 if rrd is not None:
                     rrd.push(store.new_rows("plant"), store.new_rows("ctrl"))
                     rrd.flush()
