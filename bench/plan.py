@@ -18,7 +18,7 @@ from typing import Any
 import msgspec
 
 from bench import faults as _faults  # noqa: F401  (registers the faults' metrics)
-from bench import planschema, resources
+from bench import names, planschema, resources
 from bench.criteria import Criterion
 from bench.errors import PlanError
 from bench.metrics import METRICS
@@ -77,6 +77,7 @@ class Plan:
     stop_grace_s: float = planschema.STOP_GRACE_S  # SIGTERM to SIGKILL at the end
     mavlink_timeout_s: float = planschema.MAVLINK_TIMEOUT_S  # each control-plane answer at bring-up
     bench_faults: dict[str, Any] = field(default_factory=dict)  # bench/benchfaults.Tolerance, every key given
+    first_sample: int = 0  # the plant's counter starts here; samples in events, metrics and telemetry stay run-relative
 
     def scheduled_events(self) -> list[Event]:
         return [_event(e, self.plant.io_hz, f"events[{i}]") for i, e in enumerate(self.events)]
@@ -97,9 +98,12 @@ class Plan:
                          "controller_config": self.controller_config().to_dict()}
         return d
 
-    def with_overrides(self, duration_s: float | None = None, transport_text: str | None = None) -> Plan:
+    def with_overrides(self, duration_s: float | None = None, transport_text: str | None = None,
+                       first_sample: int | None = None) -> Plan:
         d = self.to_dict()
         d.pop("resolved")
+        if first_sample is not None:
+            d["first_sample"] = first_sample
         if duration_s is not None:
             d["duration_s"] = duration_s
         if transport_text is not None:
@@ -171,6 +175,7 @@ def from_dict(data: dict[str, Any], source: str = "<plan>") -> Plan:
         if c.metric not in METRICS:
             raise PlanError(f"criteria[{i}].metric: expected a declared metric (bench/metrics.py, bench/faults.py), "
                             f"got {c.metric!r}; known: {', '.join(sorted(METRICS))}")
+    names.check(t.name, "name")  # it becomes the run folder's name
     if t.duration_s <= t.transient_s:
         raise PlanError(f"duration_s: expected longer than transient_s ({t.transient_s:g} s): nothing after the "
                         f"transient would be measured, got {t.duration_s:g}")
@@ -182,6 +187,7 @@ def from_dict(data: dict[str, Any], source: str = "<plan>") -> Plan:
         realtime={k: v for k, v in msgspec.structs.asdict(t.realtime).items() if v},
         heartbeat_timeout_s=float(t.heartbeat_timeout_s), stop_grace_s=float(t.stop_grace_s),
         mavlink_timeout_s=float(t.mavlink_timeout_s), bench_faults=msgspec.structs.asdict(t.bench_faults),
+        first_sample=t.first_sample,
     )  # fmt: skip
 
 

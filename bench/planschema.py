@@ -108,6 +108,8 @@ class PlanTable(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
                                              "this long for the bench's heartbeat, s")] = MAVLINK_TIMEOUT_S
     stop_grace_s: Annotated[float, Meta(gt=0.0, description="at the end, a child may take this long after SIGTERM "
                                         "to write its report and exit before SIGKILL, s")] = STOP_GRACE_S
+    first_sample: Annotated[int, Meta(ge=0, lt=2**48, description="the plant's sample counter starts here (to "
+                                      "cross the counters' wrap points in a short run); events stay run-relative")] = 0
 
 
 def convert(data: Any, source: str) -> PlanTable:

@@ -60,7 +60,7 @@ def reference_spec_from_params(kind: int, amp: float, freq: float, tau: float) -
 
 class ControllerNode:
     def __init__(self, config: ControllerConfig, reference: dict[str, Any], lvdt_timeout_s: float | None = None,
-                 schedule: Schedule | None = None) -> None:
+                 schedule: Schedule | None = None, first_sample: int = 0) -> None:
         self.codec = Codec()
         listen = ("EHA_LVDT", "EHA_MotorSpeed", "EHA_Pressures", "EHA_PlantStatus", "EHA_PositionDemand")
         self.receiver = Receiver(self.codec, accept=frozenset(listen))
@@ -82,9 +82,11 @@ class ControllerNode:
         self.last_lvdt_time: float | None = None
         self.k0: int | None = None
         self.k = 0  # unwrapped plant sample
-        self.clock = SampleClock()  # the plant's sample counter, unwrapped
+        self.clock = SampleClock(origin=first_sample)  # the plant's sample counter, unwrapped
         self.last_cmd = 0.0
         self.last_ref = 0.0
+        self._answer: dict[str, float] | None = None  # the last command's signals (repeated, never recomputed)
+        self.answers_repeated = 0
         self.saturated = False
         self.events: list[str] = []
         self.pressures = (0.0, 0.0)
@@ -203,8 +205,9 @@ class ControllerNode:
         y = float(values["Position"])
         if self.k0 is None:
             self.k0 = self.k
-        if 0 <= self.schedule.next_sample <= self.k:
-            for ev in self.schedule.due(self.k):
+        n = self.k - self.clock.origin  # events are keyed to the run's own samples
+        if 0 <= self.schedule.next_sample <= n:
+            for ev in self.schedule.due(n):
                 self.apply_event(ev)
         with self._lock:
             p, g = self.p, self.g
@@ -223,7 +226,16 @@ class ControllerNode:
             u = 0.0
         self.last_cmd = u
         self.commands_sent += 1
-        return self.codec.encode("EHA_MotorSpeedCmd", {"EchoSample": raw, "SpeedCmd": u, "Enable": 1 if drive else 0})
+        self._answer = {"EchoSample": raw, "SpeedCmd": u, "Enable": 1 if drive else 0}
+        return self.codec.encode("EHA_MotorSpeedCmd", self._answer)
+
+    def repeat_answer(self) -> can.Message | None:
+        """The command already computed for the last sample, for the plant's re-send of it (a
+        lockstep recovery): the same signals, the next alive counter; nothing is computed again."""
+        if self._answer is None:
+            return None
+        self.answers_repeated += 1
+        return self.codec.encode("EHA_MotorSpeedCmd", self._answer)
 
     def apply_event(self, ev: Event) -> None:
         """A scheduled parameter change or fault, at the LVDT sample it names."""
@@ -276,5 +288,6 @@ class ControllerNode:
         demand = ({"received": self.reference.received, "late": self.reference.late}
                   if isinstance(self.reference, Streamed) else None)
         return {"rx": self.receiver.summary(), "commands_sent": self.commands_sent, "demand": demand,
+                "answers_repeated": self.answers_repeated,
                 "nonfinite_commands": int(self.state[laws.S_NAN]), "reason": REASONS[self.reason],
                 "armed": self.armed, "estop": self.estop, "samples": self.k}

@@ -5,7 +5,10 @@ is physical); after a stall the missed periods are integrated with the held comm
 as overruns and as periods swallowed (never sent), reported as a bench fault, and kept out of
 the watchdog's count; simulated time follows wall time, and the sample counter shows the gap
 (MODEL.md, "After a stall").
-Lockstep: publish sample k, wait for the command echoing k, advance exactly one period.
+Lockstep: publish sample k, wait for the command echoing k, advance exactly one period. An
+answer that does not come within timeout / (repeats + 1) gets sample k re-sent (its LVDT frame
+marked Repeat, same data, next alive counter), up to `repeats` times, before the controller is
+declared silent: a lost pacing frame costs time, never the run or its trajectory.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from plant_emulator.node import MODE_LOCKSTEP, MODE_REALTIME, TELEMETRY_COLUMNS, PlantNode
+from protocols.e2e import MAX_REPEATS
 from protocols.mavlink import ComponentLink
 from protocols.noderunner import NodeRunner
 from protocols.realtime import StopFlag
@@ -28,7 +32,8 @@ STALL_REPORT_S = 0.01  # a stall this long is reported as it happens (STATUSTEXT
 class RunOptions:
     mode: str = "realtime"  # or "lockstep"
     duration_s: float = 0.0  # 0 = until stopped
-    lockstep_timeout_s: float = 2.0
+    lockstep_timeout_s: float = 2.0  # no answer to a sample within this: the controller is silent
+    lockstep_repeats: int = MAX_REPEATS  # re-sends of the sample within that time (0 = none)
     supervisor_timeout_s: float = 3.0  # no GCS heartbeat for this long: stop (0 = ignore)
 
 
@@ -90,7 +95,7 @@ class PlantRunner(NodeRunner):
             node.events.clear()
             if self.opt.supervisor_timeout_s > 0 and link.gcs_age(time.monotonic()) > self.opt.supervisor_timeout_s:
                 self.stop.set("supervisor heartbeat lost")
-        if self.opt.duration_s > 0 and node.sample >= round(self.opt.duration_s * node.rates.io_hz):
+        if self.opt.duration_s > 0 and node.sample - node.first_sample >= round(self.opt.duration_s * node.rates.io_hz):
             self.stop.set("duration reached")
         return not self.stop
 
@@ -169,33 +174,44 @@ class PlantRunner(NodeRunner):
             compute = time.perf_counter() - c0  # the model (and any catch-up), not the sends
             self._publish()
             self._telemetry(applied, lateness, compute, latency)
-            if node.sample % 50 == 0 and not self._housekeeping():
+            if (node.sample - node.first_sample) % 50 == 0 and not self._housekeeping():
                 break
+
+    def _answer_to(self, k: int, deadline: float) -> float:
+        """Lockstep: the latency of the command echoing sample k, or -1 when none came by the deadline."""
+        node, bus = self.node, self.bus
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return -1.0
+            msg = bus.recv(left)
+            if msg is None:
+                continue
+            now = time.monotonic()
+            if node.on_frame(msg, now) is not None and node.last_echo == k:
+                return now - self._publish_time[k & 1023]
 
     def _run_lockstep(self) -> None:
         node, bus = self.node, self.bus
         node.mode = MODE_LOCKSTEP
         cmds = node.cmds
         timeout = self.opt.lockstep_timeout_s
+        repeats = max(0, self.opt.lockstep_repeats)
+        wait = timeout / (repeats + 1)
         self._publish()
         while True:
             k = node.sample
-            deadline = time.monotonic() + timeout
-            answered = False
-            latency = 0.0
-            while not answered:
-                left = deadline - time.monotonic()
-                if left <= 0:
+            latency = -1.0
+            for attempt in range(repeats + 1):
+                if attempt:
+                    bus.send(node.repeat_lvdt())
+                latency = self._answer_to(k, time.monotonic() + wait)
+                if latency >= 0:
+                    node.recoveries += attempt > 0
                     break
-                msg = bus.recv(left)
-                if msg is None:
-                    continue
-                now = time.monotonic()
-                if node.on_frame(msg, now) is not None and node.last_echo == k:
-                    answered = True
-                    latency = now - self._publish_time[k & 1023]
-            if not answered:
-                self.stop.set(f"lockstep: controller silent, no command echoing sample {k} within {timeout} s")
+            if latency < 0:
+                self.stop.set(f"lockstep: controller silent, no command echoing sample {k} within {timeout} s "
+                              f"({repeats} re-sends)")
                 break
             c0 = time.perf_counter()
             cmds[:] = node.held_cmd
@@ -203,5 +219,5 @@ class PlantRunner(NodeRunner):
             compute = time.perf_counter() - c0
             self._publish()
             self._telemetry(float(cmds[-1]), 0.0, compute, latency)
-            if node.sample % 50 == 0 and not self._housekeeping():
+            if (node.sample - node.first_sample) % 50 == 0 and not self._housekeeping():
                 break

@@ -23,7 +23,7 @@ from typing import Any, TypeVar
 
 import can
 
-from bench import busguard
+from bench import busguard, names, telemetry_stream
 from bench.attach import record_bus
 from bench.events import RunEvent
 from bench.outcomes import RunOutcome
@@ -62,8 +62,8 @@ class Session:
 
     def __post_init__(self) -> None:
         stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S.%fZ")
-        self.run_id = self.run_id or f"{stamp}-{self.plan.name}"
-        self.run_dir = self.runs_dir / self.run_id
+        self.run_id = self.run_id or f"{stamp}-{names.check(self.plan.name, 'plan name')}"
+        self.run_dir = names.child(self.runs_dir, self.run_id, "run id")
         self.events: list[RunEvent] = []
 
     def acquire(self, name: str, make: Callable[[], T]) -> T:
@@ -92,7 +92,7 @@ class Session:
             {"run_id": self.run_id, "status": "running", "plan": plan.to_dict(), "transport": str(top.plant_bus),
              "transport_reason": top.why, "started_utc": started, "versions": versions(), "machine": machine(),
              "command": sys.argv}, indent=2, default=str))
-        store = TelemetryStore()
+        store = TelemetryStore(plan.first_sample, self.run_dir / telemetry_stream.FILE_NAME)
         children = Children(self.run_dir, self.log, self.plan.stop_grace_s)
         monitor: Monitor | None = None
         gcs: GroundStation | None = None
@@ -119,6 +119,7 @@ class Session:
             except Exception as exc:  # the bench failed: record it, judge what there is
                 ending = Ending.bench(f"bench error: {type(exc).__name__}: {exc}")
             try:
+                store.close()  # the ground station is closed: no batch comes after this
                 if rrd is not None:
                     rrd.push(store.new_rows("plant"), store.new_rows("ctrl"))
                     rrd.flush()
@@ -166,7 +167,8 @@ class Session:
         from bench.demand import DemandStreamer
 
         streamer = self.acquire("demand_streamer", lambda: DemandStreamer(
-            top.controller_bus, plan.demand, round(plan.duration_s * plan.plant.io_hz), 1.0 / plan.plant.io_hz))
+            top.controller_bus, plan.demand, round(plan.duration_s * plan.plant.io_hz), 1.0 / plan.plant.io_hz,
+            plan.first_sample))
 
         def stop() -> None:
             streamer.stop()
