@@ -23,7 +23,7 @@ from protocols.telemetry import PLANT_COLUMNS
 
 
 class TelemetryStore:
-    """Rows by source ('plant', 'ctrl'), as they arrive from the ground station's thread.
+    """Rows by source ('plant', 'controller'), as they arrive from the ground station's thread.
 
     Batches arrive 4 rows at a time; each hand-out to Rerun consolidates them into one array, so
     a long run costs 4 bytes per value, not a numpy object per batch. With a `stream` file every
@@ -35,10 +35,10 @@ class TelemetryStore:
         self.stream = stream
         self._writer = telemetry_stream.StreamWriter(stream) if stream is not None else None
         self._lock = threading.Lock()
-        self._fresh: dict[str, list[np.ndarray]] = {"plant": [], "ctrl": []}
-        self._done: dict[str, list[np.ndarray]] = {"plant": [], "ctrl": []}
-        self.batches: dict[str, int] = {"plant": 0, "ctrl": 0}
-        self.batch_gaps: dict[str, int] = {"plant": 0, "ctrl": 0}
+        self._fresh: dict[str, list[np.ndarray]] = {"plant": [], "controller": []}
+        self._done: dict[str, list[np.ndarray]] = {"plant": [], "controller": []}
+        self.batches: dict[str, int] = {"plant": 0, "controller": 0}
+        self.batch_gaps: dict[str, int] = {"plant": 0, "controller": 0}
         self._last_seq: dict[str, int] = {}
 
     def sink(self, sysid: int, name: str, seq: int, first: int, rows: np.ndarray) -> None:

@@ -19,7 +19,7 @@ from bench.errors import BenchError
 
 MAGIC = b"EHT1"
 HEADER = struct.Struct("<4sBBHI")  # magic, stream id, columns, rows, crc32 of the payload
-STREAMS = ("plant", "ctrl")
+STREAMS = ("plant", "controller")
 FILE_NAME = "telemetry.stream"
 
 

@@ -41,7 +41,7 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
                    help="control law (default absc; rbsc is the 1 kHz design, see DESIGN.md)")
     p.add_argument("--preset", default=None, help="gain preset (see controller_target/config.py)")
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
-                   help="override a config field, e.g. k1=45 or rate_hz=1000 (repeatable)")
+                   help="override a config field, e.g. k1=45, rate_hz=1000 or model.mass_kg=12 (repeatable)")
     p.add_argument("--config", default="", help="full controller config as JSON (as in a run record)")
     p.add_argument("--reference", default='{"kind": "seed"}', help='reference as JSON, e.g. \'{"kind": "square"}\'')
     p.add_argument("--clock", choices=["trigger", "internal"], default="trigger",
@@ -78,31 +78,43 @@ class Launched:
     args: argparse.Namespace
 
 
-def launch(args: argparse.Namespace, stop: Any = None, in_process: bool = False) -> Launched:
-    """Build the node, open its bus, start its MAVLink link. `in_process`: a thread of the bench."""
+def config_from_args(args: argparse.Namespace) -> Any:
+    """What the board is flashed with: --config JSON, or the law, its --preset and each --set
+    (model.FIELD=V for the nominal model); the bench sets the live fields by MAVLink afterwards."""
     from controller_target.config import from_dict
     from controller_target.errors import ConfigError
-    from controller_target.node import ControllerNode
-    from controller_target.runner import ControllerRunner, RunOptions
-    from protocols import transport
     from protocols.assignments import parse_numbers
-    from protocols.errors import ProtocolError
-    from protocols.mavlink import ComponentLink
-    from protocols.realtime import StopFlag
-    from protocols.schedule import Schedule
 
     data: dict = json.loads(args.config) if args.config else {"kind": args.controller}
     if args.preset:
         data["preset"] = args.preset
     try:
-        data.update(parse_numbers(args.set, "--set"))
+        for name, value in parse_numbers(args.set, "--set").items():
+            if name.startswith("model."):
+                data.setdefault("model", {})[name.removeprefix("model.")] = value
+            else:
+                data[name] = value
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
+    return from_dict(data)
+
+
+def launch(args: argparse.Namespace, stop: Any = None, in_process: bool = False) -> Launched:
+    """Build the node, open its bus, start its MAVLink link. `in_process`: a thread of the bench."""
+    from controller_target.errors import ConfigError
+    from controller_target.node import ControllerNode
+    from controller_target.runner import ControllerRunner, RunOptions
+    from protocols import transport
+    from protocols.errors import ProtocolError
+    from protocols.mavlink import ComponentLink
+    from protocols.realtime import StopFlag
+    from protocols.schedule import Schedule
+
     try:
         reference = json.loads(args.reference)
     except json.JSONDecodeError as exc:
         raise ConfigError(f"--reference: expected JSON, got {args.reference!r} ({exc})") from None
-    config = from_dict(data)
+    config = config_from_args(args)
     try:
         schedule = Schedule.from_json(args.events, "controller")
     except ProtocolError as exc:

@@ -38,7 +38,7 @@ class RunOptions:
 
 class ControllerRunner(NodeRunner):
     name = "controller"
-    ring_name = "ctrl"
+    ring_name = "controller"
     columns = TELEMETRY_COLUMNS
 
     def __init__(self, node: ControllerNode, bus: NodeBus, options: RunOptions, link: ComponentLink | None = None,

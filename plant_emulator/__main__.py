@@ -112,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "damping":
             return _damping(args)
         if args.command == "replay":
-            from plant_emulator.replay import replay
+            from plant_emulator.validation import replay
 
             n = replay(args.input, args.output, args.preset, args.step)
             print(f"replayed {n} rows -> {args.output}")

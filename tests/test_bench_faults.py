@@ -77,7 +77,7 @@ def _synthetic(run_dir: Path, n: int = 4000, stall_at: int = 2500, swallowed: in
     plant[k == stall_at + swallowed, PLANT["lateness_us"]] = swallowed * 1000.0 + 300.0
     store = TelemetryStore()
     store.sink(1, "plant", 0, 0, plant)
-    store.sink(2, "ctrl", 0, 0, ctrl)
+    store.sink(2, "controller", 0, 0, ctrl)
     run_dir.mkdir()
     return store
 

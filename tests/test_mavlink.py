@@ -65,7 +65,7 @@ def test_telemetry_batches_carry_exact_uint64_samples_and_pymavlink_keeps_one_me
     gcs = GroundStation(port, {CONTROLLER_SYSID}, telemetry_sink=lambda sysid, name, seq, first, rows:
                         got.append((name, seq, rows)))
     link = ComponentLink(f"127.0.0.1:{port}", CONTROLLER_SYSID, ParamTable())
-    ring = link.ring("ctrl", 14)
+    ring = link.ring("controller", 14)
     k0 = 2**40 + 3  # far beyond float32's 2^24
     for i in range(10):
         r = ring.row()
@@ -78,7 +78,7 @@ def test_telemetry_batches_carry_exact_uint64_samples_and_pymavlink_keeps_one_me
         rows = np.concatenate([r for _, _, r in got])
         assert [int(k) for k in rows[:, 0]] == [k0 + i for i in range(10)]
         assert np.array_equal(rows[:, 1:], np.stack([np.arange(13) + 0.5 * i for i in range(10)]).astype(np.float32))
-        assert [seq for _, seq, _ in got] == [0, 1, 2] and {name for name, _, _ in got} == {"ctrl"}
+        assert [seq for _, seq, _ in got] == [0, 1, 2] and {name for name, _, _ in got} == {"controller"}
         kept = [k for k in gcs.conn.messages if k.startswith("EHA_TELEMETRY")]
         assert kept == ["EHA_TELEMETRY"]  # no instance field: one entry, not one per batch
     finally:
@@ -115,7 +115,7 @@ def test_a_common_xml_ground_station_sees_heartbeat_params_commands_and_statuste
     node = _node()
     link = ComponentLink(f"127.0.0.1:{port}", CONTROLLER_SYSID, node.params, command_handler=node.command,
                          status=node.heartbeat_status)
-    ring = link.ring("ctrl", 14)
+    ring = link.ring("controller", 14)
     ring.row()[0] = 1
     ring.commit()
     link.start()

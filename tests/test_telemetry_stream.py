@@ -30,16 +30,16 @@ def test_a_torn_last_block_is_dropped_and_every_complete_one_read(tmp_path):
     w = telemetry_stream.StreamWriter(path)
     for i in range(5):
         w.append("plant", _batch(4 * i, 4))
-        w.append("ctrl", _batch(4 * i, 4)[:, :7])
+        w.append("controller", _batch(4 * i, 4)[:, :7])
     w.close()
     whole = path.read_bytes()
     full, size = telemetry_stream.read(path)
-    assert size == len(whole) and full["plant"].shape == (20, COLS) and full["ctrl"].shape == (20, 7)
+    assert size == len(whole) and full["plant"].shape == (20, COLS) and full["controller"].shape == (20, 7)
     last = len(whole) - (telemetry_stream.HEADER.size + 8 * 7 * 4)  # the last block starts here
     for cut in range(last, len(whole)):
         path.write_bytes(whole[:cut])
         got, size = telemetry_stream.read(path)
-        assert size == last and np.array_equal(got["plant"], full["plant"]) and got["ctrl"].shape == (16, 7), cut
+        assert size == last and np.array_equal(got["plant"], full["plant"]) and got["controller"].shape == (16, 7), cut
     flipped = bytearray(whole)
     flipped[-1] ^= 0x01  # a garbled payload fails its CRC
     path.write_bytes(bytes(flipped))

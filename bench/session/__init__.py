@@ -121,7 +121,7 @@ class Session:
             try:
                 store.close()  # the ground station is closed: no batch comes after this
                 if rrd is not None:
-                    rrd.push(store.new_rows("plant"), store.new_rows("ctrl"))
+                    rrd.push(store.new_rows("plant"), store.new_rows("controller"))
                     rrd.flush()
                 for t, sysid, text in (gcs.events if gcs is not None else []):
                     self.log(RunEvent.from_statustext(t, {PLANT_SYSID: "plant", CONTROLLER_SYSID: "controller"}

@@ -70,9 +70,29 @@ def plant(plan: Plan, top: Topology, port: int, run_dir: Path) -> Launch:
     return Launch("plant", "plant_emulator", tuple(args))
 
 
+def _flashed(plan: Plan) -> list[str]:
+    """A board's fixed configuration, as it would be flashed: the law, its preset and every field the
+    plan sets that is not live. The live ones (gains, kinds, switches: controller_target.node.PARAMS)
+    travel one way only, by MAVLink: bring-up sets each and reads it back."""
+    from controller_target.node import PARAMS
+
+    live = {fld for fld, _, _ in PARAMS.values()}
+    c = dict(plan.controller)
+    args = ["--controller", str(c.pop("kind", "absc"))]
+    if c.get("preset"):
+        args += ["--preset", str(c.pop("preset"))]
+    c.pop("preset", None)
+    for key, value in c.items():
+        if key == "model":
+            args += [a for k, v in value.items() for a in ("--set", f"model.{k}={float(v)!r}")]
+        elif key not in live:
+            args += ["--set", f"{key}={float(value)!r}"]
+    return args
+
+
 def controller(plan: Plan, top: Topology, port: int, run_dir: Path) -> Launch:
-    cfg = plan.controller_config().to_dict()
-    args = ["--transport", str(top.controller_bus), "--config", json.dumps(cfg),
+    plan.controller_config()  # refuses a bad table here, with the plan's field names
+    args = ["--transport", str(top.controller_bus), *_flashed(plan),
             "--reference", json.dumps(plan.reference), "--mavlink", f"127.0.0.1:{port}",
             "--sysid", str(CONTROLLER_SYSID), "--report", str(run_dir / "controller.report.json"),
             "--events", _events_json(plan), *_rt_flags(plan), *_supervisor_flags(plan), *_first_sample(plan),

@@ -81,7 +81,7 @@ class Monitor:
             if time.monotonic() >= next_rss:  # memory of every process, for soak runs and leaks
                 self.sample_rss(time.monotonic() - t0)
                 next_rss = time.monotonic() + RSS_EVERY_S
-            plant_rows, ctrl_rows = self.store.new_rows("plant"), self.store.new_rows("ctrl")
+            plant_rows, ctrl_rows = self.store.new_rows("plant"), self.store.new_rows("controller")
             self.rrd.push(plant_rows, ctrl_rows)
             self.bench_faults(plant_rows, time.monotonic() - t_tick, self.scanner.k_last)
             progress_rows = ctrl_rows if plan.external == "plant" else plant_rows

@@ -40,7 +40,7 @@ class Evidence:
 
 def telemetry(ev: Evidence) -> tuple[np.ndarray, np.ndarray]:
     plan = ev.plan
-    plant_t, ctrl_t = ev.store.table("plant"), ev.store.table("ctrl")
+    plant_t, ctrl_t = ev.store.table("plant"), ev.store.table("controller")
     if plan.external:
         from bench import external
 

@@ -13,7 +13,7 @@ import numpy as np
 
 ROWS_PER_MESSAGE = 4  # EHA_TELEMETRY.sample has 4 entries
 VALUES_PER_MESSAGE = 52  # EHA_TELEMETRY.values
-STREAM_IDS = {"plant": 0, "ctrl": 1}  # ring name -> EHA_TELEMETRY_STREAM
+STREAM_IDS = {"plant": 0, "controller": 1}  # ring name -> EHA_TELEMETRY_STREAM
 STREAM_NAMES = {v: k for k, v in STREAM_IDS.items()}
 
 
