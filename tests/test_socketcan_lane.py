@@ -56,12 +56,18 @@ def plan_of(name: str, duration: float | None = None, transport_text: str | None
 
 
 def frames_clean(rec: object) -> None:
-    """Every frame each node received passed its E2E check (nothing lost, duplicated or corrupt; a
-    lockstep re-send after an emulator stall is a recovery, counted apart)."""
-    for node, frames in rec.metrics["frames"].items():
+    """Every frame each node received passed its E2E check: nothing duplicated or corrupt, and
+    nothing lost on the wire. A sample the plant never sent (a period an emulator stall swallowed,
+    counted by the plant) shows as a sequence gap at the controller: those are taken out, and what
+    remains (`lvdt_lost_on_wire`) must be 0. A lockstep re-send is a recovery, counted apart."""
+    m = rec.metrics
+    for node, frames in m["frames"].items():
         for name, st in frames.items():
-            bad = {k: v for k, v in st.items() if k not in ("received", "accepted", "repeated") and v}  # a repeat: recovery
+            bad = {k: v for k, v in st.items() if k not in ("received", "accepted", "repeated") and v}
+            if (node, name) == ("controller", "EHA_LVDT") and "lost" in bad:
+                assert bad.pop("lost") <= m.get("lvdt_never_sent", 0), m
             assert not bad, f"{node} {name}: {bad}"
+    assert m.get("lvdt_lost_on_wire", 0) == 0 and m.get("commands_lost_on_wire", 0) == 0, m
 
 
 def test_warm_the_numba_cache_in_process(runs_dir):
