@@ -100,7 +100,10 @@ class PlantRunner(NodeRunner):
         return not self.stop
 
     def wait_start(self, timeout_s: float = 60.0) -> bool:
-        """Heartbeat only, until the ground station says start. False when stopped instead."""
+        """Heartbeat and the bus serviced, until the ground station says start. False when stopped
+        instead. The bus is read while waiting as an ECU's CAN RX is: left unread, the frames sent
+        meanwhile (the controller's status) queue up in the socket, and a slow host then spends the
+        first lockstep period's timeout working through that backlog instead of the answer."""
         link = self.link
         if link is None:
             return True
@@ -114,7 +117,9 @@ class PlantRunner(NodeRunner):
                 self.stop.set("no start command from the ground station")
             elif now - t0 > 10 and link.gcs_age(now) > max(self.opt.supervisor_timeout_s, 10):
                 self.stop.set("ground station lost before start")
-            time.sleep(0.005)
+            msg = self.bus.recv(0.005)
+            if msg is not None:
+                self.node.on_frame(msg, time.monotonic())
         return False
 
     def _loop(self) -> None:

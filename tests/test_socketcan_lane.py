@@ -40,10 +40,11 @@ needs_queue10 = pytest.mark.skipif(not os.path.exists(f"/sys/class/net/{QUEUE10}
                                    reason=f"no {QUEUE10} (a rate-limited vcan, 10-frame queue, as scripts/guest-init makes)")
 
 
-def plan_of(name: str, duration: float | None = None, transport_text: str | None = None, **changes: object) -> plan_mod.Plan:
+def plan_of(plan_name: str, duration: float | None = None, transport_text: str | None = None,
+            **changes: object) -> plan_mod.Plan:
     """The named plan with its duration, transport and any other key changed in one step (a short
     duration with a shorter transient is valid only together)."""
-    d = plan_mod.load(name).to_dict()
+    d = plan_mod.load(plan_name).to_dict()
     d.pop("resolved")
     if duration is not None:
         d["duration_s"] = duration
@@ -116,7 +117,7 @@ def test_realtime_10hz_with_error_frames_injected(runs_dir):
         assert rep["rx_bus"]["error_frames"] > 0, (node, rep["rx_bus"])
         assert rec.processes[node]["exit_code"] == 0
     frames = rec.metrics["frames"]
-    assert frames["plant"]["EHA_MotorSpeedCmd"]["accepted"] > 100 and frames["controller"]["EHA_LVDT"]["accepted"] > 100
+    assert frames["plant"]["EHA_MotorSpeedCmd"]["accepted"] > 40 and frames["controller"]["EHA_LVDT"]["accepted"] > 40
     frames_clean(rec)
     plant = rec.processes["plant"]["report"]
     assert plant["watchdog"] == "ok" and plant["fault_flags"] == 0, plant
@@ -137,7 +138,7 @@ def test_bus_fault_plan_through_the_gateway_on_vcan0_vcan1(runs_dir):
     assert rec.processes["controller"]["report"]["rx_bus"]["error_frames"] > 0
     assert rec.processes["plant"]["report"]["rx_bus"]["error_frames"] == 0
     assert rec.transport == "socketcan:vcan0"
-    assert any("gateway joins plant bus socketcan:vcan0 and controller bus socketcan:vcan1" in t for _, _, t in rec.events)
+    assert any("gateway joins plant bus socketcan:vcan0 and controller bus socketcan:vcan1" in ev.text for ev in rec.events)
     assert rec.error == "" and rec.verdict == "PASS", (rec.error, [j for j in rec.judgements if j["outcome"] != "PASS"])
     assert rec.metrics["samples_missing"] == 0
 

@@ -105,6 +105,8 @@ def _session_plan(mode: str, duration_s: float, rate_hz: float, spec: TransportS
                 if c["metric"] == "tracking_rms_after_transient_m"] if mode == "realtime" and not extra else []
     d.update(name=f"bench-{mode}-{rate_hz / 1000:g}khz", mode=mode, duration_s=duration_s, transport=str(spec),
              criteria=tracking, timeout_s=duration_s * (1.5 if mode == "realtime" else 40.0) + 120.0, **(extra or {}))
+    if duration_s <= d["transient_s"]:  # a short session (the SocketCAN lane's): measure its second half
+        d["transient_s"] = duration_s / 2
     if fifo:
         d["realtime"] = {"fifo": fifo, "mlock": True}
     d["plant"]["io_hz"] = rate_hz
