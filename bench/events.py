@@ -1,7 +1,9 @@
 """Events of a run as data: when, who, a stable code, the sample, the fields; text is for people.
 
-Nodes speak MAVLink STATUSTEXT, which carries text only; `RunEvent.from_statustext` reads it
-once, at that edge, so nothing downstream parses prose.
+A node's events arrive as EHA_EVENT (protocols/nodeevents.py: the code table, its fields and
+levels) and become RunEvents by `from_node_event`; nothing downstream reads their text. A device
+that speaks plain MAVLink only (STATUSTEXT) and the gateway's tags are read once, at that edge,
+by `from_statustext`.
 """
 
 from __future__ import annotations
@@ -10,7 +12,11 @@ import re
 from dataclasses import dataclass, field
 from typing import Any
 
+from protocols.nodeevents import NodeEvent
+
 _AT_SAMPLE = re.compile(r"at sample (\d+)")
+# the bench's own codes that warn (every other one is INFO); a node's codes carry their level
+BENCH_WARNINGS = frozenset({"bench_fault", "bench_fault_window", "bench_fault_windows_more", "planned_kill", "sigkill"})
 
 
 @dataclass(frozen=True)
@@ -21,22 +27,32 @@ class RunEvent:
 
     t: float  # wall clock (time.time())
     source: str  # bench, plant, controller, gateway
-    code: str  # e.g. "started", "statustext", "planned_kill", "sigkill"
+    code: str  # e.g. "started", "event_applied", "watchdog_tripped", "statustext", "planned_kill", "sigkill"
     text: str
     sample: int | None = None
     fields: dict[str, Any] = field(default_factory=dict)
+    level: str = ""  # INFO, WARN or ERROR (Rerun's TextLog words); "" = by the bench's own code
+
+    @property
+    def log_level(self) -> str:
+        return self.level or ("WARN" if self.code in BENCH_WARNINGS else "INFO")
+
+    @staticmethod
+    def from_node_event(t: float, source: str, ev: NodeEvent) -> RunEvent:
+        """A node's EHA_EVENT: its code's name, its sample, its fields (indices decoded), its level."""
+        return RunEvent(t, source, ev.name, ev.text, ev.sample, ev.named_fields(), ev.level)
 
     @staticmethod
     def from_statustext(t: float, source: str, text: str) -> RunEvent:
-        """A node's STATUSTEXT (the MAVLink plane carries text only), parsed once, here, at the edge:
-        a schedule confirmation `ev SAMPLE TARGET ACTION NAME` or a text naming `at sample N`."""
+        """A STATUSTEXT from a device without EHA_EVENT, or a gateway's tag, parsed once, here, at the
+        edge: a schedule confirmation `ev SAMPLE TARGET ACTION NAME` or a text naming `at sample N`."""
         parts = text.split()
         if len(parts) >= 4 and parts[0] == "ev" and parts[1].isdigit():
             return RunEvent(t, source, "event_applied", text, int(parts[1]),
-                            {"target": parts[2], "action": parts[3], "name": " ".join(parts[4:])})
+                            {"target": parts[2], "action": parts[3], "name": " ".join(parts[4:])}, "WARN")
         at = _AT_SAMPLE.search(text)
         return RunEvent(t, source, "statustext", text, int(at.group(1)) if at else None)
 
     def as_dict(self) -> dict[str, Any]:
         return {"t": self.t, "source": self.source, "code": self.code, "sample": self.sample, "text": self.text,
-                "fields": dict(self.fields)}
+                "fields": dict(self.fields), "level": self.log_level}

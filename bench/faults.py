@@ -60,6 +60,14 @@ def may_stall_lockstep(e: Any) -> bool:
     return e.action == "fault" and registry.lookup(e.target, e.name).stalls_lockstep(e)
 
 
+def _confirms(r: RunEvent, e: Any) -> bool:
+    """A target's event_applied for this scheduled event: its sample, target and action, and the tag
+    naming it (a node's EHA_EVENT carries the name in its text; the gateway's tag is the same)."""
+    f = r.fields
+    return (r.code == "event_applied" and r.sample == e.sample and f.get("target") == e.target
+            and f.get("action") == e.action and r.text.startswith(e.tag()))
+
+
 def _first_zero_after(plant: np.ndarray, sample: int) -> int | None:
     k = plant[:, PC["k"]]
     cmd = plant[:, PC["motor_cmd"]]
@@ -76,8 +84,7 @@ def reaction_metrics(plan: Plan, plant: np.ndarray, processes: dict[str, Any],
     m: dict[str, Any] = {"events_planned": len(events)}
     m["events_confirmed"] = sum(
         1 for e in events
-        if e.action == "kill" or any(r.code == "event_applied" and r.sample == e.sample and r.text.startswith(e.tag())
-                                     for r in run_events)
+        if e.action == "kill" or any(_confirms(r, e) for r in run_events)
     )  # fmt: skip
     plant_exit = processes.get("plant", {}).get("exit_code")
     detections = []

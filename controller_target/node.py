@@ -20,6 +20,7 @@ from controller_target.references import Streamed, make_reference
 from protocols.codec import Codec, Receiver
 from protocols.e2e import SampleClock
 from protocols.mavlink import INT32, REAL32, ParamTable, Safety
+from protocols.nodeevents import EventCode, NodeEvent, scheduled
 from protocols.schedule import Event, Schedule
 from protocols.telemetry import CONTROLLER_COLUMNS
 
@@ -88,7 +89,7 @@ class ControllerNode:
         self._answer: dict[str, float] | None = None  # the last command's signals (repeated, never recomputed)
         self.answers_repeated = 0
         self.saturated = False
-        self.events: list[str] = []
+        self.events: list[NodeEvent] = []  # rare: appended off the common path
         self.pressures = (0.0, 0.0)
         self.plant_status: dict[str, float] = {}
         self.commands_sent = 0
@@ -179,7 +180,8 @@ class ControllerNode:
 
     def disarm(self, reason: int) -> None:
         if self.armed:
-            self.events.append(f"disarmed: {REASONS[reason]} at sample {self.k}")
+            self.events.append(NodeEvent(EventCode.DISARMED, f"disarmed: {REASONS[reason]} at sample {self.k}", self.k,
+                                         {"reason": reason}))
         self.armed = False
         self.reason = reason
 
@@ -242,11 +244,11 @@ class ControllerNode:
         if ev.action == "set_param":
             error = self.params.set(ev.name, ev.value)
             if error is not None:
-                self.events.append(f"event refused: {error}")
+                self.events.append(scheduled(EventCode.EVENT_REFUSED, ev, f"event refused: {error}"))
                 return
         elif ev.name == "silence":
             self.silent = ev.action == "fault"
-        self.events.append(ev.tag())
+        self.events.append(scheduled(EventCode.EVENT_APPLIED, ev, ev.tag()))
 
     def zero_command(self) -> can.Message:
         """Sent after an LVDT timeout: nothing fresh to act on, so the motor is told to stop."""
@@ -257,7 +259,8 @@ class ControllerNode:
         if self.armed and self.mode == MODE_RUNNING and self.last_lvdt_time is not None:
             if now - self.last_lvdt_time > self.lvdt_timeout_s:
                 if self.reason != R_LVDT_TIMEOUT:
-                    self.events.append(f"LVDT timeout after sample {self.k}")
+                    self.events.append(NodeEvent(EventCode.LVDT_TIMEOUT, f"LVDT timeout after sample {self.k}", self.k,
+                                                 {"timeout_s": self.lvdt_timeout_s}))
                 self.reason = R_LVDT_TIMEOUT
                 return True
         if self.reason == R_LVDT_TIMEOUT and self.last_lvdt_time is not None and now - self.last_lvdt_time <= self.lvdt_timeout_s:

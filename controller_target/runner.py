@@ -125,9 +125,7 @@ class ControllerRunner(NodeRunner):
         if link is not None:
             while link.pending_commands:
                 link.pending_commands.popleft()  # already applied by the handler
-            for ev in node.events:
-                link.statustext(ev)
-            node.events.clear()
+            link.events(node.events)
             age = link.gcs_age(now)
             if self.opt.supervisor_timeout_s > 0 and age > self.opt.supervisor_timeout_s:
                 if node.armed:

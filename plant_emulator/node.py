@@ -18,6 +18,7 @@ from plant_emulator.params import PlantParams
 from protocols import faults
 from protocols.codec import Codec, Receiver
 from protocols.mavlink.component import Safety
+from protocols.nodeevents import EventCode, NodeEvent, scheduled
 from protocols.schedule import Event, Schedule
 from protocols.telemetry import PLANT_COLUMNS
 
@@ -94,7 +95,7 @@ class PlantNode:
         self.f_ex = 0.0
         self.overruns = 0
         self.periods_swallowed = 0  # real time: periods a stall swallowed, integrated but never sent
-        self.events: list[str] = []
+        self.events: list[NodeEvent] = []  # rare: appended off the common path
         sp = params.sensors
         self._sp = sensors.sensor_array(sp)
         self._noise_lvdt = sensors.NoiseSource(seed, sensors.STREAM_LVDT)
@@ -151,7 +152,8 @@ class PlantNode:
             return None
         if self.wd_state != WD_OK:
             if self.wd_state == WD_TRIPPED:
-                self.events.append(f"watchdog recovered at sample {self.sample}")
+                self.events.append(NodeEvent(EventCode.WATCHDOG_RECOVERED, f"watchdog recovered at sample {self.sample}",
+                                             self.sample))
             self.wd_state = WD_OK
             self.fault_flags &= ~F_WATCHDOG
         self.held_cmd = w
@@ -165,8 +167,9 @@ class PlantNode:
             self.wd_state = WD_TRIPPED
             self.fault_flags |= F_WATCHDOG
             self.held_cmd = 0.0
-            self.events.append(f"watchdog tripped at sample {self.sample}: no valid command for "
-                               f"{now - self.last_valid_cmd_time:.3f} s")
+            silent = now - self.last_valid_cmd_time
+            self.events.append(NodeEvent(EventCode.WATCHDOG_TRIPPED, f"watchdog tripped at sample {self.sample}: no "
+                                         f"valid command for {silent:.3f} s", self.sample, {"silent_s": silent}))
             return True
         return False
 
@@ -207,7 +210,7 @@ class PlantNode:
             self.fault_flags |= F_SENSOR
         else:
             self.fault_flags &= ~F_SENSOR
-        self.events.append(ev.tag())
+        self.events.append(scheduled(EventCode.EVENT_APPLIED, ev, ev.tag()))
 
     def _update_flags(self) -> None:
         p = self.params

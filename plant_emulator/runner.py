@@ -21,6 +21,7 @@ import numpy as np
 from plant_emulator.node import MODE_LOCKSTEP, MODE_REALTIME, TELEMETRY_COLUMNS, PlantNode
 from protocols.e2e import MAX_REPEATS
 from protocols.mavlink import ComponentLink
+from protocols.nodeevents import EventCode, NodeEvent
 from protocols.noderunner import NodeRunner
 from protocols.realtime import StopFlag
 from protocols.transport.nodebus import NodeBus
@@ -90,9 +91,7 @@ class PlantRunner(NodeRunner):
                 elif name == "estop":
                     node.held_cmd = 0.0
                     node.overrides["stall"] = 1.0
-            for ev in node.events:
-                link.statustext(ev)
-            node.events.clear()
+            link.events(node.events)
             if self.opt.supervisor_timeout_s > 0 and link.gcs_age(time.monotonic()) > self.opt.supervisor_timeout_s:
                 self.stop.set("supervisor heartbeat lost")
         if self.opt.duration_s > 0 and node.sample - node.first_sample >= round(self.opt.duration_s * node.rates.io_hz):
@@ -164,7 +163,8 @@ class PlantRunner(NodeRunner):
                 node.overruns += missed
                 node.periods_swallowed += missed
                 if missed * period >= STALL_REPORT_S:  # at the first sample it swallowed
-                    node.events.append(f"bench fault at sample {node.sample}: stall, {missed} swallowed")
+                    node.events.append(NodeEvent(EventCode.STALL, f"bench fault at sample {node.sample}: stall, {missed} "
+                                                 f"swallowed", node.sample, {"swallowed": missed}))
                 for _ in range(missed):
                     cmds[:] = node.held_cmd
                     node.advance(cmds)

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 from protocols.mavlink import ComponentLink, TelemetryRing
+from protocols.nodeevents import EventCode, NodeEvent
 from protocols.realtime import LoopUsage, StopFlag, gc_quiet, set_gil_switch_interval, set_timer_slack_ns, write_json_atomic
 from protocols.transport.nodebus import NodeBus
 
@@ -40,7 +41,7 @@ class NodeRunner(ABC):
         self.exit_reason = self.stop.reason
         self._after_loop()
         if self.link is not None:
-            self.link.statustext(f"{self.name} stopped: {self.exit_reason}")
+            self.link.event(NodeEvent(EventCode.STOPPED, f"{self.name} stopped: {self.exit_reason}"))
         return self.exit_reason
 
     @abstractmethod

@@ -5,7 +5,6 @@ properties and the bus statistics."""
 from __future__ import annotations
 
 import bisect
-import re
 import time
 from collections.abc import Iterable
 from pathlib import Path
@@ -19,7 +18,6 @@ from bench.rrd.layout import BENCH_FAULTS, BUS, CTRL, ERROR, EVENTS, PLANT, RUN
 
 BATCH_ROWS = 1000
 LIVE_URL = "rerun+http://127.0.0.1:9876/proxy"  # loopback only, like every listener of the bench
-_AT_SAMPLE = re.compile(r"at sample (\d+)|^ev (\d+) ")
 
 
 def viewer_argv(*args: str) -> list[str]:
@@ -131,14 +129,11 @@ class RerunWriter:
         self.flush()
         for ev in scheduled:
             self.event(ev.sample, f"scheduled: {ev.describe()}", level="WARN")
-        for ev in record.events:  # bench.events.RunEvent: its sample where the event says one, else its arrival
+        for ev in record.events:  # bench.events.RunEvent: its sample where the event has one, else its arrival
             if ev.code == "bench_fault":  # logged live by the monitor, at its sample
                 continue
-            at = _AT_SAMPLE.search(ev.text)
-            sample = (ev.sample if ev.sample is not None else int(at.group(1) or at.group(2)) if at
-                      else self.sample_at(ev.t))
-            level = "WARN" if re.search(r"fault|lost|stale|timeout|kill|silen|error", ev.text, re.I) else "INFO"
-            self.event(sample, f"[{ev.source}] {ev.text}", level=level)
+            sample = ev.sample if ev.sample is not None else self.sample_at(ev.t)
+            self.event(sample, f"[{ev.source}] {ev.text}", level=ev.log_level)
         end = max(n_total, self._arrivals[-1][1] if self._arrivals else 0)
         self.event(end, f"verdict {record.verdict}" + (f": {record.error}" if record.error else ""),
                    level="INFO" if record.verdict in ("PASS", "MARGINAL") else "ERROR")

@@ -123,9 +123,8 @@ class Session:
                 if rrd is not None:
                     rrd.push(store.new_rows("plant"), store.new_rows("controller"))
                     rrd.flush()
-                for t, sysid, text in (gcs.events if gcs is not None else []):
-                    self.log(RunEvent.from_statustext(t, {PLANT_SYSID: "plant", CONTROLLER_SYSID: "controller"}
-                                                      .get(sysid, str(sysid)), text))
+                if gcs is not None:
+                    self._node_events(gcs)
                 evidence = Evidence(plan, self.run_dir, store,
                                     {n: (c.exit_code, c.exit_signal) for n, c in children.by_name.items()},
                                     monitor.rss if monitor else {}, _merged_counts(recorders),
@@ -143,6 +142,14 @@ class Session:
             if rrd is not None:
                 _rrd_events(rrd, plan, record)
         return record
+
+    def _node_events(self, gcs: GroundStation) -> None:
+        """The nodes' EHA_EVENTs as they are; STATUSTEXT of a device without them, read at that edge."""
+        source = {PLANT_SYSID: "plant", CONTROLLER_SYSID: "controller"}
+        for t, sysid, ev in gcs.node_events:
+            self.log(RunEvent.from_node_event(t, source.get(sysid, str(sysid)), ev))
+        for t, sysid, text in gcs.events:
+            self.log(RunEvent.from_statustext(t, source.get(sysid, str(sysid)), text))
 
     def _recorders(self, top: Topology, stack: ExitStack, recorders: list[CanRecorder]) -> None:
         def open_recorder(spec: transport.TransportSpec, **kw: Any) -> CanRecorder:

@@ -1,4 +1,4 @@
-"""The bench's MAVLink dialect: eha.xml (common.xml plus EHA_TELEMETRY) and the module mavgen made of it.
+"""The bench's MAVLink dialect: eha.xml (common.xml plus EHA_TELEMETRY and EHA_EVENT) and the module mavgen made of it.
 
 `eha.py` is generated and committed; `python -m protocols.dialect.generate` remakes it and a test
 fails when it is stale."""

@@ -368,6 +368,34 @@ enums["EHA_TELEMETRY_STREAM"][1] = EnumEntry("EHA_TELEMETRY_STREAM_CONTROLLER", 
 EHA_TELEMETRY_STREAM_ENUM_END = 2
 enums["EHA_TELEMETRY_STREAM"][2] = EnumEntry("EHA_TELEMETRY_STREAM_ENUM_END", """""")
 
+# EHA_EVENT_CODE
+enums["EHA_EVENT_CODE"] = Enum()
+enums["EHA_EVENT_CODE"].bitmask = False
+EHA_EVENT_CODE_EVENT_APPLIED = 0
+enums["EHA_EVENT_CODE"][0] = EnumEntry("EHA_EVENT_CODE_EVENT_APPLIED", """A scheduled event took effect at its sample (values: target, action, value).""")
+EHA_EVENT_CODE_EVENT_REFUSED = 1
+enums["EHA_EVENT_CODE"][1] = EnumEntry("EHA_EVENT_CODE_EVENT_REFUSED", """A scheduled event the node could not apply (values: target, action, value; text: why).""")
+EHA_EVENT_CODE_WATCHDOG_TRIPPED = 2
+enums["EHA_EVENT_CODE"][2] = EnumEntry("EHA_EVENT_CODE_WATCHDOG_TRIPPED", """The plant's watchdog zeroed the motor (values: silent_s).""")
+EHA_EVENT_CODE_WATCHDOG_RECOVERED = 3
+enums["EHA_EVENT_CODE"][3] = EnumEntry("EHA_EVENT_CODE_WATCHDOG_RECOVERED", """Valid commands again: the watchdog released the motor.""")
+EHA_EVENT_CODE_LVDT_TIMEOUT = 4
+enums["EHA_EVENT_CODE"][4] = EnumEntry("EHA_EVENT_CODE_LVDT_TIMEOUT", """The controller saw no LVDT frame within its timeout (values: timeout_s).""")
+EHA_EVENT_CODE_DISARMED = 5
+enums["EHA_EVENT_CODE"][5] = EnumEntry("EHA_EVENT_CODE_DISARMED", """The controller disarmed (values: reason, as EHA_ControllerStatus.Reason).""")
+EHA_EVENT_CODE_STALL = 6
+enums["EHA_EVENT_CODE"][6] = EnumEntry("EHA_EVENT_CODE_STALL", """A bench fault: the plant's loop stalled (values: periods swallowed).""")
+EHA_EVENT_CODE_STOPPED = 7
+enums["EHA_EVENT_CODE"][7] = EnumEntry("EHA_EVENT_CODE_STOPPED", """The node's loop ended (text: why).""")
+EHA_EVENT_CODE_PARAM_REFUSED = 8
+enums["EHA_EVENT_CODE"][8] = EnumEntry("EHA_EVENT_CODE_PARAM_REFUSED", """A PARAM_SET was refused (values: the value asked; text: why).""")
+EHA_EVENT_CODE_COMMAND_DONE = 9
+enums["EHA_EVENT_CODE"][9] = EnumEntry("EHA_EVENT_CODE_COMMAND_DONE", """A COMMAND_LONG was accepted (values: the MAV_CMD).""")
+EHA_EVENT_CODE_COMMAND_REFUSED = 10
+enums["EHA_EVENT_CODE"][10] = EnumEntry("EHA_EVENT_CODE_COMMAND_REFUSED", """A COMMAND_LONG was denied (values: the MAV_CMD; text: why).""")
+EHA_EVENT_CODE_ENUM_END = 11
+enums["EHA_EVENT_CODE"][11] = EnumEntry("EHA_EVENT_CODE_ENUM_END", """""")
+
 # HL_FAILURE_FLAG
 enums["HL_FAILURE_FLAG"] = Enum()
 enums["HL_FAILURE_FLAG"].bitmask = True
@@ -6327,6 +6355,7 @@ enums["MAV_COMPONENT"][251] = EnumEntry("MAV_COMPONENT_ENUM_END", """""")
 MAVLINK_MSG_ID_BAD_DATA = -1
 MAVLINK_MSG_ID_UNKNOWN = -2
 MAVLINK_MSG_ID_EHA_TELEMETRY = 54000
+MAVLINK_MSG_ID_EHA_EVENT = 54001
 MAVLINK_MSG_ID_SYS_STATUS = 1
 MAVLINK_MSG_ID_SYSTEM_TIME = 2
 MAVLINK_MSG_ID_PING = 4
@@ -6584,6 +6613,50 @@ class MAVLink_eha_telemetry_message(MAVLink_message):
 # Define name on the class for backwards compatibility (it is now msgname).
 # Done with setattr to hide the class variable from mypy.
 setattr(MAVLink_eha_telemetry_message, "name", mavlink_msg_deprecated_name_property())
+
+
+class MAVLink_eha_event_message(MAVLink_message):
+    """
+    One thing a node reports as it happens, as data; the same text
+    follows as a STATUSTEXT for people and plain MAVLink tools (a
+    receiver that decodes this message ignores that STATUSTEXT).
+    """
+
+    id = MAVLINK_MSG_ID_EHA_EVENT
+    msgname = "EHA_EVENT"
+    fieldnames = ["sample", "code", "values", "text"]
+    ordered_fieldnames = ["sample", "values", "code", "text"]
+    fieldtypes = ["uint64_t", "uint8_t", "float", "char"]
+    fielddisplays_by_name: Dict[str, str] = {}
+    fieldenums_by_name: Dict[str, str] = {"code": "EHA_EVENT_CODE"}
+    fieldunits_by_name: Dict[str, str] = {}
+    native_format = bytearray(b"<QfBc")
+    orders = [0, 2, 1, 3]
+    lengths = [1, 4, 1, 1]
+    array_lengths = [0, 4, 0, 50]
+    crc_extra = 151
+    unpacker = struct.Struct("<Q4fB50s")
+    instance_field = None
+    instance_offset = -1
+
+    def __init__(self, sample: int, code: int, values: Sequence[float], text: bytes):
+        MAVLink_message.__init__(self, MAVLink_eha_event_message.id, MAVLink_eha_event_message.msgname)
+        self._fieldnames = MAVLink_eha_event_message.fieldnames
+        self._instance_field = MAVLink_eha_event_message.instance_field
+        self._instance_offset = MAVLink_eha_event_message.instance_offset
+        self.sample = sample
+        self.code = code
+        self.values = values
+        self._text_raw = text
+        self.text = text.split(b"\x00", 1)[0].decode("ascii", errors="replace")
+
+    def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.sample, self.values[0], self.values[1], self.values[2], self.values[3], self.code, self._text_raw), force_mavlink1=force_mavlink1)
+
+
+# Define name on the class for backwards compatibility (it is now msgname).
+# Done with setattr to hide the class variable from mypy.
+setattr(MAVLink_eha_event_message, "name", mavlink_msg_deprecated_name_property())
 
 
 class MAVLink_sys_status_message(MAVLink_message):
@@ -16660,6 +16733,7 @@ setattr(MAVLink_heartbeat_message, "name", mavlink_msg_deprecated_name_property(
 
 mavlink_map: Dict[int, Type[MAVLink_message]] = {
     MAVLINK_MSG_ID_EHA_TELEMETRY: MAVLink_eha_telemetry_message,
+    MAVLINK_MSG_ID_EHA_EVENT: MAVLink_eha_event_message,
     MAVLINK_MSG_ID_SYS_STATUS: MAVLink_sys_status_message,
     MAVLINK_MSG_ID_SYSTEM_TIME: MAVLink_system_time_message,
     MAVLINK_MSG_ID_PING: MAVLink_ping_message,
@@ -17301,6 +17375,34 @@ class MAVLink(object):
 
         """
         self.send(self.eha_telemetry_encode(sample, seq, stream, rows, cols, values), force_mavlink1=force_mavlink1)
+
+    def eha_event_encode(self, sample: int, code: int, values: Sequence[float], text: bytes) -> MAVLink_eha_event_message:
+        """
+        One thing a node reports as it happens, as data; the same text follows
+        as a STATUSTEXT for people and plain MAVLink tools (a receiver
+        that decodes this message ignores that STATUSTEXT).
+
+        sample                    : Sample the event happened at (the run's own count); UINT64_MAX: none. (type:uint64_t)
+        code                      : What happened. (type:uint8_t, values:EHA_EVENT_CODE)
+        values                    : The code's fields in its order (protocols/nodeevents.py); NaN: absent. (type:float)
+        text                      : For people: the STATUSTEXT's text. (type:char)
+
+        """
+        return MAVLink_eha_event_message(sample, code, values, text)
+
+    def eha_event_send(self, sample: int, code: int, values: Sequence[float], text: bytes, force_mavlink1: bool = False) -> None:
+        """
+        One thing a node reports as it happens, as data; the same text follows
+        as a STATUSTEXT for people and plain MAVLink tools (a receiver
+        that decodes this message ignores that STATUSTEXT).
+
+        sample                    : Sample the event happened at (the run's own count); UINT64_MAX: none. (type:uint64_t)
+        code                      : What happened. (type:uint8_t, values:EHA_EVENT_CODE)
+        values                    : The code's fields in its order (protocols/nodeevents.py); NaN: absent. (type:float)
+        text                      : For people: the STATUSTEXT's text. (type:char)
+
+        """
+        self.send(self.eha_event_encode(sample, code, values, text), force_mavlink1=force_mavlink1)
 
     def sys_status_encode(self, onboard_control_sensors_present: int, onboard_control_sensors_enabled: int, onboard_control_sensors_health: int, load: int, voltage_battery: int, current_battery: int, battery_remaining: int, drop_rate_comm: int, errors_comm: int, errors_count1: int, errors_count2: int, errors_count3: int, errors_count4: int, onboard_control_sensors_present_extended: int = 0, onboard_control_sensors_enabled_extended: int = 0, onboard_control_sensors_health_extended: int = 0) -> MAVLink_sys_status_message:
         """

@@ -1,8 +1,10 @@
 """The plant's or controller's end of the control plane, served by its own thread.
 
-The HEARTBEAT states the truth: `status` (the node's own callback) gives the safety state,
-mapped here to MAV_STATE and the armed flag of base_mode, so a ground station that knows only
-common.xml sees the controller armed, active, or in an emergency.
+Events go out as EHA_EVENT (the data) and then as a STATUSTEXT with the same text (for people
+and plain MAVLink tools), in that order in one flush. The HEARTBEAT states the truth: `status`
+(the node's own callback) gives the safety state, mapped here to MAV_STATE and the armed flag of
+base_mode, so a ground station that knows only common.xml sees the controller armed, active, or
+in an emergency.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from protocols.mavlink import stream
 from protocols.mavlink.link import COMPID, GCS_SYSID, HEARTBEAT_PERIOD_S, commands, connect, dialect
 from protocols.mavlink.params import ParamTable
 from protocols.mavlink.stream import TelemetryRing
+from protocols.nodeevents import EventCode, NodeEvent
 
 MAX_STATUSTEXT = 50
 
@@ -72,7 +75,7 @@ class ComponentLink:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._lock = threading.Lock()
-        self.statustext_queue: collections.deque[tuple[int, str]] = collections.deque()
+        self.event_queue: collections.deque[NodeEvent] = collections.deque()
 
     # --- real-time side (cheap, no I/O) ---
     def ring(self, name: str, ncols: int) -> TelemetryRing:
@@ -82,8 +85,14 @@ class ComponentLink:
         self._tx_seq[name] = 0
         return self.rings[name]
 
-    def statustext(self, text: str, severity: int = 6) -> None:
-        self.statustext_queue.append((severity, text[:MAX_STATUSTEXT]))
+    def event(self, ev: NodeEvent) -> None:
+        self.event_queue.append(ev)
+
+    def events(self, pending: list[NodeEvent]) -> None:
+        """Queue a node's new events and empty its list (the loop's housekeeping; usually none)."""
+        if pending:
+            self.event_queue.extend(pending)
+            pending.clear()
 
     def gcs_age(self, now: float) -> float:
         return float("inf") if self.last_gcs_heartbeat is None else now - self.last_gcs_heartbeat
@@ -120,11 +129,13 @@ class ComponentLink:
             self.conn.mav.heartbeat_send(self.mav_type, self.m.MAV_AUTOPILOT_GENERIC, base, custom, state)
 
     def flush(self) -> None:
-        """Send queued status texts and telemetry batches."""
+        """Send queued events (each as EHA_EVENT, then its STATUSTEXT) and telemetry batches."""
         with self._lock:
-            while self.statustext_queue:
-                sev, text = self.statustext_queue.popleft()
-                self.conn.mav.statustext_send(sev, text.encode()[:MAX_STATUSTEXT])
+            while self.event_queue:
+                ev = self.event_queue.popleft()
+                text = ev.text.encode()[:MAX_STATUSTEXT]
+                self.conn.mav.eha_event_send(ev.wire_sample(), ev.code, ev.values(), text)
+                self.conn.mav.statustext_send(ev.severity, text)
             for name, ring in self.rings.items():
                 sid = stream.STREAM_IDS[name]
                 for sample, n, values in stream.batches(ring):
@@ -172,11 +183,14 @@ class ComponentLink:
     def _param_set(self, msg: Any) -> None:
         name = msg.param_id
         if name not in self.params.params:
-            self.statustext_queue.append((4, f"PARAM_SET refused: unknown {name!r}"[:MAX_STATUSTEXT]))
+            self.event(NodeEvent(EventCode.PARAM_REFUSED, f"PARAM_SET refused: unknown {name!r}"[:MAX_STATUSTEXT],
+                                 fields={"value": float(msg.param_value)}))
             return
-        error = self.params.set(name, param_codec.decode(float(msg.param_value), self.params.type_of(name)))
+        value = param_codec.decode(float(msg.param_value), self.params.type_of(name))
+        error = self.params.set(name, value)
         if error is not None:
-            self.statustext_queue.append((4, f"PARAM_SET refused: {error}"[:MAX_STATUSTEXT]))
+            self.event(NodeEvent(EventCode.PARAM_REFUSED, f"PARAM_SET refused: {error}"[:MAX_STATUSTEXT],
+                                 fields={"value": value}))
         self._param_value(name)  # the current value, accepted or not
 
     def _name_at(self, index: int) -> str:
@@ -204,7 +218,8 @@ class ComponentLink:
                 self.pending_commands.append((name, args))
             result = self.m.MAV_RESULT_ACCEPTED if ok else self.m.MAV_RESULT_DENIED
             if why:
-                self.statustext_queue.append((4 if not ok else 6, why[:MAX_STATUSTEXT]))
+                self.event(NodeEvent(EventCode.COMMAND_DONE if ok else EventCode.COMMAND_REFUSED, why[:MAX_STATUSTEXT],
+                                     fields={"command": msg.command}))
         self._ack(msg, result)
 
     def _ack(self, msg: Any, result: int) -> None:

@@ -1,7 +1,9 @@
 """The supervisor's end of the control plane: listens on 127.0.0.1, sends heartbeats, sets and
 fetches parameters, sends commands, decodes telemetry, and keeps everything as a .tlog.
 
-One receive thread dispatches every message type (recv_match would drop the others).
+One receive thread dispatches every message type (recv_match would drop the others). A node's
+events arrive as EHA_EVENT (decoded into `node_events`); the STATUSTEXT that follows each is for
+people and is not kept twice. A device that sends STATUSTEXT only (plain MAVLink) lands in `events`.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ from protocols.mavlink.link import (
     dialect,
 )
 from protocols.mavlink.tlog import TlogWriter
+from protocols.nodeevents import NodeEvent
 
 READ_SLICE_S = 0.1  # longest the receive thread reads before it looks at the heartbeat clock again
 TelemetrySink = Callable[[int, str, int, int, np.ndarray], None]  # (sysid, stream, seq, first sample, rows)
@@ -64,7 +67,10 @@ class GroundStation:
         self.expected = expected_sysids
         self.components: dict[int, ComponentSeen] = {}
         self.telemetry_sink = telemetry_sink
-        self.events: list[tuple[float, int, str]] = []  # (wall time, sysid, text)
+        self.events: list[tuple[float, int, str]] = []  # STATUSTEXT of a device without EHA_EVENT: (wall time, sysid, text)
+        self.node_events: list[tuple[float, int, NodeEvent]] = []  # EHA_EVENT: (wall time, sysid, event)
+        self.speaks_events: set[int] = set()  # systems whose STATUSTEXT only repeats their EHA_EVENT
+        self.bad_events = 0  # EHA_EVENT with a code not in the table
         self.ignored_foreign = 0
         self.acks: dict[tuple[int, int], int] = {}
         self._cond = threading.Condition()
@@ -141,7 +147,15 @@ class GroundStation:
                     comp.param_index[msg.param_index] = msg.param_id
             elif mtype == "COMMAND_ACK":
                 self.acks[(sysid, msg.command)] = msg.result
-            elif mtype == "STATUSTEXT":
+            elif mtype == "EHA_EVENT":
+                self.speaks_events.add(sysid)
+                try:
+                    ev = NodeEvent.decode(msg.code, msg.sample, list(msg.values), msg.text)
+                except ValueError:
+                    self.bad_events += 1
+                else:
+                    self.node_events.append((time.time(), sysid, ev))
+            elif mtype == "STATUSTEXT" and sysid not in self.speaks_events:
                 self.events.append((time.time(), sysid, msg.text))
             elif mtype == "EHA_TELEMETRY" and self.telemetry_sink is not None:
                 decoded = stream.decode(msg)
