@@ -21,6 +21,7 @@ from controller_target.node import (
 from controller_target.runner import ControllerRunner, RunOptions
 from protocols.codec import Codec
 from protocols.mavlink import CONTROLLER_SYSID, ComponentLink, GroundStation, free_udp_port, mavutil
+from protocols.nodeevents import EventCode, NodeEvent
 from protocols.transport.nodebus import NodeBus
 
 
@@ -77,7 +78,8 @@ def test_lvdt_timeout_zeroes_the_command_and_the_status_says_why():
     zero = Codec().decode_raw(0x100, node.zero_command().data)
     assert zero["SpeedCmd"] == 0.0 and zero["Enable"] == 0
     assert _status(node)["Reason"] == R_LVDT_TIMEOUT
-    assert any("LVDT timeout" in e for e in node.events)
+    (timeout,) = [e for e in node.events if e.code is EventCode.LVDT_TIMEOUT]
+    assert timeout.sample == node.k == 1 and timeout.fields == {"timeout_s": node.lvdt_timeout_s}
     _step(node, _lvdt(codec, 2), 0.07)  # fresh frames again: the reason clears
     node.check_lvdt_timeout(0.071)
     assert _status(node)["Reason"] == 0
@@ -109,13 +111,14 @@ class _SilentSupervisor:
 
     def __init__(self) -> None:
         self.pending_commands: collections.deque = collections.deque()
-        self.texts: list[str] = []
+        self.sent: list[NodeEvent] = []
 
     def gcs_age(self, now: float) -> float:
         return 10.0
 
-    def statustext(self, text: str, severity: int = 6) -> None:
-        self.texts.append(text)
+    def events(self, pending: list[NodeEvent]) -> None:
+        self.sent += pending
+        pending.clear()
 
     def ring(self, name: str, ncols: int) -> None:
         return None
@@ -131,6 +134,8 @@ def test_losing_the_supervisors_heartbeat_disarms_and_then_exits():
     bus.shutdown()
     assert not node.armed and node.reason == R_SUPERVISOR_LOST
     assert runner.stop.reason == "supervisor heartbeat lost"
+    (disarmed,) = [*runner.link.sent, *node.events]  # type: ignore[union-attr]  # sent at the next housekeeping
+    assert disarmed.code is EventCode.DISARMED and disarmed.fields == {"reason": R_SUPERVISOR_LOST}
 
 
 def test_internal_clock_steps_on_its_own_deadlines_with_the_latest_frame():
@@ -180,7 +185,9 @@ def test_parameter_protocol_round_trip_over_mavlink():
         with pytest.raises(MavlinkError, match="expected"):
             gcs.set_param(CONTROLLER_SYSID, "CTRL_KR", -5.0)
         assert node.config.kr == pytest.approx(33.5)
-        assert gcs.wait_for(lambda: any("refused" in e[2] for e in gcs.events), 3.0)
+        assert gcs.wait_for(lambda: any(e.code is EventCode.PARAM_REFUSED and e.fields == {"value": -5.0}
+                                        for _, _, e in gcs.node_events), 3.0)
+        assert not gcs.events  # its STATUSTEXT repeats the EHA_EVENT: not kept twice
         assert gcs.command(CONTROLLER_SYSID, "arm", 1.0) and node.armed
         # a stranger (system 77) writing to the controller's socket, or to the ground station's, is ignored
         mu = mavutil()

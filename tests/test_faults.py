@@ -13,7 +13,8 @@ from bench.session import Session
 from plant_emulator.node import F_SENSOR, PlantNode, PlantRates
 from plant_emulator.params import load_preset
 from protocols.codec import Codec
-from protocols.schedule import Event, Schedule
+from protocols.nodeevents import EventCode
+from protocols.schedule import ACTIONS, TARGETS, Event, Schedule
 from tests.conftest import needs_isolated
 
 
@@ -47,14 +48,18 @@ def test_lvdt_faults_change_the_reading_not_the_piston(name, value):
         assert d[-1] == pytest.approx(value * (299 - 100) / 1000, rel=0.02) and np.all(np.diff(d) >= -2e-8)
     else:
         assert 0.5 * value < d.std() < 2 * value
-    assert f"ev 100 plant fault {name}" in faulty.events
+    (ev,) = faulty.events
+    assert (ev.code, ev.sample, ev.text) == (EventCode.EVENT_APPLIED, 100, f"ev 100 plant fault {name}")
+    assert ev.fields == {"target": TARGETS.index("plant"), "action": ACTIONS.index("fault"), "value": pytest.approx(value)}
 
 
 def test_lvdt_stuck_freezes_and_clears_after_its_duration():
     node = _plant(Event(100, "plant", "fault", "lvdt_stuck", duration_samples=50))
     y = _lvdt(_run(node, 300))
     assert np.all(y[100:150] == y[99]) and y[150] != y[99]  # frozen at the last reading, then live again
-    assert "ev 150 plant clear lvdt_stuck" in node.events
+    assert [(e.code, e.sample, e.text) for e in node.events] == [
+        (EventCode.EVENT_APPLIED, 100, "ev 100 plant fault lvdt_stuck"),
+        (EventCode.EVENT_APPLIED, 150, "ev 150 plant clear lvdt_stuck")]
 
 
 def test_failed_sensors_say_so_in_their_frames():

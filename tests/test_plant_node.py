@@ -21,6 +21,7 @@ from plant_emulator.node import (
 from plant_emulator.params import load_preset
 from plant_emulator.runner import PlantRunner, RunOptions
 from protocols.codec import Codec, Receiver
+from protocols.nodeevents import EventCode
 from protocols.transport.nodebus import NodeBus
 
 
@@ -44,12 +45,15 @@ def test_watchdog_zeroes_the_motor_flags_it_and_recovers_by_policy(recovery):
     assert not node.check_watchdog(0.049)
     assert node.check_watchdog(0.051)  # no valid command for longer than the timeout
     assert node.held_cmd == 0.0 and node.wd_state == WD_TRIPPED and node.fault_flags & F_WATCHDOG
-    assert any("watchdog tripped" in e for e in node.events)
+    (trip,) = [e for e in node.events if e.code is EventCode.WATCHDOG_TRIPPED]
+    assert trip.sample == node.sample and trip.fields["silent_s"] == pytest.approx(0.051)
+    assert trip.text.startswith(f"watchdog tripped at sample {node.sample}")
     st = _status(node)
     assert st["WatchdogState"] == WD_TRIPPED and int(st["FaultFlags"]) & F_WATCHDOG
     got = node.on_frame(_cmd(codec, 30.0), now=0.06)
     if recovery == "auto":
         assert got == pytest.approx(30.0) and node.wd_state == WD_OK and not node.fault_flags & F_WATCHDOG
+        assert node.events[-1].code is EventCode.WATCHDOG_RECOVERED and node.events[-1].sample == node.sample
     else:
         assert got is None and node.held_cmd == 0.0 and node.wd_state == WD_TRIPPED
         node.reset_watchdog()
