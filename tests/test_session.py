@@ -368,3 +368,25 @@ def test_a_run_with_a_criterion_not_measured_is_invalid_exit_3_and_a_junit_error
     assert [c["outcome"] for c in summary["criteria"]] == ["PASS", "NOT_MEASURED"]
     junit = (run_dir / "junit.xml").read_text()
     assert 'failures="0" errors="1"' in junit and "<error message=\"latency_p99_us not measured" in junit
+
+
+def test_a_sessions_events_carry_the_nodes_codes_samples_and_fields(runs_dir):
+    """From the node to summary.json as data: EHA_EVENT's code, sample and fields, each event once."""
+    d = short_plan(transport="virtual").to_dict()
+    d.pop("resolved")
+    d["events"] = [{"at_s": 1.0, "target": "plant", "action": "fault", "name": "lvdt_offset", "value": 1e-4,
+                    "duration_s": 0.2},
+                   {"at_s": 1.5, "target": "controller", "action": "set_param", "name": "CTRL_KR", "value": 30.0}]
+    rec = Session(plan_mod.from_dict(d), runs_dir, progress=False).run()
+    assert rec.error == "", rec.error
+    events = json.loads((rec.run_dir / "summary.json").read_text())["events"]
+    applied = [(e["source"], e["sample"], e["fields"]["target"], e["fields"]["action"], e["level"])
+               for e in events if e["code"] == "event_applied"]
+    assert applied == [("plant", 1000, "plant", "fault", "WARN"), ("plant", 1200, "plant", "clear", "WARN"),
+                       ("controller", 1500, "controller", "set_param", "WARN")]
+    (offset,) = [e for e in events if e["code"] == "event_applied" and e["sample"] == 1000]
+    assert offset["fields"]["value"] == pytest.approx(1e-4) and offset["text"] == "ev 1000 plant fault lvdt_offset"
+    stopped = {e["source"]: e for e in events if e["code"] == "stopped"}
+    assert set(stopped) == {"plant", "controller"} and stopped["plant"]["sample"] is None
+    # each node speaks EHA_EVENT: its STATUSTEXT (the same text, for people) is not a second event
+    assert not [e for e in events if e["source"] in ("plant", "controller") and e["code"] == "statustext"], events
