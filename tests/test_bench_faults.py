@@ -183,7 +183,8 @@ def test_sigstop_of_the_plant_is_found_marked_and_excluded(runs_dir):
     assert any(e["code"] == "bench_fault_window" and e["sample"] == w["first_sample"] for e in events)
     assert any(e["code"] == "bench_fault" and e["sample"] == first and e["fields"]["kind"] == "stall"
                for e in events)  # seen live, as it happened
-    assert any(e["source"] == "plant" and e["sample"] == first and "stall" in e["text"] for e in events), events
+    assert any(e["source"] == "plant" and e["code"] == "stall" and e["sample"] == first
+               and e["fields"]["swallowed"] >= 50 for e in events), events
     marks = dict(_rrd_scalars(rec.run_dir / "recording.rrd", "bench_faults"))
     assert marks[w["first_sample"]] == 1.0 and marks[w["last_sample"]] == 1.0
     # counted apart: never sent (stalls beyond the bound are in windows; a period or two is jitter) and
@@ -196,7 +197,7 @@ def test_sigstop_of_the_plant_is_found_marked_and_excluded(runs_dir):
     # the modelling choice after a stall: the plant integrated the lost time and its watchdog did not
     # count the bench's stall against the controller (MODEL.md)
     # (elsewhere a loaded machine may stall the controller itself: then the watchdog trips, as it should)
-    trips = [e["sample"] for e in events if e["source"] == "plant" and "watchdog tripped" in e["text"]]
+    trips = [e["sample"] for e in events if e["source"] == "plant" and e["code"] == "watchdog_tripped"]
     assert not [t for t in trips if first <= t <= after + 5], (trips, first, after)
     row = {int(r[0]): r for r in plant}
     before, resumed = row[first - 1], row[after]

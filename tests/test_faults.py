@@ -114,9 +114,9 @@ def test_sensor_failure_in_lockstep_is_detected_judged_and_recorded(runs_dir):
     assert crit["sensor_fault_reaction_s"]["outcome"] == "PASS"
     assert crit["sensor_fault_reaction_s"]["value"] <= 0.002
     assert crit["events_confirmed"]["value"] == 2 and crit["events_confirmed"]["outcome"] == "PASS"
-    texts = [e["text"] for e in summary["events"]]
-    assert "ev 500 plant fault lvdt_fail" in texts and "ev 700 plant clear lvdt_fail" in texts
-    assert "ev 1000 controller set_param CTRL_KR" in texts
+    applied = [(e["source"], e["sample"], e["text"]) for e in summary["events"] if e["code"] == "event_applied"]
+    assert applied == [("plant", 500, "ev 500 plant fault lvdt_fail"), ("plant", 700, "ev 700 plant clear lvdt_fail"),
+                       ("controller", 1000, "ev 1000 controller set_param CTRL_KR")]
 
 
 @needs_isolated
@@ -142,7 +142,7 @@ def test_silent_controller_in_real_time_trips_the_watchdog(runs_dir):
     rec = Session(plan, runs_dir, progress=False).run()
     summary = json.loads((rec.run_dir / "summary.json").read_text())
     assert "watchdog_detection_s" in summary["metrics"], summary["metrics"].keys()
-    assert any("watchdog tripped" in e["text"] for e in summary["events"])
+    assert any(e["code"] == "watchdog_tripped" and e["sample"] > 1500 for e in summary["events"])
     plant = np.load(rec.run_dir / "telemetry_plant.npy")
     assert np.all(plant[plant[:, 0] > 1700, 8] == 0.0)  # motor command zero after the trip
 
@@ -204,9 +204,8 @@ def test_silencing_the_lvdt_in_real_time_times_out_the_controller_and_trips_the_
                                                       "direction": "to_controller"}])
     rec = Session(plan, runs_dir, progress=False).run()
     summary = json.loads((rec.run_dir / "summary.json").read_text())
-    texts = [e["text"] for e in summary["events"]]
-    assert any("LVDT timeout" in t for t in texts), texts
-    assert any("watchdog tripped" in t for t in texts), texts
+    codes = [e["code"] for e in summary["events"]]
+    assert "lvdt_timeout" in codes and "watchdog_tripped" in codes, summary["events"]
     assert "watchdog_detection_s" in summary["metrics"]
     assert summary["processes"]["gateway"]["exit_code"] == 0
 
