@@ -94,3 +94,33 @@ def test_pymavlink_alone_decodes_the_eha_event_a_component_sends_and_its_statust
     assert m.code == eha.EHA_EVENT_CODE_DISARMED and m.sample == 4242
     assert list(m.values) == [2.0] + [0.0] * (N_VALUES - 1)  # the reason, then padding
     assert m.text == "disarmed: soft_limit at sample 4242" and texts == [m.text]
+
+
+def test_the_recording_places_events_by_their_sample_and_levels_them_by_their_code(tmp_path):
+    """Nothing read from the text: a WARN code whose text names no sample, an INFO code whose text
+    says "fault", read back from the file by Rerun's own reader."""
+    from types import SimpleNamespace
+
+    from rerun.chunk import RrdReader
+
+    from bench.events import RunEvent
+    from bench.rrd.writer import RerunWriter
+
+    trip = NodeEvent(EventCode.WATCHDOG_TRIPPED, "the motor is zeroed", 1234, {"silent_s": 0.06})
+    done = NodeEvent(EventCode.COMMAND_DONE, "fault cleared at sample 99", None, {"command": 400})
+    events = (RunEvent.from_node_event(1.0, "plant", trip), RunEvent.from_node_event(1.0, "controller", done))
+    record = SimpleNamespace(events=events, verdict="PASS", error="", judgements=(), metrics={}, plan={},
+                             transport="virtual", run_id="r", started_utc="")
+    w = RerunWriter(tmp_path / "r.rrd", "r", 1e-3)
+    w.log_run(record, [], 2000)
+    w.close()
+    got = {}
+    for chunk in RrdReader(str(tmp_path / "r.rrd")).stream():
+        b = chunk.to_record_batch()
+        cols = {n.rsplit(":", 1)[-1]: n for n in b.schema.names}
+        if "text" in cols and "level" in cols and "sample" in b.schema.names:
+            for k, t, lv in zip(b.column("sample").to_pylist(), b.column(cols["text"]).to_pylist(),
+                                b.column(cols["level"]).to_pylist()):
+                got[t[0] if isinstance(t, list) else t] = (int(k), lv[0] if isinstance(lv, list) else lv)
+    assert got["[plant] the motor is zeroed"] == (1234, "WARN")
+    assert got["[controller] fault cleared at sample 99"] == (0, "INFO")  # no sample: at its arrival (none here)
