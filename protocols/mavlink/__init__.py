@@ -4,8 +4,9 @@ Topology: the supervisor is the ground station, listening (`udpin`) on a per-ses
 127.0.0.1; the plant and the controller connect to it (`udpout`), each with its own system
 id. HEARTBEAT 1 Hz both ways (the components' state and armed flag follow their safety
 state); PARAM_* for every tunable; COMMAND_LONG/ACK for start, stop, reset, arm and emergency
-stop; STATUSTEXT for events; EHA_TELEMETRY carries batched telemetry (true plant state,
-controller internals, cycle timing) off the control bus. The ground station keeps it all as
+stop; EHA_EVENT for events as data (protocols/nodeevents.py), each followed by a STATUSTEXT with
+its text for people; EHA_TELEMETRY carries batched telemetry (true plant state, controller
+internals, cycle timing) off the control bus. The ground station keeps it all as
 a .tlog.
 
 Modules: link (connections, ids), params (the table and its wire encoding), stream
