@@ -26,7 +26,7 @@ from protocols.noderunner import NodeRunner
 from protocols.realtime import StopFlag
 from protocols.transport.nodebus import NodeBus
 
-STALL_REPORT_S = 0.01  # a stall this long is reported as it happens (STATUSTEXT); every one is counted
+STALL_REPORT_S = 0.01  # a stall this long is reported as it happens (a STALL event); every one is counted
 
 
 @dataclass
