@@ -43,7 +43,7 @@ class RunEvent:
         return RunEvent(t, source, ev.name, ev.text, ev.sample, ev.named_fields(), ev.level)
 
     @staticmethod
-    def from_statustext(t: float, source: str, text: str) -> RunEvent:
+    def from_statustext(t: float, source: str, text: str, level: str = "") -> RunEvent:
         """A STATUSTEXT from a device without EHA_EVENT, or a gateway's tag, parsed once, here, at the
         edge: a schedule confirmation `ev SAMPLE TARGET ACTION NAME` or a text naming `at sample N`."""
         parts = text.split()
@@ -51,7 +51,7 @@ class RunEvent:
             return RunEvent(t, source, "event_applied", text, int(parts[1]),
                             {"target": parts[2], "action": parts[3], "name": " ".join(parts[4:])}, "WARN")
         at = _AT_SAMPLE.search(text)
-        return RunEvent(t, source, "statustext", text, int(at.group(1)) if at else None)
+        return RunEvent(t, source, "statustext", text, int(at.group(1)) if at else None, level=level)
 
     def as_dict(self) -> dict[str, Any]:
         return {"t": self.t, "source": self.source, "code": self.code, "sample": self.sample, "text": self.text,

@@ -61,6 +61,12 @@ SPECS: dict[EventCode, CodeSpec] = {
 }  # fmt: skip
 
 SEVERITY = {"ERROR": 3, "WARN": 4, "INFO": 6}  # MAV_SEVERITY of the STATUSTEXT beside each event
+
+
+def level_of(severity: int) -> str:
+    """A plain STATUSTEXT's MAV_SEVERITY (0 emergency .. 7 debug) in the same words."""
+    return "ERROR" if severity <= SEVERITY["ERROR"] else "WARN" if severity <= SEVERITY["WARN"] else "INFO"
+
 # fields that carry an index into a list of names (decoded back to the name by `named_fields`)
 ENUMERATED = {"target": TARGETS, "action": ACTIONS}
 

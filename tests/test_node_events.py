@@ -124,3 +124,34 @@ def test_the_recording_places_events_by_their_sample_and_levels_them_by_their_co
                 got[t[0] if isinstance(t, list) else t] = (int(k), lv[0] if isinstance(lv, list) else lv)
     assert got["[plant] the motor is zeroed"] == (1234, "WARN")
     assert got["[controller] fault cleared at sample 99"] == (0, "INFO")  # no sample: at its arrival (none here)
+
+
+def test_a_plain_mavlink_devices_statustext_is_kept_and_a_speakers_is_not_kept_twice():
+    """A sender with pymavlink's common.xml module only (a real board's plain MAVLink): its STATUSTEXT
+    is an event; once a system sends EHA_EVENT, its STATUSTEXT only repeats it."""
+    mavutil()
+    from pymavlink.dialects.v20 import common
+
+    from protocols.mavlink import PLANT_SYSID, GroundStation, free_udp_port
+
+    port = free_udp_port()
+    gcs = GroundStation(port, {CONTROLLER_SYSID, PLANT_SYSID})
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    board = common.MAVLink(None, srcSystem=CONTROLLER_SYSID, srcComponent=1)
+    try:
+        sock.sendto(board.statustext_encode(4, b"LVDT timeout after sample 12").pack(board), ("127.0.0.1", port))
+        assert gcs.wait_for(lambda: len(gcs.events) == 1, 5.0), gcs.events
+        (_, sysid, text, level) = gcs.events[0]
+        assert (sysid, text, level) == (CONTROLLER_SYSID, "LVDT timeout after sample 12", "WARN")
+        link = ComponentLink(f"127.0.0.1:{port}", PLANT_SYSID, ParamTable())
+        link.event(NodeEvent(EventCode.STALL, "bench fault at sample 9: stall, 20 swallowed", 9, {"swallowed": 20}))
+        link.start()
+        assert gcs.wait_for(lambda: len(gcs.node_events) == 1, 5.0)
+        link.stop()
+        time.sleep(0.3)
+        (_, sysid, ev) = gcs.node_events[0]
+        assert (sysid, ev.code, ev.sample, ev.fields) == (PLANT_SYSID, EventCode.STALL, 9, {"swallowed": 20.0})
+        assert [e[1] for e in gcs.events] == [CONTROLLER_SYSID]  # the plant's STATUSTEXT came too, not kept
+    finally:
+        sock.close()
+        gcs.close(drain_s=0.2)

@@ -148,8 +148,8 @@ class Session:
         source = {PLANT_SYSID: "plant", CONTROLLER_SYSID: "controller"}
         for t, sysid, ev in gcs.node_events:
             self.log(RunEvent.from_node_event(t, source.get(sysid, str(sysid)), ev))
-        for t, sysid, text in gcs.events:
-            self.log(RunEvent.from_statustext(t, source.get(sysid, str(sysid)), text))
+        for t, sysid, text, level in gcs.events:
+            self.log(RunEvent.from_statustext(t, source.get(sysid, str(sysid)), text, level))
 
     def _recorders(self, top: Topology, stack: ExitStack, recorders: list[CanRecorder]) -> None:
         def open_recorder(spec: transport.TransportSpec, **kw: Any) -> CanRecorder:

@@ -32,7 +32,7 @@ from protocols.mavlink.link import (
     dialect,
 )
 from protocols.mavlink.tlog import TlogWriter
-from protocols.nodeevents import NodeEvent
+from protocols.nodeevents import NodeEvent, level_of
 
 READ_SLICE_S = 0.1  # longest the receive thread reads before it looks at the heartbeat clock again
 TelemetrySink = Callable[[int, str, int, int, np.ndarray], None]  # (sysid, stream, seq, first sample, rows)
@@ -67,7 +67,8 @@ class GroundStation:
         self.expected = expected_sysids
         self.components: dict[int, ComponentSeen] = {}
         self.telemetry_sink = telemetry_sink
-        self.events: list[tuple[float, int, str]] = []  # STATUSTEXT of a device without EHA_EVENT: (wall time, sysid, text)
+        # STATUSTEXT of a device without EHA_EVENT: (wall time, sysid, text, level of its severity)
+        self.events: list[tuple[float, int, str, str]] = []
         self.node_events: list[tuple[float, int, NodeEvent]] = []  # EHA_EVENT: (wall time, sysid, event)
         self.speaks_events: set[int] = set()  # systems whose STATUSTEXT only repeats their EHA_EVENT
         self.bad_events = 0  # EHA_EVENT with a code not in the table
@@ -156,7 +157,7 @@ class GroundStation:
                 else:
                     self.node_events.append((time.time(), sysid, ev))
             elif mtype == "STATUSTEXT" and sysid not in self.speaks_events:
-                self.events.append((time.time(), sysid, msg.text))
+                self.events.append((time.time(), sysid, msg.text, level_of(msg.severity)))
             elif mtype == "EHA_TELEMETRY" and self.telemetry_sink is not None:
                 decoded = stream.decode(msg)
                 if decoded is not None:
