@@ -13,7 +13,8 @@ from bench.session import Session
 from plant_emulator.node import F_SENSOR, PlantNode, PlantRates
 from plant_emulator.params import load_preset
 from protocols.codec import Codec
-from protocols.schedule import Event, Schedule
+from protocols.nodeevents import EventCode
+from protocols.schedule import ACTIONS, TARGETS, Event, Schedule
 from tests.conftest import needs_isolated
 
 
@@ -47,14 +48,18 @@ def test_lvdt_faults_change_the_reading_not_the_piston(name, value):
         assert d[-1] == pytest.approx(value * (299 - 100) / 1000, rel=0.02) and np.all(np.diff(d) >= -2e-8)
     else:
         assert 0.5 * value < d.std() < 2 * value
-    assert f"ev 100 plant fault {name}" in faulty.events
+    (ev,) = faulty.events
+    assert (ev.code, ev.sample, ev.text) == (EventCode.EVENT_APPLIED, 100, f"ev 100 plant fault {name}")
+    assert ev.fields == {"target": TARGETS.index("plant"), "action": ACTIONS.index("fault"), "value": pytest.approx(value)}
 
 
 def test_lvdt_stuck_freezes_and_clears_after_its_duration():
     node = _plant(Event(100, "plant", "fault", "lvdt_stuck", duration_samples=50))
     y = _lvdt(_run(node, 300))
     assert np.all(y[100:150] == y[99]) and y[150] != y[99]  # frozen at the last reading, then live again
-    assert "ev 150 plant clear lvdt_stuck" in node.events
+    assert [(e.code, e.sample, e.text) for e in node.events] == [
+        (EventCode.EVENT_APPLIED, 100, "ev 100 plant fault lvdt_stuck"),
+        (EventCode.EVENT_APPLIED, 150, "ev 150 plant clear lvdt_stuck")]
 
 
 def test_failed_sensors_say_so_in_their_frames():
@@ -109,9 +114,9 @@ def test_sensor_failure_in_lockstep_is_detected_judged_and_recorded(runs_dir):
     assert crit["sensor_fault_reaction_s"]["outcome"] == "PASS"
     assert crit["sensor_fault_reaction_s"]["value"] <= 0.002
     assert crit["events_confirmed"]["value"] == 2 and crit["events_confirmed"]["outcome"] == "PASS"
-    texts = [e["text"] for e in summary["events"]]
-    assert "ev 500 plant fault lvdt_fail" in texts and "ev 700 plant clear lvdt_fail" in texts
-    assert "ev 1000 controller set_param CTRL_KR" in texts
+    applied = [(e["source"], e["sample"], e["text"]) for e in summary["events"] if e["code"] == "event_applied"]
+    assert applied == [("plant", 500, "ev 500 plant fault lvdt_fail"), ("plant", 700, "ev 700 plant clear lvdt_fail"),
+                       ("controller", 1000, "ev 1000 controller set_param CTRL_KR")]
 
 
 @needs_isolated
@@ -137,7 +142,7 @@ def test_silent_controller_in_real_time_trips_the_watchdog(runs_dir):
     rec = Session(plan, runs_dir, progress=False).run()
     summary = json.loads((rec.run_dir / "summary.json").read_text())
     assert "watchdog_detection_s" in summary["metrics"], summary["metrics"].keys()
-    assert any("watchdog tripped" in e["text"] for e in summary["events"])
+    assert any(e["code"] == "watchdog_tripped" and e["sample"] > 1500 for e in summary["events"])
     plant = np.load(rec.run_dir / "telemetry_plant.npy")
     assert np.all(plant[plant[:, 0] > 1700, 8] == 0.0)  # motor command zero after the trip
 
@@ -199,9 +204,8 @@ def test_silencing_the_lvdt_in_real_time_times_out_the_controller_and_trips_the_
                                                       "direction": "to_controller"}])
     rec = Session(plan, runs_dir, progress=False).run()
     summary = json.loads((rec.run_dir / "summary.json").read_text())
-    texts = [e["text"] for e in summary["events"]]
-    assert any("LVDT timeout" in t for t in texts), texts
-    assert any("watchdog tripped" in t for t in texts), texts
+    codes = [e["code"] for e in summary["events"]]
+    assert "lvdt_timeout" in codes and "watchdog_tripped" in codes, summary["events"]
     assert "watchdog_detection_s" in summary["metrics"]
     assert summary["processes"]["gateway"]["exit_code"] == 0
 
