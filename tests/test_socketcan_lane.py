@@ -1,6 +1,6 @@
 """The bench on a real kernel's SocketCAN: what runs in the guest of scripts/socketcan-lane.
 
-Every test here needs vcan0 and vcan1 (vcan2, a 500 kbit/s bus with a 10-frame queue, for the
+Every test here needs vcan0 and vcan1 (vcan2, a 50 kbit/s bus with a 10-frame queue, for the
 ENOBUFS ones); scripts/vcan-guest makes all three. Under emulation the lane is functional:
 no timing is judged, sessions are short. On a machine with vcan run `pytest -m socketcan`.
 """
@@ -35,7 +35,7 @@ pytestmark = [
 ]
 # upper bounds, never reached on a native vcan: under TCG imports take a minute, reports seconds
 GUEST_HEARTBEAT_S, GUEST_STOP_GRACE_S, GUEST_MAVLINK_S = 600.0, 60.0, 60.0
-QUEUE10 = "vcan2"  # scripts/guest-init: 500 kbit/s, queue of 10 frames
+QUEUE10 = "vcan2"  # scripts/guest-init: 50 kbit/s, queue of 10 frames
 needs_queue10 = pytest.mark.skipif(not os.path.exists(f"/sys/class/net/{QUEUE10}"),
                                    reason=f"no {QUEUE10} (a rate-limited vcan, 10-frame queue, as scripts/guest-init makes)")
 
@@ -175,7 +175,7 @@ def test_external_controller_started_by_hand_on_vcan0(runs_dir):
 
 @needs_queue10
 def test_a_full_transmit_queue_gives_enobufs_that_are_retried_and_counted():
-    """A burst into a 10-frame queue at 500 kbit/s: the kernel says ENOBUFS; NodeBus retries it in
+    """A burst into a 10-frame queue at 50 kbit/s: the kernel says ENOBUFS; NodeBus retries it in
     bounds and counts what it could not send. How many is not deterministic: the behaviour is."""
     codec = Codec()
     na = transport.open_node_bus(TransportSpec("socketcan", channel=QUEUE10), codec.ids_sent_by("Plant"))
@@ -256,11 +256,13 @@ def test_figures_vcan_against_udp_multicast(tmp_path):
     code = ("import json,sys; from pathlib import Path; from bench.benchmarks import suite; "
             "from protocols import transport; spec = transport.parse(sys.argv[1]); "
             "s = suite.Settings(spec=spec, round_trips=200, runs_dir=Path(sys.argv[2])); "
-            "rt = suite.bare_pingpong(s); ls = suite._session(s, 'lockstep', 0.2); "
+            "rt = suite.bare_pingpong(s); ls = suite._session(s, 'lockstep', 0.2, extra=json.loads(sys.argv[3])); "
             "print(json.dumps({'round_trip': rt, 'lockstep_step_us': ls['step_us'], 'lockstep_error': ls['error']}))")
     figs = {}
     for name, text in (("vcan", "socketcan:vcan0"), ("udp_multicast", "isolated")):
-        argv = [sys.executable, "-c", code, text, str(tmp_path / name)]
+        guest = json.dumps({"heartbeat_timeout_s": GUEST_HEARTBEAT_S, "stop_grace_s": GUEST_STOP_GRACE_S,
+                            "mavlink_timeout_s": GUEST_MAVLINK_S})
+        argv = [sys.executable, "-c", code, text, str(tmp_path / name), guest]
         if name == "udp_multicast":
             r = transport.netns.run_in_private_namespace(argv, capture_output=True, text=True, timeout=600, cwd=ROOT)
         else:
