@@ -27,6 +27,7 @@ from protocols.realtime import StopFlag
 from protocols.transport.nodebus import NodeBus
 
 STALL_REPORT_S = 0.01  # a stall this long is reported as it happens (a STALL event); every one is counted
+LATE_READS = 64  # frames a late period still takes off the bus before it steps
 
 
 @dataclass
@@ -141,12 +142,19 @@ class PlantRunner(NodeRunner):
             deadline += period
             cmds[:] = node.held_cmd
             latency = -1.0
+            late_reads = 0
             while True:
+                # a late period still takes what is waiting (at most LATE_READS frames): a plant that
+                # only read when early would, behind for good on a slow host, never see a command
                 left = deadline - time.monotonic()
                 if left <= 0:
-                    break
-                msg = bus.recv(left)
+                    late_reads += 1
+                    if late_reads > LATE_READS:
+                        break
+                msg = bus.recv(max(left, 0.0))
                 if msg is None:
+                    if left <= 0:
+                        break
                     continue
                 now = time.monotonic()
                 w = node.on_frame(msg, now)

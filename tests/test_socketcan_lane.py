@@ -82,14 +82,6 @@ def test_auto_chooses_vcan0():
     assert str(spec) == "socketcan:vcan0" and why == "vcan0 exists"
 
 
-def test_seed_sine_lockstep_on_vcan0_by_auto(runs_dir):
-    rec = Session(plan_of("seed-sine", 1.0, None, transient_s=0.5), runs_dir, progress=False).run()
-    assert rec.transport == "socketcan:vcan0" and rec.transport_reason == "vcan0 exists"
-    assert rec.error == "" and rec.verdict == "PASS", (rec.error, rec.judgements)
-    assert rec.metrics["samples_missing"] == 0
-    frames_clean(rec)
-
-
 def _inject_error_frames(channel: str, stop: threading.Event, sent: list[int], can_id: str = "20000004") -> None:
     """can-utils' cansend with the error flag (CAN_ERR_FLAG 0x20000000); 0x004: controller problems."""
     while not stop.wait(0.2):
@@ -206,23 +198,37 @@ def test_lockstep_on_a_10_frame_queue_loses_no_sample(runs_dir):
     print(f"ENOBUFS on {QUEUE10} in lockstep: " + json.dumps(rec.metrics["frames_sent"]))
 
 
-def test_two_sessions_at_once_on_one_vcan0_the_second_refuses(runs_dir, tmp_path):
-    short = tmp_path / "short-seed-sine.toml"  # seed-sine cut to 0.3 s, its transient to 0.1 s
-    text = (ROOT / "plans" / "seed-sine.toml").read_text()
-    short.write_text(text.replace("duration_s = 40.0", "duration_s = 0.3").replace("transient_s = 2.0", "transient_s = 0.1")
-                     .replace("[plant]", f"heartbeat_timeout_s = {GUEST_HEARTBEAT_S}\n"
-                              f"stop_grace_s = {GUEST_STOP_GRACE_S}\nmavlink_timeout_s = {GUEST_MAVLINK_S}\n\n[plant]"))
-    argv = [sys.executable, "-m", "bench", "run", str(short), "--transport", "socketcan:vcan0",
-            "--quiet", "--runs-dir", str(runs_dir)]
-    procs = [subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-             for _ in range(2)]
-    outs = [p.communicate(timeout=600)[0] for p in procs]
-    refused = [o for p, o in zip(procs, outs) if "in use by another session" in o]
-    assert len(refused) == 1, outs
-    assert "--transport socketcan:vcan1" in refused[0] or "--transport socketcan:vcan2" in refused[0], refused[0]
-    ran = [p for p, o in zip(procs, outs) if o not in refused]
-    assert len(ran) == 1 and "verdict" in outs[procs.index(ran[0])]
-    assert len(list(runs_dir.iterdir())) == 1  # the refused one left no run behind
+def test_two_sessions_at_once_on_vcan0_one_runs_seed_sine_by_auto_the_other_refuses(runs_dir):
+    """Two sessions started at once on one vcan0 (two users, two CI jobs): exactly one runs: seed-sine
+    in lockstep, put on vcan0 by `auto`, passing its criteria; the other refuses before it starts
+    anything, naming a free channel, and leaves no run folder. Both run in this process, each in a
+    thread: the channel lock is an flock, held per open file, so it excludes a thread as it does a
+    process, and no second Python has to import the bench under emulation."""
+    results: list[object] = [None, None]
+
+    def one(i: int) -> None:
+        try:
+            results[i] = Session(plan_of("seed-sine", 1.0, None, transient_s=0.5), runs_dir / f"user{i}",
+                                 progress=False).run()
+        except BusInUse as exc:
+            results[i] = exc
+
+    threads = [threading.Thread(target=one, args=(i,)) for i in range(2)]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join(900)
+    refused = [r for r in results if isinstance(r, BusInUse)]
+    ran = [r for r in results if r is not None and not isinstance(r, BusInUse)]
+    assert len(refused) == 1 and len(ran) == 1, results
+    assert "--transport socketcan:vcan1" in str(refused[0]) or "--transport socketcan:vcan2" in str(refused[0])
+    rec = ran[0]
+    assert rec.transport == "socketcan:vcan0" and rec.transport_reason == "vcan0 exists"
+    assert rec.error == "" and rec.verdict == "PASS", (rec.error, rec.judgements)
+    assert rec.metrics["samples_missing"] == 0
+    frames_clean(rec)
+    loser = results.index(refused[0])
+    assert not (runs_dir / f"user{loser}").exists() or not any((runs_dir / f"user{loser}").iterdir())
 
 
 def test_a_foreign_sender_of_our_frames_is_detected_before_the_session_starts():
@@ -251,25 +257,29 @@ def test_a_foreign_sender_of_our_frames_is_detected_before_the_session_starts():
 
 def test_figures_vcan_against_udp_multicast(tmp_path):
     """Round trip and lockstep step period on vcan0 and on udp_multicast in a private namespace of
-    the same guest, as ratios (the guest's absolute times mean nothing). Measured, never judged."""
+    the same guest, as ratios (the guest's absolute times mean nothing). Measured, never judged.
+    vcan0's side runs in this process (everything is imported already); udp_multicast's in a
+    process of its own, in a namespace made for it."""
+    from bench.benchmarks import suite
+
+    guest = {"heartbeat_timeout_s": GUEST_HEARTBEAT_S, "stop_grace_s": GUEST_STOP_GRACE_S,
+             "mavlink_timeout_s": GUEST_MAVLINK_S}
     out = os.environ.get("HIL_LANE_FIGURES")
+    s = suite.Settings(spec=transport.parse("socketcan:vcan0"), round_trips=200, runs_dir=tmp_path / "vcan")
+    ls = suite._session(s, "lockstep", 0.2, extra=guest)
+    figs = {"vcan": {"round_trip": suite.bare_pingpong(s), "lockstep_step_us": ls["step_us"],
+                     "lockstep_error": ls["error"]}}
     code = ("import json,sys; from pathlib import Path; from bench.benchmarks import suite; "
             "from protocols import transport; spec = transport.parse(sys.argv[1]); "
             "s = suite.Settings(spec=spec, round_trips=200, runs_dir=Path(sys.argv[2])); "
             "rt = suite.bare_pingpong(s); ls = suite._session(s, 'lockstep', 0.2, extra=json.loads(sys.argv[3])); "
             "print(json.dumps({'round_trip': rt, 'lockstep_step_us': ls['step_us'], 'lockstep_error': ls['error']}))")
-    figs = {}
-    for name, text in (("vcan", "socketcan:vcan0"), ("udp_multicast", "isolated")):
-        guest = json.dumps({"heartbeat_timeout_s": GUEST_HEARTBEAT_S, "stop_grace_s": GUEST_STOP_GRACE_S,
-                            "mavlink_timeout_s": GUEST_MAVLINK_S})
-        argv = [sys.executable, "-c", code, text, str(tmp_path / name), guest]
-        if name == "udp_multicast":
-            r = transport.netns.run_in_private_namespace(argv, capture_output=True, text=True, timeout=600, cwd=ROOT)
-        else:
-            r = subprocess.run(argv, capture_output=True, text=True, timeout=600, cwd=ROOT)
-        assert r.returncode == 0, r.stderr[-2000:]
-        figs[name] = json.loads(r.stdout.strip().splitlines()[-1])
-        assert figs[name]["lockstep_error"] == "", figs[name]
+    argv = [sys.executable, "-c", code, "isolated", str(tmp_path / "udp"), json.dumps(guest)]
+    r = transport.netns.run_in_private_namespace(argv, capture_output=True, text=True, timeout=600, cwd=ROOT)
+    assert r.returncode == 0, r.stderr[-2000:]
+    figs["udp_multicast"] = json.loads(r.stdout.strip().splitlines()[-1])
+    for name, f in figs.items():
+        assert f["lockstep_error"] == "", (name, f)
     rt = {k: v["round_trip"]["rtt"].get("p50_us") for k, v in figs.items()}
     result = {"round_trip_p50_us": rt, "lockstep_step_us": {k: v["lockstep_step_us"] for k, v in figs.items()},
               "raw": figs}

@@ -75,6 +75,7 @@ def echo(kwargs_json: str, seconds: float) -> dict[str, object]:
     bus = _bus(kwargs_json)
     import can
 
+    print("ready", flush=True)  # the bus is open: pings sent from now on are answered
     end = time.monotonic() + seconds
     t0, c0 = time.monotonic(), _cpu()
     answered = 0

@@ -68,7 +68,9 @@ def _with_echo(settings: Settings, seconds: float, fn: Callable[[str], dict[str,
         argv = ["taskset", "-c", settings.cpu, *argv]
     echo = subprocess.Popen(argv, stdout=subprocess.PIPE, text=True)
     try:
-        time.sleep(0.5)  # the echo's bus is open
+        # its bus is open when it says so (a fixed wait was too short where imports take seconds)
+        if echo.stdout is None or echo.stdout.readline().strip() != "ready":
+            raise RuntimeError("the bare echo process did not come up")
         result = fn(kw)
         out, _ = echo.communicate(timeout=seconds + 30)
         result["echo"] = json.loads(out.strip().splitlines()[-1])

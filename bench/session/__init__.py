@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import signal
 import sys
+import threading
 import time
 from collections.abc import Callable
 from contextlib import ExitStack
@@ -189,8 +190,12 @@ class Session:
                streamer: Any) -> Ending | None:
         plan = self.plan
         as_thread = top.plant_bus.in_process_only
-        prev = signal.getsignal(signal.SIGINT)
-        signal.signal(signal.SIGINT, lambda *_: setattr(monitor, "interrupted", True))
+        # Ctrl-C ends the run cleanly; only the main thread may take a signal (a session run from
+        # another thread, as two at once in one process, leaves SIGINT as it is)
+        main = threading.current_thread() is threading.main_thread()
+        prev = signal.getsignal(signal.SIGINT) if main else None
+        if main:
+            signal.signal(signal.SIGINT, lambda *_: setattr(monitor, "interrupted", True))
         try:
             if top.gateway:
                 self.acquire("gateway", lambda: launch.start(launch.gateway(plan, top, self.run_dir), children,
@@ -209,7 +214,8 @@ class Session:
             ending = bring_up(plan, gcs, children, self.log, streamer)
             return ending if ending is not None else monitor.run(round(plan.duration_s * plan.plant.io_hz))
         finally:
-            signal.signal(signal.SIGINT, prev)
+            if main:
+                signal.signal(signal.SIGINT, prev)
 
     def _record(self, ev: Evidence, ending: Ending | None, top: Topology, started: str, t_wall0: float) -> RunRecord:
         try:
