@@ -18,7 +18,9 @@ from controller_target import laws
 from controller_target.config import ControllerConfig
 from controller_target.references import reference_table
 from plant_emulator import model, sensors
+from plant_emulator.model import P_MOTOR_TAU, P_WMAX
 from plant_emulator.params import PlantParams
+from plant_emulator.sensors import S_NOISE, S_OFFSET, S_RANGE, S_RESOLUTION
 
 COLUMNS = (
     "t", "x", "v", "p_a", "p_b", "z", "friction", "motor_speed", "motor_cmd", "x_ref", "y_lvdt",
@@ -47,10 +49,10 @@ def _loop(n, nsub, h, s, pp, cst, cp, cg, ref, fex, noise, sp, delay, lsb_x, lsb
     period = nsub * h
     for k in range(n):
         t = k * period
-        y = s[0] + sp[2] + sp[0] * noise[k]
-        if sp[1] > 0.0:
-            y = math.floor(y / sp[1] + 0.5) * sp[1]
-        y = min(max(y, -sp[3]), sp[3])
+        y = s[0] + sp[S_OFFSET] + sp[S_NOISE] * noise[k]
+        if sp[S_RESOLUTION] > 0.0:
+            y = math.floor(y / sp[S_RESOLUTION] + 0.5) * sp[S_RESOLUTION]
+        y = min(max(y, -sp[S_RANGE]), sp[S_RANGE])
         y = math.floor(y / lsb_x + 0.5) * lsb_x
         for j in range(delay):
             hist[j] = hist[j + 1]
@@ -67,7 +69,7 @@ def _loop(n, nsub, h, s, pp, cst, cp, cg, ref, fex, noise, sp, delay, lsb_x, lsb
         rec[k, 4] = s[3]
         rec[k, 5] = s[4]
         rec[k, 6] = ff
-        rec[k, 7] = s[5] if pp[14] > 0.0 else min(max(u, -pp[13]), pp[13])
+        rec[k, 7] = s[5] if pp[P_MOTOR_TAU] > 0.0 else min(max(u, -pp[P_WMAX]), pp[P_WMAX])
         rec[k, 8] = u
         rec[k, 9] = ref[k, 0]
         rec[k, 10] = y

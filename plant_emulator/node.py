@@ -223,7 +223,7 @@ class PlantNode:
             self.fault_flags |= F_CAVITATION
 
     def motor_speed(self) -> float:
-        if self.p[14] > 0.0:
+        if self.p[model.P_MOTOR_TAU] > 0.0:
             return float(self.state[5])
         return max(-self.params.omega_max, min(self.params.omega_max, self.held_cmd))
 

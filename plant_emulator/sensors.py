@@ -21,17 +21,25 @@ def quantise(value: float, step: float) -> float:
     return math.floor(value / step + 0.5) * step if step > 0.0 else value
 
 
+# the flat layout the kernels index by name (sensor_array builds it, nothing else does); numba freezes
+# these into bench/simulate.py's cached kernel: a change here needs its cache cleared (touch that file)
+S_NOISE, S_RESOLUTION, S_OFFSET, S_RANGE = range(4)
+
+
 def sensor_array(s: SensorParams) -> np.ndarray:
-    """Flat layout for the kernels: [noise, resolution, offset, range]."""
-    return np.array([s.lvdt_noise_m, s.lvdt_resolution_m, s.lvdt_offset_m, s.lvdt_range_m])
+    """Flat layout for the kernels: S_NOISE, S_RESOLUTION, S_OFFSET, S_RANGE."""
+    out = np.empty(4)
+    out[S_NOISE], out[S_RESOLUTION] = s.lvdt_noise_m, s.lvdt_resolution_m
+    out[S_OFFSET], out[S_RANGE] = s.lvdt_offset_m, s.lvdt_range_m
+    return out
 
 
 def lvdt(x: float, noise: float, sp: np.ndarray) -> float:
     """What the LVDT reports for true position x, given one standard-normal sample."""
-    y = x + sp[2] + sp[0] * noise
-    if sp[1] > 0.0:
-        y = math.floor(y / sp[1] + 0.5) * sp[1]
-    return min(max(y, -sp[3]), sp[3])
+    y = x + sp[S_OFFSET] + sp[S_NOISE] * noise
+    if sp[S_RESOLUTION] > 0.0:
+        y = math.floor(y / sp[S_RESOLUTION] + 0.5) * sp[S_RESOLUTION]
+    return min(max(y, -sp[S_RANGE]), sp[S_RANGE])
 
 
 class NoiseSource:
