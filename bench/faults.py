@@ -106,10 +106,38 @@ def reaction_metrics(plan: Plan, plant: np.ndarray, processes: dict[str, Any],
     return m
 
 
+SETTLE_SAMPLES = 100  # a fault's last frames (delayed, reordered) may be counted this long after its window
+
+
+def counted_in_window(report: dict[str, Any], frame: str, key: str, first: int, last: int) -> int:
+    """What a receiver counted under `key` for `frame` (every frame when empty) from sample `first` to
+    `last`, read off its timeline (counter marks by run-relative sample, protocols/codec.py): the
+    counters are whole-run totals, and another fault (a fuzzer's random frames fail the CRC too)
+    must not be taken for this one. A report without a timeline gives the whole run's total."""
+    rx = report.get("rx", {})
+
+    def total(frames: dict[str, Any]) -> int:
+        return sum(st.get(key, 0) for name, st in frames.items() if not frame or name == frame)
+
+    end = total(rx.get("frames", {}))
+    if rx.get("timeline") is None:
+        return end
+    before = 0
+    for k, frames in rx["timeline"]:
+        if k < first:
+            before = total(frames)
+        elif k >= last:
+            end = total(frames)
+            break
+    return end - before
+
+
 def _bus_metrics(events: list[Any], processes: dict[str, Any]) -> dict[str, Any]:
-    """Detected over injected, per bus fault type: every injected fault must be seen by its receiver."""
+    """Detected over injected, per bus fault type: every frame the gateway spoiled must be counted by
+    its receiver within the fault's window, no more and no fewer."""
     sides = processes.get("gateway", {}).get("report", {}).get("sides", {})
     m: dict[str, Any] = {}
+    seen: dict[str, int] = {}
     for e in events:
         if e.target != "bus" or e.action != "fault":
             continue
@@ -117,13 +145,13 @@ def _bus_metrics(events: list[Any], processes: dict[str, Any]) -> dict[str, Any]
         if e.name in BUS_DETECTION:
             rx_key, gw_key = BUS_DETECTION[e.name]
             injected = sum(sides.get(SIDE[r], {}).get(gw_key, 0) for r in receivers)
-            seen = 0
-            for r in receivers:
-                frames = processes.get(r, {}).get("report", {}).get("rx", {}).get("frames", {})
-                seen += sum(st.get(rx_key, 0) for name, st in frames.items() if not e.frame or name == e.frame)
-            m[f"bus_{e.name}_injected"] = injected
+            last = e.sample + e.duration_samples + SETTLE_SAMPLES
+            seen[e.name] = seen.get(e.name, 0) + sum(
+                counted_in_window(processes.get(r, {}).get("report", {}), e.frame, rx_key, e.sample, last)
+                for r in receivers)
+            m[f"bus_{e.name}_injected"] = injected  # the gateway's total: every event of this fault's
             if injected:
-                m[f"bus_{e.name}_detected"] = seen / injected
+                m[f"bus_{e.name}_detected"] = seen[e.name] / injected
         elif e.name == "flood":
             flooded = sum(sides.get(SIDE[r], {}).get("flooded", 0) for r in receivers)
             counted = sum(processes.get(r, {}).get("report", {}).get("rx_bus", {}).get("filtered", 0) for r in receivers)
@@ -172,8 +200,13 @@ def default_criteria(plan: Plan) -> tuple[Criterion, ...]:
         if e.target == "bus" and e.action == "fault" and e.name in BUS_DETECTION:
             if e.name == "drop" and e.burst >= 16 and e.frame != "EHA_LVDT":
                 continue  # a 4-bit alive counter cannot size a gap of 16 or more
-            out.append(Criterion(f"bus_{e.name}_detected", min=1.0, units="detected / injected",
-                                 description=f"every frame the gateway {e.name}s is caught by its receiver's E2E check"))
+            # in lockstep nothing else moves these counters inside the window: exactly one count per
+            # spoiled frame (an over-count would hide a miss); in real time a stall's unsent samples
+            # count as lost too
+            out.append(Criterion(f"bus_{e.name}_detected", min=1.0, max=1.0 if plan.mode == "lockstep" else None,
+                                 units="detected / injected",
+                                 description=f"every frame the gateway {e.name}s is caught by its receiver's E2E check"
+                                             + (", once" if plan.mode == "lockstep" else "")))
         elif e.target == "bus" and e.name == "fuzz":
             out.append(Criterion("bus_fuzz_counted", min=0.9, units="counted / sent",
                                  description="every random frame is rejected and counted by reason (under 10% may "

@@ -87,6 +87,9 @@ class ControllerRunner(NodeRunner):
         c0 = time.perf_counter()
         self._last_y = float(values["Position"])
         cmd = self.node.on_lvdt(values, now)
+        n = self.node.k - self.node.clock.origin
+        if n % 50 == 0:
+            self.node.receiver.mark(n)
         compute = time.perf_counter() - c0  # estimator + law + encode, not the send
         if not self.node.silent:
             self.bus.send(cmd)

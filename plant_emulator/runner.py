@@ -82,6 +82,7 @@ class PlantRunner(NodeRunner):
         """Commands from the supervisor, heartbeat loss, duration. False = stop."""
         link = self.link
         node = self.node
+        node.receiver.mark(node.sample - node.first_sample)
         if link is not None:
             while link.pending_commands:
                 name, args = link.pending_commands.popleft()

@@ -127,6 +127,9 @@ class Codec:
         return float(self.spec(name).message.get_signal_by_name(signal).scale)
 
 
+TIMELINE_MAX = 20_000  # marks kept (one per 50 samples at most: 1,000 s of anomalies at 1 kHz)
+PLAIN = ("received", "accepted")  # traffic, not anomalies: left out of the timeline
+
 @dataclass
 class Receiver:
     """Checks and decodes frames for one node; counts every rejection by frame and reason."""
@@ -138,6 +141,9 @@ class Receiver:
     ignored: int = 0
     _checkers: dict[int, SequenceChecker] = field(default_factory=dict)
     _alive: dict[int, int] = field(default_factory=dict)  # last E2E alive counter per ID (a repeat has a fresh one)
+    # (sample, {frame: {counter: value}}) whenever a counter moved: see mark()
+    timeline: list[tuple[int, dict[str, dict[str, int]]]] = field(default_factory=list)
+    _moved: int = 0
 
     def __post_init__(self) -> None:
         for spec in self.codec.frames.values():
@@ -186,6 +192,18 @@ class Receiver:
         self._alive[fid] = alive
         return spec.name, values, verdict
 
+    def mark(self, sample: int) -> None:
+        """Stamp the counters with the node's run-relative sample when any moved since the last mark.
+        Counters are whole-run totals; the timeline lets the bench attribute what a receiver counted
+        to the fault window it fell in (a fuzzer's bad CRCs are not a corruption's). Called every 50
+        samples; costs a sum of ints when nothing moved; at most TIMELINE_MAX marks."""
+        moved = sum(s.anomalies() for s in self.stats.values())
+        if moved == self._moved or len(self.timeline) >= TIMELINE_MAX:
+            return
+        self._moved = moved
+        self.timeline.append((sample, {name: {k: v for k, v in s.as_dict().items() if v and k not in PLAIN}
+                                       for name, s in self.stats.items() if s.anomalies()}))
+
     def rejected(self) -> int:
         """Frames this node received for its IDs and did not act on, summed over IDs."""
         return sum(s.rejected for s in self.stats.values())
@@ -195,4 +213,5 @@ class Receiver:
             "frames": {name: s.as_dict() for name, s in self.stats.items()},
             "unknown_id": self.unknown_id,
             "ignored": self.ignored,
+            "timeline": [[k, frames] for k, frames in self.timeline],
         }

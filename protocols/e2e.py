@@ -114,6 +114,10 @@ class SequenceStats:
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
 
+    def anomalies(self) -> int:
+        """Every counter that is not plain traffic (a frame lost counts though none was rejected)."""
+        return self.rejected + self.lost + self.repeated + self.resynced
+
     @property
     def rejected(self) -> int:
         """Frames of this ID not acted on, whatever the reason."""
