@@ -7,36 +7,31 @@ import json
 import sys
 import time
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 from controller_target.errors import ControllerError
 from protocols.exits import NodeExit
+from protocols.mavlink.link import CONTROLLER_SYSID
+from protocols.nodecli import exit_on_error, node_flags
+from protocols.nodecli import parse_run as _parse_run
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m controller_target", description=__doc__)
     _add_run(parser.add_subparsers(dest="command", required=True))
     args = parser.parse_args(argv)
-    try:
-        return _run(args)
-    except ControllerError as exc:
-        print(f"controller_target: error: {exc}", file=sys.stderr)
-        return int(NodeExit.USAGE)
+    return exit_on_error("controller_target", ControllerError, lambda: _run(args))
 
 
 def parse_run(argv: list[str]) -> argparse.Namespace:
     """The `run` command line alone: the bench renders its launch description as this argv,
     for a process or for a thread of its own (one wiring for both)."""
-    parser = argparse.ArgumentParser(prog="python -m controller_target")
-    _add_run(parser.add_subparsers(dest="command", required=True))
-    return parser.parse_args(["run", *argv])
+    return _parse_run("python -m controller_target", _add_run, argv)
 
 
 def _add_run(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("run", help="run a controller on a CAN bus")
-    p.add_argument("--transport", default="auto", help="auto | socketcan[:CH] | isolated[:GROUP[:PORT]] | "
-                   "can:INTERFACE:CHANNEL[:BITRATE] (default: auto)")
+    p = sub.add_parser("run", help="run a controller on a CAN bus",
+                       parents=[node_flags(CONTROLLER_SYSID, "stop after this many s of samples (0 = never)")])
     p.add_argument("--controller", default="absc", choices=["bsc", "absc", "rbsc", "pid"],
                    help="control law (default absc; rbsc is the 1 kHz design, see DESIGN.md)")
     p.add_argument("--preset", default=None, help="gain preset (see controller_target/config.py)")
@@ -48,23 +43,10 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
                    help="step on each LVDT frame (default) or on the controller's own clock")
     p.add_argument("--lvdt-timeout", type=float, default=None,
                    help="s without a valid LVDT frame before zeroing (default 0.05, or 5 periods when slower)")
-    p.add_argument("--duration", type=float, default=0.0, help="stop after this many s of samples (0 = never)")
-    p.add_argument("--mavlink", default="", help="ground station HOST:PORT (udpout); empty = none")
-    p.add_argument("--sysid", type=int, default=1, help="MAVLink system id (default 1)")
     p.add_argument("--arm", action="store_true", help="arm and start at once (standalone, no ground station)")
-    p.add_argument("--supervisor-timeout", type=float, default=3.0, help="disarm after this long without heartbeat")
-    p.add_argument("--report", type=Path, help="write counters as JSON here at exit")
     p.add_argument("--lockstep", action="store_true",
                    help="the plant paces the run (its --mode lockstep): no wall-clock LVDT timeout, and a streamed "
                    "demand is awaited for its sample, so the run does not depend on wall time")
-    p.add_argument("--first-sample", type=int, default=0, metavar="N",
-                   help="the plant's first sample (its --first-sample): the 16-bit counter is unwrapped from it; "
-                   "--events stay relative to it")
-    p.add_argument("--allow-lan", action="store_true", help="let udp_multicast run outside a private namespace")
-    p.add_argument("--fifo", type=int, default=0, help="SCHED_FIFO priority (needs privileges; default off)")
-    p.add_argument("--mlock", action="store_true", help="mlockall the process (needs privileges; default off)")
-    p.add_argument("--events", default="", help="scheduled events as a JSON list (what hil-bench passes; see "
-                   "protocols/schedule.py), applied at their sample index")
 
 
 @dataclass

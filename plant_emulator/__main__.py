@@ -12,12 +12,14 @@ from typing import Any
 from plant_emulator.errors import PlantError
 from protocols.e2e import MAX_REPEATS
 from protocols.exits import NodeExit
+from protocols.mavlink.link import PLANT_SYSID
+from protocols.nodecli import exit_on_error, node_flags
+from protocols.nodecli import parse_run as _parse_run
 
 
 def _add_run(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("run", help="run the plant as a CAN node (real time or lockstep)")
-    p.add_argument("--transport", default="auto", help="auto | socketcan[:CH] | isolated[:GROUP[:PORT]] | "
-                   "virtual[:CH] | can:INTERFACE:CHANNEL[:BITRATE] (default: auto)")
+    p = sub.add_parser("run", help="run the plant as a CAN node (real time or lockstep)",
+                       parents=[node_flags(PLANT_SYSID, "stop after this many seconds of plant time (0 = never)")])
     p.add_argument("--preset", default="seed-table1", help="plant preset name or TOML path (default: seed-table1)")
     p.add_argument("--perturb", action="append", default=[], metavar="NAME=FACTOR",
                    help="scale a parameter, e.g. fc=1.5 (repeatable)")
@@ -32,24 +34,11 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--watchdog-recovery", choices=["auto", "latch"], default="auto",
                    help="after a trip: resume on valid commands (auto) or stay at zero until a reset (latch)")
     p.add_argument("--seed", type=int, default=0, help="sensor noise seed")
-    p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds of plant time (0 = never)")
-    p.add_argument("--mavlink", default="", help="ground station address HOST:PORT (udpout); empty = none")
-    p.add_argument("--sysid", type=int, default=2, help="MAVLink system id (default 2)")
     p.add_argument("--wait-start", action="store_true", help="wait for the ground station's start command")
     p.add_argument("--lockstep-timeout", type=float, default=2.0, help="s to wait for an answer in lockstep")
     p.add_argument("--lockstep-repeats", type=int, default=MAX_REPEATS, metavar="N",
                    help=f"re-send an unanswered sample (marked Repeat) up to N times within the timeout before the "
                    f"controller is declared silent (default {MAX_REPEATS}; 0 = none)")
-    p.add_argument("--supervisor-timeout", type=float, default=3.0,
-                   help="stop when the ground station's heartbeat is lost this long (0 = ignore)")
-    p.add_argument("--report", type=Path, help="write counters as JSON here at exit")
-    p.add_argument("--first-sample", type=int, default=0, metavar="N",
-                   help="the sample counter starts at N (default 0); --events and --duration stay relative to it")
-    p.add_argument("--allow-lan", action="store_true", help="let udp_multicast run outside a private namespace")
-    p.add_argument("--events", default="", help="scheduled events as a JSON list (what hil-bench passes; see "
-                   "protocols/schedule.py), applied at their sample index")
-    p.add_argument("--fifo", type=int, default=0, help="SCHED_FIFO priority (needs privileges; default off)")
-    p.add_argument("--mlock", action="store_true", help="mlockall the process (needs privileges; default off)")
 
 
 def _add_replay(sub: argparse._SubParsersAction) -> None:
@@ -106,29 +95,27 @@ def main(argv: list[str] | None = None) -> int:
     _add_damping(sub)
     _add_validate(sub)
     args = parser.parse_args(argv)
-    try:
-        if args.command == "validate":
-            return _validate(args)
-        if args.command == "damping":
-            return _damping(args)
-        if args.command == "replay":
-            from plant_emulator.validation import replay
+    return exit_on_error("plant_emulator", PlantError, lambda: _command(args))
 
-            n = replay(args.input, args.output, args.preset, args.step)
-            print(f"replayed {n} rows -> {args.output}")
-            return 0
-        return _run(args)
-    except PlantError as exc:
-        print(f"plant_emulator: error: {exc}", file=sys.stderr)
-        return int(NodeExit.USAGE)
+
+def _command(args: argparse.Namespace) -> int:
+    if args.command == "validate":
+        return _validate(args)
+    if args.command == "damping":
+        return _damping(args)
+    if args.command == "replay":
+        from plant_emulator.validation import replay
+
+        n = replay(args.input, args.output, args.preset, args.step)
+        print(f"replayed {n} rows -> {args.output}")
+        return 0
+    return _run(args)
 
 
 def parse_run(argv: list[str]) -> argparse.Namespace:
     """The `run` command line alone: the bench renders its launch description as this argv,
     for a process or for a thread of its own (one wiring for both)."""
-    parser = argparse.ArgumentParser(prog="python -m plant_emulator")
-    _add_run(parser.add_subparsers(dest="command", required=True))
-    return parser.parse_args(["run", *argv])
+    return _parse_run("python -m plant_emulator", _add_run, argv)
 
 
 @dataclass
@@ -150,7 +137,7 @@ def launch(args: argparse.Namespace, stop: Any = None, in_process: bool = False)
     from protocols import transport
     from protocols.assignments import parse_numbers
     from protocols.errors import ProtocolError
-    from protocols.mavlink import PLANT_SYSID, ComponentLink, ParamTable
+    from protocols.mavlink import ComponentLink, ParamTable
     from protocols.realtime import StopFlag
     from protocols.schedule import Schedule
 
@@ -178,7 +165,7 @@ def launch(args: argparse.Namespace, stop: Any = None, in_process: bool = False)
     if args.mavlink:
         table = ParamTable()
         table.add("PLANT_WD_TIMEOUT", args.watchdog, 0.001, 10.0, "command watchdog timeout, s")
-        link = ComponentLink(args.mavlink, args.sysid or PLANT_SYSID, table, status=node.heartbeat_status)
+        link = ComponentLink(args.mavlink, args.sysid, table, status=node.heartbeat_status)
         link.start()
     runner = PlantRunner(node, bus, RunOptions(args.mode, args.duration, args.lockstep_timeout,
                                                lockstep_repeats=args.lockstep_repeats,
@@ -200,7 +187,7 @@ def serve(p: Launched) -> NodeExit:
         p.link.stop()
     p.bus.shutdown()
     print(f"plant: stopped ({reason}); {json.dumps(p.node.counters()['commands'])}", file=sys.stderr)
-    return NodeExit.PEER_SILENT if reason.startswith("lockstep") else NodeExit.OK
+    return NodeExit.PEER_SILENT if runner.peer_silent else NodeExit.OK
 
 
 def _run(args: argparse.Namespace) -> int:

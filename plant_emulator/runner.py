@@ -224,6 +224,7 @@ class PlantRunner(NodeRunner):
                     node.recoveries += attempt > 0
                     break
             if latency < 0:
+                self.peer_silent = True
                 self.stop.set(f"lockstep: controller silent, no command echoing sample {k} within {timeout} s "
                               f"({repeats} re-sends)")
                 break

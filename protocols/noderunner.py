@@ -31,6 +31,7 @@ class NodeRunner(ABC):
         self.stop = stop if stop is not None else StopFlag()  # an unset StopFlag is falsy: never `stop or ...`
         self.ring: TelemetryRing | None = link.ring(self.ring_name, len(self.columns)) if link else None
         self.exit_reason = ""
+        self.peer_silent = False  # the peer answered nothing through every lockstep re-send (exit PEER_SILENT)
         self.usage = LoopUsage()
 
     def run(self) -> str:
