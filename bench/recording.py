@@ -20,6 +20,7 @@ from bench.errors import BenchError
 from protocols.codec import Codec
 from protocols.telemetry import CONTROLLER_COLUMNS as CTRL_COLUMNS
 from protocols.telemetry import PLANT_COLUMNS
+from protocols.transport.nodebus import enlarge_receive_buffer
 
 
 class TelemetryStore:
@@ -127,6 +128,9 @@ def _flush(writer: can.Listener) -> None:
         file.flush()
 
 
+RECORDER_RCVBUF = 16 << 20  # bytes: seconds of the bench's traffic, whatever the supervisor is doing
+
+
 class CanRecorder:
     """Listens to the whole bus and writes it through python-can's Logger family: the candump
     `.log` flushed after every drain (crash-safe to within a few ms), the ASC each second, the
@@ -135,6 +139,7 @@ class CanRecorder:
     def __init__(self, bus: can.BusABC, run_dir: Path, write_blf: bool = True, stem: str = "can",
                  channel: int = 1, rotate_bytes: int = ROTATE_BYTES, formats: tuple[str, ...] = LOG_FORMATS) -> None:
         self.bus = bus
+        self.rcvbuf = enlarge_receive_buffer(bus, RECORDER_RCVBUF)  # it drains in batches: hold what comes meanwhile
         self.channel = channel  # the log's channel number as tools show it (1 plant side, 2 controller side)
         self.write_errors = 0
         wanted = [f for f in formats if f != "blf" or write_blf]

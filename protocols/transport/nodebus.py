@@ -7,6 +7,8 @@ frames raises ENOBUFS (python-can #2004, #1495); both are handled here once for 
 from __future__ import annotations
 
 import errno
+import os
+import socket
 import time
 from dataclasses import dataclass
 
@@ -103,3 +105,31 @@ class NodeBus:
 
     def shutdown(self) -> None:
         self.bus.shutdown()
+
+
+SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)  # Linux: beyond net.core.rmem_max, for a privileged process
+
+
+def enlarge_receive_buffer(bus: can.BusABC, nbytes: int) -> int:
+    """Ask the kernel for `nbytes` of receive buffer on the bus's socket (the effective size, 0 when the
+    bus has no socket). A listener that drains in batches (the CAN recorder) must hold what arrives
+    while the supervisor's other threads have the GIL: the default (~200 KB, a few hundred datagrams
+    of skb overhead on udp_multicast) is 0.1 s of the bench's traffic. A privileged process gets it
+    past net.core.rmem_max; any other gets what the limit allows."""
+    try:
+        fd = bus.fileno()
+    except (NotImplementedError, AttributeError, OSError):
+        return 0
+    if fd is None or fd < 0:
+        return 0
+    sock = socket.socket(fileno=os.dup(fd))
+    try:
+        for opt in (SO_RCVBUFFORCE, socket.SO_RCVBUF):
+            try:
+                sock.setsockopt(socket.SOL_SOCKET, opt, nbytes)
+                break
+            except OSError:
+                continue
+        return int(sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF))
+    finally:
+        sock.close()
