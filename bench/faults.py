@@ -106,6 +106,8 @@ def reaction_metrics(plan: Plan, plant: np.ndarray, processes: dict[str, Any],
     return m
 
 
+# counters are marked every 50 samples, so a frame of the next fault can fall in a window's last mark
+LOCKSTEP_MAX_DETECTED = 1.1
 SETTLE_SAMPLES = 100  # a fault's last frames (delayed, reordered) may be counted this long after its window
 
 
@@ -137,15 +139,19 @@ def _bus_metrics(events: list[Any], processes: dict[str, Any]) -> dict[str, Any]
     its receiver within the fault's window, no more and no fewer."""
     sides = processes.get("gateway", {}).get("report", {}).get("sides", {})
     m: dict[str, Any] = {}
-    seen: dict[str, int] = {}
+    seen: dict[str, int] = {}  # per fault name: counted inside each of its events' windows
+    hit: dict[str, set[str]] = {}  # per fault name: the gateway sides its events spoiled frames on
+    starts = sorted({e.sample for e in events})
     for e in events:
         if e.target != "bus" or e.action != "fault":
             continue
         receivers = RECEIVER[e.direction]
         if e.name in BUS_DETECTION:
             rx_key, gw_key = BUS_DETECTION[e.name]
-            injected = sum(sides.get(SIDE[r], {}).get(gw_key, 0) for r in receivers)
-            last = e.sample + e.duration_samples + SETTLE_SAMPLES
+            hit.setdefault(e.name, set()).update(SIDE[r] for r in receivers)
+            injected = sum(sides.get(side, {}).get(gw_key, 0) for side in hit[e.name])  # each side's total once
+            end = e.sample + e.duration_samples
+            last = min([end + SETTLE_SAMPLES, *(s for s in starts if s >= end)])  # settle, never into the next event
             seen[e.name] = seen.get(e.name, 0) + sum(
                 counted_in_window(processes.get(r, {}).get("report", {}), e.frame, rx_key, e.sample, last)
                 for r in receivers)
@@ -200,13 +206,13 @@ def default_criteria(plan: Plan) -> tuple[Criterion, ...]:
         if e.target == "bus" and e.action == "fault" and e.name in BUS_DETECTION:
             if e.name == "drop" and e.burst >= 16 and e.frame != "EHA_LVDT":
                 continue  # a 4-bit alive counter cannot size a gap of 16 or more
-            # in lockstep nothing else moves these counters inside the window: exactly one count per
-            # spoiled frame (an over-count would hide a miss); in real time a stall's unsent samples
-            # count as lost too
-            out.append(Criterion(f"bus_{e.name}_detected", min=1.0, max=1.0 if plan.mode == "lockstep" else None,
-                                 units="detected / injected",
+            # in lockstep nothing else moves these counters inside the window: one count per spoiled
+            # frame, so an over-count (which would hide a miss) is bounded too; in real time a stall's
+            # unsent samples count as lost as well
+            out.append(Criterion(f"bus_{e.name}_detected", min=1.0, max=LOCKSTEP_MAX_DETECTED if plan.mode == "lockstep"
+                                 else None, units="detected / injected",
                                  description=f"every frame the gateway {e.name}s is caught by its receiver's E2E check"
-                                             + (", once" if plan.mode == "lockstep" else "")))
+                                             + (", and hardly more" if plan.mode == "lockstep" else "")))
         elif e.target == "bus" and e.name == "fuzz":
             out.append(Criterion("bus_fuzz_counted", min=0.9, units="counted / sent",
                                  description="every random frame is rejected and counted by reason (under 10% may "

@@ -142,6 +142,7 @@ class PlantRunner(NodeRunner):
             period_start = deadline
             deadline += period
             cmds[:] = node.held_cmd
+            held = node.held_cmd  # what the motor had before this period's frames: a stall's periods keep it
             latency = -1.0
             late_reads = 0
             while True:
@@ -180,7 +181,7 @@ class PlantRunner(NodeRunner):
                     node.events.append(NodeEvent(EventCode.STALL, f"bench fault at sample {node.sample}: stall, {missed} "
                                                  f"swallowed", node.sample, {"swallowed": missed}))
                 for _ in range(missed):
-                    cmds[:] = node.held_cmd
+                    cmds[:] = held
                     node.advance(cmds)
                 deadline += missed * period
             elif lateness > 0.5 * period:

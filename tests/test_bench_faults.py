@@ -201,14 +201,19 @@ def test_sigstop_of_the_plant_is_found_marked_and_excluded(runs_dir):
     assert not [t for t in trips if first <= t <= after + 5], (trips, first, after)
     row = {int(r[0]): r for r in plant}
     before, resumed = row[first - 1], row[after]
-    # the controller's last output before the stop (as the CAN frame carries it: 1e-5 rad/s steps), kept
-    # through the stall: a command it sent for a sample before the gap, never zero; which one arrived
-    # last before the stop is the machine's (a loaded machine makes the controller lag many periods)
-    assert resumed[PLANT["motor_cmd"]] != 0.0
+    # the first period after the stall applies what waited on the bus: the controller's last output
+    # before the stop (as the CAN frame carries it: 1e-5 rad/s steps; which one arrived last is the
+    # machine's), or, when the stop outlasted its LVDT timeout, its zero command, the device's correct
+    # reaction, which it announced as an lvdt_timeout event inside the window
+    applied = resumed[PLANT["motor_cmd"]]
     recent = (ctrl[:, 0] >= first - 200) & (ctrl[:, 0] < first)
     held = ctrl[recent, CONTROLLER["motor_cmd"]]
     assert held.size
-    assert min(abs(resumed[PLANT["motor_cmd"]] - h) for h in held) <= 2e-5, (resumed[PLANT["motor_cmd"]], held)
+    if applied == 0.0:
+        assert any(e["source"] == "controller" and e["code"] == "lvdt_timeout" and first - 200 <= e["sample"] <= after
+                   for e in events), events
+    else:
+        assert min(abs(applied - h) for h in held) <= 2e-5, (applied, held)
     dt = (after - first + 1) / 1000.0  # the plant moved on through the swallowed periods
     dx, v = resumed[PLANT["x"]] - before[PLANT["x"]], 0.5 * (before[PLANT["v"]] + resumed[PLANT["v"]])
     assert abs(dx - v * dt) <= 0.3 * abs(v * dt) + 2e-6, (dx, v * dt)
