@@ -14,7 +14,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("soak", help="run a plan in real time for a long time; report frame loss and memory growth",
                        description=__doc__)
     p.add_argument("--minutes", type=float, default=60.0, help="length of the run (default 60)")
-    p.add_argument("--plan", default="seed-sine", help="plan to soak (default seed-sine), run in real time")
+    p.add_argument("--plan", default="soak", help="plan to soak (default soak: judged outside bench faults), run in real time")
     p.add_argument("--transport", default="auto", help="bus (default auto)")
     p.add_argument("--runs-dir", type=Path, default=Path("runs"), help="where run folders are (default: runs/)")
     p.add_argument("--out", type=Path, help="JSON file (default: soak.json in the run folder)")
@@ -28,7 +28,8 @@ def run(args: argparse.Namespace) -> int:
 
     d = plan_mod.load(args.plan).to_dict()
     d.pop("resolved")
-    d.update(name=f"soak-{d['name']}", mode="realtime", duration_s=args.minutes * 60.0, transport=str(spec),
+    name = d["name"] if d["name"].startswith("soak") else f"soak-{d['name']}"
+    d.update(name=name, mode="realtime", duration_s=args.minutes * 60.0, transport=str(spec),
              timeout_s=args.minutes * 60.0 * 1.5 + 120.0)
     plan = plan_mod.from_dict(d, source="soak")
     print(f"hil-bench soak: {args.minutes:g} min of {args.plan} in real time over {spec} ({why})")
