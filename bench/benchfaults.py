@@ -120,11 +120,15 @@ def windows(faults: list[Fault], settle_samples: int, k_last: int | None = None)
 
 
 def mask(k: np.ndarray, wins: list[Window]) -> np.ndarray:
-    """True for the samples of `k` inside any window."""
-    inside = np.zeros(k.shape, dtype=bool)
-    for w in wins:
-        inside |= (k >= w.first) & (k <= w.last)
-    return inside
+    """True for the samples of `k` inside any window. By search, not a pass per window: a soak has
+    thousands of windows and millions of samples."""
+    if not wins:
+        return np.zeros(k.shape, dtype=bool)
+    ordered = sorted(wins, key=lambda w: w.first)
+    firsts = np.array([w.first for w in ordered], dtype=np.float64)
+    reach = np.maximum.accumulate(np.array([w.last for w in ordered], dtype=np.float64))  # overlaps too
+    i = np.searchsorted(firsts, k, side="right") - 1  # the last window starting at or before k
+    return (i >= 0) & (k <= reach[np.maximum(i, 0)])
 
 
 def covered(k_first: int, k_last: int, wins: list[Window]) -> int:

@@ -21,6 +21,7 @@ from protocols.telemetry import PLANT as PC
 if TYPE_CHECKING:
     from bench.events import RunEvent
     from bench.plan import Plan
+    from bench.telemetry_tables import Tables
 
 SILENCING = (("controller", "fault", "silence"), ("controller", "kill", ""), ("bus", "fault", "silence"))
 LVDT_FAIL = ("plant", "fault", "lvdt_fail")
@@ -68,14 +69,16 @@ def _confirms(r: RunEvent, e: Any) -> bool:
             and f.get("action") == e.action and r.text.startswith(e.tag()))
 
 
-def _first_zero_after(plant: np.ndarray, sample: int) -> int | None:
-    k = plant[:, PC["k"]]
-    cmd = plant[:, PC["motor_cmd"]]
-    idx = np.flatnonzero((k >= sample) & (cmd == 0.0))
-    return int(k[idx[0]]) if idx.size else None
+def _first_zero_after(tables: Tables, sample: int) -> int | None:
+    """The first sample from `sample` on where the plant applied a zero command, read chunk by chunk."""
+    for rows in tables.chunks("plant", first=tables.index("plant", sample)):
+        idx = np.flatnonzero(rows[:, PC["motor_cmd"]] == 0.0)
+        if idx.size:
+            return int(rows[idx[0], PC["k"]])
+    return None
 
 
-def reaction_metrics(plan: Plan, plant: np.ndarray, processes: dict[str, Any],
+def reaction_metrics(plan: Plan, tables: Tables, processes: dict[str, Any],
                      run_events: list[RunEvent]) -> dict[str, Any]:
     events = plan.scheduled_events()
     if not events:
@@ -93,11 +96,11 @@ def reaction_metrics(plan: Plan, plant: np.ndarray, processes: dict[str, Any],
             if plan.mode == "lockstep":
                 m["silent_side_reported"] = 1.0 if plant_exit == NodeExit.PEER_SILENT else 0.0
             else:
-                k = _first_zero_after(plant, e.sample)
+                k = _first_zero_after(tables, e.sample)
                 if k is not None:
                     detections.append((k - e.sample) * period)
         if (e.target, e.action, e.name) == LVDT_FAIL:
-            k = _first_zero_after(plant, e.sample)
+            k = _first_zero_after(tables, e.sample)
             if k is not None:
                 m["sensor_fault_reaction_s"] = (k - e.sample) * period
     if detections:

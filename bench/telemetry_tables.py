@@ -229,8 +229,9 @@ class Tables:
                 hi = mid
         return lo
 
-    def chunks(self, name: str, first: int = 0, rows: int = CHUNK_ROWS) -> Iterator[np.ndarray]:
-        """The table from row `first` on, `rows` at a time."""
+    def chunks(self, name: str, first: int = 0, rows: int | None = None) -> Iterator[np.ndarray]:
+        """The table from row `first` on, `rows` (default CHUNK_ROWS) at a time."""
+        rows = rows or CHUNK_ROWS
         for i in range(first, self.rows(name), rows):
             yield self.read(name, i, i + rows)
 
@@ -238,9 +239,10 @@ class Tables:
         """Rows whose sample is in [k_first, k_last] (a window around an event: bounded by the caller)."""
         return self.read(name, self.index(name, k_first), self.index(name, k_last, "right"))
 
-    def joined(self, rows: int = CHUNK_ROWS) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    def joined(self, rows: int | None = None) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """(samples, plant rows, controller rows) for the samples both sides recorded, in sample
         order, a chunk at a time: what bench.metrics.joined gives for the whole run, cut in pieces."""
+        rows = rows or CHUNK_ROWS
         ic = 0
         for p in self.chunks("plant", rows=rows):
             jc = self.index("controller", float(p[-1, 0]), "right")

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from controller_target import laws
+from controller_target import layout
 from controller_target.errors import ConfigError
 from controller_target.estimator import EstimatorDesign
 
@@ -55,8 +55,8 @@ class ControllerConfig:
     model: NominalModel = field(default_factory=NominalModel)
 
     def __post_init__(self) -> None:
-        if self.kind not in laws.KIND_NAMES:
-            raise ConfigError(f"controller.kind: expected one of {sorted(laws.KIND_NAMES)}, got {self.kind!r}")
+        if self.kind not in layout.KIND_NAMES:
+            raise ConfigError(f"controller.kind: expected one of {sorted(layout.KIND_NAMES)}, got {self.kind!r}")
         if not self.rate_hz > 0:
             raise ConfigError(f"controller.rate_hz: expected > 0, got {self.rate_hz!r}")
 
@@ -67,14 +67,14 @@ class ControllerConfig:
     def params_array(self) -> np.ndarray:
         m = self.model
         values = {
-            "kind": float(laws.KIND_NAMES[self.kind]), "period": self.period, "k1": self.k1,
+            "kind": float(layout.KIND_NAMES[self.kind]), "period": self.period, "k1": self.k1,
             "k2": self.k2, "k3": self.k3, "gamma": self.gamma, "area": m.area, "cp": m.cp,
             "mass": m.mass, "beta": m.beta, "v0a": m.v0a, "v0b": m.v0b, "leak": m.leak,
             "omega_max": m.omega_max, "kp": self.kp, "ki": self.ki, "kd": self.kd, "kr": self.kr,
             "kri": self.kri, "dob_on": self.dob, "ff_velocity": self.ff_velocity,
             "x_soft": self.soft_limit_m, "fgamma_max": self.fgamma_max,
         }  # fmt: skip
-        return np.array([values[name] for name in laws.PARAM_NAMES], dtype=np.float64)
+        return np.array([values[name] for name in layout.PARAM_NAMES], dtype=np.float64)
 
     def estimator(self) -> EstimatorDesign:
         m = self.model

@@ -22,16 +22,14 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-# controller kinds
+from controller_target.layout import KIND_NAMES, PARAM_NAMES
+
+# controller kinds (the kernels' constants live in this file, numba's cache is keyed to it; the
+# names are in layout.py, which the bench imports without numba)
 BSC, ABSC, RBSC, PID = 0, 1, 2, 3
-KIND_NAMES = {"bsc": BSC, "absc": ABSC, "rbsc": RBSC, "pid": PID}
+assert {"bsc": BSC, "absc": ABSC, "rbsc": RBSC, "pid": PID} == KIND_NAMES
 
 # params layout
-PARAM_NAMES = (
-    "kind", "period", "k1", "k2", "k3", "gamma", "area", "cp", "mass", "beta", "v0a", "v0b",
-    "leak", "omega_max", "kp", "ki", "kd", "kr", "kri", "dob_on", "ff_velocity", "x_soft",
-    "fgamma_max",
-)  # fmt: skip
 P = {name: i for i, name in enumerate(PARAM_NAMES)}
 N_PARAMS = len(PARAM_NAMES)
 

@@ -118,3 +118,33 @@ def test_a_killed_runs_tables_are_built_from_its_stream(tmp_path):
     assert tables.rows("plant") == 5 and tables.rows("controller") == 0
     with pytest.raises(BenchError, match="expected the telemetry tables"):
         tt.Tables(tmp_path / "nowhere")
+
+
+def _scalars(m: dict) -> dict:
+    return {k: v for k, v in m.items() if isinstance(v, int | float) and not isinstance(v, bool)}
+
+
+@pytest.mark.parametrize("chunk", [97, 4096])
+def test_the_verdict_in_chunks_equals_the_verdict_in_one_piece(tmp_path, monkeypatch, chunk):
+    """A stall, its window and the metrics inside and outside it: the same from the stream file read
+    a few rows at a time as from a store in memory read in one chunk."""
+    from bench.recording import TelemetryStore
+    from bench.session.verdict import Evidence, judge
+    from tests.test_bench_faults import _plan, _synthetic
+
+    whole = _synthetic(tmp_path / "whole")
+    ev = Evidence(_plan(0.5), tmp_path / "whole", whole, {}, {}, {}, 0, 0.0)
+    want = judge(ev, None, [])
+    streamed = TelemetryStore(0, tmp_path / "streamed.stream")
+    for name in ("plant", "controller"):
+        rows = whole.table(name)
+        for i in range(0, rows.shape[0], 4):  # as the ground station hands them over
+            streamed.sink(0, name, i // 4, 0, rows[i:i + 4])
+    streamed.close()
+    (tmp_path / "streamed").mkdir()
+    monkeypatch.setattr(tt, "CHUNK_ROWS", chunk)
+    got = judge(Evidence(_plan(0.5), tmp_path / "streamed", streamed, {}, {}, {}, 0, 0.0), None, [])
+    assert got[0] == want[0] and [j["outcome"] for j in got[1]] == [j["outcome"] for j in want[1]]
+    assert got[2]["bench_faults"] == want[2]["bench_faults"]
+    assert _scalars(got[2]) == pytest.approx(_scalars(want[2]), rel=1e-12, abs=1e-18)
+    assert (tmp_path / "streamed" / tt.FILES["plant"]).is_file()

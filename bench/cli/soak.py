@@ -18,9 +18,21 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--transport", default="auto", help="bus (default auto)")
     p.add_argument("--runs-dir", type=Path, default=Path("runs"), help="where run folders are (default: runs/)")
     p.add_argument("--out", type=Path, help="JSON file (default: soak.json in the run folder)")
+    p.add_argument("--synthetic-hours", type=float, metavar="H",
+                   help="no nodes, no bus: feed H hours of synthetic telemetry through the supervisor's store and "
+                        "verdict and report its peak memory (bench/benchmarks/memory.py; needs ~1.5 GB of disk per hour)")
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.synthetic_hours is not None:
+        from bench.benchmarks import memory
+
+        out = memory.run(args.synthetic_hours, args.runs_dir)
+        path = args.out or args.runs_dir / "soak-synthetic.json"
+        path.write_text(json.dumps(out, indent=2))
+        print(memory.format_report(out))
+        print(f"saved {path}")
+        return 0
     from bench.cli._transport import enter
 
     spec, why = enter(args.transport)
@@ -58,12 +70,36 @@ def soak_report(m: dict[str, Any], wall_s: float) -> dict[str, Any]:
         mem[name].update(growth_kib=k1 - k0, growth_kib_per_hour=(k1 - k0) / max(t1 - t0, 1.0) * 3600.0,
                          measured_over_s=t1 - t0)
     return {"wall_s": wall_s, "samples_missing": m.get("samples_missing"), "overruns": m.get("plant_overrun_cycles"),
-            "frames": frames, "memory": mem}
+            "missing_accounted": account(m), "bench_fault_windows": m.get("bench_fault_windows"),
+            "bench_fault_fraction": m.get("bench_fault_fraction"), "frames": frames, "memory": mem}
+
+
+def account(m: dict[str, Any]) -> dict[str, Any]:
+    """Every sample no side recorded, by cause: a period a plant stall swallowed (integrated, never
+    sent), an LVDT frame lost on the wire (the controller skipped that sample), telemetry the
+    supervisor lost (a batch of up to 4 rows); what is left is unaccounted, and should be 0."""
+    missing = m.get("samples_missing")
+    never_sent = m.get("lvdt_never_sent", 0)
+    on_wire = m.get("lvdt_lost_on_wire", 0)
+    batches = sum((m.get("telemetry_batch_gaps") or {}).values())
+    if missing is None:
+        return {}
+    left = missing - never_sent - on_wire
+    return {"samples_missing": missing, "never_sent": never_sent, "lvdt_lost_on_wire": on_wire,
+            "telemetry_batches_lost": batches, "unaccounted": max(0, left - 4 * batches) if batches else left}
 
 
 def format_report(r: dict[str, Any]) -> str:
-    lines = [f"wall {r['wall_s']:.0f} s, samples missing {r['samples_missing']}, plant overruns {r['overruns']}",
-             "frame loss (receiver: frame received / lost / rejected):"]
+    a = r.get("missing_accounted") or {}
+    lines = [f"wall {r['wall_s']:.0f} s, samples missing {r['samples_missing']}, plant overruns {r['overruns']}"]
+    if a:
+        lines.append(f"missing samples: {a['never_sent']} never sent (periods plant stalls swallowed), "
+                     f"{a['lvdt_lost_on_wire']} LVDT frames lost on the wire, {a['telemetry_batches_lost']} telemetry "
+                     f"batches lost; unaccounted {a['unaccounted']}")
+    if r.get("bench_fault_windows") is not None:
+        lines.append(f"bench-fault windows {r['bench_fault_windows']}, covering "
+                     f"{100 * (r.get('bench_fault_fraction') or 0):.2f}% of the samples")
+    lines.append("frame loss (receiver: frame received / lost / rejected):")
     for node, per in r["frames"].items():
         for f, st in per.items():
             rej = sum(st[k] for k in ("duplicate", "reordered", "bad_crc", "bad_length", "out_of_window"))

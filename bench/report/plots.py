@@ -8,8 +8,8 @@ from typing import Any
 import numpy as np
 
 from bench.rrd.layout import VIEWS
-from controller_target.node import TELEMETRY_COLUMNS as CTRL_COLUMNS
-from plant_emulator.node import TELEMETRY_COLUMNS as PLANT_COLUMNS
+from protocols.telemetry import CONTROLLER_COLUMNS as CTRL_COLUMNS
+from protocols.telemetry import PLANT_COLUMNS
 
 
 def _plt() -> Any:

@@ -15,8 +15,8 @@ from dataclasses import dataclass
 import rerun as rr
 import rerun.blueprint as rrb
 
-from controller_target.node import TELEMETRY_COLUMNS as CTRL_COLUMNS
-from plant_emulator.node import TELEMETRY_COLUMNS as PLANT_COLUMNS
+from protocols.telemetry import CONTROLLER_COLUMNS as CTRL_COLUMNS
+from protocols.telemetry import PLANT_COLUMNS
 
 PLANT, CTRL, ERROR = "plant", "controller", "error"
 EVENTS, RUN, BUS = "events", "run", "bus"

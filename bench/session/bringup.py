@@ -24,11 +24,11 @@ def startup_timeout_s(plan: Plan) -> float:
 
 def live_parameters(plan: Plan) -> dict[str, float]:
     """The controller's live settings as MAVLink parameters (name -> value)."""
-    from controller_target import laws
+    from controller_target import layout
     from controller_target.node import PARAMS
 
     cfg = plan.controller_config()
-    return {name: float(laws.KIND_NAMES[cfg.kind] if fld == "kind" else getattr(cfg, fld))
+    return {name: float(layout.KIND_NAMES[cfg.kind] if fld == "kind" else getattr(cfg, fld))
             for name, (fld, _, _) in PARAMS.items()}
 
 

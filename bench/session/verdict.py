@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from bench import benchfaults as bf
-from bench import faults
+from bench import faults, telemetry_tables
 from bench import metrics as metrics_mod
 from bench.criteria import judge_all
 from bench.events import RunEvent
@@ -21,6 +21,11 @@ from bench.plan import Plan
 from bench.recording import TelemetryStore
 from bench.session.ending import Ending
 from bench.session.monitor import may_end_early
+from bench.telemetry_tables import Tables
+from protocols.telemetry import CONTROLLER_COLUMNS, PLANT, PLANT_COLUMNS
+
+NCOLS = {"plant": len(PLANT_COLUMNS), "controller": len(CONTROLLER_COLUMNS)}
+LATENESS = PLANT["lateness_us"]
 
 
 @dataclass(frozen=True)
@@ -38,8 +43,19 @@ class Evidence:
     supervisor_faults: tuple[bf.Fault, ...] = ()  # the monitor's: it fell behind (bench/benchfaults.py)
 
 
-def telemetry(ev: Evidence) -> tuple[np.ndarray, np.ndarray]:
+def telemetry(ev: Evidence, events: list[RunEvent]) -> Tables:
+    """The run's tables, sorted by sample, on disk: sorted from the stream file in bounded memory;
+    an external run's rebuilt side (from the bus log) and a store without a stream file in memory."""
     plan = ev.plan
+    if ev.store.stream is not None and not plan.external:
+        stats = telemetry_tables.build(ev.store.stream, ev.run_dir, NCOLS)
+        for name, n in stats.dropped_behind.items():
+            if n:
+                events.append(RunEvent(time.time(), "bench", "telemetry_rows_dropped",
+                                       f"{n} {name} telemetry rows came after their part of the table was written "
+                                       f"(a repeat of a written sample, or more than {telemetry_tables.LATE_SLACK} "
+                                       "samples late): left out", fields={"stream": name, "rows": n}))
+        return Tables(ev.run_dir)
     plant_t, ctrl_t = ev.store.table("plant"), ev.store.table("controller")
     if plan.external:
         from bench import external
@@ -55,9 +71,8 @@ def telemetry(ev: Evidence) -> tuple[np.ndarray, np.ndarray]:
                 plant_t = plant_t[(plant_t[:, 0] >= k0) & (plant_t[:, 0] < k0 + n)]
         else:
             ctrl_t = rebuilt
-    np.save(ev.run_dir / "telemetry_plant.npy", plant_t)
-    np.save(ev.run_dir / "telemetry_controller.npy", ctrl_t)
-    return plant_t, ctrl_t
+    telemetry_tables.write(ev.run_dir, {"plant": plant_t, "controller": ctrl_t})
+    return Tables(ev.run_dir)
 
 
 def processes(ev: Evidence) -> dict[str, Any]:
@@ -69,11 +84,10 @@ def processes(ev: Evidence) -> dict[str, Any]:
     return out
 
 
-def assemble(ev: Evidence, plant_t: np.ndarray, ctrl_t: np.ndarray, procs: dict[str, Any],
+def assemble(ev: Evidence, tables: Tables, per_sample: dict[str, Any], procs: dict[str, Any],
              events: list[RunEvent]) -> dict[str, Any]:
     plan = ev.plan
-    m = metrics_mod.compute(plant_t, ctrl_t, 1.0 / plan.plant.io_hz, plan.transient_s, plan.mode,
-                            plan.controller_config().model.omega_max, (plan.demand or plan.reference).get("kind", "seed"))
+    m = dict(per_sample)
     m["telemetry_batch_gaps"] = dict(ev.store.batch_gaps)
     m["rss_kib"] = {name: {"first": v[0][1], "last": v[-1][1], "max": max(x for _, x in v), "samples": len(v),
                            "span_s": v[-1][0] - v[0][0], "series": v} for name, v in ev.rss.items() if v}
@@ -91,7 +105,7 @@ def assemble(ev: Evidence, plant_t: np.ndarray, ctrl_t: np.ndarray, procs: dict[
     m["frames_sent"] = {name: p["report"].get("tx", {}) for name, p in procs.items()}
     if "gateway" in procs:
         m["gateway"] = procs["gateway"]["report"].get("sides", {})
-    m.update(faults.reaction_metrics(plan, plant_t, procs, events))
+    m.update(faults.reaction_metrics(plan, tables, procs, events))
     m.update(wire_counts(procs))
     return m
 
@@ -112,39 +126,64 @@ def wire_counts(procs: dict[str, Any]) -> dict[str, int]:
     return out
 
 
-def bench_fault_metrics(ev: Evidence, plant_t: np.ndarray, ctrl_t: np.ndarray) -> tuple[dict[str, Any], list[bf.Window]]:
-    """The bench-fault windows, the fraction they cover, and every per-sample metric again on the
-    samples outside them (`<metric>_outside_bench_faults`): reported beside, never instead."""
+def bench_faults_found(ev: Evidence, tables: Tables) -> list[bf.Fault]:
+    """The bench's own faults: the monitor's, and in real time those in the plant's rows, chunk by chunk."""
+    plan = ev.plan
+    found = list(ev.supervisor_faults)
+    if plan.mode == "realtime" and plan.external != "plant":  # a real rig's timing is its own
+        tol = bf.Tolerance.from_dict(plan.bench_faults)
+        k_before: int | None = None
+        for rows in tables.chunks("plant"):
+            found += bf.faults_in(rows[:, 0], rows[:, LATENESS], 1.0 / plan.plant.io_hz, tol.late_periods, k_before)
+            k_before = int(rows[-1, 0])
+    return found
+
+
+def sample_metrics(ev: Evidence, tables: Tables) -> tuple[dict[str, Any], dict[str, Any], list[bf.Window]]:
+    """(metrics on all samples, the bench-fault metrics with every per-sample metric again on the
+    samples outside the windows (`<metric>_outside_bench_faults`), the windows): one pass over the
+    joined tables, a chunk at a time, so a run of any length is judged in bounded memory."""
     plan = ev.plan
     period = 1.0 / plan.plant.io_hz
     tol = bf.Tolerance.from_dict(plan.bench_faults)
-    found = list(ev.supervisor_faults)
-    if plan.mode == "realtime" and plan.external != "plant" and plant_t.size:  # a real rig's timing is its own
-        found += bf.faults_in(plant_t[:, 0], plant_t[:, metrics_mod.PC["lateness_us"]], period, tol.late_periods)
-    k = metrics_mod.joined(plant_t, ctrl_t)[0] if plant_t.size and ctrl_t.size else np.zeros(0)
-    k_first, k_last = (int(k[0]), int(k[-1])) if k.size else (0, -1)
-    wins = bf.windows(found, round(tol.settle_s * plan.plant.io_hz), k_last if k.size else None)
+    settle = round(tol.settle_s * plan.plant.io_hz)
+    found = bench_faults_found(ev, tables)
+    # windows not yet clipped at the last joined sample: the same mask on every joined sample
+    reach = bf.windows(found, settle)
+    args = (period, plan.transient_s, plan.mode, plan.controller_config().model.omega_max,
+            (plan.demand or plan.reference).get("kind", "seed"))
+    whole = metrics_mod.Accumulator(*args)
+    outside: metrics_mod.Accumulator | None = None
+    k_first, k_last, kept = 0, -1, 0
+    for k, p, c in tables.joined():
+        if outside is None:
+            k_first = int(k[0])
+            outside = metrics_mod.Accumulator(*args, k_start=k_first)
+        whole.add(k, p, c)
+        keep = ~bf.mask(k, reach)
+        outside.add(k[keep], p[keep], c[keep])
+        kept += int(np.count_nonzero(keep))
+        k_last = int(k[-1])
+    m = whole.result(tables.rows("plant"), tables.rows("controller"))
+    joined_any = outside is not None
+    wins = bf.windows(found, settle, k_last if joined_any else None)
     span = k_last - k_first + 1
-    excluded = bf.covered(k_first, k_last, wins) if k.size else 0
+    excluded = bf.covered(k_first, k_last, wins) if joined_any else 0
     fraction = excluded / span if span > 0 else 0.0
     out: dict[str, Any] = {
         "bench_faults": {"windows": [w.as_dict() for w in wins], "excluded_samples": excluded, "samples": span,
                          "fraction": fraction, "max_fraction": tol.max_fraction,
                          "late_bound_us": tol.late_periods * period * 1e6, "settle_s": tol.settle_s},
         "bench_fault_fraction": fraction, "bench_fault_windows": len(wins)}
-    inside_p = bf.mask(plant_t[:, 0], wins) if plant_t.size else np.zeros(0, dtype=bool)
-    inside_c = bf.mask(ctrl_t[:, 0], wins) if ctrl_t.size else np.zeros(0, dtype=bool)
-    mo = metrics_mod.compute(plant_t[~inside_p], ctrl_t[~inside_c], period, plan.transient_s, plan.mode,
-                             plan.controller_config().model.omega_max,
-                             (plan.demand or plan.reference).get("kind", "seed"), k_start=k_first if k.size else None)
+    mo = (outside or metrics_mod.Accumulator(*args)).result(0, 0)
     for name in metrics_mod.PER_SAMPLE:
         if name in mo:
             out[name + bf.OUTSIDE] = mo[name]
-    if k.size and "samples_missing" in mo:  # samples neither recorded nor inside a window
-        out["samples_missing" + bf.OUTSIDE] = (span - excluded) - int(np.sum(~bf.mask(k, wins)))
+    if joined_any and "samples_missing" in mo:  # samples neither recorded nor inside a window
+        out["samples_missing" + bf.OUTSIDE] = (span - excluded) - kept
     why = mo.get(metrics_mod.NOT_MEASURED_KEY, {})
     out[metrics_mod.NOT_MEASURED_KEY] = {(n if n == "*" else n + bf.OUTSIDE): r for n, r in why.items()}
-    return out, wins
+    return m, out, wins
 
 
 WINDOW_EVENTS = 50  # events for the first windows; the rest in one event (all of them in summary.json)
@@ -168,12 +207,12 @@ def window_events(wins: list[bf.Window]) -> list[RunEvent]:
 def judge(ev: Evidence, ending: Ending | None, events: list[RunEvent]) -> tuple[Any, ...]:
     """(outcome, judgements as dicts, metrics, processes, error) of the finished run."""
     plan = ev.plan
-    plant_t, ctrl_t = telemetry(ev)
+    tables = telemetry(ev, events)
     procs = processes(ev)
     for tag in procs.get("gateway", {}).get("report", {}).get("applied", []):
         events.append(RunEvent.from_statustext(time.time(), "gateway", tag))
-    m = assemble(ev, plant_t, ctrl_t, procs, events)
-    outside, wins = bench_fault_metrics(ev, plant_t, ctrl_t)
+    per_sample, outside, wins = sample_metrics(ev, tables)
+    m = assemble(ev, tables, per_sample, procs, events)
     nm = {**outside.pop(metrics_mod.NOT_MEASURED_KEY), **m.get(metrics_mod.NOT_MEASURED_KEY, {})}
     m.update(outside)
     if nm:
