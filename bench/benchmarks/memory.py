@@ -28,7 +28,6 @@ from protocols.telemetry import CONTROLLER_COLUMNS, PLANT_COLUMNS
 from protocols.telemetry import PLANT as PC
 
 RATE_HZ = 1000
-BATCH_ROWS = 1000  # per sink call: the ground station's batches are 4 rows; only the rows' count matters here
 BLOCK_S = 60  # rows made a minute at a time
 STALL_EVERY_S, STALL_PERIODS = 30, 30
 
@@ -78,8 +77,10 @@ def _plan(hours: float) -> Any:
     return plan_mod.from_dict(d, source="synthetic")
 
 
-def run(hours: float, work: Path, keep: bool = False, plots: bool = True) -> dict[str, Any]:
-    """Feed `hours` of synthetic telemetry through the supervisor's store and verdict in `work`."""
+def run(hours: float, work: Path, keep: bool = False, plots: bool = True, rrd: bool = False) -> dict[str, Any]:
+    """Feed `hours` of synthetic telemetry through the supervisor's store and verdict in `work`;
+    with `rrd`, also through the Rerun writer and the monitor's live bench-fault scan, as a session's
+    monitor does every 0.2 s (about 11 MB of .rrd per minute)."""
     from bench.outcomes import RunOutcome
     from bench.recording import TelemetryStore
     from bench.session import outputs
@@ -94,17 +95,32 @@ def run(hours: float, work: Path, keep: bool = False, plots: bool = True) -> dic
     rss0, _ = rss_kib()
     t0 = time.monotonic()
     store = TelemetryStore(0, run_dir / "telemetry.stream")
+    writer, scanner = None, None
+    if rrd:
+        from bench import benchfaults as bf
+        from bench.recording import RerunWriter
+
+        writer = RerunWriter(run_dir / "recording.rrd", "synthetic-soak", 1.0 / RATE_HZ)
+        scanner = bf.LiveScanner(1.0 / RATE_HZ, bf.Tolerance())
     minutes = round(hours * 60)
     series: list[tuple[float, int]] = []
     seq = {"plant": 0, "controller": 0}
+    tick = int(0.2 * RATE_HZ)  # the monitor's tick: rows handed to Rerun 0.2 s at a time
     for m in range(minutes):
-        for name, rows in zip(("plant", "controller"), minute(m)):
-            for i in range(0, rows.shape[0], BATCH_ROWS):
-                store.sink(0, name, seq[name], 0, rows[i:i + BATCH_ROWS])
+        plant, ctrl = minute(m)
+        for i in range(0, plant.shape[0], tick):
+            for name, rows in (("plant", plant[i:i + tick]), ("controller", ctrl[i:i + tick])):
+                store.sink(0, name, seq[name], 0, rows)
                 seq[name] = (seq[name] + 1) % 65536
-            store.new_rows(name)  # the monitor hands fresh rows to Rerun and forgets them
+            p, c = store.new_rows("plant"), store.new_rows("controller")  # fresh rows out, forgotten
+            if writer is not None and scanner is not None:
+                writer.push(p, c)
+                for f in scanner.feed(p, 0, PC["lateness_us"]):
+                    writer.event(f.first, f.describe(), level="WARN")
         series.append((m * 60.0, rss_kib()[0]))
     store.close()
+    if writer is not None:
+        writer.close()
     t_fed = time.monotonic()
     ev = Evidence(plan, run_dir, store, {}, {}, {}, 0, 0.0)
     events: list = []
@@ -123,10 +139,19 @@ def run(hours: float, work: Path, keep: bool = False, plots: bool = True) -> dic
            "bench_fault_fraction": metrics.get("bench_fault_fraction"),
            "rss_start_kib": rss0, "rss_after_feed_kib": series[-1][1] if series else rss0, "rss_end_kib": rss1,
            "peak_rss_kib": peak, "feed_s": t_fed - t0, "judge_s": t_judged - t_fed, "outputs_s": t_out - t_judged,
-           "file_bytes": sizes, "rss_series": series[:: max(1, len(series) // 60)]}
+           "feed_growth_kib_per_hour": _growth(series), "file_bytes": sizes,
+           "rss_series": series[:: max(1, len(series) // 60)]}
     if not keep:
         shutil.rmtree(run_dir)
     return out
+
+
+def _growth(series: list[tuple[float, int]]) -> float | None:
+    """Resident growth per hour of run while feeding, after the first tenth (warm-up, first allocations)."""
+    if len(series) < 10:
+        return None
+    (t0, k0), (t1, k1) = series[len(series) // 10], series[-1]
+    return (k1 - k0) / max(t1 - t0, 1.0) * 3600.0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -136,9 +161,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--dir", type=Path, default=Path("runs"), help="where the synthetic run folder goes (default runs/)")
     ap.add_argument("--keep", action="store_true", help="keep the run folder (per 10 hours: 7.5 GB of stream, as much in tables)")
     ap.add_argument("--no-plots", action="store_true", help="write the report without plots")
+    ap.add_argument("--rrd", action="store_true", help="also stream the rows into a Rerun recording, as a session does")
     ap.add_argument("--json", type=Path, help="also save the figures here")
     args = ap.parse_args(argv)
-    out = run(args.hours, args.dir, args.keep, plots=not args.no_plots)
+    out = run(args.hours, args.dir, args.keep, plots=not args.no_plots, rrd=args.rrd)
     text = json.dumps(out, indent=2)
     if args.json:
         args.json.write_text(text)
@@ -151,6 +177,7 @@ def format_report(r: dict[str, Any]) -> str:
     return (f"synthetic {r['hours']:g} h at {RATE_HZ} Hz: {r['rows_per_side']:,} rows a side, verdict {r['verdict']}\n"
             f"supervisor resident: start {r['rss_start_kib'] / mb:.0f} MB, after the feed {r['rss_after_feed_kib'] / mb:.0f} MB, "
             f"peak {r['peak_rss_kib'] / mb:.0f} MB (VmHWM, the process's whole life)\n"
+            f"growth while feeding: {(r['feed_growth_kib_per_hour'] or 0) / mb:+.1f} MB per hour of run\n"
             f"feed {r['feed_s']:.0f} s, verdict {r['judge_s']:.0f} s, outputs {r['outputs_s']:.0f} s")
 
 
