@@ -7,12 +7,14 @@ produce is NOT_MEASURED with the reason `not_measured_reason` gives, never a FAI
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from bench.benchfaults import OUTSIDE
+from bench.errors import BenchError
 from protocols.telemetry import CONTROLLER as CC
 from protocols.telemetry import PLANT as PC
 
@@ -123,6 +125,12 @@ def _pct(values: np.ndarray, prefix: str, unit: str = "us") -> dict[str, float]:
             f"{prefix}_max_{unit}": float(np.max(values))}
 
 
+def _top(so_far: Any, v: np.ndarray) -> Any:
+    """The largest |value| so far (NaN once there was one, as np.max)."""
+    m = np.max(np.abs(v))
+    return m if so_far is None else np.maximum(so_far, m)
+
+
 def joined(plant: np.ndarray, ctrl: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(samples, plant rows, controller rows) for the samples both sides recorded."""
     common, ip, ic = np.intersect1d(plant[:, 0], ctrl[:, 0], return_indices=True)
@@ -131,58 +139,262 @@ def joined(plant: np.ndarray, ctrl: np.ndarray) -> tuple[np.ndarray, np.ndarray,
 
 def compute(plant: np.ndarray, ctrl: np.ndarray, period: float, transient_s: float, mode: str,
             omega_max: float, reference_kind: str, k_start: float | None = None) -> dict[str, Any]:
-    """k_start: the run's first sample, where the rows given start later (windows excluded)."""
-    m: dict[str, Any] = {"plant_rows": int(plant.shape[0]), "controller_rows": int(ctrl.shape[0])}
-    k, p, c = joined(plant, ctrl)
-    m["joined_rows"] = int(k.size)
-    if k.size == 0:
-        m[NOT_MEASURED_KEY] = {"*": "no sample was recorded by both the plant and the controller"}
-        return m
-    k0 = k[0] if k_start is None else k_start
-    t = (k - k0) * period
-    e = p[:, PC["x"]] - c[:, CC["x_ref"]]
-    e_lvdt = c[:, CC["y_lvdt"]] - c[:, CC["x_ref"]]
-    after = t >= transient_s
-    m["duration_recorded_s"] = float(t[-1] + period)
-    m["tracking_rms_m"] = float(np.sqrt(np.mean(e * e)))
-    m["tracking_max_m"] = float(np.max(np.abs(e)))
-    if after.any():
-        m["tracking_rms_after_transient_m"] = float(np.sqrt(np.mean(e[after] ** 2)))
-        m["tracking_max_after_transient_m"] = float(np.max(np.abs(e[after])))
-        m["tracking_rms_lvdt_m"] = float(np.sqrt(np.mean(e_lvdt[after] ** 2)))
-    else:
-        why = (f"no joined sample after transient_s = {transient_s:g} s (recorded {m['duration_recorded_s']:g} s)")
-        m[NOT_MEASURED_KEY] = dict.fromkeys(("tracking_rms_after_transient_m", "tracking_max_after_transient_m",
-                                             "tracking_rms_lvdt_m"), why)
-    u = c[:, CC["motor_cmd"]]
-    m["control_effort_rms_rad_s"] = float(np.sqrt(np.mean(u * u)))
-    m["saturation_time_s"] = float(np.sum(np.abs(u) >= omega_max * (1 - 1e-6)) * period)
-    missing = int(k[-1] - k[0] + 1 - k.size)
-    m["samples_missing"] = missing
-    if reference_kind == "square":
-        m.update(steady_state(t, e, c[:, CC["x_ref"]]))
-    if mode == "realtime":
-        m.update(_pct(p[:, PC["lateness_us"]], "plant_lateness"))
-        m.update(_pct(c[:, CC["lateness_us"]], "controller_lateness"))
-        lat = p[:, PC["latency_us"]]
-        m.update(_pct(lat[lat >= 0], "latency"))
-        m["plant_overrun_cycles"] = int(np.sum(p[:, PC["lateness_us"]] > 0.5 * period * 1e6))
-    m.update(_pct(p[:, PC["compute_us"]], "plant_compute"))
-    m.update(_pct(c[:, CC["compute_us"]], "controller_compute"))
-    return m
+    """k_start: the run's first sample, where the rows given start later (windows excluded).
+    One `Accumulator.add` of the whole run, percentiles exact whatever the size (the rows are in memory)."""
+    acc = Accumulator(period, transient_s, mode, omega_max, reference_kind, k_start, exact_values=None)
+    acc.add(*joined(plant, ctrl))
+    return acc.result(plant.shape[0], ctrl.shape[0])
 
 
 def steady_state(t: np.ndarray, e: np.ndarray, ref: np.ndarray) -> dict[str, float]:
     """Steady-state error of a square wave: the last 25% of each plateau (reference settled)."""
-    settled = np.abs(np.gradient(ref)) < 1e-9
-    # index plateaus by runs of settled samples
-    mask = np.zeros_like(settled)
-    edges = np.flatnonzero(np.diff(settled.astype(np.int8)) != 0) + 1
-    bounds = np.concatenate([[0], edges, [settled.size]])
-    for a, b in zip(bounds[:-1], bounds[1:]):
-        if settled[a] and b - a > 20:
-            mask[a + int(0.75 * (b - a)) : b] = True
-    if not mask.any():
-        return {}
-    return {"steady_state_rms_m": float(np.sqrt(np.mean(e[mask] ** 2))),
-            "steady_state_max_m": float(np.max(np.abs(e[mask])))}
+    plateaus = Plateaus()
+    plateaus.add(ref, e)
+    return plateaus.result()
+
+
+class ChunkError(BenchError, ValueError):
+    """A chunk given to `Accumulator.add` is not the next part of the joined telemetry."""
+
+
+EXACT_VALUES = 2**20  # values per quantity kept for exact percentiles (8 MiB each as float64)
+
+
+class Distribution:
+    """p50, p99 and max of a stream of values (us) in fixed memory. Exact (np.percentile, linear) while the
+    stream holds at most `exact_values` values (None: no limit, views kept); beyond, a histogram: 0.1 us bins up to
+    2**20 bins (104.8576 ms) in magnitude, then 1,024 bins per octave up to 4.5e14 us (larger values in the
+    last bin), negatives mirrored: p50 and p99 within 0.05 us of np.percentile below 104.8576 ms, beyond
+    within 2**-11 of the values they interpolate between. The max is always exact (NaN as np.max)."""
+
+    PER_US, LINEAR, SUB = 10.0, 2**20, 2**10  # linear bins per us, linear bins, bins per octave above them
+    NBINS = LINEAR + 32 * SUB  # 8.65 MB of int64 counts per sign
+    TOP = float(np.nextafter(2.0**52, 0.0))
+
+    def __init__(self, exact_values: int | None = EXACT_VALUES) -> None:
+        self.exact_values, self.n, self._max = exact_values, 0, None
+        self._kept: list[np.ndarray] | None = []  # the values while exact, None once counted in the histogram
+        self._pos: np.ndarray | None = None  # counts by bin of values >= 0 (then of |values| < 0, from the first)
+        self._neg: np.ndarray | None = None
+
+    @property
+    def exact(self) -> bool:
+        return self._kept is not None
+
+    def add(self, values: np.ndarray) -> None:
+        if values.size == 0:
+            return
+        self.n += values.size
+        self._max = values.max() if self._max is None else np.maximum(self._max, values.max())
+        if self._kept is not None and (self.exact_values is None or self.n <= self.exact_values):
+            self._kept.append(values if self.exact_values is None else values.copy())  # a view keeps its whole chunk
+            return
+        if self._kept is not None:
+            kept, self._kept, self._pos = self._kept, None, np.zeros(self.NBINS, np.int64)
+            for v in kept:
+                self._count(v)
+        self._count(values)
+
+    def _count(self, values: np.ndarray) -> None:
+        v = values[~np.isnan(values)]
+        if (v < 0).any():
+            self._neg = np.zeros(self.NBINS, np.int64) if self._neg is None else self._neg
+            np.add.at(self._neg, self._bins(-v[v < 0]), 1)
+        np.add.at(self._pos, self._bins(v[v >= 0]), 1)
+
+    @classmethod
+    def _bins(cls, magnitude: np.ndarray) -> np.ndarray:
+        u = np.minimum(magnitude * cls.PER_US, cls.TOP)
+        b, big = u.astype(np.int64), u >= cls.LINEAR
+        m, e = np.frexp(u[big])  # u = m * 2**e, 0.5 <= m < 1: octave e - 1 - 20 above LINEAR
+        b[big] = cls.LINEAR + (e.astype(np.int64) - 21) * cls.SUB + ((2 * m - 1) * cls.SUB).astype(np.int64)
+        return b
+
+    @classmethod
+    def _middle(cls, b: int) -> float:
+        octave, sub = divmod(b - cls.LINEAR, cls.SUB)
+        return ((b + 0.5) if b < cls.LINEAR else math.ldexp(1 + (sub + 0.5) / cls.SUB, 20 + octave)) / cls.PER_US
+
+    def _percentiles(self, qs: tuple[float, ...]) -> list[float]:
+        """np.percentile's linear method on the bins' middles (negatives' bins reversed in front), at most the max."""
+        neg = self._neg if self._neg is not None else np.zeros(0, np.int64)
+        cum = np.cumsum(np.concatenate([neg[::-1], self._pos]))
+        n = int(cum[-1])
+
+        def value(rank: int) -> float:
+            i = int(np.searchsorted(cum, rank, side="right"))
+            return min(-self._middle(neg.size - 1 - i) if i < neg.size else self._middle(i - neg.size), float(self._max))
+
+        out = []
+        for q in qs:
+            h = (n - 1) * q / 100
+            a, b = value(math.floor(h)), value(min(math.floor(h) + 1, n - 1))
+            out.append(a + (h - math.floor(h)) * (b - a))
+        return out
+
+    def summary(self, prefix: str) -> dict[str, float]:
+        """`_pct` of all the values added."""
+        if self._kept is not None:
+            return _pct(np.concatenate(self._kept), prefix) if self._kept else {}
+        p50, p99 = (math.nan, math.nan) if np.isnan(self._max) else self._percentiles((50, 99))
+        return {f"{prefix}_p50_us": p50, f"{prefix}_p99_us": p99, f"{prefix}_max_us": float(self._max)}
+
+
+PLATEAU_MIN = 20  # a plateau is a run of more than this many settled samples
+SETTLED = 1e-9  # |np.gradient(ref)| below this: the reference is settled
+
+
+class Plateaus:
+    """The last 25% of each plateau (|np.gradient(ref)| < SETTLED for more than PLATEAU_MIN samples) of the
+    whole run, from chunks cut anywhere: it carries the last two references (a sample's gradient waits for the
+    next) and the open plateau's errors from where its last quarter may start (a quarter plateau at most)."""
+
+    def __init__(self) -> None:
+        self.n, self._sq, self._count, self._max = 0, 0.0, 0, None  # samples added; the closed quarters'
+        self._ref, self._e = np.zeros(0), np.zeros(0)  # the last two references, the last error (gradient unknown)
+        self._start: int | None = None  # first sample of the open plateau
+        self._tail, self._tail_k = np.zeros(0), 0  # its errors from sample _tail_k on
+        self._closed: list[np.ndarray] = []  # last quarters closed by the latest add, summed at the next one
+
+    def add(self, ref: np.ndarray, e: np.ndarray) -> None:
+        if ref.size == 0:
+            return
+        if self._closed:  # summed one add late, so one add sums all of them at once, as np.mean did
+            self._sq, self._closed = self._sq + np.sum(np.concatenate(self._closed) ** 2), []
+        r, errs = np.concatenate([self._ref, ref]), np.concatenate([self._e, e])
+        off, first, last = self.n - self._ref.size, self.n - self._e.size, self.n + ref.size - 1
+        lo = max(first, 1)  # np.gradient of samples first .. last - 1: centred, one-sided at sample 0
+        grad = (r[lo + 1 - off:last + 1 - off] - r[lo - 1 - off:last - 1 - off]) / 2.0
+        if first == 0 and last > 0:
+            grad = np.concatenate([[(r[1] - r[0]) / 1.0], grad])
+        self._feed(np.abs(grad) < SETTLED, errs[:-1], first)
+        self._ref, self._e = r[-2:].copy(), errs[-1:].copy()
+        self.n += ref.size
+
+    def _feed(self, settled: np.ndarray, e: np.ndarray, k0: int) -> None:
+        """Settled flags and errors of samples k0 on."""
+        if settled.size and not settled[0] and self._start is not None:
+            self._close(k0)
+        bounds = [0, *(np.flatnonzero(np.diff(settled.astype(np.int8))) + 1).tolist(), settled.size]
+        for a, b in zip(bounds[:-1], bounds[1:]):
+            if a == b or not settled[a]:  # a == b: no flags
+                continue
+            if self._start is None:
+                self._start, self._tail, self._tail_k = k0 + a, np.zeros(0), k0 + a
+            self._tail = np.concatenate([self._tail, e[a:b]])
+            if b < settled.size:
+                self._close(k0 + b)
+            else:  # open: what lies before its last quarter's start at this length never will be in it
+                cut = self._start + int(0.75 * (k0 + b - self._start))
+                self._tail, self._tail_k = self._tail[cut - self._tail_k:], cut
+
+    @staticmethod
+    def _quarter(start: int | None, tail: np.ndarray, tail_k: int, end: int) -> np.ndarray | None:
+        if start is None or end - start <= PLATEAU_MIN:
+            return None
+        return tail[start + int(0.75 * (end - start)) - tail_k:]
+
+    def _close(self, end: int) -> None:
+        q = self._quarter(self._start, self._tail, self._tail_k, end)
+        if q is not None:
+            self._closed.append(q)
+            self._count, self._max = self._count + q.size, _top(self._max, q)
+        self._start, self._tail = None, np.zeros(0)
+
+    def result(self) -> dict[str, float]:
+        """steady_state_rms_m and steady_state_max_m, or nothing without a plateau (state unchanged)."""
+        closed, count, top = list(self._closed), self._count, self._max
+        start, tail, tail_k = self._start, self._tail, self._tail_k
+        if self._ref.size == 2 and abs((self._ref[1] - self._ref[0]) / 1.0) < SETTLED:  # the last sample
+            start, tail, tail_k = (self.n - 1, self._e, self.n - 1) if start is None else (
+                start, np.concatenate([tail, self._e]), tail_k)
+        if (q := self._quarter(start, tail, tail_k, self.n)) is not None:
+            closed, count, top = [*closed, q], count + q.size, _top(top, q)
+        if count == 0:
+            return {}
+        sq = self._sq + np.sum(np.concatenate(closed) ** 2) if closed else self._sq
+        return {"steady_state_rms_m": float(np.sqrt(sq / count)), "steady_state_max_m": float(top)}
+
+
+class Accumulator:
+    """`compute`'s metrics from the joined telemetry in chunks (`joined` of the whole run cut anywhere, empty or
+    one row too), in memory bounded by the chunk plus fixed state (`Distribution`, `Plateaus`). Counts, maxima,
+    samples_missing, duration, saturation are exact; a mean square sums per-chunk sums in float64, so over
+    several chunks an RMS may differ in the last bits from one np.mean of the run (one chunk: the same floats)."""
+
+    def __init__(self, period: float, transient_s: float, mode: str, omega_max: float, reference_kind: str,
+                 k_start: float | None = None, exact_values: int | None = EXACT_VALUES) -> None:
+        self.period, self.transient_s, self.mode, self.omega_max = period, transient_s, mode, omega_max
+        self.n, self._n_after, self._saturated, self._overruns = 0, 0, 0, 0
+        self._k0, self._k_first, self._k_last, self._t_last = k_start, None, None, None
+        self._sq = dict.fromkeys(("e", "after", "lvdt", "u"), 0.0)  # sums of squares
+        self._max: dict[str, Any] = {"e": None, "after": None}
+        self._plateaus = Plateaus() if reference_kind == "square" else None
+        timed = ("plant_lateness", "controller_lateness", "latency") if mode == "realtime" else ()
+        self._dist = {name: Distribution(exact_values) for name in (*timed, "plant_compute", "controller_compute")}
+
+    def add(self, k: np.ndarray, p: np.ndarray, c: np.ndarray) -> None:
+        """One chunk: the samples, their plant rows and their controller rows."""
+        if not k.shape[0] == p.shape[0] == c.shape[0]:
+            raise ChunkError(f"expected as many plant and controller rows as samples, got {k.shape[0]} samples, "
+                             f"{p.shape[0]} plant and {c.shape[0]} controller rows")
+        if k.size == 0:
+            return
+        if (self._k_last is not None and k[0] <= self._k_last) or np.any(np.diff(k) <= 0):
+            raise ChunkError(f"expected increasing samples after {self._k_last}, got a chunk of {k[0]:g} .. {k[-1]:g} "
+                             "not in order")
+        if self._k_first is None:
+            self._k_first, self._k0 = k[0], k[0] if self._k0 is None else self._k0
+        t = (k - self._k0) * self.period
+        e = p[:, PC["x"]] - c[:, CC["x_ref"]]
+        self.n, self._k_last, self._t_last = self.n + k.size, k[-1], t[-1]
+        self._sq["e"] += np.sum(e * e)
+        self._max["e"] = _top(self._max["e"], e)
+        after = t >= self.transient_s
+        if after.any():
+            self._n_after += int(np.sum(after))
+            self._sq["after"] += np.sum(e[after] ** 2)
+            self._max["after"] = _top(self._max["after"], e[after])
+            self._sq["lvdt"] += np.sum((c[:, CC["y_lvdt"]] - c[:, CC["x_ref"]])[after] ** 2)
+        u = c[:, CC["motor_cmd"]]
+        self._sq["u"] += np.sum(u * u)
+        self._saturated += int(np.sum(np.abs(u) >= self.omega_max * (1 - 1e-6)))
+        if self._plateaus is not None:
+            self._plateaus.add(c[:, CC["x_ref"]], e)
+        if self.mode == "realtime":
+            self._dist["plant_lateness"].add(p[:, PC["lateness_us"]])
+            self._dist["controller_lateness"].add(c[:, CC["lateness_us"]])
+            lat = p[:, PC["latency_us"]]
+            self._dist["latency"].add(lat[lat >= 0])
+            self._overruns += int(np.sum(p[:, PC["lateness_us"]] > 0.5 * self.period * 1e6))
+        self._dist["plant_compute"].add(p[:, PC["compute_us"]])
+        self._dist["controller_compute"].add(c[:, CC["compute_us"]])
+
+    def result(self, plant_rows: int, controller_rows: int) -> dict[str, Any]:
+        """`compute`'s dict for the chunks added so far (given the rows each side sent); state unchanged."""
+        m: dict[str, Any] = {"plant_rows": int(plant_rows), "controller_rows": int(controller_rows),
+                             "joined_rows": int(self.n)}
+        if self.n == 0:
+            m[NOT_MEASURED_KEY] = {"*": "no sample was recorded by both the plant and the controller"}
+            return m
+        m["duration_recorded_s"] = float(self._t_last + self.period)
+        m["tracking_rms_m"] = float(np.sqrt(self._sq["e"] / self.n))
+        m["tracking_max_m"] = float(self._max["e"])
+        if self._n_after:
+            m["tracking_rms_after_transient_m"] = float(np.sqrt(self._sq["after"] / self._n_after))
+            m["tracking_max_after_transient_m"] = float(self._max["after"])
+            m["tracking_rms_lvdt_m"] = float(np.sqrt(self._sq["lvdt"] / self._n_after))
+        else:
+            why = (f"no joined sample after transient_s = {self.transient_s:g} s (recorded {m['duration_recorded_s']:g} s)")
+            m[NOT_MEASURED_KEY] = dict.fromkeys(("tracking_rms_after_transient_m", "tracking_max_after_transient_m",
+                                                 "tracking_rms_lvdt_m"), why)
+        m["control_effort_rms_rad_s"] = float(np.sqrt(self._sq["u"] / self.n))
+        m["saturation_time_s"] = float(self._saturated * self.period)
+        m["samples_missing"] = int(self._k_last - self._k_first + 1 - self.n)
+        if self._plateaus is not None:
+            m.update(self._plateaus.result())
+        for name, dist in self._dist.items():
+            m.update(dist.summary(name))
+            if name == "latency":  # compute's order of keys
+                m["plant_overrun_cycles"] = self._overruns
+        return m
