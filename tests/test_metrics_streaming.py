@@ -249,8 +249,8 @@ def test_one_joined_sample_has_no_plateau():
     """np.gradient needs two samples: compute raised on a one-sample square run before; no plateau now."""
     plant, ctrl = rows(np.random.default_rng(8), np.array([100.0]), "square")
     with pytest.raises(ValueError, match="too small to calculate a numerical gradient"):
-        _before(plant, ctrl, PERIOD, 0.0, "lockstep", OMEGA, "square")
-    m = compute(plant, ctrl, PERIOD, 0.0, "lockstep", OMEGA, "square")
+        _before(plant, ctrl, PERIOD, TRANSIENT_S, "lockstep", OMEGA, "square")
+    m = compute(plant, ctrl, PERIOD, TRANSIENT_S, "lockstep", OMEGA, "square")
     assert m["joined_rows"] == 1 and "steady_state_rms_m" not in m
     assert_same(streamed(plant, ctrl, [0, 1], "lockstep", "square"), m)
 
