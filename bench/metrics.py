@@ -168,7 +168,7 @@ class Distribution:
     within 2**-11 of the values they interpolate between. The max is always exact (NaN as np.max)."""
 
     PER_US, LINEAR, SUB = 10.0, 2**20, 2**10  # linear bins per us, linear bins, bins per octave above them
-    NBINS = LINEAR + 32 * SUB  # 8.65 MB of int64 counts per sign
+    NBINS = LINEAR + 32 * SUB  # 4.3 MB of int32 counts per sign (a bin holds 2**31 values: 24 days at 1 kHz)
     TOP = float(np.nextafter(2.0**52, 0.0))
 
     def __init__(self, exact_values: int | None = EXACT_VALUES) -> None:
@@ -190,7 +190,7 @@ class Distribution:
             self._kept.append(values if self.exact_values is None else values.copy())  # a view keeps its whole chunk
             return
         if self._kept is not None:
-            kept, self._kept, self._pos = self._kept, None, np.zeros(self.NBINS, np.int64)
+            kept, self._kept, self._pos = self._kept, None, np.zeros(self.NBINS, np.int32)
             for v in kept:
                 self._count(v)
         self._count(values)
@@ -198,7 +198,7 @@ class Distribution:
     def _count(self, values: np.ndarray) -> None:
         v = values[~np.isnan(values)]
         if (v < 0).any():
-            self._neg = np.zeros(self.NBINS, np.int64) if self._neg is None else self._neg
+            self._neg = np.zeros(self.NBINS, np.int32) if self._neg is None else self._neg
             np.add.at(self._neg, self._bins(-v[v < 0]), 1)
         np.add.at(self._pos, self._bins(v[v >= 0]), 1)
 
@@ -218,7 +218,7 @@ class Distribution:
     def _percentiles(self, qs: tuple[float, ...]) -> list[float]:
         """np.percentile's linear method on the bins' middles (negatives' bins reversed in front), at most the max."""
         neg = self._neg if self._neg is not None else np.zeros(0, np.int64)
-        cum = np.cumsum(np.concatenate([neg[::-1], self._pos]))
+        cum = np.cumsum(np.concatenate([neg[::-1], self._pos]), dtype=np.int64)
         n = int(cum[-1])
 
         def value(rank: int) -> float:

@@ -26,9 +26,9 @@ from bench import telemetry_stream as ts
 from bench.errors import BenchError
 
 FILES = {"plant": "telemetry_plant.npy", "controller": "telemetry_controller.npy"}
-CHUNK_ROWS = 1 << 18  # rows per chunk read: 262,144 (about 30 MB a side at 14 columns)
-LATE_SLACK = 1 << 16  # samples a stream may run ahead of a row still to be placed (65 s at 1 kHz)
-FLUSH_ROWS = 1 << 17  # a stream's pending rows are sorted and written once there are this many
+CHUNK_ROWS = 1 << 16  # rows per chunk read: 65,536 (7 MB a side at 14 columns; a verdict holds a few chunks)
+LATE_SLACK = 1 << 15  # samples a stream may run ahead of a row still to be placed (33 s at 1 kHz)
+FLUSH_ROWS = 1 << 16  # a stream's pending rows are sorted and written once there are this many
 _HEADER_BYTES = 128  # a fixed .npy header, rewritten with the final shape on close
 _MAGIC = b"\x93NUMPY\x01\x00"
 

@@ -26,6 +26,9 @@ from protocols.telemetry import CONTROLLER_COLUMNS, PLANT, PLANT_COLUMNS
 
 NCOLS = {"plant": len(PLANT_COLUMNS), "controller": len(CONTROLLER_COLUMNS)}
 LATENESS = PLANT["lateness_us"]
+# timing percentiles exact up to this many samples (4.4 min at 1 kHz; 2 MB a quantity), then to 0.05 us
+# (bench/metrics.py Distribution): two accumulators of five quantities each stay under 50 MB
+EXACT_PERCENTILES = 2**18
 
 
 @dataclass(frozen=True)
@@ -152,13 +155,13 @@ def sample_metrics(ev: Evidence, tables: Tables) -> tuple[dict[str, Any], dict[s
     reach = bf.windows(found, settle)
     args = (period, plan.transient_s, plan.mode, plan.controller_config().model.omega_max,
             (plan.demand or plan.reference).get("kind", "seed"))
-    whole = metrics_mod.Accumulator(*args)
+    whole = metrics_mod.Accumulator(*args, exact_values=EXACT_PERCENTILES)
     outside: metrics_mod.Accumulator | None = None
     k_first, k_last, kept = 0, -1, 0
     for k, p, c in tables.joined():
         if outside is None:
             k_first = int(k[0])
-            outside = metrics_mod.Accumulator(*args, k_start=k_first)
+            outside = metrics_mod.Accumulator(*args, k_start=k_first, exact_values=EXACT_PERCENTILES)
         whole.add(k, p, c)
         keep = ~bf.mask(k, reach)
         outside.add(k[keep], p[keep], c[keep])
