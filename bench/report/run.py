@@ -6,11 +6,11 @@ import json
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from bench.errors import BenchError
 from bench.report import plots
 from bench.report.html import badge, criterion_outcome, figure_img, fmt, page, pre, run_outcome, section, table
+from bench.telemetry_stream import FILE_NAME as STREAM_FILE
+from bench.telemetry_tables import FILES, Tables
 
 
 def margin(c: dict[str, Any]) -> tuple[float | None, float | None]:
@@ -106,6 +106,14 @@ def _bench_faults(bf: dict[str, Any]) -> str:
                          rows) if rows else "")
 
 
+def _tables(run_dir: Path) -> Tables | None:
+    """The run's telemetry tables, read a chunk at a time (a killed run's stream is sorted into them
+    first); None when the run recorded neither."""
+    if all((run_dir / f).is_file() for f in FILES.values()) or (run_dir / STREAM_FILE).is_file():
+        return Tables.of_run(run_dir)
+    return None
+
+
 def render_run_report(run_dir: Path, with_plots: bool = True) -> Path:
     """Writes run_dir/report.html and returns its path. Without plots it costs milliseconds, not seconds
     (matplotlib draws about 20 axes): `hil-bench report RUN` draws them later."""
@@ -126,17 +134,14 @@ def render_run_report(run_dir: Path, with_plots: bool = True) -> Path:
     body.append(section("Verdict and criteria", criteria_table(crit) if crit else "<p>no criteria judged</p>"))
     body.append(section("Bench faults", _bench_faults(metrics.get("bench_faults") or {})))
     ev_rows, marks = _events(summary, record)
-    plant_p, ctrl_p = run_dir / "telemetry_plant.npy", run_dir / "telemetry_controller.npy"
     if not with_plots:
         body.append(section("Signals", f"<p>not drawn at the end of this run: <code>hil-bench report "
                                        f"{run_dir}</code> draws them</p>"))
-    elif plant_p.is_file() and ctrl_p.is_file():
-        plant, ctrl = np.load(plant_p), np.load(ctrl_p)
-        if plant.size and ctrl.size:
-            period = 1.0 / float(plan.get("plant", {}).get("io_hz", 1000.0))
-            imgs = [figure_img(fig, title) for title, fig in plots.series_figures(plant, ctrl, period, marks)]
-            body.append(section("Signals (dotted lines: the plan's scheduled events)", *imgs))
-            body.append(section("Timing histograms", figure_img(plots.timing_histograms(plant, ctrl), "timing")))
+    elif (tables := _tables(run_dir)) is not None and tables.rows("plant") and tables.rows("controller"):
+        period = 1.0 / float(plan.get("plant", {}).get("io_hz", 1000.0))
+        imgs = [figure_img(fig, title) for title, fig in plots.series_figures(tables, period, marks)]
+        body.append(section("Signals (dotted lines: the plan's scheduled events)", *imgs))
+        body.append(section("Timing histograms", figure_img(plots.timing_histograms(tables), "timing")))
     body.append(section("Faults and events", table(["t [s]", "source", "event"], ev_rows) if ev_rows
                         else "<p>no events</p>"))
     body.append(section("Frame counters", _frames(metrics)))
