@@ -20,6 +20,7 @@ import numpy as np
 
 from bench import plan as plan_mod
 from bench.benchfaults import OUTSIDE
+from bench.telemetry_tables import Tables
 from protocols import transport
 from protocols.transport import TransportSpec
 
@@ -122,8 +123,8 @@ def _session(settings: Settings, mode: str, duration_s: float, rate_hz: float = 
 
     plan = _session_plan(mode, duration_s, rate_hz, settings.spec, extra, settings.fifo)
     rec = Session(plan, settings.runs_dir, progress=False).run()
-    plant_t = np.load(rec.run_dir / "telemetry_plant.npy")
-    ctrl_t = np.load(rec.run_dir / "telemetry_controller.npy")
+    tables = Tables(rec.run_dir)  # a benchmark session is short: its tables are read whole
+    plant_t, ctrl_t = tables.load("plant"), tables.load("controller")
     from bench.metrics import CC, PC
 
     m = rec.metrics

@@ -8,9 +8,11 @@ from pathlib import Path
 import numpy as np
 
 from bench.cli.show import resolve_run
-from bench.metrics import joined
+from bench.telemetry_tables import Tables
 from protocols.telemetry import CONTROLLER_COLUMNS as CTRL
 from protocols.telemetry import PLANT_COLUMNS as PLANT
+
+READ_ROWS = 1 << 16  # joined rows written at a time: the export holds one chunk, whatever the run's length
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -22,13 +24,17 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """One CSV row per sample both sides recorded, written a chunk at a time. A run whose supervisor
+    was killed has only its telemetry stream: its tables are sorted from it first (into the run folder)."""
     d = resolve_run(args.run, args.runs_dir)
-    plant = np.load(d / "telemetry_plant.npy")
-    ctrl = np.load(d / "telemetry_controller.npy")
-    k, p, c = joined(plant, ctrl)
+    tables = Tables.of_run(d)
     header = ["sample"] + [f"plant_{n}" for n in PLANT[1:]] + [f"ctrl_{n}" for n in CTRL[1:]]
     out = args.output or d / "signals.csv"
-    data = np.column_stack([k, p[:, 1:], c[:, 1:]])
-    np.savetxt(out, data, delimiter=",", header=",".join(header), comments="", fmt="%.9g")
-    print(f"{data.shape[0]} rows -> {out}")
+    rows = 0
+    with out.open("w") as fh:
+        fh.write(",".join(header) + "\n")
+        for k, p, c in tables.joined(READ_ROWS):
+            np.savetxt(fh, np.column_stack([k, p[:, 1:], c[:, 1:]]), delimiter=",", fmt="%.9g")
+            rows += k.size
+    print(f"{rows} rows -> {out}")
     return 0
