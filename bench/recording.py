@@ -10,6 +10,7 @@ from __future__ import annotations
 import struct
 import threading
 import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import can
@@ -223,16 +224,27 @@ def log_parts(run_dir: Path, stem: str, suffix: str) -> list[Path]:
     return [*parts, base] if base.is_file() else parts
 
 
+CAN_LOG_READERS = (("blf", can.BLFReader), ("log", can.CanutilsLogReader), ("asc", can.ASCReader))
+
+
+def can_log_formats(run_dir: Path, stem: str = "can") -> list[Callable[[], Iterator[can.Message]]]:
+    """Each format of a run's CAN log that has a non-empty file, best first (the BLF, then the candump
+    .log, then the ASC): a function that gives its messages one at a time, every part in order. A
+    format may fail partway (an unclosed BLF, a torn last line): its caller then takes the next."""
+    out: list[Callable[[], Iterator[can.Message]]] = []
+    for suffix, reader in CAN_LOG_READERS:
+        parts = log_parts(run_dir, stem, suffix)
+        if parts and any(p.stat().st_size for p in parts):
+            out.append(lambda parts=parts, reader=reader: (msg for p in parts for msg in reader(str(p))))
+    return out
+
+
 def read_can_log(run_dir: Path, stem: str = "can") -> list[can.Message]:
     """A run's CAN log: the BLF, or the candump .log or ASC when the BLF is missing or incomplete
     (it is only whole once closed; the .log is flushed every few ms, the ASC every second)."""
-    readers = (("blf", can.BLFReader), ("log", can.CanutilsLogReader), ("asc", can.ASCReader))
-    for suffix, reader in readers:
-        parts = log_parts(run_dir, stem, suffix)
-        if not parts or all(p.stat().st_size == 0 for p in parts):
-            continue
+    for messages in can_log_formats(run_dir, stem):
         try:
-            return [msg for p in parts for msg in reader(str(p))]
+            return list(messages())
         except Exception:  # noqa: S112 - an unclosed BLF, a torn last line: the next format has it
             continue
     raise BenchError(f"{run_dir}: expected {stem}.blf, {stem}.log or {stem}.asc, found none readable")
