@@ -225,6 +225,7 @@ def log_parts(run_dir: Path, stem: str, suffix: str) -> list[Path]:
 
 
 CAN_LOG_READERS = (("blf", can.BLFReader), ("log", can.CanutilsLogReader), ("asc", can.ASCReader))
+BLF_HEADER = struct.Struct("<4sLBBBBBBBBQQLL8H8H")  # python-can's (can/io/blf.py): field 10 is the file's size
 
 
 def can_log_formats(run_dir: Path, stem: str = "can") -> list[Callable[[], Iterator[can.Message]]]:
@@ -234,9 +235,20 @@ def can_log_formats(run_dir: Path, stem: str = "can") -> list[Callable[[], Itera
     out: list[Callable[[], Iterator[can.Message]]] = []
     for suffix, reader in CAN_LOG_READERS:
         parts = log_parts(run_dir, stem, suffix)
-        if parts and any(p.stat().st_size for p in parts):
-            out.append(lambda parts=parts, reader=reader: (msg for p in parts for msg in reader(str(p))))
+        if not parts or not any(p.stat().st_size for p in parts):
+            continue
+        if suffix == "blf" and not all(_blf_closed(p) for p in parts):
+            continue  # a killed recorder's BLF reads without an error but stops at its last full container
+        out.append(lambda parts=parts, reader=reader: (msg for p in parts for msg in reader(str(p))))
     return out
+
+
+def _blf_closed(path: Path) -> bool:
+    """python-can writes a BLF's size into its header when it closes the file (144, the header's own
+    size, until then): a header that gives another size than the file's is unclosed or cut."""
+    with path.open("rb") as fh:
+        head = fh.read(BLF_HEADER.size)
+    return len(head) == BLF_HEADER.size and head[:4] == b"LOGG" and BLF_HEADER.unpack(head)[10] == path.stat().st_size
 
 
 def read_can_log(run_dir: Path, stem: str = "can") -> list[can.Message]:

@@ -1,6 +1,6 @@
 """Replay reads the CAN log a message at a time and compares each command once its sample is old:
 the same result with any window, across the 16-bit counter's wraps, and from the candump .log
-when the BLF is unreadable (a killed supervisor's)."""
+when the BLF is cut or unreadable (a killed supervisor's)."""
 
 from __future__ import annotations
 
@@ -35,5 +35,8 @@ def test_replay_of_a_run_across_counter_wraps_is_the_same_with_any_window_and_fr
     assert res.first_mismatch is None and res.commands_compared >= 2990 and res.max_abs_diff <= res.lsb, res
     monkeypatch.setattr(replay_mod, "WINDOW", 8)  # settled every 8 samples: nothing paired differently
     assert replay_mod.replay(rec.run_dir) == res
-    (rec.run_dir / "can.blf").write_bytes(b"LOGG torn")  # an unreadable BLF: the .log has the run
+    blf = (rec.run_dir / "can.blf").read_bytes()
+    (rec.run_dir / "can.blf").write_bytes(blf[:len(blf) // 2])  # cut, as a killed recorder leaves it: it reads
+    assert replay_mod.replay(rec.run_dir) == res                  # without an error, but the .log has the whole run
+    (rec.run_dir / "can.blf").write_bytes(b"LOGG torn")  # an unreadable BLF
     assert replay_mod.replay(rec.run_dir) == res
