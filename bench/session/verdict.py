@@ -110,6 +110,9 @@ def assemble(ev: Evidence, tables: Tables, per_sample: dict[str, Any], procs: di
         m["gateway"] = procs["gateway"]["report"].get("sides", {})
     m.update(faults.reaction_metrics(plan, tables, procs, events))
     m.update(wire_counts(procs))
+    if "lvdt_never_sent" in m and "samples_missing" in m:
+        lost = m.get("lvdt_lost_on_wire", 0) + 4 * sum(m["telemetry_batch_gaps"].values())  # a batch: <= 4 rows
+        m["samples_unaccounted"] = max(0, m["samples_missing"] - m["lvdt_never_sent"] - lost)
     return m
 
 
