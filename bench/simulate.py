@@ -37,6 +37,27 @@ def _quanta() -> tuple[float, float]:
     return codec.scale("EHA_LVDT", "Position"), codec.scale("EHA_MotorSpeedCmd", "SpeedCmd")
 
 
+_REFERENCES: dict[tuple[Any, ...], np.ndarray] = {}
+_REFERENCES_KEPT = 4
+
+
+def _reference(reference: dict[str, Any], n: int, period: float) -> np.ndarray:
+    """The reference table, built once per (reference, n, period): every run of a campaign's case
+    shares it (a square wave's prefilter is a Python loop over the samples). The kernel only reads
+    it. Keyed by repr and hex, so 1 and 1.0 or 0.0 and -0.0 are never taken for each other; a file
+    reference is read afresh every time."""
+    if reference.get("kind") == "file":
+        return reference_table(reference, n, period)
+    key = (tuple(sorted((k, repr(v)) for k, v in reference.items())), n, float(period).hex())
+    table = _REFERENCES.get(key)
+    if table is None:
+        table = reference_table(reference, n, period)
+        if len(_REFERENCES) >= _REFERENCES_KEPT:
+            del _REFERENCES[next(iter(_REFERENCES))]
+        _REFERENCES[key] = table
+    return table
+
+
 @njit(cache=True)
 def _loop(n, nsub, h, s, pp, cst, cp, cg, ref, fex, noise, sp, delay, lsb_x, lsb_u, internals, rec):  # noqa: ANN001
     """The closed loop, one row of rec per control period. Module-level and free of captured values,
@@ -115,7 +136,7 @@ def simulate(
     """Run plant and controller in lockstep at the controller's rate, no transport delay."""
     period = controller.period
     n = int(round(duration_s / period))
-    ref = reference_table(reference, n, period)
+    ref = _reference(reference, n, period)
     fex = np.zeros(n) if external_force is None else np.asarray(external_force, float)
     noise = sensors.NoiseSource(seed, sensors.STREAM_LVDT).take(n)
     s = model.initial_state(plant.p0)

@@ -11,7 +11,8 @@ disturbance observer needs; its process noise q_d sets the observer's bandwidth.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import functools
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -27,11 +28,10 @@ class EstimatorDesign:
     r: float  # measurement variance, m^2
 
     def matrices(self) -> np.ndarray:
-        """Flat [phi (16), gam (4), kalman gain (4)] for the kernel."""
-        phi, gam = discretise(self._a(), self._b(), self.period)
-        q = np.diag([0.0, 0.0, self.q_a * self.period, self.q_d * self.period])
-        k = steady_state_gain(phi, q, self.r)
-        return np.concatenate([phi.ravel(), gam, k]).astype(np.float64)
+        """Flat [phi (16), gam (4), kalman gain (4)] for the kernel: a fresh copy of the design's, which
+        is computed once per design (every run of a campaign's case shares one; the Riccati
+        iteration costs milliseconds)."""
+        return _matrices(self, tuple(float(getattr(self, f.name)).hex() for f in fields(self))).copy()
 
     def _a(self) -> np.ndarray:
         return np.array(
@@ -40,6 +40,15 @@ class EstimatorDesign:
 
     def _b(self) -> np.ndarray:
         return np.array([0, 0, self.b0, 0], float)
+
+
+@functools.lru_cache(maxsize=256)
+def _matrices(design: EstimatorDesign, bits: tuple[str, ...]) -> np.ndarray:
+    """Keyed by the exact bits too: designs equal as numbers (0.0 and -0.0) may not give equal matrices."""
+    phi, gam = discretise(design._a(), design._b(), design.period)
+    q = np.diag([0.0, 0.0, design.q_a * design.period, design.q_d * design.period])
+    k = steady_state_gain(phi, q, design.r)
+    return np.concatenate([phi.ravel(), gam, k]).astype(np.float64)
 
 
 def expm(m: np.ndarray) -> np.ndarray:

@@ -61,7 +61,18 @@ class NoiseSource:
         return float(v)
 
     def take(self, n: int) -> np.ndarray:
-        return np.array([self.next() for _ in range(n)])
+        """The next n samples, the same as n calls of `next` (block by block: an in-process run takes 40,000+)."""
+        out = np.empty(n)
+        i = 0
+        while i < n:
+            if self._i == self.BLOCK:
+                self._rng.standard_normal(out=self._buf)
+                self._i = 0
+            m = min(n - i, self.BLOCK - self._i)
+            out[i : i + m] = self._buf[self._i : self._i + m]
+            self._i += m
+            i += m
+        return out
 
 
 STREAM_LVDT, STREAM_PA, STREAM_PB, STREAM_ENC, STREAM_FAULT = range(5)

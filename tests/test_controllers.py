@@ -113,3 +113,20 @@ def test_reproduce_writes_the_chapter_comparison_and_meets_the_preset_targets(tm
     for c in cases.values():
         v = c["rms_m"]
         assert (f"{v * 1e6:.3f} um" if abs(v) < 1e-5 else f"{v * 1e3:.4f} mm") in r.stdout, c["plan"]
+
+
+def test_estimator_matrices_are_computed_once_per_design_and_handed_out_as_copies():
+    from controller_target import estimator
+
+    design = from_dict({"kind": "rbsc", "preset": "tuned"}).estimator()
+    phi, gam = estimator.discretise(design._a(), design._b(), design.period)
+    q = np.diag([0.0, 0.0, design.q_a * design.period, design.q_d * design.period])
+    direct = np.concatenate([phi.ravel(), gam, estimator.steady_state_gain(phi, q, design.r)])
+    first = design.matrices()
+    assert first.tobytes() == direct.tobytes()  # bit for bit what the design computes
+    first[:] = 0.0  # a caller's array is its own: the next one is untouched
+    assert design.matrices().tobytes() == direct.tobytes()
+    hits = estimator._matrices.cache_info().hits
+    ControllerConfig(kind="rbsc", kr=40.0, kri=1600.0, est_q_d=0.0, sensor_resolution_m=1e-6,
+                     sensor_noise_m=3e-7).gains_array()  # an equal design built anew: served from the cache
+    assert estimator._matrices.cache_info().hits == hits + 1

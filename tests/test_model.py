@@ -98,3 +98,15 @@ def test_constant_sigma1_negatively_damps_the_hydraulic_mode_and_the_refinement_
     refined = analysis.damping_table(dataclasses.replace(load_preset("seed-table1"), sigma1_vd=0.015), speeds)
     assert min(m.damping_ratio for m in refined) > 0.0
     assert load_preset("realistic").sigma1_vd == 0.015
+
+
+@pytest.mark.parametrize("sizes", [(1, 4095, 4097, 3), (10000,), (0, 4096, 5000, 0, 1)])
+def test_noise_take_is_the_same_samples_as_next_one_by_one(sizes):
+    from plant_emulator.sensors import NoiseSource
+
+    taken, stepped = NoiseSource(7, 0), NoiseSource(7, 0)
+    for n in sizes:
+        block = taken.take(n)
+        assert block.dtype == np.float64 and block.shape == (n,)
+        assert block.tolist() == [stepped.next() for _ in range(n)]
+    assert taken.next() == stepped.next()  # and both stand at the same sample afterwards

@@ -20,7 +20,7 @@ from bench.campaign.spec import Campaign
 from bench.campaign.variables import Variable
 from bench.outcomes import CriterionOutcome, RunOutcome, run_outcome
 from bench.plan import Plan
-from bench.simulate import SimResult, simulate
+from bench.simulate import COL, SimResult, simulate
 from controller_target.config import ControllerConfig
 from controller_target.node import TELEMETRY_COLUMNS as CTRL_COLUMNS
 from plant_emulator.node import TELEMETRY_COLUMNS as PLANT_COLUMNS
@@ -59,6 +59,14 @@ def apply(plan: Plan, values: dict[str, Any], variables: tuple[Variable, ...]) -
     return plant, cfg, ref
 
 
+# where each telemetry column comes from in the simulation (the timing columns stay zero)
+_TIMING = ("lateness_us", "compute_us", "latency_us")
+_PLANT_TO = np.array([i for i, name in enumerate(PLANT_COLUMNS) if i and name not in _TIMING])
+_PLANT_FROM = np.array([COL[PLANT_COLUMNS[i]] for i in _PLANT_TO])
+_CTRL_TO = np.array([i for i, name in enumerate(CTRL_COLUMNS) if i and name not in _TIMING])
+_CTRL_FROM = np.array([COL[CTRL_COLUMNS[i]] for i in _CTRL_TO])
+
+
 def telemetry(res: SimResult) -> tuple[np.ndarray, np.ndarray]:
     """The simulation as the plant's and controller's telemetry tables (timing columns zero)."""
     n = res.data.shape[0]
@@ -66,13 +74,8 @@ def telemetry(res: SimResult) -> tuple[np.ndarray, np.ndarray]:
     plant = np.zeros((n, len(PLANT_COLUMNS)))
     ctrl = np.zeros((n, len(CTRL_COLUMNS)))
     plant[:, 0] = ctrl[:, 0] = k
-    for i, name in enumerate(PLANT_COLUMNS[1:], 1):
-        if name in ("lateness_us", "compute_us", "latency_us"):
-            continue
-        plant[:, i] = res.col(name)
-    for i, name in enumerate(CTRL_COLUMNS[1:], 1):
-        if name not in ("lateness_us", "compute_us"):
-            ctrl[:, i] = res.col(name)
+    plant[:, _PLANT_TO] = res.data[:, _PLANT_FROM]
+    ctrl[:, _CTRL_TO] = res.data[:, _CTRL_FROM]
     return plant, ctrl
 
 
@@ -90,15 +93,21 @@ def judge(case_criteria: tuple[Any, ...], metrics: dict[str, Any]) -> tuple[RunO
     return run_outcome(outs), outs
 
 
-def run_one(c: Campaign, spec: RunSpec) -> dict[str, Any]:
-    """The run's row: run, case, point, draw, seed, the varied values, every metric, verdict, error."""
+def run_one(c: Campaign, spec: RunSpec, plans: dict[int, Plan] | None = None) -> dict[str, Any]:
+    """The run's row: run, case, point, draw, seed, the varied values, every metric, verdict, error.
+
+    plans: the cases' plans already loaded (run_batch loads each once per batch, not per run)."""
     case = c.cases[spec.case]
     row: dict[str, Any] = {"run": spec.run, "case": case.name, "point": spec.point, "draw": spec.draw, "seed": spec.seed}
     row.update(spec.values)
     metrics: dict[str, Any] = {}
     error = ""
     try:
-        plan = case.load_plan()
+        plan = plans.get(spec.case) if plans is not None else None
+        if plan is None:
+            plan = case.load_plan()
+            if plans is not None:
+                plans[spec.case] = plan
         plant, cfg, ref = apply(plan, spec.value_map, c.variables)
         with np.errstate(all="ignore"):  # a draw that destabilises the loop gives NaN: judged FAIL, not a crash
             res = simulate(plant, cfg, ref, c.duration_s, seed=spec.seed, substeps=plan.plant.substeps)
@@ -118,7 +127,8 @@ def run_one(c: Campaign, spec: RunSpec) -> dict[str, Any]:
 
 
 def run_batch(c: Campaign, specs: list[RunSpec]) -> list[dict[str, Any]]:
-    return [run_one(c, s) for s in specs]
+    plans: dict[int, Plan] = {}
+    return [run_one(c, s, plans) for s in specs]
 
 
 def warm() -> str:
