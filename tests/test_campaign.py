@@ -225,3 +225,18 @@ def test_the_benchmark_scenario_is_a_valid_campaign():
 
     c = spec.from_dict(SCENARIO, source="benchmark")
     assert c.runs == 1000 and c.duration_s == 40.0 and c.cases[0].load_plan().plant.preset == "realistic"
+
+
+def test_a_runs_telemetry_is_the_simulation_in_the_nodes_columns():
+    import numpy as np
+
+    from bench.campaign.runner import telemetry
+    from bench.simulate import COLUMNS, SimResult
+    from protocols.telemetry import CONTROLLER_COLUMNS, PLANT_COLUMNS
+
+    res = SimResult(np.random.default_rng(3).normal(size=(50, len(COLUMNS))), 1e-3)
+    for table, columns in zip(telemetry(res), (PLANT_COLUMNS, CONTROLLER_COLUMNS)):
+        assert table.shape == (50, len(columns)) and table.flags.c_contiguous
+        for i, name in enumerate(columns):
+            expected = (np.arange(50.0) if name == "k" else np.zeros(50) if name.endswith("_us") else res.col(name))
+            assert table[:, i].tobytes() == expected.tobytes(), name

@@ -59,23 +59,27 @@ def apply(plan: Plan, values: dict[str, Any], variables: tuple[Variable, ...]) -
     return plant, cfg, ref
 
 
-# where each telemetry column comes from in the simulation (the timing columns stay zero)
+# each telemetry column's source column in the simulation; the counter k and the timing columns are
+# filled after the gather (one gather is twice as fast as copying column by column)
 _TIMING = ("lateness_us", "compute_us", "latency_us")
-_PLANT_TO = np.array([i for i, name in enumerate(PLANT_COLUMNS) if i and name not in _TIMING])
-_PLANT_FROM = np.array([COL[PLANT_COLUMNS[i]] for i in _PLANT_TO])
-_CTRL_TO = np.array([i for i, name in enumerate(CTRL_COLUMNS) if i and name not in _TIMING])
-_CTRL_FROM = np.array([COL[CTRL_COLUMNS[i]] for i in _CTRL_TO])
+
+
+def _sources(columns: tuple[str, ...]) -> tuple[np.ndarray, list[int]]:
+    blank = [i for i, name in enumerate(columns) if name == "k" or name in _TIMING]
+    return np.array([0 if i in blank else COL[name] for i, name in enumerate(columns)]), blank
+
+
+_PLANT_FROM, _PLANT_BLANK = _sources(PLANT_COLUMNS)
+_CTRL_FROM, _CTRL_BLANK = _sources(CTRL_COLUMNS)
 
 
 def telemetry(res: SimResult) -> tuple[np.ndarray, np.ndarray]:
     """The simulation as the plant's and controller's telemetry tables (timing columns zero)."""
-    n = res.data.shape[0]
-    k = np.arange(n, dtype=float)
-    plant = np.zeros((n, len(PLANT_COLUMNS)))
-    ctrl = np.zeros((n, len(CTRL_COLUMNS)))
-    plant[:, 0] = ctrl[:, 0] = k
-    plant[:, _PLANT_TO] = res.data[:, _PLANT_FROM]
-    ctrl[:, _CTRL_TO] = res.data[:, _CTRL_FROM]
+    plant = np.take(res.data, _PLANT_FROM, axis=1)  # C-ordered like the nodes' tables (res.data[:, idx] is not)
+    ctrl = np.take(res.data, _CTRL_FROM, axis=1)
+    plant[:, _PLANT_BLANK] = 0.0
+    ctrl[:, _CTRL_BLANK] = 0.0
+    plant[:, 0] = ctrl[:, 0] = np.arange(res.data.shape[0], dtype=float)
     return plant, ctrl
 
 
