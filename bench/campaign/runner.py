@@ -20,7 +20,7 @@ from bench.campaign.spec import Campaign
 from bench.campaign.variables import Variable
 from bench.outcomes import CriterionOutcome, RunOutcome, run_outcome
 from bench.plan import Plan
-from bench.simulate import SimResult, simulate
+from bench.simulate import COL, SimResult, simulate
 from controller_target.config import ControllerConfig
 from controller_target.node import TELEMETRY_COLUMNS as CTRL_COLUMNS
 from plant_emulator.node import TELEMETRY_COLUMNS as PLANT_COLUMNS
@@ -59,20 +59,27 @@ def apply(plan: Plan, values: dict[str, Any], variables: tuple[Variable, ...]) -
     return plant, cfg, ref
 
 
+# each telemetry column's source column in the simulation; the counter k and the timing columns are
+# filled after the gather (one gather is twice as fast as copying column by column)
+_TIMING = ("lateness_us", "compute_us", "latency_us")
+
+
+def _sources(columns: tuple[str, ...]) -> tuple[np.ndarray, list[int]]:
+    blank = [i for i, name in enumerate(columns) if name == "k" or name in _TIMING]
+    return np.array([0 if i in blank else COL[name] for i, name in enumerate(columns)]), blank
+
+
+_PLANT_FROM, _PLANT_BLANK = _sources(PLANT_COLUMNS)
+_CTRL_FROM, _CTRL_BLANK = _sources(CTRL_COLUMNS)
+
+
 def telemetry(res: SimResult) -> tuple[np.ndarray, np.ndarray]:
     """The simulation as the plant's and controller's telemetry tables (timing columns zero)."""
-    n = res.data.shape[0]
-    k = np.arange(n, dtype=float)
-    plant = np.zeros((n, len(PLANT_COLUMNS)))
-    ctrl = np.zeros((n, len(CTRL_COLUMNS)))
-    plant[:, 0] = ctrl[:, 0] = k
-    for i, name in enumerate(PLANT_COLUMNS[1:], 1):
-        if name in ("lateness_us", "compute_us", "latency_us"):
-            continue
-        plant[:, i] = res.col(name)
-    for i, name in enumerate(CTRL_COLUMNS[1:], 1):
-        if name not in ("lateness_us", "compute_us"):
-            ctrl[:, i] = res.col(name)
+    plant = np.take(res.data, _PLANT_FROM, axis=1)  # C-ordered like the nodes' tables (res.data[:, idx] is not)
+    ctrl = np.take(res.data, _CTRL_FROM, axis=1)
+    plant[:, _PLANT_BLANK] = 0.0
+    ctrl[:, _CTRL_BLANK] = 0.0
+    plant[:, 0] = ctrl[:, 0] = np.arange(res.data.shape[0], dtype=float)
     return plant, ctrl
 
 
@@ -90,15 +97,21 @@ def judge(case_criteria: tuple[Any, ...], metrics: dict[str, Any]) -> tuple[RunO
     return run_outcome(outs), outs
 
 
-def run_one(c: Campaign, spec: RunSpec) -> dict[str, Any]:
-    """The run's row: run, case, point, draw, seed, the varied values, every metric, verdict, error."""
+def run_one(c: Campaign, spec: RunSpec, plans: dict[int, Plan] | None = None) -> dict[str, Any]:
+    """The run's row: run, case, point, draw, seed, the varied values, every metric, verdict, error.
+
+    plans: the cases' plans already loaded (run_batch loads each once per batch, not per run)."""
     case = c.cases[spec.case]
     row: dict[str, Any] = {"run": spec.run, "case": case.name, "point": spec.point, "draw": spec.draw, "seed": spec.seed}
     row.update(spec.values)
     metrics: dict[str, Any] = {}
     error = ""
     try:
-        plan = case.load_plan()
+        plan = plans.get(spec.case) if plans is not None else None
+        if plan is None:
+            plan = case.load_plan()
+            if plans is not None:
+                plans[spec.case] = plan
         plant, cfg, ref = apply(plan, spec.value_map, c.variables)
         with np.errstate(all="ignore"):  # a draw that destabilises the loop gives NaN: judged FAIL, not a crash
             res = simulate(plant, cfg, ref, c.duration_s, seed=spec.seed, substeps=plan.plant.substeps)
@@ -118,7 +131,8 @@ def run_one(c: Campaign, spec: RunSpec) -> dict[str, Any]:
 
 
 def run_batch(c: Campaign, specs: list[RunSpec]) -> list[dict[str, Any]]:
-    return [run_one(c, s) for s in specs]
+    plans: dict[int, Plan] = {}
+    return [run_one(c, s, plans) for s in specs]
 
 
 def warm() -> str:
