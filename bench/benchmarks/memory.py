@@ -71,9 +71,10 @@ def _plan(hours: float) -> Any:
 
     d = plan_mod.load("soak").to_dict()
     d.pop("resolved")
-    # the wire's criteria need the nodes' reports, which a synthetic stream has not
+    # the wire's and the missing samples' criteria need the nodes' reports, which a synthetic stream has not
+    needs_nodes = ("lvdt_lost_on_wire", "commands_lost_on_wire", "samples_unaccounted")
     d.update(name="synthetic-soak", duration_s=hours * 3600.0, transport="virtual:synthetic",
-             criteria=[c for c in d["criteria"] if "on_wire" not in c["metric"]])
+             criteria=[c for c in d["criteria"] if c["metric"] not in needs_nodes])
     return plan_mod.from_dict(d, source="synthetic")
 
 

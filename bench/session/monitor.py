@@ -19,6 +19,7 @@ from bench.session.ending import Ending
 from protocols.telemetry import PLANT as PC
 
 RSS_EVERY_S = 5.0  # resident memory of every process, sampled for soak runs
+LIVE_FAULT_EVENTS = 200  # bench faults logged as run events as they happen (the 60-minute soak saw 4,025)
 
 
 def wall_limit(plan: Plan) -> float:
@@ -44,6 +45,7 @@ class Monitor:
         self.log = log
         self.scanner = bf.LiveScanner(1.0 / plan.plant.io_hz, bf.Tolerance.from_dict(plan.bench_faults))
         self.supervisor_faults: list[bf.Fault] = []  # the monitor's own lateness, judged with the plant's
+        self.live_faults = 0  # significant bench faults seen as they happened
 
     def bench_faults(self, plant_rows: object, tick_late_s: float, k_before: int | None) -> None:
         """Bench timing faults as they happen: in the plant's new rows, and this loop's own lateness."""
@@ -55,11 +57,18 @@ class Monitor:
             self.supervisor_faults.append(f)
             found.append(f)
         for f in (f for f in found if f.significant(self.scanner.tol.late_periods)):
-            self.rrd.event(f.first, f.describe(), level="WARN")
-            if self.log is not None:
-                self.log(RunEvent(time.time(), "bench", "bench_fault", f.describe(), f.first,
-                                  {"kind": f.kind, "last_sample": f.last, "swallowed": f.swallowed,
-                                   "worst_late_us": f.worst_late_us}))
+            self.rrd.event(f.first, f.describe(), level="WARN")  # every one, on disk
+            self.live_faults += 1
+            if self.log is None or self.live_faults > LIVE_FAULT_EVENTS + 1:
+                continue
+            if self.live_faults > LIVE_FAULT_EVENTS:  # a soak has thousands: the run's events stay bounded
+                self.log(RunEvent(time.time(), "bench", "bench_faults_more", f"more than {LIVE_FAULT_EVENTS} bench "
+                                  "faults: the rest are in recording.rrd, and every window in summary.json "
+                                  "metrics.bench_faults", f.first))
+                continue
+            self.log(RunEvent(time.time(), "bench", "bench_fault", f.describe(), f.first,
+                              {"kind": f.kind, "last_sample": f.last, "swallowed": f.swallowed,
+                               "worst_late_us": f.worst_late_us}))
 
     def sample_rss(self, t: float) -> None:
         for name, pid in {"supervisor": os.getpid(), **self.children.pids()}.items():
