@@ -18,8 +18,9 @@ ROOT = Path(__file__).resolve().parent.parent
 @pytest.mark.isolated
 def test_bench_writes_baselines_ratios_and_costs(tmp_path):
     out = tmp_path / "bench.json"
-    r = subprocess.run([sys.executable, "-m", "bench", "bench", "--quick", "--skip", "realtime,lockstep,sweep,gateway,fuzz",
-                        "--baseline-duration", "1", "--round-trips", "300", "--transport", "isolated",
+    r = subprocess.run([sys.executable, "-m", "bench", "bench", "--quick",
+                        "--skip", "realtime,lockstep,sweep,gateway,fuzz,campaign", "--baseline-duration", "1",
+                        "--round-trips", "300", "--transport", "isolated",
                         "--runs-dir", str(tmp_path), "--out", str(out)],
                        capture_output=True, text=True, timeout=110, cwd=ROOT)
     assert r.returncode == 0, r.stdout + r.stderr

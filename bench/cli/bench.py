@@ -35,7 +35,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--cpu", default="", help="pin the bare baselines to this taskset CPU list (default: no pinning)")
     p.add_argument("--runs-dir", type=Path, default=Path("runs"), help="where the sessions' run folders go")
     p.add_argument("--skip", default="",
-                   help="comma-separated parts to skip: baselines,realtime,lockstep,gateway,fuzz,sweep,inprocess")
+                   help="comma-separated parts to skip: baselines,realtime,lockstep,gateway,fuzz,sweep,inprocess,campaign")
 
 
 def _ratio(a: float | None, b: float | None) -> float | None:
@@ -124,6 +124,13 @@ def run(args: argparse.Namespace) -> int:
         out["sweep"] = sweep
         sustained = [s["rate_hz"] for s in sweep if s["sustained"]]
         out["highest_rate_sustained_hz"] = max(sustained) if sustained else None
+    if "campaign" not in skip:  # campaign throughput (bench/campaign/benchmark.py), the same figures as campaign --benchmark
+        from bench.campaign import benchmark as campaign_benchmark
+
+        n = 200 if quick else 1000
+        step(f"campaign throughput, {n} in-process runs of the 40 s scenario, 1 and 2 workers, Dask on loopback")
+        campaign_benchmark.main(argparse.Namespace(runs=n, workers=0, runs_dir=runs_dir, cluster=""))
+        out["campaign"] = json.loads(next(runs_dir.glob("*-campaign-benchmark/benchmark.json")).read_text())
     out["loadavg_end"] = list(os.getloadavg())
     out["wall_s"] = time.monotonic() - t0
     out.update(_derived(out))
