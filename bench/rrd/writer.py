@@ -80,9 +80,8 @@ class RerunWriter:
             if rows is not None and rows.size:
                 self._buf[src].append(rows.astype(np.float64))
                 newest = max(newest, int(rows[-1, 0]))
-        now = time.time()
-        if newest >= 0 and (not self._arrivals or (newest > self._arrivals[-1][1] and now - self._arrivals[-1][0] >= 1.0)):
-            self._arrivals.append((now, newest))  # one a second: an hour costs 3,600 entries, not 18,000
+        if newest >= 0 and (not self._arrivals or newest > self._arrivals[-1][1]):
+            self._arrivals.append((time.time(), newest))
         if sum(len(b) for b in self._buf[PLANT]) >= BATCH_ROWS or sum(len(b) for b in self._buf[CTRL]) >= BATCH_ROWS:
             self.flush()
 
@@ -113,8 +112,8 @@ class RerunWriter:
 
     def sample_at(self, wall: float) -> int:
         """The sample that was newest when telemetry arrived at `wall` (epoch seconds); before the
-        first row the first sample, after the last the last one. Precise to about a second (an arrival is
-        noted once a second, so a soak's list stays small)."""
+        first row the first sample, after the last the last one. Precise to the telemetry's delivery
+        (batches of 4 rows, read every 0.2 s)."""
         if not self._arrivals:
             return 0
         i = bisect.bisect_right(self._arrivals, (wall, float("inf")))
