@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import struct
 import zlib
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -41,24 +42,31 @@ class StreamWriter:
         self._fh.close()
 
 
+def blocks(path: Path) -> Iterator[tuple[str, np.ndarray]]:
+    """(stream name, rows) of each complete block, read one at a time, up to the first torn block."""
+    with path.open("rb") as fh:
+        while True:
+            head = fh.read(HEADER.size)
+            if len(head) < HEADER.size:
+                return
+            magic, sid, cols, n, crc = HEADER.unpack(head)
+            if magic != MAGIC or sid >= len(STREAMS):
+                return
+            payload = fh.read(8 * cols * n)
+            if len(payload) < 8 * cols * n or zlib.crc32(payload) != crc:
+                return  # the torn block a killed writer leaves
+            yield STREAMS[sid], np.frombuffer(payload, dtype="<f8").reshape(n, cols)
+
+
 def read(path: Path) -> tuple[dict[str, np.ndarray], int]:
     """({stream: rows in arrival order}, bytes of complete blocks) up to the first torn block."""
-    data = path.read_bytes()
     chunks: dict[str, list[np.ndarray]] = {n: [] for n in STREAMS}
     ncols: dict[str, int] = {}
     pos = 0
-    while pos + HEADER.size <= len(data):
-        magic, sid, cols, n, crc = HEADER.unpack_from(data, pos)
-        end = pos + HEADER.size + 8 * cols * n
-        if magic != MAGIC or sid >= len(STREAMS) or end > len(data):
-            break
-        payload = data[pos + HEADER.size:end]
-        if zlib.crc32(payload) != crc:
-            break
-        name = STREAMS[sid]
-        if ncols.setdefault(name, cols) != cols:
-            raise BenchError(f"{path}: stream {name}: expected {ncols[name]} columns in every block, got {cols}")
-        chunks[name].append(np.frombuffer(payload, dtype="<f8").reshape(n, cols))
-        pos = end
+    for name, rows in blocks(path):
+        if ncols.setdefault(name, rows.shape[1]) != rows.shape[1]:
+            raise BenchError(f"{path}: stream {name}: expected {ncols[name]} columns in every block, got {rows.shape[1]}")
+        chunks[name].append(rows)
+        pos += HEADER.size + rows.nbytes
     out = {n: np.concatenate(c) if c else np.zeros((0, ncols.get(n, 0))) for n, c in chunks.items()}
     return out, pos

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import ast
 import struct
-import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -104,29 +103,13 @@ class BuildStats:
     stream_bytes: int  # bytes of complete blocks read (a torn last block is left out)
 
 
-def blocks(path: Path) -> Iterator[tuple[str, np.ndarray]]:
-    """(stream name, rows) of each complete block of a telemetry stream file, read one at a time."""
-    with path.open("rb") as fh:
-        while True:
-            head = fh.read(ts.HEADER.size)
-            if len(head) < ts.HEADER.size:
-                return
-            magic, sid, cols, n, crc = ts.HEADER.unpack(head)
-            if magic != ts.MAGIC or sid >= len(ts.STREAMS):
-                return
-            payload = fh.read(8 * cols * n)
-            if len(payload) < 8 * cols * n or zlib.crc32(payload) != crc:
-                return  # the torn block a killed writer leaves
-            yield ts.STREAMS[sid], np.frombuffer(payload, dtype="<f8").reshape(n, cols)
-
-
 def build(stream: Path, run_dir: Path, ncols: dict[str, int]) -> BuildStats:
     """Write each stream's table (FILES) from the stream file, in bounded memory. `ncols`: the
     columns each stream has (protocols/telemetry.py), checked against every block."""
     sorters = {name: _Sorter(_NpyAppender(run_dir / FILES[name], ncols[name])) for name in FILES}
     nbytes = 0
     try:
-        for name, rows in blocks(stream):
+        for name, rows in ts.blocks(stream):
             if rows.shape[1] != ncols[name]:
                 raise BenchError(f"{stream}: stream {name}: expected {ncols[name]} columns, got {rows.shape[1]}")
             if rows.size:
