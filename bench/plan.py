@@ -99,9 +99,11 @@ class Plan:
         return d
 
     def with_overrides(self, duration_s: float | None = None, transport_text: str | None = None,
-                       first_sample: int | None = None) -> Plan:
+                       first_sample: int | None = None, realtime: dict[str, Any] | None = None) -> Plan:
         d = self.to_dict()
         d.pop("resolved")
+        if realtime is not None:
+            d["realtime"] = realtime
         if first_sample is not None:
             d["first_sample"] = first_sample
         if duration_s is not None:

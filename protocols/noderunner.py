@@ -13,7 +13,15 @@ from typing import Any, ClassVar
 
 from protocols.mavlink import ComponentLink, TelemetryRing
 from protocols.nodeevents import EventCode, NodeEvent
-from protocols.realtime import LoopUsage, StopFlag, gc_quiet, set_gil_switch_interval, set_timer_slack_ns, write_json_atomic
+from protocols.realtime import (
+    LoopUsage,
+    StopFlag,
+    gc_quiet,
+    scheduling,
+    set_gil_switch_interval,
+    set_timer_slack_ns,
+    write_json_atomic,
+)
 from protocols.transport.nodebus import NodeBus
 
 
@@ -55,7 +63,7 @@ class NodeRunner(ABC):
 
     def write_report(self, path: Path) -> None:
         report = {"exit_reason": self.exit_reason, "tx": self.bus.tx.as_dict(), "rx_bus": self.bus.rx_counts(),
-                  **self.node.counters(), "usage": self.usage.as_dict()}
+                  **self.node.counters(), "usage": self.usage.as_dict(), "scheduling": scheduling()}
         if self.ring is not None:
             report["telemetry_overflow"] = self.ring.overflow
         write_json_atomic(path, report)

@@ -45,6 +45,32 @@ def set_gil_switch_interval(seconds: float = GIL_SWITCH_S) -> float:
     return old
 
 
+DEFAULT_FIFO = 50  # below the kernel's threaded IRQs (50 too, created first) and far below watchdogs (99)
+CAP_SYS_NICE = 23
+
+
+def realtime_permitted() -> tuple[bool, str]:
+    """Whether this process may take SCHED_FIFO (root, CAP_SYS_NICE or an RLIMIT_RTPRIO), and why.
+
+    Asked before a session so the bench can say what it will apply and fall back cleanly."""
+    import resource
+
+    if not hasattr(os, "sched_setscheduler"):
+        return False, "this platform has no sched_setscheduler"
+    if os.geteuid() == 0:
+        return True, "running as root"
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("CapEff:") and int(line.split()[1], 16) >> CAP_SYS_NICE & 1:
+                return True, "CAP_SYS_NICE"
+    except OSError:
+        pass
+    soft, _ = resource.getrlimit(resource.RLIMIT_RTPRIO)
+    if soft == resource.RLIM_INFINITY or soft >= DEFAULT_FIFO:
+        return True, f"RLIMIT_RTPRIO {soft}"
+    return False, f"not root, no CAP_SYS_NICE, RLIMIT_RTPRIO {soft} < {DEFAULT_FIFO}"
+
+
 def try_realtime(fifo_priority: int = 0, lock_memory: bool = False) -> list[str]:
     """Optional SCHED_FIFO and mlockall; returns what was applied (off by default)."""
     applied = []
@@ -62,6 +88,24 @@ def try_realtime(fifo_priority: int = 0, lock_memory: bool = False) -> list[str]
         except OSError as exc:
             applied.append(f"mlockall refused: {exc}")
     return applied
+
+
+def scheduling() -> dict[str, object]:
+    """What this process actually runs under (not what was asked): for the node's report."""
+    out: dict[str, object] = {}
+    try:
+        policy = os.sched_getscheduler(0)
+        names = {os.SCHED_OTHER: "SCHED_OTHER", os.SCHED_FIFO: "SCHED_FIFO", os.SCHED_RR: "SCHED_RR"}
+        out = {"policy": names.get(policy, str(policy)), "priority": os.sched_getparam(0).sched_priority}
+    except (AttributeError, OSError):
+        pass
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmLck:"):
+                out["locked_kib"] = int(line.split()[1])
+    except (OSError, ValueError, IndexError):
+        pass
+    return out
 
 
 @contextmanager

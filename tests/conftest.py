@@ -37,6 +37,15 @@ def _no_developer_can_config(tmp_path_factory, monkeypatch):
 
 
 @pytest.fixture(autouse=True)
+def _no_realtime_priority_unasked(monkeypatch):
+    """`hil-bench run`, `soak` and `bench` take SCHED_FIFO where permitted (bench/cli/_realtime.py);
+    in the suite (root, two cores) only a test that asks for it gets it."""
+    from bench.cli import _realtime
+
+    monkeypatch.setenv(_realtime.ENV, "off")
+
+
+@pytest.fixture(autouse=True)
 def _sessions_draw_no_plots(request, monkeypatch):
     """A session's report.html without its signal plots (matplotlib costs seconds per run, about a
     minute of the suite); a test marked `plots` gets them. `hil-bench report` draws them in any case."""

@@ -216,3 +216,43 @@ def test_the_control_plane_is_kept_as_a_tlog_that_mavutil_reads_back(tmp_path):
         stamps.append(msg._timestamp)
     assert {"HEARTBEAT", "PARAM_SET", "PARAM_VALUE", "COMMAND_LONG", "COMMAND_ACK"} <= set(types)
     assert stamps == sorted(stamps) and abs(stamps[-1] - time.time()) < 60
+
+
+def test_telemetry_goes_several_messages_to_a_datagram_and_pymavlink_parses_every_one():
+    """Issue 16: 250 EHA_TELEMETRY messages a second per node went out as 250 datagrams; packed
+    back to back, pymavlink's own parser (the generated dialect's parse_buffer) reads them all,
+    in order, with consecutive MAVLink sequence numbers."""
+    import socket
+
+    from protocols.mavlink.component import DATAGRAM_BYTES
+    from protocols.mavlink.link import dialect
+
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    sock.settimeout(0.5)
+    link = ComponentLink(f"127.0.0.1:{sock.getsockname()[1]}", CONTROLLER_SYSID, ParamTable())
+    ring = link.ring("controller", 14)
+    for i in range(100):  # 25 full messages
+        r = ring.row()
+        r[0] = i
+        r[1:] = i
+        ring.commit()
+    try:
+        link.flush()
+        datagrams = []
+        while True:
+            try:
+                datagrams.append(sock.recv(65536))
+            except TimeoutError:
+                break
+    finally:
+        link.conn.close()
+        sock.close()
+    parser = dialect().MAVLink(None)
+    msgs = [m for d in datagrams for m in (parser.parse_buffer(d) or [])]
+    tele = [m for m in msgs if m.get_type() == "EHA_TELEMETRY"]
+    assert len(tele) == 25 and [m.seq for m in tele] == list(range(25))  # the stream's own sequence
+    assert [m.get_seq() for m in msgs] == list(range(msgs[0].get_seq(), msgs[0].get_seq() + len(msgs)))
+    assert [int(m.sample[0]) for m in tele] == list(range(0, 100, 4))
+    assert all(len(d) <= DATAGRAM_BYTES for d in datagrams)
+    assert len(datagrams) <= len(msgs) // 4  # several messages each, not one

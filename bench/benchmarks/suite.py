@@ -48,10 +48,19 @@ def _pct(values: np.ndarray) -> dict[str, float]:
             "mean_us": float(values.mean())}
 
 
-def _bare(settings: Settings, *args: str, timeout: float = 600.0) -> dict[str, Any]:
-    argv = [sys.executable, "-m", "bench.benchmarks.bare", *args]
+def _placed(settings: Settings, argv: list[str]) -> list[str]:
+    """A baseline runs where and how the bench's nodes run: the same CPUs, and under the same
+    SCHED_FIFO priority when the sessions have one (chrt, the OS's tool: no bench code), so a
+    ratio compares the bench with what the machine does under the same scheduling."""
+    if settings.fifo:
+        argv = ["chrt", "-f", str(settings.fifo), *argv]
     if settings.cpu:
         argv = ["taskset", "-c", settings.cpu, *argv]
+    return argv
+
+
+def _bare(settings: Settings, *args: str, timeout: float = 600.0) -> dict[str, Any]:
+    argv = _placed(settings, [sys.executable, "-m", "bench.benchmarks.bare", *args])
     out = subprocess.run(argv, capture_output=True, text=True, timeout=timeout, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
@@ -64,9 +73,7 @@ def _with_echo(settings: Settings, seconds: float, fn: Callable[[str], dict[str,
     if spec.kind == "isolated":
         spec = spec.with_port(free_udp_port())
     kw = json.dumps(transport.bus_kwargs(spec))
-    argv = [sys.executable, "-m", "bench.benchmarks.bare", "echo", kw, repr(seconds)]
-    if settings.cpu:
-        argv = ["taskset", "-c", settings.cpu, *argv]
+    argv = _placed(settings, [sys.executable, "-m", "bench.benchmarks.bare", "echo", kw, repr(seconds)])
     echo = subprocess.Popen(argv, stdout=subprocess.PIPE, text=True)
     try:
         # its bus is open when it says so (a fixed wait was too short where imports take seconds)

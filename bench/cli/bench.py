@@ -15,7 +15,9 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from bench.cli import _realtime
 from bench.errors import BenchError
+from protocols.realtime import DEFAULT_FIFO
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -29,9 +31,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--rates", help="comma-separated loop rates in Hz for the sweep (default 1000,2000,3000,5000)")
     p.add_argument("--baseline-duration", type=float, help="seconds of each timed baseline (default 60, --quick 10)")
     p.add_argument("--round-trips", type=int, default=2000, help="bare ping-pong round trips (default 2000)")
-    p.add_argument("--fifo", type=int, default=0,
-                   help="run the sessions' plant and controller under SCHED_FIFO at this priority with mlockall "
-                        "(needs privileges; default 0 = off)")
+    p.add_argument("--fifo", type=int, help="the SCHED_FIFO priority under --realtime auto (default "
+                   f"{DEFAULT_FIFO}); 0 = off. The bare baselines run under the same priority (chrt)")
+    _realtime.add_argument(p)
     p.add_argument("--cpu", default="", help="pin the bare baselines to this taskset CPU list (default: no pinning)")
     p.add_argument("--runs-dir", type=Path, default=Path("runs"), help="where the sessions' run folders go")
     p.add_argument("--skip", default="",
@@ -63,18 +65,22 @@ def run(args: argparse.Namespace) -> int:
     from bench.benchmarks.rates import sustained
 
     quick = args.quick
+    table, said = _realtime.choose("off" if args.fifo == 0 else args.realtime, {})
+    fifo = int(table.get("fifo", 0)) if args.fifo is None or not table else args.fifo
+    print(f"hil-bench bench: {said}" + (f", priority {fifo}" if table and args.fifo else ""))
     stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
     runs_dir = args.runs_dir / f"bench-{stamp}"
     settings = suite.Settings(
         spec=spec, realtime_s=args.duration or (10.0 if quick else 60.0), sweep_s=5.0 if quick else 10.0,
         baseline_s=args.baseline_duration or (10.0 if quick else 60.0), round_trips=args.round_trips,
-        repeats=3 if quick else 5, cpu=args.cpu, runs_dir=runs_dir, fifo=args.fifo,
+        repeats=3 if quick else 5, cpu=args.cpu, runs_dir=runs_dir, fifo=fifo,
     )  # fmt: skip
     rates = tuple(float(r) for r in args.rates.split(",")) if args.rates else ((1000.0, 2000.0) if quick else suite.RATES_HZ)
     skip = {s for s in args.skip.split(",") if s}
     out: dict[str, Any] = {"started_utc": stamp, "transport": str(spec), "transport_reason": why, "quick": quick,
                            "settings": {k: str(v) for k, v in settings.__dict__.items()},
-                           "machine": suite.machine(), "loadavg_start": list(os.getloadavg())}
+                           "machine": suite.machine(), "loadavg_start": list(os.getloadavg()), "scheduling": said,
+                           "sched_fifo": fifo}
     t0 = time.monotonic()
 
     def step(name: str) -> None:

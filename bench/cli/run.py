@@ -10,6 +10,7 @@ import argparse
 from pathlib import Path
 
 from bench import plan as plan_mod
+from bench.cli import _realtime
 from bench.cli.show import print_summary
 
 DEFAULT_RUNS = Path("runs")
@@ -32,6 +33,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         "it (e.g. rerun+http://127.0.0.1:9876/proxy). Off by default; recording.rrd is written anyway. "
                         "On the isolated transport the bench runs in a private network namespace, so a viewer "
                         "outside it is not reachable at 127.0.0.1: let the bench spawn one")
+    _realtime.add_argument(p)
     from protocols.transport import config
 
     config.add_bus_arguments(p)
@@ -44,10 +46,12 @@ def run(args: argparse.Namespace) -> int:
     plan = plan_mod.load(args.plan)
     # command line > plan > python-can's configuration; the result is frozen into the run's record
     resolved, sources = config.resolve(args.transport, config.cli_options(args), plan.transport)
-    plan = plan.with_overrides(args.duration, str(resolved), args.first_sample)
+    table, said = _realtime.choose(args.realtime, plan.realtime)
+    plan = plan.with_overrides(args.duration, str(resolved), args.first_sample, realtime=table)
     spec, why = enter(plan.transport)
     if sources:
         print("hil-bench: bus settings from " + ", ".join(f"{k}: {v}" for k, v in sources.items()))
+    print(f"hil-bench: {said}")
     from bench.session import Session
 
     print(f"hil-bench: plan {plan.name}: {plan.mode}, {plan.duration_s:g} s, transport {spec} ({why})")

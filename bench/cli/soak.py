@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from bench import plan as plan_mod
+from bench.cli import _realtime
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -18,6 +19,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--transport", default="auto", help="bus (default auto)")
     p.add_argument("--runs-dir", type=Path, default=Path("runs"), help="where run folders are (default: runs/)")
     p.add_argument("--out", type=Path, help="JSON file (default: soak.json in the run folder)")
+    _realtime.add_argument(p)
     p.add_argument("--synthetic-hours", type=float, metavar="H",
                    help="no nodes, no bus: feed H hours of synthetic telemetry through the supervisor's store and "
                         "verdict and report its peak memory (bench/benchmarks/memory.py; needs ~1.5 GB of disk per hour)")
@@ -43,8 +45,9 @@ def run(args: argparse.Namespace) -> int:
     name = d["name"] if d["name"].startswith("soak") else f"soak-{d['name']}"
     d.update(name=name, mode="realtime", duration_s=args.minutes * 60.0, transport=str(spec),
              timeout_s=args.minutes * 60.0 * 1.5 + 120.0)
+    d["realtime"], said = _realtime.choose(args.realtime, d.get("realtime") or {})
     plan = plan_mod.from_dict(d, source="soak")
-    print(f"hil-bench soak: {args.minutes:g} min of {args.plan} in real time over {spec} ({why})")
+    print(f"hil-bench soak: {args.minutes:g} min of {args.plan} in real time over {spec} ({why}); {said}")
     rec = Session(plan, args.runs_dir, progress=True).run()
     report = soak_report(rec.metrics, rec.wall_s)
     report.update(run=str(rec.run_dir), verdict=rec.verdict, error=rec.error)

@@ -52,6 +52,45 @@ def heartbeat_fields(s: Safety) -> tuple[int, int, int]:
     return base, s.custom_mode, state
 
 
+DATAGRAM_BYTES = 1400  # below an Ethernet MTU: about 5 full EHA_TELEMETRY messages a datagram
+
+
+class Datagrams:
+    """While open, the messages a pymavlink MAVLink object sends are packed back to back into
+    datagrams of at most DATAGRAM_BYTES instead of one sendto each.
+
+    A MAVLink receiver parses a datagram as a byte stream (pymavlink's parse_char, MAVProxy,
+    QGroundControl), so the messages, their order and their sequence numbers are unchanged; what
+    drops is the node's syscalls and the supervisor's wake-ups (250 EHA_TELEMETRY messages a
+    second per node at 1 kHz: 50 datagrams instead of 250, issue 16)."""
+
+    def __init__(self, mav: Any, limit: int = DATAGRAM_BYTES) -> None:
+        self.mav = mav
+        self.limit = limit
+        self.real: Any = None
+        self.pending = bytearray()
+        self.datagrams = 0
+
+    def write(self, buf: bytes) -> None:
+        if self.pending and len(self.pending) + len(buf) > self.limit:
+            self._send()
+        self.pending += buf
+
+    def _send(self) -> None:
+        self.real.write(bytes(self.pending))
+        self.pending.clear()
+        self.datagrams += 1
+
+    def __enter__(self) -> Datagrams:
+        self.real, self.mav.file = self.mav.file, self
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.mav.file = self.real
+        if self.pending:
+            self._send()
+
+
 class ComponentLink:
     """Commands are queued for the real-time loop (`pending_commands`), so nothing in the loop
     runs on this thread; parameter writes are applied at once and bump the table version."""
@@ -129,8 +168,9 @@ class ComponentLink:
             self.conn.mav.heartbeat_send(self.mav_type, self.m.MAV_AUTOPILOT_GENERIC, base, custom, state)
 
     def flush(self) -> None:
-        """Send queued events (each as EHA_EVENT, then its STATUSTEXT) and telemetry batches."""
-        with self._lock:
+        """Send queued events (each as EHA_EVENT, then its STATUSTEXT) and telemetry batches,
+        several MAVLink messages to a UDP datagram (see `Datagrams`)."""
+        with self._lock, Datagrams(self.conn.mav):
             while self.event_queue:
                 ev = self.event_queue.popleft()
                 text = ev.text.encode()[:MAX_STATUSTEXT]

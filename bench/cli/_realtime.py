@@ -1,0 +1,40 @@
+"""SCHED_FIFO and mlockall for the plant and controller of a command's sessions: on where permitted.
+
+Measured on this VM (`hil-bench bench --quick`, back to back): plant lateness p99 642 -> 262 us
+and overruns 1.87% -> 0.22% with them. So `run`, `soak` and `bench` ask for them by default and
+fall back to normal scheduling, saying so, where the process may not take them. The test suite
+runs with HIL_BENCH_REALTIME=off (tests/conftest.py): two cores, root, and a test's own timing
+are no place for a real-time priority nobody asked for.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from typing import Any
+
+from protocols.realtime import DEFAULT_FIFO, realtime_permitted
+
+ENV = "HIL_BENCH_REALTIME"
+CHOICES = ("auto", "off")
+
+
+def add_argument(p: argparse.ArgumentParser) -> None:
+    default = os.environ.get(ENV, "auto")
+    p.add_argument("--realtime", choices=CHOICES, default=default if default in CHOICES else "auto",
+                   help=f"auto (default; ${ENV} changes it): plant and controller under SCHED_FIFO {DEFAULT_FIFO} "
+                        "with mlockall where this process may grant them (root, CAP_SYS_NICE, RLIMIT_RTPRIO), else "
+                        "normal scheduling; off: normal scheduling. A plan's own [realtime] table wins over both")
+
+
+def choose(choice: str, plan_realtime: dict[str, Any]) -> tuple[dict[str, Any], str]:
+    """(the realtime table the session runs with, a line saying what and why)."""
+    if plan_realtime:
+        return dict(plan_realtime), f"real time: as the plan sets it ({plan_realtime})"
+    if choice == "off":
+        return {}, "real time: off (--realtime off): plant and controller under normal scheduling"
+    ok, why = realtime_permitted()
+    if not ok:
+        return {}, f"real time: normal scheduling, SCHED_FIFO not permitted ({why})"
+    said = f"real time: plant and controller under SCHED_FIFO {DEFAULT_FIFO} + mlockall ({why})"
+    return {"fifo": DEFAULT_FIFO, "mlock": True}, said
