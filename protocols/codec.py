@@ -1,12 +1,15 @@
-"""Encode and decode the bench's frames through cantools, protected by AUTOSAR E2E Profile 1.
+"""Encode and decode the bench's frames, protected by AUTOSAR E2E Profile 1.
 
-The DBC (protocols/eha.dbc) is the only definition of every frame. Measured on this machine:
-cantools encode 7 us (strict=False), decode 4.7 us per 8-byte frame; three frames per 1 kHz
-cycle cost about 2% of a core, so no generated codec is needed (see `hil-bench bench`).
+The DBC (protocols/eha.dbc) is the only definition of every frame. cantools reads it; the hot
+path runs encoders and decoders generated from cantools' signal definitions when a Codec is made
+(protocols/fastcodec.py: cantools' bytes and values exactly, checked frame by frame in
+tests/test_fastcodec.py), because cantools' own encode and decode cost a large part of a lockstep
+step (issue 16; `hil-bench bench` and `python -m bench.benchmarks.codec` print both).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -15,7 +18,8 @@ from typing import Any
 import can
 import cantools
 
-from protocols.e2e import ACCEPTED, COUNTER_MODULUS, DataIdMode, SequenceChecker, SequenceStats, Verdict, frame_crc, p01_valid
+from protocols import fastcodec
+from protocols.e2e import ACCEPTED, COUNTER_MODULUS, DataIdMode, FrameCrc, PlainFrameCrc, SequenceChecker, SequenceStats, Verdict
 from protocols.errors import FrameError
 
 DBC_PATH = Path(str(resources.files("protocols") / "eha.dbc"))
@@ -38,6 +42,9 @@ class _FrameSpec:
     cycle_ms: int
     data_id: int  # E2EDataID: the AUTOSAR E2E P01 data ID (the CAN ID on this bus)
     data_id_mode: DataIdMode  # E2EDataIDMode
+    fast: fastcodec.FrameCodec  # the generated encoder and decoder (or cantools', see fast.fallback)
+    p01: FrameCrc | PlainFrameCrc  # the E2E P01 CRC and check of this frame, precomputed (or plain: the reference)
+    zeros: dict[str, int]  # every signal at 0: what a signal the caller leaves out is sent as
 
 
 def _sequence_signal(m: Any) -> str:
@@ -74,7 +81,8 @@ def _e2e_config(m: Any) -> tuple[int, DataIdMode]:
 class Codec:
     """One per node: keeps its own transmit counters."""
 
-    def __init__(self, path: Path = DBC_PATH) -> None:
+    def __init__(self, path: Path = DBC_PATH, generated: bool = True) -> None:
+        """generated False: cantools and the plain P01 CRC on every frame (the reference)."""
         self.db = load_database(path)
         self.frames: dict[str, _FrameSpec] = {}
         self.by_id: dict[int, _FrameSpec] = {}
@@ -85,7 +93,9 @@ class Codec:
                 name=m.name, frame_id=m.frame_id, length=m.length, message=m, signals=names,
                 sequence_signal=_sequence_signal(m),
                 sender=m.senders[0] if m.senders else "", cycle_ms=int(m.cycle_time or 0),
-                data_id=data_id, data_id_mode=mode,
+                data_id=data_id, data_id_mode=mode, fast=fastcodec.build(m, generated),
+                p01=FrameCrc(data_id, mode, m.length) if generated else PlainFrameCrc(data_id, mode),
+                zeros=dict.fromkeys(names, 0),
             )  # fmt: skip
             self.frames[m.name] = spec
             self.by_id[m.frame_id] = spec
@@ -100,28 +110,50 @@ class Codec:
     def ids_sent_by(self, node: str) -> frozenset[int]:
         return frozenset(s.frame_id for s in self.frames.values() if s.sender == node)
 
-    def encode(self, name: str, signals: dict[str, float], counter: int | None = None) -> can.Message:
-        """A frame protected by AUTOSAR E2E P01: alive counter advanced (0..14), CRC computed."""
-        spec = self.spec(name)
+    def fallbacks(self) -> dict[str, str]:
+        """Frames the generator could not express, each with the reason: cantools encodes those."""
+        return {name: spec.fast.fallback for name, spec in self.frames.items() if spec.fast.fallback}
+
+    def _next_counter(self, name: str, counter: int | None) -> int:
         if counter is None:
             counter = self._tx_counter[name]
             self._tx_counter[name] = (counter + 1) % COUNTER_MODULUS
         elif not 0 <= counter < COUNTER_MODULUS:
             raise FrameError(f"{name}: E2E counter: expected 0-{COUNTER_MODULUS - 1}, got {counter!r}")
-        values = dict(signals)
-        values["E2E_Counter"] = counter
-        values["E2E_CRC"] = 0
-        for sig in spec.signals:
-            values.setdefault(sig, 0)
-        data = bytearray(spec.message.encode(values, strict=False, scaling=True))
-        if spec.data_id_mode is DataIdMode.NIBBLE:
-            data[1] = (data[1] & 0x0F) | (((spec.data_id >> 8) & 0x0F) << 4)
-        data[0] = frame_crc(spec.data_id, data, spec.data_id_mode)
+        return counter
+
+    @staticmethod
+    def _protect(spec: _FrameSpec, data: bytearray) -> can.Message:
+        """The frame with its data-ID nibble (mode NIBBLE) and P01 CRC in place."""
+        spec.p01.protect(data)
         return can.Message(arbitration_id=spec.frame_id, data=data, is_extended_id=False)
 
+    def encode(self, name: str, signals: dict[str, float], counter: int | None = None) -> can.Message:
+        """A frame protected by AUTOSAR E2E P01: alive counter advanced (0..14), CRC computed;
+        a signal left out is sent as 0, one the frame does not have is ignored."""
+        spec = self.spec(name)
+        counter = self._next_counter(name, counter)
+        data = spec.fast.encode({**spec.zeros, **signals, "E2E_Counter": counter, "E2E_CRC": 0})
+        return self._protect(spec, data)
+
+    def packer(self, name: str, fields: tuple[str, ...]) -> Callable[..., can.Message]:
+        """`encode` for a frame sent every period, taking the named signals positionally in the
+        order given (the others 0): packer("EHA_MotorSpeed", ("Sample", "Speed"))(k, w). The names are
+        checked against the DBC here, once; the counter advances as encode's does."""
+        spec = self.spec(name)
+        if "E2E_Counter" in fields or "E2E_CRC" in fields:
+            raise FrameError(f"{name}: packer fields: expected the frame's own signals, got the E2E header in {list(fields)}")
+        pack = spec.fast.packer(("E2E_Counter", *fields))
+        next_counter, protect = self._next_counter, self._protect
+
+        def encode(*values: float) -> can.Message:
+            return protect(spec, pack(next_counter(name, None), *values))
+
+        return encode
+
     def decode_raw(self, frame_id: int, data: bytes | bytearray) -> dict[str, float]:
-        spec = self.by_id[frame_id]
-        return spec.message.decode(bytes(data), decode_choices=False, scaling=True)
+        """The signals of a frame, unchecked (as cantools' decode with scaling, without choices)."""
+        return self.by_id[frame_id].fast.decode(data)
 
     def scale(self, name: str, signal: str) -> float:
         return float(self.spec(name).message.get_signal_by_name(signal).scale)
@@ -174,12 +206,12 @@ class Receiver:
             st.received += 1
             st.bad_length += 1
             return None
-        if not p01_valid(spec.data_id, data, spec.data_id_mode):  # CRC, counter 0..14, data-ID nibble
+        if not spec.p01.valid(data):  # CRC, counter 0..14, data-ID nibble
             st.received += 1
             st.bad_crc += 1
             return None
         try:
-            values = spec.message.decode(bytes(data), decode_choices=False, scaling=True)
+            values = spec.fast.decode(data)
         except Exception:
             st.received += 1
             st.decode_error += 1

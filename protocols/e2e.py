@@ -48,6 +48,10 @@ class DataIdMode(IntEnum):
             raise ValueError(f"E2EDataIDMode: expected one of {[m.name for m in cls]}, got {text!r}") from None
 
 
+_BOTH, _ALT, _LOW, _NIBBLE = DataIdMode.BOTH, DataIdMode.ALT, DataIdMode.LOW, DataIdMode.NIBBLE  # plain names: an
+# Enum class's member look-up costs about ten of them in Python 3.11, a per-frame cost here
+
+
 def crc8_j1850(data: bytes | bytearray, crc: int = 0xFF) -> int:
     """CRC-8 SAE J1850 as catalogued (init 0xFF, final XOR 0xFF); crc8_j1850(b"123456789") == 0x4B."""
     for b in data:
@@ -58,11 +62,11 @@ def crc8_j1850(data: bytes | bytearray, crc: int = 0xFF) -> int:
 def frame_crc(data_id: int, payload: bytes | bytearray, mode: DataIdMode = DataIdMode.BOTH) -> int:
     """The P01 CRC of a frame whose byte 0 is the CRC slot (excluded) and byte 1 holds the counter."""
     lo, hi = data_id & 0xFF, (data_id >> 8) & 0xFF
-    if mode is DataIdMode.BOTH:
+    if mode is _BOTH:
         crc = _TABLE[_TABLE[lo] ^ hi]
-    elif mode is DataIdMode.LOW:
+    elif mode is _LOW:
         crc = _TABLE[lo]
-    elif mode is DataIdMode.ALT:
+    elif mode is _ALT:
         crc = _TABLE[hi if payload[1] & 0x01 else lo]
     else:  # NIBBLE: the high byte counts as 0x00 in the CRC; its nibble travels in the frame
         crc = _TABLE[_TABLE[lo]]
@@ -75,9 +79,80 @@ def p01_valid(data_id: int, payload: bytes | bytearray, mode: DataIdMode = DataI
     """The P01 check of one frame on its own: counter in range, data-ID nibble, CRC."""
     if payload[1] & 0x0F >= COUNTER_MODULUS:
         return False
-    if mode is DataIdMode.NIBBLE and payload[1] >> 4 != (data_id >> 8) & 0x0F:
+    if mode is _NIBBLE and payload[1] >> 4 != (data_id >> 8) & 0x0F:
         return False
     return frame_crc(data_id, payload, mode) == payload[0]
+
+
+def _shifted_tables(length: int) -> tuple[list[int], ...]:
+    """tables[i][b]: what byte b at position i of a `length`-byte frame adds to the CRC register
+    after the last byte (the table CRC is linear: T[a ^ b] == T[a] ^ T[b]); position 0, the CRC slot,
+    adds nothing."""
+    tables = [[0] * 256]
+    power = list(range(256))  # T^0
+    shifted: list[list[int]] = []
+    for _ in range(length - 1):
+        power = [_TABLE[x] for x in power]
+        shifted.append(power)
+    return tuple(tables + shifted[::-1])
+
+
+class FrameCrc:
+    """The P01 CRC and check of one frame (data ID, mode, length). For an 8-byte frame (classic CAN,
+    every frame of this bench) each byte's share of the CRC is precomputed: seven table look-ups
+    and no loop, about a third of frame_crc's register walk, which any other length keeps. Gives
+    frame_crc's result for every payload (tests/test_fastcodec.py)."""
+
+    def __init__(self, data_id: int, mode: DataIdMode, length: int) -> None:
+        if length < 2:
+            raise ValueError(f"P01 frame length: expected at least 2 bytes (CRC, counter), got {length}")
+        self.data_id, self.mode, self.length = data_id, mode, length
+        self._tables = _shifted_tables(length)
+        zeros = bytes(length)
+        odd = b"\x00\x01" + zeros[2:]
+        # the data ID's share (the CRC of an all-zero payload), for an even and an odd counter (ALT)
+        self._start = (frame_crc(data_id, zeros, mode), frame_crc(data_id, odd, mode) ^ self._tables[1][1])
+        self._nibble = (data_id >> 8) & 0x0F if mode is _NIBBLE else -1  # -1: no nibble sent
+
+    def crc(self, payload: bytes | bytearray) -> int:
+        if len(payload) != 8 or self.length != 8:
+            return frame_crc(self.data_id, payload, self.mode)
+        _, b1, b2, b3, b4, b5, b6, b7 = payload
+        _, t1, t2, t3, t4, t5, t6, t7 = self._tables
+        return self._start[b1 & 0x01] ^ t1[b1] ^ t2[b2] ^ t3[b3] ^ t4[b4] ^ t5[b5] ^ t6[b6] ^ t7[b7]
+
+    def valid(self, payload: bytes | bytearray) -> bool:
+        """p01_valid for this frame."""
+        if payload[1] & 0x0F >= COUNTER_MODULUS:
+            return False
+        if self._nibble >= 0 and payload[1] >> 4 != self._nibble:
+            return False
+        return self.crc(payload) == payload[0]
+
+    def protect(self, payload: bytearray) -> None:
+        """The data-ID nibble (mode NIBBLE) and the CRC into a frame whose counter is in place."""
+        if self._nibble >= 0:
+            payload[1] = (payload[1] & 0x0F) | (self._nibble << 4)
+        payload[0] = self.crc(payload)
+
+
+@dataclass(frozen=True)
+class PlainFrameCrc:
+    """frame_crc and p01_valid for one frame, as FrameCrc's interface: the reference it is compared with."""
+
+    data_id: int
+    mode: DataIdMode
+
+    def crc(self, payload: bytes | bytearray) -> int:
+        return frame_crc(self.data_id, payload, self.mode)
+
+    def valid(self, payload: bytes | bytearray) -> bool:
+        return p01_valid(self.data_id, payload, self.mode)
+
+    def protect(self, payload: bytearray) -> None:
+        if self.mode is _NIBBLE:
+            payload[1] = (payload[1] & 0x0F) | (((self.data_id >> 8) & 0x0F) << 4)
+        payload[0] = self.crc(payload)
 
 
 class Verdict(Enum):
