@@ -44,7 +44,7 @@ class _FrameSpec:
     data_id_mode: DataIdMode  # E2EDataIDMode
     fast: fastcodec.FrameCodec  # the generated encoder and decoder (or cantools', see fast.fallback)
     p01: FrameCrc | PlainFrameCrc  # the E2E P01 CRC and check of this frame, precomputed (or plain: the reference)
-    zeros: dict[str, int]  # every signal at 0: what a signal the caller leaves out is sent as
+    encode: Callable[..., bytearray]  # (E2E counter, E2E CRC, {signal: value}): a signal left out is 0
 
 
 def _sequence_signal(m: Any) -> str:
@@ -89,13 +89,14 @@ class Codec:
         for m in self.db.messages:
             names = tuple(s.name for s in m.signals)
             data_id, mode = _e2e_config(m)
+            fast = fastcodec.build(m, generated)
             spec = _FrameSpec(
                 name=m.name, frame_id=m.frame_id, length=m.length, message=m, signals=names,
                 sequence_signal=_sequence_signal(m),
                 sender=m.senders[0] if m.senders else "", cycle_ms=int(m.cycle_time or 0),
-                data_id=data_id, data_id_mode=mode, fast=fastcodec.build(m, generated),
+                data_id=data_id, data_id_mode=mode, fast=fast,
                 p01=FrameCrc(data_id, mode, m.length) if generated else PlainFrameCrc(data_id, mode),
-                zeros=dict.fromkeys(names, 0),
+                encode=fast.packer(("E2E_Counter", "E2E_CRC"), rest=True),
             )  # fmt: skip
             self.frames[m.name] = spec
             self.by_id[m.frame_id] = spec
@@ -114,42 +115,18 @@ class Codec:
         """Frames the generator could not express, each with the reason: cantools encodes those."""
         return {name: spec.fast.fallback for name, spec in self.frames.items() if spec.fast.fallback}
 
-    def _next_counter(self, name: str, counter: int | None) -> int:
+    def encode(self, name: str, signals: dict[str, float], counter: int | None = None) -> can.Message:
+        """A frame protected by AUTOSAR E2E P01: alive counter advanced (0..14), CRC computed;
+        a signal left out is sent as 0, one the frame does not have is ignored."""
+        spec = self.frames.get(name) or self.spec(name)
         if counter is None:
             counter = self._tx_counter[name]
             self._tx_counter[name] = (counter + 1) % COUNTER_MODULUS
         elif not 0 <= counter < COUNTER_MODULUS:
             raise FrameError(f"{name}: E2E counter: expected 0-{COUNTER_MODULUS - 1}, got {counter!r}")
-        return counter
-
-    @staticmethod
-    def _protect(spec: _FrameSpec, data: bytearray) -> can.Message:
-        """The frame with its data-ID nibble (mode NIBBLE) and P01 CRC in place."""
+        data = spec.encode(counter, 0, signals)
         spec.p01.protect(data)
         return can.Message(arbitration_id=spec.frame_id, data=data, is_extended_id=False)
-
-    def encode(self, name: str, signals: dict[str, float], counter: int | None = None) -> can.Message:
-        """A frame protected by AUTOSAR E2E P01: alive counter advanced (0..14), CRC computed;
-        a signal left out is sent as 0, one the frame does not have is ignored."""
-        spec = self.spec(name)
-        counter = self._next_counter(name, counter)
-        data = spec.fast.encode({**spec.zeros, **signals, "E2E_Counter": counter, "E2E_CRC": 0})
-        return self._protect(spec, data)
-
-    def packer(self, name: str, fields: tuple[str, ...]) -> Callable[..., can.Message]:
-        """`encode` for a frame sent every period, taking the named signals positionally in the
-        order given (the others 0): packer("EHA_MotorSpeed", ("Sample", "Speed"))(k, w). The names are
-        checked against the DBC here, once; the counter advances as encode's does."""
-        spec = self.spec(name)
-        if "E2E_Counter" in fields or "E2E_CRC" in fields:
-            raise FrameError(f"{name}: packer fields: expected the frame's own signals, got the E2E header in {list(fields)}")
-        pack = spec.fast.packer(("E2E_Counter", *fields))
-        next_counter, protect = self._next_counter, self._protect
-
-        def encode(*values: float) -> can.Message:
-            return protect(spec, pack(next_counter(name, None), *values))
-
-        return encode
 
     def decode_raw(self, frame_id: int, data: bytes | bytearray) -> dict[str, float]:
         """The signals of a frame, unchecked (as cantools' decode with scaling, without choices)."""

@@ -42,22 +42,27 @@ class FrameCodec:
     source: str  # the generated Python ("" on fallback), for reading what runs
     _message: Any  # cantools Message
 
-    def packer(self, fields: Sequence[str]) -> Encoder:
-        """An encoder taking the named signals positionally, in the order given; every other signal
-        is 0. Cheaper than a mapping for frames sent every period; the names are checked here, once."""
+    def packer(self, fields: Sequence[str], rest: bool = False) -> Encoder:
+        """An encoder taking the named signals positionally, in the order given, cheaper than a
+        mapping for frames sent every period; every other signal is 0 or, with `rest`, read from a
+        mapping passed last (0 where it has none). The names are checked here, once."""
         unknown = [f for f in fields if f not in self.signals]
         if unknown or len(set(fields)) != len(fields):
             raise FrameError(f"{self.name}: packer fields: expected distinct signals of {list(self.signals)}, "
                              f"got {list(fields)}")
         if self.fallback:
-            message, names = self._message, tuple(fields)
+            message, names, n = self._message, tuple(fields), len(fields)
             zeros = dict.fromkeys(self.signals, 0)
 
             def pack(*values: Any) -> bytearray:
-                return bytearray(message.encode({**zeros, **dict(zip(names, values, strict=True))}, strict=False, scaling=True))
+                if len(values) != n + rest:
+                    raise TypeError(f"{self.name}: expected {n + rest} values ({list(names)}{' and a mapping' * rest}), "
+                                    f"got {len(values)}")
+                given = {**zeros, **(values[n] if rest else {}), **dict(zip(names, values, strict=False))}
+                return bytearray(message.encode(given, strict=False, scaling=True))
 
             return pack
-        source, namespace = _encoder_source(self._message, tuple(fields))
+        source, namespace = _encoder_source(self._message, tuple(fields), rest)
         return _compile(source, namespace, "pack")
 
 
@@ -197,22 +202,25 @@ class _Layout:
         return cls("<" + "".join(codes), tuple(items), tuple(runs), run_of)
 
 
-def _encoder_source(message: Any, fields: tuple[str, ...] | None) -> tuple[str, dict[str, Any]]:
+def _encoder_source(message: Any, fields: tuple[str, ...] | None, rest: bool = False) -> tuple[str, dict[str, Any]]:
     """Source and namespace of `encode(values)` (fields None: a mapping holding every signal) or of
-    `pack(a0, a1, ...)` (the named fields positionally, the others 0)."""
+    `pack(a0, a1, ...)` (the named fields positionally, the others 0; `rest`: `pack(a0, ..., values)`,
+    the others from the mapping, 0 where it has none)."""
     ns: dict[str, Any] = {"_overflow": _overflow}
     if fields is None:
         head = "def encode(values):"
     else:
-        head = f"def pack({', '.join(f'a{k}' for k in range(len(fields)))}):"
+        head = f"def pack({', '.join([f'a{k}' for k in range(len(fields))] + ['values'] * rest)}):"
     lines, checks = [head], []
     for i, s in enumerate(message.signals):  # as cantools: every value converted first, then packed
         conv = _base_conversion(s.conversion)
         ns[f"s{i}"], ns[f"o{i}"], ns[f"raw{i}"] = conv.scale, conv.offset, _slow_raw(s)
         if fields is None:
             value = f"values[{s.name!r}]"
+        elif s.name in fields:
+            value = f"a{fields.index(s.name)}"
         else:
-            value = f"a{fields.index(s.name)}" if s.name in fields else "0"
+            value = f"values.get({s.name!r}, 0)" if rest else "0"
         test, fast = _fast_raw(i, conv)
         lines.append(f"    v = {value}")
         lines.append(f"    if {test}:")

@@ -175,6 +175,12 @@ def test_the_generated_decoder_gives_cantools_values(name):
     assert decode_mismatches(fc, message, payloads)[:3] == []
 
 
+@pytest.mark.parametrize("name", [m.name for m in _db().messages])
+def test_a_generated_packer_gives_cantools_bytes(name):
+    message = _db().get_message_by_name(name)
+    assert packer_mismatches(fastcodec.build(message), message, random.Random(23), 500)[:3] == []
+
+
 def test_the_check_catches_a_wrong_byte_order_and_an_off_by_one_rounding(monkeypatch):
     message = _db().get_message_by_name("EHA_LVDT")
     fc, rng = fastcodec.build(message), random.Random(3)
@@ -231,26 +237,28 @@ def test_a_layout_the_generator_cannot_express_keeps_cantools_and_says_why():
         fc = fastcodec.build(m)
         assert encode_mismatches(fc, m, rng, 1000)[:3] == [], m.name
         assert decode_mismatches(fc, m, _payloads(m, rng, 1000))[:3] == [], m.name
+        assert packer_mismatches(fc, m, rng, 300)[:3] == [], m.name
 
 
-def test_the_packer_sends_what_encode_sends():
-    fast, ref, rng = Codec(), Codec(generated=False), random.Random(11)
-    for name in ("EHA_LVDT", "EHA_MotorSpeed", "EHA_Pressures", "EHA_MotorSpeedCmd"):
-        spec = fast.spec(name)
-        fields = tuple(s for s in spec.signals if not s.startswith("E2E_"))[::-1]  # any order the caller names
-        pack = fast.packer(name, fields)
-        for _ in range(2 * COUNTER_MODULUS):
-            values = _values(spec.message, rng, skip="E2E_")
-            want = _outcome(partial(ref.encode, name), values)
-            got = _outcome(lambda v, p=pack, f=fields: p(*(v[k] for k in f)), values)
-            if want[0] != "ok":  # a refused value has used up a counter, in both
-                assert got[0] == want[0], (name, values)
-                continue
-            assert got == want, (name, values)
-    with pytest.raises(FrameError, match="packer fields"):
-        fast.packer("EHA_LVDT", ("Sample", "NoSuchSignal"))
-    with pytest.raises(FrameError, match="E2E header"):
-        fast.packer("EHA_LVDT", ("E2E_Counter", "Sample"))
+def packer_mismatches(fc: fastcodec.FrameCodec, message: Any, rng: random.Random, n: int) -> list[Any]:
+    """A packer of some signals (the rest 0, or from a mapping missing one) against cantools."""
+    bad = []
+    for _ in range(n):
+        values = _values(message, rng)
+        names = list(values)
+        fields = tuple(rng.sample(names, rng.randint(1, len(names))))
+        rest = {k: v for k, v in values.items() if k not in fields}
+        if rest and rng.random() < 0.5:
+            rest.pop(rng.choice(list(rest)))
+        for with_rest in (False, True):
+            given = {**dict.fromkeys(names, 0), **(rest if with_rest else {}), **{f: values[f] for f in fields}}
+            want = _outcome(lambda v: message.encode(v, strict=False, scaling=True), given)
+            pack = fc.packer(fields, rest=with_rest)
+            args = [values[f] for f in fields] + [rest] * with_rest
+            got = _outcome(lambda v, p=pack, a=args: p(*a), given)
+            if got != want:
+                bad.append((fields, with_rest, given, want, got))
+    return bad
 
 
 def test_the_codec_sends_and_receives_what_the_cantools_codec_does():
@@ -290,3 +298,11 @@ def test_the_precomputed_crc_is_frame_crc(mode):
                 assert ours == plain and crc.valid(ours) == (ours[1] & 0x0F < COUNTER_MODULUS)
             longer = rng.randbytes(length + 2)  # another length: the plain walk
             assert crc.crc(longer) == frame_crc(data_id, longer, mode)
+
+
+def test_a_packer_refuses_a_signal_the_frame_does_not_have():
+    fc = fastcodec.build(_db().get_message_by_name("EHA_LVDT"))
+    with pytest.raises(FrameError, match="packer fields"):
+        fc.packer(("Sample", "NoSuchSignal"))
+    with pytest.raises(FrameError, match="packer fields"):
+        fc.packer(("Sample", "Sample"))

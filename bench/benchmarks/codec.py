@@ -3,7 +3,7 @@
 `python -m bench.benchmarks.codec` prints, for each frame sent every I/O period, what one
 `Codec.encode` and one `Receiver.receive` (P01 check and decode) cost with the generated codec
 and with cantools (Codec(generated=False): cantools' encode and decode and the plain P01 CRC walk,
-everything else the same code), plus the positional `Codec.packer`. The two run in alternating
+everything else the same code); then, for EHA_LVDT, the codec alone and the P01 check alone. The two run in alternating
 rounds over the same frames and each round's ratio is kept, so a machine whose load changes from
 second to second still gives a fair ratio (the median); times are the thread's CPU time per call.
 """
@@ -50,18 +50,6 @@ def _encode_all(codec: Codec, name: str, values: list[dict[str, float]]) -> Call
     return run
 
 
-def _pack_all(codec: Codec, name: str, values: list[dict[str, float]]) -> Callable[[], None]:
-    fields = tuple(values[0])
-    pack = codec.packer(name, fields)
-    rows = [tuple(v[f] for f in fields) for v in values]
-
-    def run() -> None:
-        for row in rows:
-            pack(*row)
-
-    return run
-
-
 def _receive_all(codec: Codec, name: str, frames: list[can.Message]) -> Callable[[], None]:
     """Every frame through a fresh receiver (each round sees an in-order stream, as a node does)."""
     def run() -> None:
@@ -87,31 +75,54 @@ def _rounds(generated: Callable[[], None], cantools: Callable[[], None], n: int,
             "speedup": statistics.median(ratio)}
 
 
-def costs(n: int = 5000, rounds: int = 7) -> dict[str, Any]:
-    """Per frame: encode, packer and receive (check + decode) per call, generated and cantools."""
+def _each(fn: Callable[[Any], Any], items: list[Any]) -> Callable[[], None]:
+    def run() -> None:
+        for item in items:
+            fn(item)
+
+    return run
+
+
+def _parts(gen: Codec, ref: Codec, name: str, n: int, rounds: int) -> dict[str, dict[str, float]]:
+    """The codec alone (no counter, CRC or can.Message) and the P01 CRC alone, for one frame."""
+    g, r = gen.spec(name), ref.spec(name)
+    values = [{**dict.fromkeys(g.signals, 0), **PERIOD_FRAMES[name](k), "E2E_Counter": k % 15} for k in range(n)]
+    payloads = [bytes(gen.encode(name, v).data) for v in values]
+    return {"encode_alone": _rounds(_each(g.fast.encode, values), _each(r.fast.encode, values), n, rounds),
+            "decode_alone": _rounds(_each(g.fast.decode, payloads), _each(r.fast.decode, payloads), n, rounds),
+            "p01_check_alone": _rounds(_each(g.p01.valid, payloads), _each(r.p01.valid, payloads), n, rounds)}
+
+
+def costs(n: int = 5000, rounds: int = 7, frames: tuple[str, ...] = tuple(PERIOD_FRAMES)) -> dict[str, Any]:
+    """Per frame: encode and receive (check + decode) per call, generated and cantools; and
+    for EHA_LVDT the parts: the codec alone and the P01 check alone."""
     gen, ref = Codec(), Codec(generated=False)
     out: dict[str, Any] = {"calls_per_round": n, "rounds": rounds, "clock": "thread CPU time",
                            "fallbacks": gen.fallbacks(), "frames": {}}
-    for name, make in PERIOD_FRAMES.items():
-        values = [make(k) for k in range(n)]
-        frames = [gen.encode(name, v) for v in values]
+    for name in frames:
+        values = [PERIOD_FRAMES[name](k) for k in range(n)]
+        msgs = [gen.encode(name, v) for v in values]
         enc = _rounds(_encode_all(gen, name, values), _encode_all(ref, name, values), n, rounds)
-        pack = _rounds(_pack_all(gen, name, values), _encode_all(ref, name, values), n, rounds)
-        rx = _rounds(_receive_all(gen, name, frames), _receive_all(ref, name, frames), n, rounds)
-        out["frames"][name] = {"encode": enc, "packer": pack, "receive": rx}
+        rx = _rounds(_receive_all(gen, name, msgs), _receive_all(ref, name, msgs), n, rounds)
+        out["frames"][name] = {"encode": enc, "receive": rx}
+    out["parts_lvdt"] = _parts(gen, ref, "EHA_LVDT", n, rounds)
     return out
 
 
 def format_report(r: dict[str, Any]) -> str:
     lines = [f"per frame, us of {r['clock']} (median of {r['rounds']} alternating rounds of {r['calls_per_round']} calls); "
              f"speedup = cantools / generated, per round",
-             f"{'frame':20s} {'encode gen / cantools':>24s} {'x':>6s} {'packer':>8s} {'x':>6s} "
-             f"{'check+decode gen / cantools':>29s} {'x':>6s}"]
+             f"{'frame':20s} {'encode gen / cantools':>24s} {'x':>6s} {'check+decode gen / cantools':>29s} {'x':>6s}"]
     for name, f in r["frames"].items():
-        e, p, d = f["encode"], f["packer"], f["receive"]
+        e, d = f["encode"], f["receive"]
         lines.append(f"{name:20s} {e['generated_us']:10.2f} / {e['cantools_us']:8.2f} us {e['speedup']:5.1f}x "
-                     f"{p['generated_us']:6.2f}us {p['speedup']:5.1f}x "
                      f"{d['generated_us']:15.2f} / {d['cantools_us']:8.2f} us {d['speedup']:5.1f}x")
+    names = {"encode_alone": "codec encode alone (cantools: Message.encode)",
+             "decode_alone": "codec decode alone (cantools: Message.decode)",
+             "p01_check_alone": "P01 check alone (reference: p01_valid's walk)"}
+    lines.append("EHA_LVDT, parts:")
+    for key, part in r["parts_lvdt"].items():
+        lines.append(f"  {names[key]:48s} {part['generated_us']:6.2f} / {part['cantools_us']:6.2f} us {part['speedup']:5.1f}x")
     if r["fallbacks"]:
         lines.append(f"frames left to cantools: {r['fallbacks']}")
     return "\n".join(lines)

@@ -233,22 +233,18 @@ def step_costs(settings: Settings) -> dict[str, Any]:
 
 
 def codec_costs() -> dict[str, Any]:
-    """cantools encode (with E2E) and receive-side check+decode per frame, in microseconds."""
-    from protocols.codec import Codec, Receiver
+    """Encode (with E2E) and receive-side check+decode per frame, in microseconds of CPU time: the
+    generated codec the nodes run and cantools, in alternating rounds (bench/benchmarks/codec.py);
+    the headline figures are EHA_LVDT's, every period frame's are under "per_frame"."""
+    from bench.benchmarks import codec
 
-    codec = Codec()
-    n = 20000
-    t0 = time.perf_counter()
-    for i in range(n):
-        msg = codec.encode("EHA_LVDT", {"SensorOK": 1, "Sample": i & 0xFFFF, "Position": 1e-3})
-    enc = (time.perf_counter() - t0) / n * 1e6
-    msgs = [codec.encode("EHA_LVDT", {"SensorOK": 1, "Sample": i & 0xFFFF, "Position": 1e-3}) for i in range(n)]
-    rx = Receiver(Codec(), accept=frozenset({"EHA_LVDT"}))
-    t0 = time.perf_counter()
-    for msg in msgs:
-        rx.receive(msg)
-    dec = (time.perf_counter() - t0) / n * 1e6
-    return {"encode_us": enc, "receive_decode_us": dec, "frames": n}
+    out = codec.costs(n=2000, rounds=5)
+    lvdt = out["frames"]["EHA_LVDT"]
+    return {"encode_us": lvdt["encode"]["generated_us"], "receive_decode_us": lvdt["receive"]["generated_us"],
+            "encode_cantools_us": lvdt["encode"]["cantools_us"], "receive_decode_cantools_us": lvdt["receive"]["cantools_us"],
+            "encode_speedup": lvdt["encode"]["speedup"], "receive_decode_speedup": lvdt["receive"]["speedup"],
+            "per_frame": out["frames"], "parts_lvdt": out["parts_lvdt"], "fallbacks": out["fallbacks"],
+            "calls": out["calls_per_round"], "rounds": out["rounds"], "clock": out["clock"]}
 
 
 def machine() -> dict[str, Any]:

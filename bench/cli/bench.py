@@ -220,8 +220,11 @@ def format_table(out: dict[str, Any]) -> str:
     rows += [("plant step (10 substeps), compiled", _fmt(st.get("plant_step_us"), " us"), "", ""),
              ("controller step, compiled", _fmt(st.get("controller_step_us"), " us"), "", "")]
     cd = out.get("codec", {})
-    rows.append(("cantools encode / check+decode", f"{_fmt(cd.get('encode_us'), ' us')} / "
-                 f"{_fmt(cd.get('receive_decode_us'), ' us')}", "", ""))
+    rows.append(("encode / check+decode per frame (generated codec)", f"{_fmt(cd.get('encode_us'), ' us')} / "
+                 f"{_fmt(cd.get('receive_decode_us'), ' us')}", f"cantools {_fmt(cd.get('encode_cantools_us'), ' us')} / "
+                 f"{_fmt(cd.get('receive_decode_cantools_us'), ' us')}",
+                 f"{_fmt(cd.get('encode_speedup'))} / {_fmt(cd.get('receive_decode_speedup'))} times faster"
+                 if cd.get("encode_speedup") else ""))
     gw = out.get("gateway")
     if gw:
         rows.append(("latency p50 with the gateway (no fault)", us(gw.get("latency", {}), "p50_us"),
