@@ -3,11 +3,12 @@
 cantools costs about 12 us to encode and 8 us to decode one 8-byte frame, a large part of a
 lockstep step (issue 16). This module reads cantools' definition of each message (start bit,
 length, byte order, signedness, scale, offset, float-ness, choices) and writes straight-line
-Python for it: shifts and masks over one integer, the rounding cantools' conversions apply
-(`numeric_scaled_to_raw`, strict=False, scaling=True) and the range check its bit packer does (a
-raw value that does not fit its field raises OverflowError; nothing is clamped). The DBC stays
-the only definition: nothing here names a signal. tests/test_fastcodec.py checks every message
-against cantools frame by frame.
+Python for it: one precomputed struct format per frame (a signal on whole bytes is a field of its
+own, the others are shifted and masked out of the bytes between), the rounding cantools'
+conversions apply (`numeric_scaled_to_raw`, strict=False, scaling=True) and the range check its
+bit packer does (a raw value that does not fit its field raises OverflowError; nothing is
+clamped). The DBC stays the only definition: nothing here names a signal. tests/test_fastcodec.py
+checks every message against cantools frame by frame.
 
 A message whose layout the generator does not express (a big-endian or float signal, a
 multiplexer, a container, overlapping signals, one that leaves the frame) keeps cantools, and
@@ -43,9 +44,9 @@ class FrameCodec:
     _message: Any  # cantools Message
 
     def packer(self, fields: Sequence[str], rest: bool = False) -> Encoder:
-        """An encoder taking the named signals positionally, in the order given, cheaper than a
-        mapping for frames sent every period; every other signal is 0 or, with `rest`, read from a
-        mapping passed last (0 where it has none). The names are checked here, once."""
+        """An encoder taking the named signals positionally, in the order given (Codec passes the
+        E2E counter and CRC so); every other signal is 0 or, with `rest`, read from a mapping passed
+        last (0 where it has none). The names are checked here, once."""
         unknown = [f for f in fields if f not in self.signals]
         if unknown or len(set(fields)) != len(fields):
             raise FrameError(f"{self.name}: packer fields: expected distinct signals of {list(self.signals)}, "
@@ -274,7 +275,8 @@ def _decoder_source(message: Any) -> tuple[str, dict[str, Any]]:
         else:
             names.append(f"u{k}_{piece[k]}")
             piece[k] += 1
-    lines.append(f"    {', '.join(names)}, = _unpack(data)")
+    if names:  # a 0-byte frame has none
+        lines.append(f"    {', '.join(names)}, = _unpack(data)")
     for r, (_, pieces) in enumerate(layout.runs):
         parts = [f"u{r}_{j}" + (f" << {8 * offset}" if offset else "") for j, (offset, _) in enumerate(pieces)]
         lines.append(f"    g{r} = {' | '.join(parts)}")

@@ -90,7 +90,7 @@ def _draw(sig: Any, rng: random.Random, wild: bool = False) -> Any:
 def _values(message: Any, rng: random.Random, skip: str = "") -> dict[str, Any]:
     """A value set: a third of them with one value cantools refuses."""
     names = [s.name for s in message.signals if not (skip and s.name.startswith(skip))]
-    wild = rng.choice(names) if rng.random() < 1 / 3 else ""
+    wild = rng.choice(names) if names and rng.random() < 1 / 3 else ""
     return {s.name: _draw(s, rng, s.name == wild) for s in message.signals if s.name in names}
 
 
@@ -143,7 +143,7 @@ def decode_mismatches(fc: fastcodec.FrameCodec, message: Any, payloads: list[byt
 def _payloads(message: Any, rng: random.Random, n: int) -> list[bytes]:
     length = message.length
     out = [rng.randbytes(length) for _ in range(n)]
-    out += [bytes(length), b"\xff" * length, rng.randbytes(length + 3), rng.randbytes(length - 1), b""]
+    out += [bytes(length), b"\xff" * length, rng.randbytes(length + 3), rng.randbytes(max(length - 1, 0)), b""]
     return out
 
 
@@ -222,6 +222,8 @@ BO_ 7 Short: 3 A
 BO_ 8 Odd6: 6 A
  SG_ P24 : 0|24@1- (1,0) [0|0] "" A
  SG_ Q24 : 24|24@1+ (1,0) [0|0] "" A
+BO_ 9 Empty: 0 A
+BO_ 10 NoSignals: 2 A
 SIG_VALTYPE_ 2 Value : 1;
 """
 
@@ -230,8 +232,9 @@ def test_a_layout_the_generator_cannot_express_keeps_cantools_and_says_why():
     db = cantools.database.load_string(FALLBACK_DBC, "dbc")
     reasons = {m.name: fastcodec.build(m).fallback for m in db.messages}
     assert "big-endian" in reasons["Big"] and "float" in reasons["Floaty"] and "multiplexed" in reasons["Muxed"]
-    generated = ["Offset", "Wide", "Gaps", "Short", "Odd6"]  # offsets, negative and integer scales, sub-byte and
-    assert [reasons[n] for n in generated] == [""] * len(generated)  # 24/64-bit signed fields, unused bytes, 3 and 6 bytes
+    # offsets, negative and integer scales, sub-byte and 24/64-bit signed fields, unused bytes, 0, 2, 3 and 6 bytes
+    generated = ["Offset", "Wide", "Gaps", "Short", "Odd6", "Empty", "NoSignals"]
+    assert [reasons[n] for n in generated] == [""] * len(generated)
     rng = random.Random(5)
     for m in db.messages:
         fc = fastcodec.build(m)
@@ -246,7 +249,7 @@ def packer_mismatches(fc: fastcodec.FrameCodec, message: Any, rng: random.Random
     for _ in range(n):
         values = _values(message, rng)
         names = list(values)
-        fields = tuple(rng.sample(names, rng.randint(1, len(names))))
+        fields = tuple(rng.sample(names, rng.randint(min(1, len(names)), len(names))))
         rest = {k: v for k, v in values.items() if k not in fields}
         if rest and rng.random() < 0.5:
             rest.pop(rng.choice(list(rest)))
