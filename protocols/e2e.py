@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import Enum, IntEnum
+from functools import lru_cache
 
 
 def _table() -> list[int]:
@@ -84,17 +85,17 @@ def p01_valid(data_id: int, payload: bytes | bytearray, mode: DataIdMode = DataI
     return frame_crc(data_id, payload, mode) == payload[0]
 
 
-def _shifted_tables(length: int) -> tuple[list[int], ...]:
+@lru_cache(maxsize=64)
+def _shifted_tables(length: int) -> tuple[tuple[int, ...], ...]:
     """tables[i][b]: what byte b at position i of a `length`-byte frame adds to the CRC register
     after the last byte (the table CRC is linear: T[a ^ b] == T[a] ^ T[b]); position 0, the CRC slot,
     adds nothing."""
-    tables = [[0] * 256]
-    power = list(range(256))  # T^0
-    shifted: list[list[int]] = []
+    power = tuple(range(256))  # T^0
+    shifted: list[tuple[int, ...]] = []
     for _ in range(length - 1):
-        power = [_TABLE[x] for x in power]
+        power = tuple(_TABLE[x] for x in power)
         shifted.append(power)
-    return tuple(tables + shifted[::-1])
+    return ((0,) * 256, *shifted[::-1])
 
 
 class FrameCrc:

@@ -20,6 +20,8 @@ from __future__ import annotations
 import struct
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from functools import lru_cache
+from types import CodeType
 from typing import Any
 
 from cantools.database.conversion import IdentityConversion, LinearConversion, LinearIntegerConversion, NamedSignalConversion
@@ -304,6 +306,13 @@ def _decoder_source(message: Any) -> tuple[str, dict[str, Any]]:
     return "\n".join(lines) + "\n", ns
 
 
+@lru_cache(maxsize=1024)
+def _code(source: str, name: str) -> CodeType:
+    """Compiled once per process: compile() is most of a Codec's construction, and every node,
+    test and benchmark makes Codecs of the same DBC (the same source is the same code)."""
+    return compile(source, f"<fastcodec {name}>", "exec")
+
+
 def _compile(source: str, namespace: dict[str, Any], name: str) -> Any:
-    exec(compile(source, f"<fastcodec {name}>", "exec"), namespace)  # noqa: S102 - source generated above from the DBC
+    exec(_code(source, name), namespace)  # noqa: S102 - source generated above from the DBC
     return namespace[name]
