@@ -194,6 +194,24 @@ def test_the_check_catches_a_wrong_byte_order_and_an_off_by_one_rounding(monkeyp
     assert len(encode_mismatches(truncating, message, rng, 500)) > 50
 
 
+def test_the_check_catches_ties_rounded_half_up(monkeypatch):
+    """cantools rounds a raw value half way between two steps to the even one (Python's round)."""
+    fast_raw, encoder_source = fastcodec._fast_raw, fastcodec._encoder_source
+
+    def half_up(i: int, conv: Any) -> tuple[str, list[str]]:
+        test, lines = fast_raw(i, conv)
+        return test, [line.replace("round(", "_floor(0.5 + ") for line in lines]
+
+    def with_floor(*args: Any) -> tuple[str, dict[str, Any]]:
+        source, ns = encoder_source(*args)
+        return source, {**ns, "_floor": math.floor}
+
+    monkeypatch.setattr(fastcodec, "_fast_raw", half_up)
+    monkeypatch.setattr(fastcodec, "_encoder_source", with_floor)
+    message = _db().get_message_by_name("EHA_Pressures")
+    assert encode_mismatches(fastcodec.build(message), message, random.Random(1), DRAWS)
+
+
 FALLBACK_DBC = """VERSION ""
 BU_: A
 BO_ 1 Big: 8 A
