@@ -81,7 +81,8 @@ def _plan(hours: float) -> Any:
 def run(hours: float, work: Path, keep: bool = False, plots: bool = True, rrd: bool = False) -> dict[str, Any]:
     """Feed `hours` of synthetic telemetry through the supervisor's store and verdict in `work`;
     with `rrd`, also through the Rerun writer and the monitor's live bench-fault scan, as a session's
-    monitor does every 0.2 s (about 11 MB of .rrd per minute)."""
+    monitor does every 0.2 s (about 11 MB of .rrd per minute); the writer's part processes are
+    measured apart (`rrd_writer_rss_*`)."""
     from bench.outcomes import RunOutcome
     from bench.recording import TelemetryStore
     from bench.session import outputs
@@ -105,6 +106,7 @@ def run(hours: float, work: Path, keep: bool = False, plots: bool = True, rrd: b
         scanner = bf.LiveScanner(1.0 / RATE_HZ, bf.Tolerance())
     minutes = round(hours * 60)
     series: list[tuple[float, int]] = []
+    writer_series: list[tuple[float, int]] = []  # the processes writing the .rrd parts (bench/rrd/part.py)
     seq = {"plant": 0, "controller": 0}
     tick = int(0.2 * RATE_HZ)  # the monitor's tick: rows handed to Rerun 0.2 s at a time
     for m in range(minutes):
@@ -119,7 +121,10 @@ def run(hours: float, work: Path, keep: bool = False, plots: bool = True, rrd: b
                 for f in scanner.feed(p, 0, PC["lateness_us"]):
                     writer.event(f.first, f.describe(), level="WARN")
         series.append((m * 60.0, rss_kib()[0]))
+        if writer is not None:
+            writer_series.append((m * 60.0, writer.rss_kib()))
     store.close()
+    rrd_parts = writer.parts if writer is not None else 0
     if writer is not None:
         writer.close()
     t_fed = time.monotonic()
@@ -142,6 +147,9 @@ def run(hours: float, work: Path, keep: bool = False, plots: bool = True, rrd: b
            "peak_rss_kib": peak, "feed_s": t_fed - t0, "judge_s": t_judged - t_fed, "outputs_s": t_out - t_judged,
            "feed_growth_kib_per_hour": _growth(series), "file_bytes": sizes,
            "rss_series": series[:: max(1, len(series) // 60)]}
+    if rrd:
+        out.update(rrd_parts=rrd_parts, rrd_writer_rss_max_kib=max((k for _, k in writer_series), default=0),
+                   rrd_writer_rss_series=writer_series[:: max(1, len(writer_series) // 60)])
     if not keep:
         shutil.rmtree(run_dir)
     return out
@@ -179,6 +187,8 @@ def format_report(r: dict[str, Any]) -> str:
             f"supervisor resident: start {r['rss_start_kib'] / mb:.0f} MB, after the feed {r['rss_after_feed_kib'] / mb:.0f} MB, "
             f"peak {r['peak_rss_kib'] / mb:.0f} MB (VmHWM, the process's whole life)\n"
             f"growth while feeding: {(r['feed_growth_kib_per_hour'] or 0) / mb:+.1f} MB per hour of run\n"
+            + (f"Rerun writer processes ({r['rrd_parts']} parts): at most {r['rrd_writer_rss_max_kib'] / mb:.0f} MB resident\n"
+               if "rrd_parts" in r else "") +
             f"feed {r['feed_s']:.0f} s, verdict {r['judge_s']:.0f} s, outputs {r['outputs_s']:.0f} s")
 
 

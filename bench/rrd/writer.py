@@ -1,22 +1,31 @@
 """Streams a session's telemetry to recording.rrd in batches (send_columns), never per sample,
 and at the end logs the run itself: events and faults at their sample, the verdict, the run's
-properties and the bus statistics."""
+properties and the bus statistics.
+
+The recording is written in parts (bench/rrd/parts.py), each by a process of its own
+(bench/rrd/part.py) that ends with its part: rerun-sdk's native memory grows with what it has
+streamed and is only given back when its process ends, so the supervisor holds none of it and each
+part's process at most PART_ROWS' worth."""
 
 from __future__ import annotations
 
 import bisect
 import time
+from array import array
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import rerun as rr
 
 from bench.rrd import layout
-from bench.rrd.layout import BENCH_FAULTS, BUS, CTRL, ERROR, EVENTS, PLANT, RUN
+from bench.rrd.layout import BENCH_FAULTS, BUS, CTRL, ERROR, PLANT, RUN
+from bench.rrd.parts import PartProcess, part_path
 
 BATCH_ROWS = 1000
+# plant rows per part: half an hour at 1 kHz, about 330 MB of .rrd; the part's process grows about
+# 5 MB in that time (measured, bench.benchmarks.memory --rrd) and gives it all back when it ends
+PART_ROWS = 1_800_000
 LIVE_URL = "rerun+http://127.0.0.1:9876/proxy"  # loopback only, like every listener of the bench
 
 
@@ -40,37 +49,43 @@ def spawn_viewer(port: int = 9876) -> None:
 
 
 class RerunWriter:
-    """One recording per run: three vector entities on the `sample` and `t` timelines (layout.py)."""
+    """One recording per run, in parts of PART_ROWS plant rows: three vector entities on the
+    `sample` and `t` timelines (layout.py), every part under the run's recording id."""
 
-    def __init__(self, path: Path, run_id: str, period: float, live: str = "") -> None:
+    def __init__(self, path: Path, run_id: str, period: float, live: str = "", part_rows: int = PART_ROWS) -> None:
         """live: "" = file only; "spawn" = start a viewer and stream to it too; else a viewer's
         gRPC URL (rerun+http://127.0.0.1:9876/proxy). The file is written either way."""
-        self.rec = rr.RecordingStream("eha-hil-bench", recording_id=run_id)
-        if not live:
-            self.rec.save(str(path), default_blueprint=layout.blueprint())
-        else:
-            url = LIVE_URL if live == "spawn" else live
-            if live == "spawn":
-                spawn_viewer()
-            self.rec.set_sinks(rr.FileSink(str(path)), rr.GrpcSink(url), default_blueprint=layout.blueprint())
-        self.period = period
-        for entity in (PLANT, CTRL, ERROR):
-            self.rec.log(entity, layout.series_style(entity), static=True)
+        self.path, self.run_id, self.period, self.part_rows = Path(path), run_id, period, part_rows
+        self.url = "" if not live else LIVE_URL if live == "spawn" else live
+        if live == "spawn":
+            spawn_viewer()
+        self.parts = 1
+        self._part = PartProcess(self.path, run_id, period, self.url)
+        self._ended: list[PartProcess] = []  # parts whose process is finishing its file
+        self._part_rows = 0
         self._pick = {src: [layout.COLUMNS[src].index(c) for c in layout.SERIES[src]] for src in (PLANT, CTRL)}
         self._col = {src: {c: i for i, c in enumerate(layout.COLUMNS[src])} for src in (PLANT, CTRL)}
         self._buf: dict[str, list[np.ndarray]] = {PLANT: [], CTRL: []}
         self._pending = {src: np.zeros((0, len(layout.COLUMNS[src]))) for src in (PLANT, CTRL)}
-        # (wall time, newest sample seen): places events that carry only a wall time on the sample axis
-        self._arrivals: list[tuple[float, int]] = []
+        # (wall time, newest sample seen) at each hand-over: places events that carry only a wall time
+        # on the sample axis (16 bytes a hand-over: 0.3 MB per hour at 5 a second)
+        self._walls, self._samples = array("d"), array("q")
 
-    def _indexes(self, k: np.ndarray) -> list[rr.TimeColumn]:
-        k = k.astype(np.int64)
-        return [rr.TimeColumn("sample", sequence=k), rr.TimeColumn("t", duration=k * self.period)]
+    def _rotate(self) -> None:
+        """End the current part (its process finishes the file on its own) and start the next."""
+        self._part.end()
+        self._ended = [p for p in self._ended if not p.done()] + [self._part]
+        self._part = PartProcess(part_path(self.path, self.parts), self.run_id, self.period, self.url)
+        self.parts += 1
+        self._part_rows = 0
+
+    def rss_kib(self) -> int:
+        """Resident memory of the processes writing parts now (the current one, those finishing)."""
+        return sum(p.rss_kib() for p in [self._part, *self._ended])
 
     def _send(self, entity: str, k: np.ndarray, values: np.ndarray) -> None:
         if k.size:
-            self.rec.send_columns(entity, indexes=self._indexes(k),
-                                  columns=rr.Scalars.columns(scalars=np.ascontiguousarray(values, dtype=np.float64)))
+            self._part.call("columns", entity, k.astype(np.int64), np.ascontiguousarray(values, dtype=np.float64))
 
     def push(self, plant_rows: np.ndarray | None, ctrl_rows: np.ndarray | None) -> None:
         """Buffer rows; send in chunks of about BATCH_ROWS (Rerun's per-chunk overhead, measured:
@@ -80,12 +95,16 @@ class RerunWriter:
             if rows is not None and rows.size:
                 self._buf[src].append(rows.astype(np.float64))
                 newest = max(newest, int(rows[-1, 0]))
-        if newest >= 0 and (not self._arrivals or newest > self._arrivals[-1][1]):
-            self._arrivals.append((time.time(), newest))
+        if newest >= 0 and (not self._samples or newest > self._samples[-1]):
+            self._walls.append(time.time())
+            self._samples.append(newest)
         if sum(len(b) for b in self._buf[PLANT]) >= BATCH_ROWS or sum(len(b) for b in self._buf[CTRL]) >= BATCH_ROWS:
             self.flush()
 
     def flush(self) -> None:
+        if self._part_rows >= self.part_rows and (self._buf[PLANT] or self._buf[CTRL]):
+            self._rotate()  # only when there is more to write: the last part is never empty
+        self._part_rows += sum(len(b) for b in self._buf[PLANT])
         for src in (PLANT, CTRL):
             if self._buf[src]:
                 rows = np.concatenate(self._buf[src])
@@ -114,18 +133,14 @@ class RerunWriter:
         """The sample that was newest when telemetry arrived at `wall` (epoch seconds); before the
         first row the first sample, after the last the last one. Precise to the telemetry's delivery
         (batches of 4 rows, read every 0.2 s)."""
-        if not self._arrivals:
-            return 0
-        i = bisect.bisect_right(self._arrivals, (wall, float("inf")))
-        return self._arrivals[max(0, i - 1)][1] if i else 0
+        i = bisect.bisect_right(self._walls, wall)
+        return self._samples[i - 1] if i else 0
 
     def event(self, sample: int, text: str, level: str = "INFO") -> None:
-        self.rec.set_time("sample", sequence=int(sample))
-        self.rec.set_time("t", duration=int(sample) * self.period)
-        self.rec.log(EVENTS, rr.TextLog(text, level=level))
+        self._part.call("event", int(sample), text, level)
 
     def log_run(self, record: Any, scheduled: Iterable[Any], n_total: int) -> None:
-        """Everything the run knows at its end, on the same timelines as the samples."""
+        """Everything the run knows at its end, on the same timelines as the samples: in the last part."""
         self.flush()
         for ev in scheduled:
             self.event(ev.sample, f"scheduled: {ev.describe()}", level="WARN")
@@ -134,7 +149,7 @@ class RerunWriter:
                 continue
             sample = ev.sample if ev.sample is not None else self.sample_at(ev.t)
             self.event(sample, f"[{ev.source}] {ev.text}", level=ev.log_level)
-        end = max(n_total, self._arrivals[-1][1] if self._arrivals else 0)
+        end = max(n_total, self._samples[-1] if self._samples else 0)
         self.event(end, f"verdict {record.verdict}" + (f": {record.error}" if record.error else ""),
                    level="INFO" if record.verdict in ("PASS", "MARGINAL") else "ERROR")
         for j in record.judgements:
@@ -157,7 +172,7 @@ class RerunWriter:
             k += [a - 1, a, b, b + 1]
             v += [0.0, 1.0, 1.0, 0.0]
             self.event(b, f"bench fault window ends at sample {b} ({w['samples']} samples excluded)", level="WARN")
-        self.rec.log(BENCH_FAULTS, rr.SeriesLines(names=["inside a bench-fault window"]), static=True)
+        self._part.call("series_names", BENCH_FAULTS, ["inside a bench-fault window"])
         self._send(BENCH_FAULTS, np.array(k), np.array(v)[:, None])
 
     def _log_properties(self, record: Any) -> None:
@@ -166,8 +181,8 @@ class RerunWriter:
         props = {"plan": plan.get("name", ""), "verdict": record.verdict, "controller": _controller_text(ctrl),
                  "transport": record.transport, "mode": plan.get("mode", ""), "duration_s": plan.get("duration_s", 0.0),
                  "seed": plan.get("seed", 0), "run_id": record.run_id, "started_utc": record.started_utc}
-        self.rec.send_property("run", rr.AnyValues(**{k: str(v) for k, v in props.items()}))
-        self.rec.send_recording_name(f"{props['plan']} · {record.verdict} · {record.run_id}")
+        name = f"{props['plan']} · {record.verdict} · {record.run_id}"
+        self._part.call("properties", {k: str(v) for k, v in props.items()}, name)
         rows = "\n".join(f"| {k} | {v} |" for k, v in props.items())
         crit = "\n".join(f"| {j.get('metric')} | {j.get('value')} | {_limits(j)} | {j.get('outcome')} |"
                          for j in record.judgements)
@@ -175,13 +190,13 @@ class RerunWriter:
                f"{rows}\n\n| criterion | value | limits | outcome |\n|---|---|---|---|\n{crit}\n")
         if record.error:
             doc += f"\n**error:** {record.error}\n"
-        self.rec.log(RUN, rr.TextDocument(doc, media_type=rr.MediaType.MARKDOWN), static=True)
+        self._part.call("document", RUN, doc)
 
     def _log_bus(self, metrics: dict[str, Any]) -> None:
         counts = metrics.get("can_frames_recorded") or {}
         names = sorted(counts)
         if names:
-            self.rec.log(f"{BUS}/frames", rr.BarChart([counts[n] for n in names]), static=True)
+            self._part.call("bar_chart", f"{BUS}/frames", [counts[n] for n in names])
         lines = ["| frame type (bar) | frames recorded |", "|---|---|"]
         lines += [f"| {i}: {n} | {counts[n]} |" for i, n in enumerate(names)]
         for side, table in (("received", metrics.get("frames") or {}), ("sent", metrics.get("frames_sent") or {})):
@@ -193,13 +208,20 @@ class RerunWriter:
                     "supervisor_cpu_share"):
             if key in metrics:
                 lines.append(f"\n{key}: {metrics[key]}")
-        self.rec.log(f"{BUS}/statistics", rr.TextDocument("\n".join(lines), media_type=rr.MediaType.MARKDOWN),
-                     static=True)
+        self._part.call("document", f"{BUS}/statistics", "\n".join(lines))
 
     def close(self) -> None:
-        self.flush()
-        self.rec.flush()
-        self.rec.disconnect()
+        """Write what is buffered and wait until every part's process has finished its file."""
+        try:
+            self.flush()
+        finally:
+            try:
+                self._part.end()
+            finally:
+                for p in [*self._ended, self._part]:
+                    if not p.done() and p.proc.stdin is not None and not p.proc.stdin.closed:
+                        p.proc.kill()  # never ended: nothing more will come to it
+                    p.wait()
 
 
 def _controller_text(ctrl: dict[str, Any]) -> str:
