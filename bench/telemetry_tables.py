@@ -124,6 +124,43 @@ def build(stream: Path, run_dir: Path, ncols: dict[str, int]) -> BuildStats:
                       {n: s.dropped_behind for n, s in sorters.items()}, nbytes)
 
 
+class TableWriter:
+    """Rows in about sample order (each within LATE_SLACK of the newest) into a .npy table sorted by
+    sample, the first arrival of a sample kept, in bounded memory: what `build` does for one stream."""
+
+    def __init__(self, path: Path, ncols: int) -> None:
+        self._sorter = _Sorter(_NpyAppender(path, ncols))
+
+    def add(self, rows: np.ndarray) -> None:
+        if rows.size:
+            self._sorter.add(rows)
+
+    def close(self) -> int:
+        """The rows written."""
+        try:
+            self._sorter.flush()
+        finally:
+            self._sorter.out.close()
+        return self._sorter.out.rows
+
+
+def clip(run_dir: Path, name: str, k_end: float) -> None:
+    """Keep the rows of a table whose sample is before `k_end`, a chunk at a time."""
+    tables = Tables(run_dir)
+    end = tables.index(name, k_end)
+    if end == tables.rows(name):
+        return
+    path = run_dir / FILES[name]
+    tmp = path.with_suffix(".clip.npy")
+    out = _NpyAppender(tmp, tables.cols(name))
+    try:
+        for i in range(0, end, CHUNK_ROWS):
+            out.append(tables.read(name, i, min(i + CHUNK_ROWS, end)))
+    finally:
+        out.close()
+    tmp.replace(path)
+
+
 def write(run_dir: Path, tables: dict[str, np.ndarray]) -> None:
     """Tables already in memory (a rebuilt external run, a store without a stream file)."""
     for name, rows in tables.items():
@@ -153,15 +190,16 @@ def _layout(path: Path) -> _Layout:
 
 
 class Tables:
-    """The two tables of a run, read a chunk at a time: by row range, by sample, or joined."""
+    """The two tables of a run, read a chunk at a time: by row range, by sample, or joined.
+    `files`: other sorted tables of the same kind (name -> file in run_dir; `joined` needs FILES')."""
 
-    def __init__(self, run_dir: Path) -> None:
+    def __init__(self, run_dir: Path, files: dict[str, str] = FILES) -> None:
         self.run_dir = Path(run_dir)
-        missing = [f for f in FILES.values() if not (self.run_dir / f).is_file()]
+        missing = [f for f in files.values() if not (self.run_dir / f).is_file()]
         if missing:
-            raise BenchError(f"{self.run_dir}: expected the telemetry tables {', '.join(FILES.values())}; "
+            raise BenchError(f"{self.run_dir}: expected the telemetry tables {', '.join(files.values())}; "
                              f"missing {', '.join(missing)}")
-        self._lay = {name: _layout(self.run_dir / f) for name, f in FILES.items()}
+        self._lay = {name: _layout(self.run_dir / f) for name, f in files.items()}
 
     @staticmethod
     def of_run(run_dir: Path) -> Tables:

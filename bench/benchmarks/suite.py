@@ -126,6 +126,7 @@ def _session(settings: Settings, mode: str, duration_s: float, rate_hz: float = 
     tables = Tables(rec.run_dir)  # a benchmark session is short: its tables are read whole
     plant_t, ctrl_t = tables.load("plant"), tables.load("controller")
     from bench.metrics import CC, PC
+    from bench.rrd.parts import parts
 
     m = rec.metrics
     rrd = rec.run_dir / "recording.rrd"
@@ -139,7 +140,7 @@ def _session(settings: Settings, mode: str, duration_s: float, rate_hz: float = 
         "cpu_share": {name: u.get("loop_cpu_share") for name, u in usage.items()},
         "loop_wall_s": {name: u.get("loop_wall_s") for name, u in usage.items()},
         "supervisor_cpu_share": m.get("supervisor_cpu_share"),
-        "rrd_bytes": rrd.stat().st_size if rrd.exists() else 0,
+        "rrd_bytes": sum(p.stat().st_size for p in parts(rrd)),  # every part of the recording
         "frames_lost": {node: {f: s.get("lost", 0) for f, s in frames.items()} for node, frames in m["frames"].items()},
         "frames_rejected": {node: {f: sum(v for k, v in s.items() if k not in ("received", "accepted", "lost"))
                                    for f, s in frames.items()} for node, frames in m["frames"].items()},

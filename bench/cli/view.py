@@ -1,6 +1,6 @@
 """hil-bench view RUN [RUN2]: open one run's recording, or two side by side as two recordings of
 one viewer; with --check, open them headless, check every view from the viewer's side and save
-a screenshot into each run folder."""
+a screenshot into each run folder. A recording in parts (bench/rrd/parts.py) opens with all of them."""
 
 from __future__ import annotations
 
@@ -22,6 +22,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def recordings(args: argparse.Namespace) -> list[Path]:
+    """The first part (recording.rrd) of each run's recording."""
     out = []
     for run in (args.run, args.run2):
         if run is None:
@@ -43,8 +44,9 @@ def run(args: argparse.Namespace) -> int:
             print(f"{rrd.parent.name}: {report.summary()}")
             bad += 0 if report.ok else 1
         return 1 if bad else 0
+    from bench.rrd.parts import parts
     from bench.rrd.writer import viewer_argv
 
-    cmd = viewer_argv(*map(str, rrds))
+    cmd = viewer_argv(*(str(p) for rrd in rrds for p in parts(rrd)))
     print(" ".join(cmd))
     return subprocess.call(cmd)

@@ -15,7 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.errors import BenchError
 from bench.rrd import layout
+from bench.rrd.parts import parts
 from bench.rrd.viewer import Viewer
 
 MIN_LINE_PIXELS = 150  # a legend dot is ~60 pixels; a line across a view is thousands
@@ -44,12 +46,13 @@ class ViewCheck:
 
 @dataclass
 class RecordingCheck:
-    rrd: Path
+    rrd: Path  # the first part; `parts` all of them, loaded as this one recording
     store_id: str = ""
     timelines: dict[str, tuple[int | None, int | None]] = field(default_factory=dict)
     views: list[ViewCheck] = field(default_factory=list)
     screenshot: Path | None = None
     viewer_version: str = ""
+    parts: list[Path] = field(default_factory=list)
 
     @property
     def ok(self) -> bool:
@@ -59,6 +62,7 @@ class RecordingCheck:
         bad = [v.name for v in self.views if not v.ok]
         span = self.timelines.get("sample", (None, None))
         head = f"viewer {self.viewer_version}: {len(self.views)} views, samples {span[0]}..{span[1]}"
+        head += f" ({len(self.parts)} parts, one recording)" if len(self.parts) > 1 else ""
         return head + (f"; EMPTY or failing: {bad}" if bad else "; every view shows data") + (
             f"; screenshot {self.screenshot}" if self.screenshot else "")
 
@@ -135,10 +139,25 @@ def check_loaded(viewer: Viewer, rrd: Path, store_id: str, shot: Path | None, pe
     return out
 
 
+def one_recording(rrd: Path, part_files: list[Path], store_ids: list[str]) -> str:
+    """The store id the parts of one recording loaded as: the viewer must have merged them into one."""
+    found = sorted(set(store_ids))
+    if len(found) != 1:
+        raise BenchError(f"{rrd}: expected its {len(part_files)} parts to load as one recording, got {len(found)}: {found}")
+    return found[0]
+
+
 def check_runs(rrds: list[Path], log: Path | None = None, per_view: int | None = None) -> Iterator[tuple[Path, RecordingCheck]]:
-    """Open every recording in one headless viewer; check each (the first `per_view` ones view by view
-    on screenshots, the others from the viewer's schema); save viewer.png beside each .rrd."""
+    """Open every recording (each with all its parts) in one headless viewer; check each (the first
+    `per_view` ones view by view on screenshots, the others from the viewer's schema); save
+    viewer.png beside each .rrd."""
     with Viewer(headless=True, log=log) as viewer:
-        ids = viewer.open(*rrds)
-        for i, (rrd, store_id) in enumerate(zip(rrds, ids)):
-            yield rrd, check_loaded(viewer, rrd, store_id, rrd.parent / "viewer.png", per_view is None or i < per_view)
+        groups = [parts(rrd) or [rrd] for rrd in rrds]
+        ids = viewer.open(*(p for g in groups for p in g))
+        at = 0
+        for i, (rrd, group) in enumerate(zip(rrds, groups)):
+            store_id = one_recording(rrd, group, ids[at:at + len(group)])
+            at += len(group)
+            check = check_loaded(viewer, rrd, store_id, rrd.parent / "viewer.png", per_view is None or i < per_view)
+            check.parts = group
+            yield rrd, check

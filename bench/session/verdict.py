@@ -47,10 +47,11 @@ class Evidence:
 
 
 def telemetry(ev: Evidence, events: list[RunEvent]) -> Tables:
-    """The run's tables, sorted by sample, on disk: sorted from the stream file in bounded memory;
-    an external run's rebuilt side (from the bus log) and a store without a stream file in memory."""
+    """The run's tables, sorted by sample, on disk: sorted from the stream file in bounded memory
+    (a store without a stream file from memory); an external side rebuilt from the bus log, a
+    chunk at a time (bench/external.py)."""
     plan = ev.plan
-    if ev.store.stream is not None and not plan.external:
+    if ev.store.stream is not None:
         stats = telemetry_tables.build(ev.store.stream, ev.run_dir, NCOLS)
         for name, n in stats.dropped_behind.items():
             if n:
@@ -58,23 +59,12 @@ def telemetry(ev: Evidence, events: list[RunEvent]) -> Tables:
                                        f"{n} {name} telemetry rows came after their part of the table was written "
                                        f"(a repeat of a written sample, or more than {telemetry_tables.LATE_SLACK} "
                                        "samples late): left out", fields={"stream": name, "rows": n}))
-        return Tables(ev.run_dir)
-    plant_t, ctrl_t = ev.store.table("plant"), ev.store.table("controller")
+    else:
+        telemetry_tables.write(ev.run_dir, {"plant": ev.store.table("plant"), "controller": ev.store.table("controller")})
     if plan.external:
         from bench import external
 
-        rebuilt = external.rebuild(ev.run_dir, plan, plan.external)
-        if plan.external == "plant":
-            # the rig ran before the run and runs after it: keep the planned window of samples
-            plant_t = rebuilt
-            if ctrl_t.size:
-                k0 = ctrl_t[0, 0]
-                n = round(plan.duration_s * plan.plant.io_hz)
-                ctrl_t = ctrl_t[ctrl_t[:, 0] < k0 + n]
-                plant_t = plant_t[(plant_t[:, 0] >= k0) & (plant_t[:, 0] < k0 + n)]
-        else:
-            ctrl_t = rebuilt
-    telemetry_tables.write(ev.run_dir, {"plant": plant_t, "controller": ctrl_t})
+        external.replace_side(ev.run_dir, plan)
     return Tables(ev.run_dir)
 
 
