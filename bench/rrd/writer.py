@@ -61,7 +61,7 @@ class RerunWriter:
             spawn_viewer()
         self.parts = 1
         self._part = PartProcess(self.path, run_id, period, self.url)
-        self._ended: list[PartProcess] = []  # parts whose process is finishing its file
+        self._ended: list[PartProcess] = []  # earlier parts: their processes finish their files on their own
         self._part_rows = 0
         self._pick = {src: [layout.COLUMNS[src].index(c) for c in layout.SERIES[src]] for src in (PLANT, CTRL)}
         self._col = {src: {c: i for i, c in enumerate(layout.COLUMNS[src])} for src in (PLANT, CTRL)}
@@ -74,13 +74,13 @@ class RerunWriter:
     def _rotate(self) -> None:
         """End the current part (its process finishes the file on its own) and start the next."""
         self._part.end()
-        self._ended = [p for p in self._ended if not p.done()] + [self._part]
+        self._ended.append(self._part)  # waited for, and its exit code checked, at close()
         self._part = PartProcess(part_path(self.path, self.parts), self.run_id, self.period, self.url)
         self.parts += 1
         self._part_rows = 0
 
     def rss_kib(self) -> int:
-        """Resident memory of the processes writing parts now (the current one, those finishing)."""
+        """Resident memory of the processes writing parts now (the current one, any still finishing)."""
         return sum(p.rss_kib() for p in [self._part, *self._ended])
 
     def _send(self, entity: str, k: np.ndarray, values: np.ndarray) -> None:
