@@ -20,6 +20,9 @@ from bench.errors import BenchError
 # measured with the writer alone, growth per hour of 1 kHz streaming 11 MB -> 6 MB
 WRITER_ENV = {"MIMALLOC_PURGE_DELAY": "0"}
 START_TIMEOUT_S = 60.0  # a part's process imports rerun-sdk (1-2 s on an idle machine) before it is ready
+# calls held for a part's process that is not ready yet: at 1 kHz its start (1-2 s, 10 s on a loaded
+# machine) is well under 1 MB of calls; a faster feed (the synthetic benchmark) waits instead of holding more
+QUEUE_BYTES = 8 * 1024 * 1024
 CLOSE_TIMEOUT_S = 120.0  # and writes what is still queued (seconds at most) when its input ends
 
 _PART = re.compile(r"\.part-(\d{4,})\.rrd$")
@@ -59,11 +62,16 @@ class PartProcess:
         self.proc = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env, start_new_session=True)
         self._ready = False
         self._queue: list[bytes] = []
+        self._queued = 0
 
     def call(self, method: str, *args: Any) -> None:
-        self._queue.append(pickle.dumps((method, args), protocol=pickle.HIGHEST_PROTOCOL))
-        if self._ready or self._wait_ready(0.0):
+        msg = pickle.dumps((method, args), protocol=pickle.HIGHEST_PROTOCOL)
+        self._queue.append(msg)
+        self._queued += len(msg)
+        if self._ready or self._wait_ready(START_TIMEOUT_S if self._queued > QUEUE_BYTES else 0.0):
             self._drain()
+        elif self._queued > QUEUE_BYTES:
+            raise BenchError(f"{self.path}: its writer process was not ready in {START_TIMEOUT_S:.0f} s")
 
     def _wait_ready(self, timeout: float) -> bool:
         assert self.proc.stdout is not None
@@ -85,6 +93,7 @@ class PartProcess:
         except BrokenPipeError as exc:
             raise BenchError(f"{self.path}: its writer process ended early (exit code {self.proc.wait()})") from exc
         self._queue.clear()
+        self._queued = 0
 
     def end(self) -> None:
         """Hand over what is queued and end the input: the process writes the rest and exits."""
