@@ -23,8 +23,8 @@ from bench.rrd.layout import BENCH_FAULTS, BUS, CTRL, ERROR, PLANT, RUN
 from bench.rrd.parts import PartProcess, part_path
 
 BATCH_ROWS = 1000
-# plant rows per part: half an hour at 1 kHz, about 330 MB of .rrd; the part's process grows about
-# 5 MB in that time (measured, bench.benchmarks.memory --rrd) and gives it all back when it ends
+# plant rows per part: half an hour at 1 kHz, about 270 MB of .rrd; the part's process grows about
+# 10 MB in that time (107 -> 118 MB, bench.benchmarks.memory --hours 2 --rrd) and gives it all back when it ends
 PART_ROWS = 1_800_000
 LIVE_URL = "rerun+http://127.0.0.1:9876/proxy"  # loopback only, like every listener of the bench
 
