@@ -71,10 +71,39 @@ def frames_clean(rec: object) -> None:
     assert m.get("lvdt_lost_on_wire", 0) == 0 and m.get("commands_lost_on_wire", 0) == 0, m
 
 
-def test_warm_the_numba_cache_in_process(runs_dir):
-    """First: the guest's CPU model is not the host's, so every kernel compiles once here (cached)."""
-    rec = Session(plan_of("seed-sine", 0.02, "virtual", transient_s=0.0, criteria=[]), runs_dir, progress=False).run()
+def warm_numba_cache(runs_dir: Path | None = None) -> None:
+    """Every kernel a session uses, compiled (or loaded) in this process by a 20 ms in-process session.
+    scripts/socketcan-lane calls it on the host, natively, with NUMBA_CPU_NAME=generic and the
+    guest's NUMBA_CACHE_DIR: generic code carries no host-only instruction, so the guest loads it."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        rec = Session(plan_of("seed-sine", 0.02, "virtual", transient_s=0.0, criteria=[]), runs_dir or Path(tmp),
+                      progress=False).run()
     assert rec.error == "", rec.error
+
+
+def _kernel_cache_stats() -> tuple[int, int]:
+    """(hits, misses) of the plant's and controller's cached kernels in this process so far."""
+    import controller_target.laws
+    import plant_emulator.model
+
+    kernels = [k for mod in (plant_emulator.model, controller_target.laws) for k in vars(mod).values()
+               if hasattr(k, "stats") and hasattr(k, "py_func")]
+    return (sum(sum(k.stats.cache_hits.values()) for k in kernels),
+            sum(sum(k.stats.cache_misses.values()) for k in kernels))
+
+
+def test_warm_the_numba_cache_in_process(runs_dir):
+    """First: every later session's nodes load their kernels from the cache this leaves. Where the lane
+    warmed it on the host (HIL_LANE_NUMBA_WARMED=1, NUMBA_CPU_NAME=generic) every kernel must load,
+    none compile: a miss here means minutes of compiling under emulation in every lane run."""
+    warm_numba_cache(runs_dir)
+    if os.environ.get("HIL_LANE_NUMBA_WARMED") == "1":
+        hits, misses = _kernel_cache_stats()
+        assert hits > 0 and misses == 0, (f"expected the host-warmed kernels from {os.environ.get('NUMBA_CACHE_DIR')} "
+                                          f"(NUMBA_CPU_NAME={os.environ.get('NUMBA_CPU_NAME')}); {hits} loaded, "
+                                          f"{misses} compiled in the guest")
 
 
 def test_auto_chooses_vcan0():
@@ -83,8 +112,9 @@ def test_auto_chooses_vcan0():
 
 
 def _inject_error_frames(channel: str, stop: threading.Event, sent: list[int], can_id: str = "20000004") -> None:
-    """can-utils' cansend with the error flag (CAN_ERR_FLAG 0x20000000); 0x004: controller problems."""
-    while not stop.wait(0.2):
+    """can-utils' cansend with the error flag (CAN_ERR_FLAG 0x20000000); 0x004: controller problems.
+    Every 0.5 s: each cansend is a process start, which costs the emulated guest tens of ms."""
+    while not stop.wait(0.5):
         r = subprocess.run(["cansend", channel, f"{can_id}#0000000000000000"], capture_output=True, timeout=20)
         assert r.returncode == 0, r.stderr
         sent[0] += 1
@@ -208,7 +238,8 @@ def test_two_sessions_at_once_on_vcan0_one_runs_seed_sine_by_auto_the_other_refu
 
     def one(i: int) -> None:
         try:
-            results[i] = Session(plan_of("seed-sine", 1.0, None, transient_s=0.5), runs_dir / f"user{i}",
+            # 0.5 s is 500 lockstep steps, still 8x inside seed-sine's 1 um after a 0.25 s transient
+            results[i] = Session(plan_of("seed-sine", 0.5, None, transient_s=0.25), runs_dir / f"user{i}",
                                  progress=False).run()
         except BusInUse as exc:
             results[i] = exc
