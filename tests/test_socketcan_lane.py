@@ -33,8 +33,9 @@ pytestmark = [
     pytest.mark.skipif(not (os.path.exists("/sys/class/net/vcan0") and os.path.exists("/sys/class/net/vcan1")),
                        reason="no vcan0/vcan1 here (run scripts/vcan-guest, or make them: see README)"),
 ]
-# upper bounds, never reached on a native vcan: under TCG imports take a minute, reports seconds
-GUEST_HEARTBEAT_S, GUEST_STOP_GRACE_S, GUEST_MAVLINK_S = 600.0, 60.0, 60.0
+# upper bounds, never reached on a native vcan: under TCG imports take a minute, reports seconds, and
+# beside the suite in CI (the host shared) a bring-up step in one process took over 60 s
+GUEST_HEARTBEAT_S, GUEST_STOP_GRACE_S, GUEST_MAVLINK_S = 600.0, 120.0, 300.0
 QUEUE10 = "vcan2"  # scripts/guest-init: 50 kbit/s, queue of 10 frames
 needs_queue10 = pytest.mark.skipif(not os.path.exists(f"/sys/class/net/{QUEUE10}"),
                                    reason=f"no {QUEUE10} (a rate-limited vcan, 10-frame queue, as scripts/guest-init makes)")
