@@ -49,6 +49,7 @@ class ControllerRunner(NodeRunner):
         self._t_first: float | None = None
         self._k_first = 0
         self._next_status = 0.0
+        self._next_safe = 0.0
         self._started = time.monotonic()
 
     def _telemetry(self, lateness: float, compute: float) -> None:
@@ -120,8 +121,11 @@ class ControllerRunner(NodeRunner):
     def _housekeeping(self, now: float) -> None:
         node, link = self.node, self.link
         # in lockstep a slow plant is not a lost LVDT: the plant declares a silent side, on samples
-        if not self.opt.lockstep and node.check_lvdt_timeout(now) and not node.silent:
+        # the safe output goes out at most once a control period: at 10 Hz, one housekeeping tick
+        # per 10 ms sent ten times the bus's own rate (7,900 zero commands in a SocketCAN guest run)
+        if not self.opt.lockstep and node.check_lvdt_timeout(now) and not node.silent and now >= self._next_safe:
             self.bus.send(node.zero_command())
+            self._next_safe = now + node.config.period
         if now >= self._next_status:
             self.bus.send(node.status_frame())
             self._next_status = now + STATUS_S

@@ -215,8 +215,14 @@ def test_sigstop_of_the_plant_is_found_marked_and_excluded(runs_dir):
     else:
         assert min(abs(applied - h) for h in held) <= 2e-5, (applied, held)
     dt = (after - first + 1) / 1000.0  # the plant moved on through the swallowed periods
-    dx, v = resumed[PLANT["x"]] - before[PLANT["x"]], 0.5 * (before[PLANT["v"]] + resumed[PLANT["v"]])
-    assert abs(dx - v * dt) <= 0.3 * abs(v * dt) + 2e-6, (dx, v * dt)
+    # the piston went on between its speeds at the two ends (its speed moves one way through the
+    # window: toward the held command, or to rest within milliseconds after a zero command; the
+    # trapezoid of the two speeds failed that braking case in a CI trial beside the SocketCAN guest)
+    dx = resumed[PLANT["x"]] - before[PLANT["x"]]
+    v0, v1 = before[PLANT["v"]], resumed[PLANT["v"]]
+    lo, hi = min(v0, v1) * dt, max(v0, v1) * dt
+    slack = 0.1 * max(abs(lo), abs(hi)) + 2e-6
+    assert lo - slack <= dx <= hi + slack, (dx, lo, hi)
     # excluded as said: the outside metric is the metric over the joined samples outside the windows
     common, ip, ic = np.intersect1d(plant[:, 0], ctrl[:, 0], return_indices=True)
     inside = np.zeros(common.shape, dtype=bool)
