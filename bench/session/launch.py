@@ -104,7 +104,7 @@ def gateway(plan: Plan, top: Topology, run_dir: Path) -> Launch:
     args = ["--plant-side", str(top.plant_bus), "--controller-side", str(top.controller_bus),
             "--events", _events_json(plan), "--seed", str(plan.seed),
             "--report", str(run_dir / "gateway.report.json"), "--ready", str(run_dir / "gateway.ready"),
-            *_first_sample(plan)]
+            *_first_sample(plan), *(["--fifo", str(plan.realtime["fifo"])] if plan.realtime.get("fifo") else [])]
     return Launch("gateway", "bench.gateway", tuple(args))
 
 
