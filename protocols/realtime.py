@@ -49,7 +49,7 @@ DEFAULT_FIFO = 50  # below the kernel's threaded IRQs (50 too, created first) an
 CAP_SYS_NICE = 23
 
 
-def realtime_permitted() -> tuple[bool, str]:
+def realtime_permitted(priority: int = DEFAULT_FIFO) -> tuple[bool, str]:
     """Whether this process may take SCHED_FIFO (root, CAP_SYS_NICE or an RLIMIT_RTPRIO), and why.
 
     Asked before a session so the bench can say what it will apply and fall back cleanly."""
@@ -66,9 +66,9 @@ def realtime_permitted() -> tuple[bool, str]:
     except OSError:
         pass
     soft, _ = resource.getrlimit(resource.RLIMIT_RTPRIO)
-    if soft == resource.RLIM_INFINITY or soft >= DEFAULT_FIFO:
+    if soft == resource.RLIM_INFINITY or soft >= priority:
         return True, f"RLIMIT_RTPRIO {soft}"
-    return False, f"not root, no CAP_SYS_NICE, RLIMIT_RTPRIO {soft} < {DEFAULT_FIFO}"
+    return False, f"not root, no CAP_SYS_NICE, RLIMIT_RTPRIO {soft} < {priority}"
 
 
 def try_realtime(fifo_priority: int = 0, lock_memory: bool = False) -> list[str]:

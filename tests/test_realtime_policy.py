@@ -22,21 +22,21 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def test_auto_applies_fifo_and_mlock_where_permitted(monkeypatch):
-    monkeypatch.setattr(_realtime, "realtime_permitted", lambda: (True, "CAP_SYS_NICE"))
+    monkeypatch.setattr(_realtime, "realtime_permitted", lambda priority: (True, "CAP_SYS_NICE"))
     table, said = _realtime.choose("auto", {})
     assert table == {"fifo": DEFAULT_FIFO, "mlock": True}
     assert f"SCHED_FIFO {DEFAULT_FIFO}" in said and "CAP_SYS_NICE" in said
 
 
 def test_auto_falls_back_to_normal_scheduling_and_says_why(monkeypatch):
-    monkeypatch.setattr(_realtime, "realtime_permitted", lambda: (False, "not root, no CAP_SYS_NICE"))
+    monkeypatch.setattr(_realtime, "realtime_permitted", lambda priority: (False, "not root, no CAP_SYS_NICE"))
     table, said = _realtime.choose("auto", {})
     assert table == {}
     assert "not permitted" in said and "no CAP_SYS_NICE" in said
 
 
 def test_off_and_the_plans_own_table_win_over_auto(monkeypatch):
-    monkeypatch.setattr(_realtime, "realtime_permitted", lambda: (True, "running as root"))
+    monkeypatch.setattr(_realtime, "realtime_permitted", lambda priority: (True, "running as root"))
     assert _realtime.choose("off", {})[0] == {}
     assert _realtime.choose("auto", {"fifo": 10})[0] == {"fifo": 10}
     assert _realtime.choose("off", {"fifo": 10, "mlock": True})[0] == {"fifo": 10, "mlock": True}

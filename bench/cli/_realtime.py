@@ -22,19 +22,19 @@ CHOICES = ("auto", "off")
 def add_argument(p: argparse.ArgumentParser) -> None:
     default = os.environ.get(ENV, "auto")
     p.add_argument("--realtime", choices=CHOICES, default=default if default in CHOICES else "auto",
-                   help=f"auto (default; ${ENV} changes it): plant and controller under SCHED_FIFO {DEFAULT_FIFO} "
+                   help=f"auto (default; ${ENV} changes it): plant, controller and gateway under SCHED_FIFO {DEFAULT_FIFO} "
                         "with mlockall where this process may grant them (root, CAP_SYS_NICE, RLIMIT_RTPRIO), else "
                         "normal scheduling; off: normal scheduling. A plan's own [realtime] table wins over both")
 
 
-def choose(choice: str, plan_realtime: dict[str, Any]) -> tuple[dict[str, Any], str]:
+def choose(choice: str, plan_realtime: dict[str, Any], priority: int = DEFAULT_FIFO) -> tuple[dict[str, Any], str]:
     """(the realtime table the session runs with, a line saying what and why)."""
     if plan_realtime:
         return dict(plan_realtime), f"real time: as the plan sets it ({plan_realtime})"
     if choice == "off":
         return {}, "real time: off (--realtime off): plant and controller under normal scheduling"
-    ok, why = realtime_permitted()
+    ok, why = realtime_permitted(priority)
     if not ok:
         return {}, f"real time: normal scheduling, SCHED_FIFO not permitted ({why})"
-    said = f"real time: plant and controller under SCHED_FIFO {DEFAULT_FIFO} + mlockall ({why})"
-    return {"fifo": DEFAULT_FIFO, "mlock": True}, said
+    said = f"real time: plant, controller and gateway under SCHED_FIFO {priority} + mlockall ({why})"
+    return {"fifo": priority, "mlock": True}, said

@@ -65,9 +65,9 @@ def run(args: argparse.Namespace) -> int:
     from bench.benchmarks.rates import sustained
 
     quick = args.quick
-    table, said = _realtime.choose("off" if args.fifo == 0 else args.realtime, {})
-    fifo = int(table.get("fifo", 0)) if args.fifo is None or not table else args.fifo
-    print(f"hil-bench bench: {said}" + (f", priority {fifo}" if table and args.fifo else ""))
+    table, said = _realtime.choose("off" if args.fifo == 0 else args.realtime, {}, args.fifo or DEFAULT_FIFO)
+    fifo = int(table.get("fifo", 0))
+    print(f"hil-bench bench: {said}")
     stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
     runs_dir = args.runs_dir / f"bench-{stamp}"
     settings = suite.Settings(

@@ -43,9 +43,12 @@ def _events_json(plan: Plan) -> str:
     return json.dumps([asdict(e) for e in plan.scheduled_events() if e.action != "kill"])
 
 
+def _fifo_flags(plan: Plan) -> list[str]:
+    return ["--fifo", str(plan.realtime["fifo"])] if plan.realtime.get("fifo") else []
+
+
 def _rt_flags(plan: Plan) -> list[str]:
-    rt = plan.realtime
-    return (["--fifo", str(rt["fifo"])] if rt.get("fifo") else []) + (["--mlock"] if rt.get("mlock") else [])
+    return _fifo_flags(plan) + (["--mlock"] if plan.realtime.get("mlock") else [])
 
 
 def _supervisor_flags(plan: Plan) -> list[str]:
@@ -104,7 +107,7 @@ def gateway(plan: Plan, top: Topology, run_dir: Path) -> Launch:
     args = ["--plant-side", str(top.plant_bus), "--controller-side", str(top.controller_bus),
             "--events", _events_json(plan), "--seed", str(plan.seed),
             "--report", str(run_dir / "gateway.report.json"), "--ready", str(run_dir / "gateway.ready"),
-            *_first_sample(plan), *(["--fifo", str(plan.realtime["fifo"])] if plan.realtime.get("fifo") else [])]
+            *_first_sample(plan), *_fifo_flags(plan)]
     return Launch("gateway", "bench.gateway", tuple(args))
 
 

@@ -69,7 +69,6 @@ class Datagrams:
         self.limit = limit
         self.real: Any = None
         self.pending = bytearray()
-        self.datagrams = 0
 
     def write(self, buf: bytes) -> None:
         if self.pending and len(self.pending) + len(buf) > self.limit:
@@ -79,7 +78,6 @@ class Datagrams:
     def _send(self) -> None:
         self.real.write(bytes(self.pending))
         self.pending.clear()
-        self.datagrams += 1
 
     def __enter__(self) -> Datagrams:
         self.real, self.mav.file = self.mav.file, self
