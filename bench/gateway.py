@@ -29,6 +29,7 @@ import numpy as np
 from protocols import faults, transport
 from protocols.codec import SAMPLE_MAX_GAP, Codec
 from protocols.e2e import ACCEPTED, SampleClock, SequenceChecker, frame_crc
+from protocols.nodecli import leave
 from protocols.realtime import StopFlag, set_gil_switch_interval, try_realtime, write_json_atomic
 from protocols.schedule import Event, Schedule
 
@@ -286,6 +287,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--report", type=Path, help="counters as JSON, written at exit")
     ap.add_argument("--ready", type=Path, help="touch this file when both buses are open")
     ap.add_argument("--allow-lan", action="store_true", help="let udp_multicast run outside a private namespace")
+    ap.add_argument("--cpus", default="", help="run the forwarding loop on these CPUs (taskset list; default: "
+                    "where the kernel puts it)")
     ap.add_argument("--fifo", type=int, default=0, help="SCHED_FIFO priority (0 = off): the gateway is in the nodes' "
                     "real-time path, so it runs at their priority when they have one")
     return ap.parse_args(argv)
@@ -313,10 +316,10 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     gw = launch(args)
     gw.stop.install()
-    for line in try_realtime(args.fifo):
+    for line in try_realtime(args.fifo, cpus=args.cpus):
         print(f"gateway: {line}", file=sys.stderr)
     return serve(gw, args, parent=os.getppid())
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    leave(main())

@@ -18,7 +18,7 @@ from typing import Any
 import msgspec
 
 from bench import faults as _faults  # noqa: F401  (registers the faults' metrics)
-from bench import names, planschema, resources
+from bench import names, placement, planschema, resources
 from bench.criteria import Criterion
 from bench.errors import PlanError
 from bench.metrics import METRICS
@@ -73,6 +73,7 @@ class Plan:
     demand: dict[str, Any] = field(default_factory=dict)  # reference the bench streams (reference.kind = "stream")
     gateway: bool = False  # force the gateway into the path without bus faults (to measure it)
     realtime: dict[str, Any] = field(default_factory=dict)  # {fifo = priority, mlock = true}: off by default
+    cpus: dict[str, Any] = field(default_factory=dict)  # [cpus] placement of the nodes (bench/placement.py)
     heartbeat_timeout_s: float = HEARTBEAT_TIMEOUT_S  # wait this long for the children's first HEARTBEAT
     stop_grace_s: float = planschema.STOP_GRACE_S  # SIGTERM to SIGKILL at the end
     mavlink_timeout_s: float = planschema.MAVLINK_TIMEOUT_S  # each control-plane answer at bring-up
@@ -178,6 +179,8 @@ def from_dict(data: dict[str, Any], source: str = "<plan>") -> Plan:
             raise PlanError(f"criteria[{i}].metric: expected a declared metric (bench/metrics.py, bench/faults.py), "
                             f"got {c.metric!r}; known: {', '.join(sorted(METRICS))}")
     names.check(t.name, "name")  # it becomes the run folder's name
+    for node in placement.NODES:  # the lists' syntax here; whether this machine has the CPUs, at run time
+        placement.parse(getattr(t.cpus, node), f"cpus.{node}")
     if t.duration_s <= t.transient_s:
         raise PlanError(f"duration_s: expected longer than transient_s ({t.transient_s:g} s): nothing after the "
                         f"transient would be measured, got {t.duration_s:g}")
@@ -187,6 +190,7 @@ def from_dict(data: dict[str, Any], source: str = "<plan>") -> Plan:
         reference=dict(t.reference), criteria=criteria, timeout_s=float(t.timeout_s), events=tuple(events),
         external=t.external, demand=dict(t.demand), gateway=t.gateway,
         realtime={k: v for k, v in msgspec.structs.asdict(t.realtime).items() if v},
+        cpus={k: v for k, v in msgspec.structs.asdict(t.cpus).items() if v and (k, v) != ("placement", "auto")},
         heartbeat_timeout_s=float(t.heartbeat_timeout_s), stop_grace_s=float(t.stop_grace_s),
         mavlink_timeout_s=float(t.mavlink_timeout_s), bench_faults=msgspec.structs.asdict(t.bench_faults),
         first_sample=t.first_sample,

@@ -71,6 +71,15 @@ class RealtimeTable(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     mlock: bool = False
 
 
+class CpusTable(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
+    """CPU placement of the node processes (bench/placement.py): taskset lists, "" = not pinned."""
+
+    placement: Literal["auto", "off"] = "auto"
+    plant: str = ""
+    controller: str = ""
+    gateway: str = ""
+
+
 class BenchFaultsTable(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     """The bench's own timing faults (bench/benchfaults.py): judged apart from the device's."""
 
@@ -100,6 +109,7 @@ class PlanTable(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     external: Literal["controller", "plant", ""] = ""
     gateway: bool = False
     realtime: RealtimeTable = msgspec.field(default_factory=RealtimeTable)
+    cpus: CpusTable = msgspec.field(default_factory=CpusTable)
     bench_faults: BenchFaultsTable = msgspec.field(default_factory=BenchFaultsTable)
     heartbeat_timeout_s: Annotated[float, Meta(gt=0.0, description="wait this long for the children's first "
                                                "HEARTBEAT, s (the SocketCAN QEMU guest needs minutes)")] = HEARTBEAT_TIMEOUT_S

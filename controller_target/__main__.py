@@ -12,7 +12,7 @@ from typing import Any
 from controller_target.errors import ControllerError
 from protocols.exits import NodeExit
 from protocols.mavlink.link import CONTROLLER_SYSID
-from protocols.nodecli import exit_on_error, node_flags
+from protocols.nodecli import exit_on_error, leave, node_flags
 from protocols.nodecli import parse_run as _parse_run
 
 
@@ -145,10 +145,10 @@ def _run(args: argparse.Namespace) -> int:
     stop = StopFlag()
     stop.install()
     c = launch(args, stop)
-    for line in try_realtime(args.fifo, args.mlock):
+    for line in try_realtime(args.fifo, args.mlock, args.cpus):
         print(f"controller: {line}", file=sys.stderr)
     return int(serve(c))
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    leave(main())

@@ -13,7 +13,7 @@ from plant_emulator.errors import PlantError
 from protocols.e2e import MAX_REPEATS
 from protocols.exits import NodeExit
 from protocols.mavlink.link import PLANT_SYSID
-from protocols.nodecli import exit_on_error, node_flags
+from protocols.nodecli import exit_on_error, leave, node_flags
 from protocols.nodecli import parse_run as _parse_run
 
 
@@ -196,10 +196,10 @@ def _run(args: argparse.Namespace) -> int:
     stop = StopFlag()
     stop.install()
     p = launch(args, stop)
-    for line in try_realtime(args.fifo, args.mlock):
+    for line in try_realtime(args.fifo, args.mlock, args.cpus):
         print(f"plant: {line}", file=sys.stderr)
     return int(serve(p))
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    leave(main())

@@ -5,6 +5,7 @@ renders one launch description per node as this argv, for a process or for a thr
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -33,6 +34,8 @@ def node_flags(sysid: int, duration_help: str) -> argparse.ArgumentParser:
     p.add_argument("--allow-lan", action="store_true", help="let udp_multicast run outside a private namespace")
     p.add_argument("--fifo", type=int, default=0, help="SCHED_FIFO priority (needs privileges; default off)")
     p.add_argument("--mlock", action="store_true", help="mlockall the process (needs privileges; default off)")
+    p.add_argument("--cpus", default="", help="run the loop on these CPUs, a taskset list such as 1 or 0-1, "
+                   "applied once started up (default: where the kernel puts it)")
     return p
 
 
@@ -50,3 +53,12 @@ def exit_on_error(name: str, error: type[Exception], body: Callable[[], int]) ->
     except error as exc:
         print(f"{name}: error: {exc}", file=sys.stderr)
         return int(NodeExit.USAGE)
+
+
+def leave(code: int) -> None:
+    """End a node's process with `code` once its report is written and its buses closed, without
+    the interpreter's teardown: unloading numba and llvmlite took 0.45 s of every node's exit,
+    which the bench waits for at the end of every run. Only for `python -m NODE`, never in-process."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(int(code))

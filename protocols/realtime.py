@@ -71,9 +71,34 @@ def realtime_permitted(priority: int = DEFAULT_FIFO) -> tuple[bool, str]:
     return False, f"not root, no CAP_SYS_NICE, RLIMIT_RTPRIO {soft} < {priority}"
 
 
-def try_realtime(fifo_priority: int = 0, lock_memory: bool = False) -> list[str]:
-    """Optional SCHED_FIFO and mlockall; returns what was applied (off by default)."""
+def parse_cpus(text: str) -> frozenset[int]:
+    """A taskset-style CPU list ("1", "0-3", "0,2-3"); "" is the empty set. ValueError names the text."""
+    cpus: set[int] = set()
+    for part in (p.strip() for p in text.split(",") if p.strip()):
+        lo, dash, hi = part.partition("-")
+        try:
+            a, b = int(lo), int(hi if dash else lo)
+        except ValueError:
+            raise ValueError(f"expected a CPU list such as \"1\", \"0-3\" or \"0,2\", got {text!r}") from None
+        if a < 0 or b < a:
+            raise ValueError(f"expected CPU numbers >= 0 and ranges low-high, got {text!r}")
+        cpus.update(range(a, b + 1))
+    return frozenset(cpus)
+
+
+def try_realtime(fifo_priority: int = 0, lock_memory: bool = False, cpus: str = "") -> list[str]:
+    """Optional SCHED_FIFO, mlockall and a CPU list for the calling (loop) thread; returns what was
+    applied (off by default). Called after start-up, so the start-up itself is never squeezed onto
+    the CPUs of the loop."""
     applied = []
+    if cpus:
+        try:
+            wanted = parse_cpus(cpus)
+            for tid in os.listdir("/proc/self/task"):  # every thread the start-up made, then new ones inherit
+                os.sched_setaffinity(int(tid), wanted)
+            applied.append(f"on CPU {cpus}")
+        except (ValueError, OSError) as exc:
+            applied.append(f"CPU placement {cpus!r} refused: {exc}")
     if fifo_priority > 0:
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(fifo_priority))
@@ -100,6 +125,10 @@ def scheduling() -> dict[str, object]:
     except (AttributeError, OSError):
         pass
     try:
+        out["cpus"] = sorted(os.sched_getaffinity(0))  # the placement it really ran on (bench/placement.py)
+    except (AttributeError, OSError):
+        pass
+    try:
         for line in Path("/proc/self/status").read_text().splitlines():
             if line.startswith("VmLck:"):
                 out["locked_kib"] = int(line.split()[1])
@@ -110,7 +139,8 @@ def scheduling() -> dict[str, object]:
 
 @contextmanager
 def gc_quiet() -> Iterator[None]:
-    """Freeze what exists and keep the collector out of the cycle; collect after."""
+    """Freeze what exists and keep the collector out of the cycle. No collection after: the loop
+    ends when the node is leaving, and a full collection there cost 0.35 s of every node's exit."""
     gc.collect()
     gc.freeze()
     gc.disable()
@@ -119,7 +149,6 @@ def gc_quiet() -> Iterator[None]:
     finally:
         gc.enable()
         gc.unfreeze()
-        gc.collect()
 
 
 def sleep_until(deadline: float, spin_s: float = 0.0) -> float:

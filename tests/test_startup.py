@@ -59,3 +59,16 @@ def test_the_heartbeat_timeout_is_a_plan_setting():
     assert plan_mod.from_dict({**data, "heartbeat_timeout_s": 600}).heartbeat_timeout_s == 600.0
     with pytest.raises(PlanError, match="heartbeat_timeout_s"):
         plan_mod.from_dict({**data, "heartbeat_timeout_s": 0})
+
+
+def test_building_the_command_line_loads_no_heavy_library():
+    """`hil-bench` imports every subcommand's module to build its parser: none may pull numba,
+    scipy, rerun or matplotlib in at import (numba via `reproduce` cost every session's supervisor 2.5 s)."""
+    import subprocess
+    import sys
+
+    code = ("import sys, bench.cli as c\n"
+            "for n in c.SUBCOMMANDS: __import__('bench.cli.' + n)\n"
+            "print(sorted(m for m in ('numba', 'scipy', 'rerun', 'matplotlib', 'distributed') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
+    assert out.stdout.strip() == "[]", out.stdout + out.stderr

@@ -87,7 +87,7 @@ def plan_for(c: Campaign, row: dict[str, Any], name: str, folder: Path) -> dict[
     d["criteria"] = [{k: getattr(cr, k) for k in ("metric", "min", "max", "marginal", "units", "description")}
                      for cr in case.criteria]
     d.pop("events", None)
-    for k in ("demand", "realtime"):
+    for k in ("demand", "realtime", "cpus"):
         if not d.get(k):
             d.pop(k, None)
     return d

@@ -15,7 +15,6 @@ from pathlib import Path
 from typing import Any
 
 from bench import plan as plan_mod
-from bench.simulate import simulate
 
 CASES = (  # plan, chapter value (m), chapter table
     ("table2-bsc-nominal", 1.878e-3, 2), ("table2-bsc-perturbed", 2.209e-3, 2),
@@ -33,6 +32,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _inprocess(name: str) -> tuple[dict[str, Any], Any]:
+    from bench.simulate import simulate  # numba: here, not when `hil-bench` builds its parser
+
     plan = plan_mod.load(name)
     cfg = plan.controller_config()
     res = simulate(plan.plant.params(), cfg, plan.reference, plan.duration_s, seed=plan.seed,

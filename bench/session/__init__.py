@@ -24,7 +24,7 @@ from typing import Any, TypeVar
 
 import can
 
-from bench import busguard, names, telemetry_stream
+from bench import busguard, names, placement, telemetry_stream
 from bench.attach import record_bus
 from bench.events import RunEvent
 from bench.outcomes import RunOutcome
@@ -85,13 +85,16 @@ class Session:
 
     def _run(self, top: Topology) -> RunRecord:
         plan = self.plan
+        # a CPU the machine lacks is refused here, before any file
+        self.placement = placement.resolve(plan.cpus, plan.mode, top.plant_bus.in_process_only)
         self.run_dir.mkdir(parents=True, exist_ok=False)
         record_bus(self.run_dir, top.plant_bus)  # bus.json, for `hil-bench attach`
         started = datetime.now(UTC).isoformat()
         t_wall0, cpu0 = time.monotonic(), cpu_seconds()
         atomic_write(self.run_dir / "record.json", json.dumps(
             {"run_id": self.run_id, "status": "running", "plan": plan.to_dict(), "transport": str(top.plant_bus),
-             "transport_reason": top.why, "started_utc": started, "versions": versions(), "machine": machine(),
+             "transport_reason": top.why, "placement": self.placement, "started_utc": started,
+             "versions": versions(), "machine": machine(),
              "command": sys.argv}, indent=2, default=str))
         store = TelemetryStore(plan.first_sample, self.run_dir / telemetry_stream.FILE_NAME)
         children = Children(self.run_dir, self.log, self.plan.stop_grace_s)
@@ -114,7 +117,7 @@ class Session:
                     self._recorders(top, stack, recorders)
                     streamer = self._streamer(top, stack)
                     stack.callback(time.sleep, 0.3)  # the last telemetry batches, after the children stop
-                    stack.callback(children.stop_all, lambda: _ask_stop(gcs))
+                    stack.callback(children.stop_all, lambda: _ask_stop(gcs, children))
                     monitor = Monitor(plan, children, store, rrd, self.progress, self.log)
                     ending = self._drive(top, port, gcs, children, monitor, streamer)
             except Exception as exc:  # the bench failed: record it, judge what there is
@@ -198,16 +201,16 @@ class Session:
             signal.signal(signal.SIGINT, lambda *_: setattr(monitor, "interrupted", True))
         try:
             if top.gateway:
-                self.acquire("gateway", lambda: launch.start(launch.gateway(plan, top, self.run_dir), children,
-                                                             as_thread))
+                self.acquire("gateway", lambda: launch.start(
+                    launch.gateway(plan, top, self.run_dir, self.placement["gateway"]), children, as_thread))
                 self.log(RunEvent(time.time(), "bench", "gateway", f"gateway joins plant bus {top.plant_bus} and "
                                   f"controller bus {top.controller_bus}"))
             if plan.external != "controller":
                 self.acquire("controller", lambda: launch.start(
-                    launch.controller(plan, top, port, self.run_dir), children, as_thread))
+                    launch.controller(plan, top, port, self.run_dir, self.placement["controller"]), children, as_thread))
             if plan.external != "plant":
-                self.acquire("plant", lambda: launch.start(launch.plant(plan, top, port, self.run_dir), children,
-                                                           as_thread))
+                self.acquire("plant", lambda: launch.start(
+                    launch.plant(plan, top, port, self.run_dir, self.placement["plant"]), children, as_thread))
             if plan.external:
                 self.log(RunEvent(time.time(), "bench", "external", f"{plan.external} is external hardware on "
                                   f"{top.plant_bus}: not started, judged from the bus log"))
@@ -231,8 +234,12 @@ class Session:
         )  # fmt: skip
 
 
-def _ask_stop(gcs: GroundStation) -> None:
-    for sysid in (CONTROLLER_SYSID, PLANT_SYSID):
+def _ask_stop(gcs: GroundStation, children: Children) -> None:
+    """Each node still running is asked to stop; one that has exited is not waited for (each ask
+    of a gone node cost its retries, 1.2 s, at the end of every run)."""
+    for name, sysid in (("controller", CONTROLLER_SYSID), ("plant", PLANT_SYSID)):
+        if name in children and not children.alive(name):
+            continue
         try:
             gcs.command(sysid, "stop", timeout=0.6, retries=2)
         except Exception:  # a node already gone: the stop flags and signals follow

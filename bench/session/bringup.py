@@ -32,11 +32,22 @@ def live_parameters(plan: Plan) -> dict[str, float]:
             for name, (fld, _, _) in PARAMS.items()}
 
 
+def _wait_heartbeats(gcs: GroundStation, children: Children, wanted: set[int], timeout_s: float) -> set[int]:
+    """The ids not heard within the timeout; a child that has exited ends the wait at once (the
+    patience is for slow start-ups, not for a node that crashed on its way up)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        missing = gcs.wait_heartbeats(wanted, min(0.5, max(0.0, deadline - time.monotonic())))
+        children.reap()
+        if not missing or time.monotonic() >= deadline or any(c.exit_code is not None for c in children.by_name.values()):
+            return missing
+
+
 def bring_up(plan: Plan, gcs: GroundStation, children: Children, log: Callable[[RunEvent], None],
              streamer: Any = None) -> Ending | None:
     ext = plan.external
     wanted = {sysid for side, sysid in (("plant", PLANT_SYSID), ("controller", CONTROLLER_SYSID)) if side != ext}
-    missing = gcs.wait_heartbeats(wanted, startup_timeout_s(plan))
+    missing = _wait_heartbeats(gcs, children, wanted, startup_timeout_s(plan))
     if missing:
         children.reap()
         crashed = [f"{c.name} exited {c.exit_code}" for c in children.by_name.values() if c.exit_code is not None]

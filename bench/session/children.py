@@ -101,8 +101,10 @@ class Children:
         for c in self.by_name.values():
             if c.stop is not None:
                 c.stop.set("session ended")
+        # a thread ends by its flag alone; a process is not waited for here: SIGTERM follows at once
         deadline = time.monotonic() + 1.0
-        while time.monotonic() < deadline and any(self.alive(n) for n in self.by_name):
+        while time.monotonic() < deadline and any(c.thread is not None and self.alive(n)
+                                                  for n, c in self.by_name.items()):
             time.sleep(0.05)
         # SIGTERM is the normal way out of a process child (it writes its report and exits 0);
         # SIGKILL only for one that ignores it

@@ -56,18 +56,23 @@ def _supervisor_flags(plan: Plan) -> list[str]:
     return ["--supervisor-timeout", repr(max(3.0, plan.mavlink_timeout_s))]
 
 
+def _cpus(cpus: str) -> list[str]:
+    """The node pins its loop there once started up (bench/placement.py); a thread of the bench is not pinned."""
+    return ["--cpus", cpus] if cpus else []
+
+
 def _first_sample(plan: Plan) -> list[str]:
     return ["--first-sample", str(plan.first_sample)] if plan.first_sample else []
 
 
-def plant(plan: Plan, top: Topology, port: int, run_dir: Path) -> Launch:
+def plant(plan: Plan, top: Topology, port: int, run_dir: Path, cpus: str = "") -> Launch:
     ps = plan.plant
     args = ["--transport", str(top.plant_bus), "--preset", ps.preset, "--mode", plan.mode, "--rate", repr(ps.io_hz),
             "--substeps", str(ps.substeps), "--speed-hz", repr(ps.speed_hz), "--pressure-hz", repr(ps.pressure_hz),
             "--status-hz", repr(ps.status_hz), "--watchdog", repr(ps.watchdog_s), "--seed", str(plan.seed),
             "--duration", repr(plan.duration_s), "--mavlink", f"127.0.0.1:{port}", "--sysid", str(PLANT_SYSID),
             "--wait-start", "--report", str(run_dir / "plant.report.json"), "--events", _events_json(plan),
-            *_rt_flags(plan), *_supervisor_flags(plan), *_first_sample(plan)]
+            *_rt_flags(plan), *_supervisor_flags(plan), *_first_sample(plan), *_cpus(cpus)]
     for k, v in ps.perturbation.items():
         args += ["--perturb", f"{k}={v!r}"]
     return Launch("plant", "plant_emulator", tuple(args))
@@ -93,21 +98,21 @@ def _flashed(plan: Plan) -> list[str]:
     return args
 
 
-def controller(plan: Plan, top: Topology, port: int, run_dir: Path) -> Launch:
+def controller(plan: Plan, top: Topology, port: int, run_dir: Path, cpus: str = "") -> Launch:
     plan.controller_config()  # refuses a bad table here, with the plan's field names
     args = ["--transport", str(top.controller_bus), *_flashed(plan),
             "--reference", json.dumps(plan.reference), "--mavlink", f"127.0.0.1:{port}",
             "--sysid", str(CONTROLLER_SYSID), "--report", str(run_dir / "controller.report.json"),
             "--events", _events_json(plan), *_rt_flags(plan), *_supervisor_flags(plan), *_first_sample(plan),
-            *(["--lockstep"] if plan.mode == "lockstep" else [])]
+            *(["--lockstep"] if plan.mode == "lockstep" else []), *_cpus(cpus)]
     return Launch("controller", "controller_target", tuple(args))
 
 
-def gateway(plan: Plan, top: Topology, run_dir: Path) -> Launch:
+def gateway(plan: Plan, top: Topology, run_dir: Path, cpus: str = "") -> Launch:
     args = ["--plant-side", str(top.plant_bus), "--controller-side", str(top.controller_bus),
             "--events", _events_json(plan), "--seed", str(plan.seed),
             "--report", str(run_dir / "gateway.report.json"), "--ready", str(run_dir / "gateway.ready"),
-            *_first_sample(plan), *_fifo_flags(plan)]
+            *_first_sample(plan), *_fifo_flags(plan), *_cpus(cpus)]
     return Launch("gateway", "bench.gateway", tuple(args))
 
 

@@ -1,0 +1,72 @@
+"""CPU placement of the nodes (bench/placement.py, plan key [cpus], the nodes' --cpus)."""
+
+from __future__ import annotations
+
+import pytest
+
+from bench import placement
+from bench import plan as plan_mod
+from bench.errors import PlanError
+from protocols.realtime import parse_cpus, try_realtime
+
+TWO = frozenset({0, 1})
+
+
+def test_lockstep_puts_the_nodes_on_one_cpu_and_real_time_leaves_them():
+    got = placement.resolve({}, "lockstep", cpus=TWO)
+    assert (got["plant"], got["controller"], got["gateway"]) == ("1", "1", "1") and "take turns" in got["why"]
+    got = placement.resolve({}, "realtime", cpus=TWO)
+    assert (got["plant"], got["controller"], got["gateway"]) == ("", "", "")
+    assert placement.resolve({}, "lockstep", cpus=frozenset({3}))["plant"] == ""  # one CPU: nothing to place
+    assert placement.resolve({}, "lockstep", threads=True, cpus=TWO)["plant"] == ""  # threads of the bench
+    assert placement.resolve({"placement": "off"}, "lockstep", cpus=TWO)["controller"] == ""
+
+
+def test_the_plans_lists_win_and_are_checked_against_the_machine():
+    got = placement.resolve({"plant": "0", "placement": "off"}, "realtime", cpus=TWO)
+    assert (got["plant"], got["controller"]) == ("0", "") and "the plan's [cpus]" in got["why"]
+    with pytest.raises(PlanError, match=r"cpus\.controller: expected CPUs among 0,1 .* got '5'"):
+        placement.resolve({"controller": "5"}, "lockstep", cpus=TWO)
+
+
+@pytest.mark.parametrize("text, want", [("", set()), ("1", {1}), ("0-2", {0, 1, 2}), ("0, 2-3", {0, 2, 3})])
+def test_cpu_lists_parse_as_taskset_writes_them(text, want):
+    assert parse_cpus(text) == want
+
+
+@pytest.mark.parametrize("bad", ["x", "1-", "3-1", "-1", "1;2"])
+def test_a_bad_cpu_list_in_a_plan_is_refused_at_load_naming_the_field(bad):
+    d = plan_mod.load("seed-sine").to_dict()
+    d.pop("resolved")
+    d["cpus"] = {"plant": bad}
+    with pytest.raises(PlanError, match=r"cpus\.plant: expected"):
+        plan_mod.from_dict(d)
+
+
+def test_a_node_pins_every_thread_it_has_and_says_so():
+    import os
+    import threading
+
+    before = os.sched_getaffinity(0)
+    ready, done = threading.Event(), threading.Event()
+    seen: list[set[int]] = []
+
+    def other() -> None:
+        ready.set()
+        done.wait(5)
+        seen.append(os.sched_getaffinity(0))
+
+    th = threading.Thread(target=other)
+    th.start()
+    ready.wait(5)
+    one = str(max(before))
+    try:
+        assert try_realtime(cpus=one) == [f"on CPU {one}"]
+        assert os.sched_getaffinity(0) == {int(one)}
+    finally:
+        done.set()
+        th.join(5)
+        for tid in os.listdir("/proc/self/task"):
+            os.sched_setaffinity(int(tid), before)
+    assert seen == [{int(one)}]  # a thread started before the pinning is pinned too
+    assert "refused" in try_realtime(cpus="x")[0]
