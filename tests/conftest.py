@@ -46,6 +46,15 @@ def _no_realtime_priority_unasked(monkeypatch):
 
 
 @pytest.fixture(autouse=True)
+def _patient_start_up(monkeypatch):
+    """The suite does not judge how fast nodes start: on a loaded CI machine (2.5x slower than this
+    one in one run) a session's nodes took over 30 s, the plans' default, to send their first heartbeat."""
+    from bench.session.bringup import STARTUP_TIMEOUT_ENV
+
+    monkeypatch.setenv(STARTUP_TIMEOUT_ENV, "180")
+
+
+@pytest.fixture(autouse=True)
 def _sessions_draw_no_plots(request, monkeypatch):
     """A session's report.html without its signal plots (matplotlib costs seconds per run, about a
     minute of the suite); a test marked `plots` gets them. `hil-bench report` draws them in any case."""

@@ -1,14 +1,15 @@
 """Acceptance: the shipped plans through the bench's own pytest plugin (bench/pytest_plugin.py):
 `hil-bench run` in a subprocess, separate processes, lockstep, isolated bus.
 
-Table 2's plans run 10 kHz jerk-level loops, one bus round trip per step; they are shortened to
-5 s here (the full 40 s is `hil-bench reproduce`), so the tests compare runs with each other
-(ratios, directions) where the plans' own criteria hold for the full scenario only. The same plan
+Tables 2 and 3's plans run 10 kHz jerk-level loops, one bus round trip per step: over the bus
+each is cut to its first second and compared with the in-process model, which judges the chapter's
+claims over the full 40 s (test_controllers.py, `hil-bench reproduce`). The same plan
 with the same options runs once per pytest session (test_viewer and test_report reuse seed-sine).
 """
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
@@ -51,23 +52,53 @@ def test_tuned_preset_meets_one_micron_and_five_percent_over_the_bus(hil_run):
     assert a <= 1e-6 and abs(b / a - 1) <= 0.05
 
 
-@pytest.mark.timeout(900)
-def test_table2_absc_beats_bsc_and_degrades_less_under_perturbation(hil_run):
-    rms = {}
-    for name in ("table2-bsc-nominal", "table2-absc-nominal", "table2-bsc-perturbed", "table2-absc-perturbed"):
-        rms[name] = checked(hil_run(name, duration=5.0)).metrics["tracking_rms_after_transient_m"]
-    assert rms["table2-bsc-nominal"] / rms["table2-absc-nominal"] >= 5.0  # floor; the preset's target is 7x
-    change_bsc = rms["table2-bsc-perturbed"] / rms["table2-bsc-nominal"] - 1
-    change_absc = rms["table2-absc-perturbed"] / rms["table2-absc-nominal"] - 1
-    assert 0 < change_absc < change_bsc  # the chapter's claim: +3.0% against +17.6%
+CHAPTER_PLANS = ("table2-bsc-nominal", "table2-absc-nominal", "table2-bsc-perturbed", "table2-absc-perturbed",
+                 "square-bsc", "square-absc")
+
+
+def _cut(folder: Path, name: str, duration_s: float, transient_s: float) -> Path:
+    """A shipped plan cut short, as a user's plan file: its scenario, its rates and gains, and only
+    `samples_missing = 0` to judge (its own limits hold for the full 40 s)."""
+    text = (ROOT / "plans" / f"{name}.toml").read_text()
+    head = text[: text.index("[[criteria]]")]
+    head = re.sub(r"(?m)^duration_s = .*$", f"duration_s = {duration_s!r}", head)
+    head = re.sub(r"(?m)^transient_s = .*$", f"transient_s = {transient_s!r}", head)
+    path = folder / f"{name}.toml"
+    path.write_text(head + '[[criteria]]\nmetric = "samples_missing"\nmax = 0\n')
+    return path
+
+
+def _inprocess(plan_path: Path) -> dict:
+    """The same plan through bench.simulate: the same kernels and DBC quantisation, no bus."""
+    from bench import metrics as metrics_mod
+    from bench import plan as plan_mod
+    from bench.campaign.runner import telemetry
+    from bench.simulate import simulate
+
+    plan = plan_mod.load(str(plan_path))
+    cfg = plan.controller_config()
+    res = simulate(plan.plant.params(), cfg, plan.reference, plan.duration_s, seed=plan.seed,
+                   substeps=plan.plant.substeps)
+    p, k = telemetry(res)
+    return metrics_mod.compute(p, k, res.period, plan.transient_s, "lockstep", cfg.model.omega_max,
+                               plan.reference.get("kind", "seed"))
 
 
 @pytest.mark.timeout(600)
-def test_square_wave_steady_state_errors(hil_run):
-    bsc = checked(hil_run("square-bsc", duration=5.0))
-    absc = checked(hil_run("square-absc", duration=5.0))
-    assert bsc.verdict.value == "PASS" and absc.verdict.value == "PASS"
-    assert absc.metrics["steady_state_rms_m"] < bsc.metrics["steady_state_rms_m"]
+@pytest.mark.parametrize("name", CHAPTER_PLANS)
+def test_the_chapters_plans_over_the_bus_compute_what_the_model_computes(hil_run, tmp_path, name):
+    """Tables 2 and 3 over the bus: each plan's first second in lockstep through `hil-bench run` gives
+    the in-process model's trajectory (measured 1e-5 apart on the RMS: the bus carries the DBC's
+    quantised values exactly; a lost, doubled or reordered exchange would show). The chapter's
+    claims themselves (ratios, directions, the full 40 s) are judged on the model in
+    test_controllers.py::test_reproduce_writes_the_chapter_comparison_and_meets_the_preset_targets."""
+    plan = _cut(tmp_path, name, duration_s=1.0, transient_s=0.5)
+    run = checked(hil_run(plan))
+    assert run.verdict.value == "PASS", run.output  # every sample recorded
+    model = _inprocess(plan)
+    for metric in ("tracking_rms_m", "tracking_max_m", "tracking_rms_after_transient_m"):
+        bus, want = run.metrics[metric], model[metric]
+        assert want > 0 and abs(bus / want - 1) <= 1e-3, (metric, bus, want)
 
 
 @pytest.mark.hil_plan("seed-sine", duration=10.0)

@@ -108,6 +108,12 @@ def test_reproduce_writes_the_chapter_comparison_and_meets_the_preset_targets(tm
     assert all(abs(c["rms_m"] / c["chapter_rms_m"] - 1) <= 0.15 for c in table2)  # the preset's target
     # regression value: 7x is what the seed-table2 preset was tuned to give, not an independent figure
     assert cases["table2-bsc-nominal"]["rms_m"] / cases["table2-absc-nominal"]["rms_m"] >= 7.0
+    # the chapter's claims: the adaptive law degrades less under the perturbation (+3.0% against
+    # +17.6% on the rig; the model: about +9% against +22%), and holds the square wave's plateaus better
+    change = {law: cases[f"table2-{law}-perturbed"]["rms_m"] / cases[f"table2-{law}-nominal"]["rms_m"] - 1
+              for law in ("bsc", "absc")}
+    assert 0 < change["absc"] < change["bsc"], change
+    assert cases["square-absc"]["rms_m"] < cases["square-bsc"]["rms_m"]
     # the table prints the bench's own measured value for each case, not only the chapter's constants
     assert "Table 3" in r.stdout
     for c in cases.values():

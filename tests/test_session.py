@@ -140,9 +140,17 @@ def test_lockstep_over_virtual_in_one_process(runs_dir):
 @pytest.mark.isolated
 def test_lockstep_over_isolated_is_deterministic_and_logs_decode(runs_dir):
     plan = short_plan(duration=3.0, transport="isolated")
+    unplaced = plan.to_dict()
+    unplaced.pop("resolved")
+    unplaced["cpus"] = {"placement": "off"}
     a = Session(plan, runs_dir, progress=False).run()
-    b = Session(plan, runs_dir, progress=False).run()
+    b = Session(plan_mod.from_dict(unplaced), runs_dir, progress=False).run()  # the same, nodes not pinned
     assert a.error == "" and b.error == "", (a.error, b.error)
+    cpus = sorted(os.sched_getaffinity(0))
+    for rec, want in ((a, cpus[-1:] if len(cpus) >= 2 else cpus), (b, cpus)):  # bench/placement.py
+        for name in ("plant", "controller"):
+            ran = json.loads((rec.run_dir / f"{name}.report.json").read_text())["scheduling"]["cpus"]
+            assert ran == want, (rec.run_dir.name, name, ran, want)
     for name in ("telemetry_plant.npy", "telemetry_controller.npy"):
         ta, tb = np.load(a.run_dir / name), np.load(b.run_dir / name)
         # every column but the wall-clock timing ones (protocols/telemetry.py), the commands included
@@ -233,9 +241,16 @@ def test_killed_controller_fails_the_run_by_name_and_leaves_no_orphans(runs_dir)
     assert [ln for ln in _our_children() if str(runs_dir) in ln] == []  # this test's runs only
 
 
+EXTERNAL_HZ = 250.0  # real time at a quarter of the bench's rate: the test is of function, and a CI
+# machine 2.5x slower than this one (measured: the same suite took 28 min there) still holds it at 1 kHz's 40 us RK4 steps
+EXTERNAL_SUBSTEPS = 40
+
+
 def _external_plan(side: str, transport: str) -> plan_mod.Plan:
     d = plan_mod.load("seed-sine").to_dict()
     d.pop("resolved")
+    d["plant"].update(io_hz=EXTERNAL_HZ, substeps=EXTERNAL_SUBSTEPS, speed_hz=EXTERNAL_HZ, pressure_hz=EXTERNAL_HZ)
+    d["controller"] = {**d["controller"], "rate_hz": EXTERNAL_HZ}
     d.update(name=f"external-{side}", mode="realtime", duration_s=3.0, transport=transport, external=side,
              transient_s=1.0, bench_faults={"max_fraction": 1.0},  # function only: a loaded VM stalls
              criteria=[{"metric": "tracking_rms_after_transient_m", "max": 5e-3,
@@ -251,11 +266,13 @@ def test_external_device_on_one_side_is_recorded_and_judged_from_the_bus(runs_di
     from protocols.mavlink import free_udp_port
 
     transport = f"isolated:239.74.163.9:{free_udp_port()}"
+    hz = repr(EXTERNAL_HZ)
     if side == "controller":
-        argv = ["controller_target", "run", "--controller", "rbsc", "--preset", "tuned", "--arm",
-                "--supervisor-timeout", "0"]
+        argv = ["controller_target", "run", "--controller", "rbsc", "--preset", "tuned", "--set", f"rate_hz={hz}",
+                "--arm", "--supervisor-timeout", "0"]
     else:
-        argv = ["plant_emulator", "run", "--preset", "realistic", "--mode", "realtime"]
+        argv = ["plant_emulator", "run", "--preset", "realistic", "--mode", "realtime", "--rate", hz,
+                "--substeps", str(EXTERNAL_SUBSTEPS), "--speed-hz", hz, "--pressure-hz", hz]
     device = subprocess.Popen([sys.executable, "-m", *argv, "--transport", transport], cwd=ROOT,
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
@@ -270,7 +287,7 @@ def test_external_device_on_one_side_is_recorded_and_judged_from_the_bus(runs_di
     assert summary["verdict"] == "PASS", summary["criteria"]
     assert summary["metrics"]["external"] == side
     assert summary["metrics"]["true_position_recorded"] is (side != "plant")
-    assert summary["metrics"]["joined_rows"] > 1500  # real time: a loaded VM drops some; half is plenty
+    assert summary["metrics"]["joined_rows"] > 3.0 * EXTERNAL_HZ / 2  # real time: a loaded VM drops some; half is plenty
 
 
 def test_streamed_position_demand_is_tracked_and_never_late(runs_dir):
