@@ -70,3 +70,14 @@ def test_a_node_pins_every_thread_it_has_and_says_so():
             os.sched_setaffinity(int(tid), before)
     assert seen == [{int(one)}]  # a thread started before the pinning is pinned too
     assert "refused" in try_realtime(cpus="x")[0]
+
+
+def test_the_benchmark_places_its_sessions_nodes_where_asked():
+    from bench.benchmarks import suite
+    from protocols import transport
+
+    spec = transport.parse("isolated:239.74.163.9:47000")
+    plan = suite._session_plan("realtime", 2.0, 1000.0, spec, node_cpus="0")  # hil-bench bench --node-cpus 0
+    assert {k: plan.cpus[k] for k in placement.NODES} == dict.fromkeys(placement.NODES, "0")
+    assert placement.resolve(plan.cpus, plan.mode, cpus=TWO)["plant"] == "0"
+    assert suite._session_plan("realtime", 2.0, 1000.0, spec).cpus == {}  # the plans' own placement

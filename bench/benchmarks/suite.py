@@ -37,6 +37,7 @@ class Settings:
     repeats: int = 5
     cpu: str = ""  # taskset CPU list for the children, "" = no pinning
     fifo: int = 0  # SCHED_FIFO priority for the plant and controller of the bench's sessions (0 = off)
+    node_cpus: str = ""  # the sessions' [cpus] for every node, "" = the plans' own placement (bench/placement.py)
     runs_dir: Path = Path("runs")
 
 
@@ -106,7 +107,7 @@ def bare_periodic(settings: Settings, rate_hz: float, seconds: float) -> dict[st
 
 # --- the bench ---
 def _session_plan(mode: str, duration_s: float, rate_hz: float, spec: TransportSpec,
-                  extra: dict[str, Any] | None = None, fifo: int = 0) -> plan_mod.Plan:
+                  extra: dict[str, Any] | None = None, fifo: int = 0, node_cpus: str = "") -> plan_mod.Plan:
     d = plan_mod.load("seed-sine").to_dict()
     d.pop("resolved")
     # the real-time session at the plan's rate is judged by its tracking criterion, outside the
@@ -119,6 +120,8 @@ def _session_plan(mode: str, duration_s: float, rate_hz: float, spec: TransportS
         d["transient_s"] = duration_s / 2
     if fifo:
         d["realtime"] = {"fifo": fifo, "mlock": True}
+    if node_cpus:
+        d["cpus"] = dict.fromkeys(("plant", "controller", "gateway"), node_cpus)
     d["plant"]["io_hz"] = rate_hz
     d["controller"] = {**d["controller"], "rate_hz": rate_hz}
     return plan_mod.from_dict(d, source="bench")
@@ -128,7 +131,7 @@ def _session(settings: Settings, mode: str, duration_s: float, rate_hz: float = 
              extra: dict[str, Any] | None = None) -> dict[str, Any]:
     from bench.session import Session
 
-    plan = _session_plan(mode, duration_s, rate_hz, settings.spec, extra, settings.fifo)
+    plan = _session_plan(mode, duration_s, rate_hz, settings.spec, extra, settings.fifo, settings.node_cpus)
     rec = Session(plan, settings.runs_dir, progress=False).run()
     tables = Tables(rec.run_dir)  # a benchmark session is short: its tables are read whole
     plant_t, ctrl_t = tables.load("plant"), tables.load("controller")

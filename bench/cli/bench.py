@@ -35,6 +35,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    f"{DEFAULT_FIFO}); 0 = off. The bare baselines run under the same priority (chrt)")
     _realtime.add_argument(p)
     p.add_argument("--cpu", default="", help="pin the bare baselines to this taskset CPU list (default: no pinning)")
+    p.add_argument("--node-cpus", default="", help="the sessions' nodes (plant, controller, gateway) on this taskset "
+                   "CPU list, as a plan's [cpus] puts them (default: the plans' own placement)")
     p.add_argument("--runs-dir", type=Path, default=Path("runs"), help="where the sessions' run folders go")
     p.add_argument("--skip", default="",
                    help="comma-separated parts to skip: baselines,realtime,lockstep,gateway,fuzz,sweep,inprocess,campaign")
@@ -73,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
     settings = suite.Settings(
         spec=spec, realtime_s=args.duration or (10.0 if quick else 60.0), sweep_s=5.0 if quick else 10.0,
         baseline_s=args.baseline_duration or (10.0 if quick else 60.0), round_trips=args.round_trips,
-        repeats=3 if quick else 5, cpu=args.cpu, runs_dir=runs_dir, fifo=fifo,
+        repeats=3 if quick else 5, cpu=args.cpu, runs_dir=runs_dir, fifo=fifo, node_cpus=args.node_cpus,
     )  # fmt: skip
     rates = tuple(float(r) for r in args.rates.split(",")) if args.rates else ((1000.0, 2000.0) if quick else suite.RATES_HZ)
     skip = {s for s in args.skip.split(",") if s}
