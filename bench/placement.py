@@ -3,11 +3,15 @@
 In lockstep the plant and the controller never compute at once: each waits for the other's
 frame. On one CPU every hand-over wakes the other process on the CPU that just went idle, with
 warm caches and no inter-processor interrupt; spread over two CPUs every step pays a cross-CPU
-wake-up, and a VM pays that dearly. Measured on the 2-core VM (seed-sine, 5 s lockstep,
-5,000 steps): 9.1-10.7 s of stepping unpinned, 6.0-6.8 s with both nodes on one CPU, whichever
-CPU. Each node pins its loop thread once started up (`--cpus`), so the start-ups still run side by
-side. The supervisor (recorder threads, ground station) and its Rerun writer are left to the
-scheduler, which puts them beside the busy CPU. Real time is not pinned unless the plan says so.
+wake-up, and a VM pays that dearly. Measured on the 2-core VM while its host stole about a third
+of the CPU (seed-sine, 5,000 lockstep steps): 9.1-10.7 s of stepping unpinned, 6.0-6.8 s with both
+nodes on one CPU, whichever CPU. Each node pins its loop thread once started up (`--cpus`), so the start-ups still run side
+by side and its other threads (MAVLink) stay free to run elsewhere. The supervisor (recorder
+threads, ground station) and its Rerun writer are left to the scheduler, which puts them beside
+the busy CPU. On a quiet VM the gain is within the noise (10,000 steps: 6.9-8.0 s pinned, 6.6-8.8 s
+not), and under SCHED_FIFO pinning lost 12%, so only lockstep under normal scheduling (the test
+suite's, a user without privileges) is placed by default. Real time is not placed unless the plan
+says so.
 """
 
 from __future__ import annotations
@@ -42,11 +46,13 @@ def available() -> frozenset[int]:
         return frozenset()
 
 
-def resolve(table: Mapping[str, Any], mode: str, threads: bool = False,
+def resolve(table: Mapping[str, Any], mode: str, threads: bool = False, fifo: int = 0,
             cpus: frozenset[int] | None = None) -> dict[str, Any]:
     """Each node's CPU list ("" = where the kernel puts it) and why: the plan's lists win; with
-    `placement = "auto"` a lockstep run puts the nodes on the last CPU when there are two or more.
-    `threads`: the nodes are threads of the bench (the in-process bus), never placed."""
+    `placement = "auto"` a lockstep run under normal scheduling puts the nodes on the last CPU when
+    there are two or more. `threads`: the nodes are threads of the bench (the in-process bus), never
+    placed. `fifo`: the nodes' SCHED_FIFO priority; under it lockstep is not placed (measured 12%
+    slower pinned: 7.15-7.2 s against 6.28-6.42 s for 10,000 steps)."""
     cpus = available() if cpus is None else cpus
     out: dict[str, Any] = {n: "" for n in NODES}
     if threads:
@@ -54,7 +60,9 @@ def resolve(table: Mapping[str, Any], mode: str, threads: bool = False,
     policy = table.get("placement", "auto")
     why = "placement off: every node where the kernel puts it"
     if policy == "auto":
-        if mode == "lockstep" and len(cpus) >= 2:
+        if mode == "lockstep" and fifo:
+            why = "lockstep under SCHED_FIFO: the loops preempt everything else, not placed"
+        elif mode == "lockstep" and len(cpus) >= 2:
             last = text(frozenset({max(cpus)}))
             out.update(dict.fromkeys(NODES, last))
             why = (f"lockstep: the nodes take turns, so they share CPU {last} (no cross-CPU wake-up per step); "

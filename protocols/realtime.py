@@ -87,16 +87,15 @@ def parse_cpus(text: str) -> frozenset[int]:
 
 
 def try_realtime(fifo_priority: int = 0, lock_memory: bool = False, cpus: str = "") -> list[str]:
-    """Optional SCHED_FIFO, mlockall and a CPU list for the calling (loop) thread; returns what was
-    applied (off by default). Called after start-up, so the start-up itself is never squeezed onto
-    the CPUs of the loop."""
+    """Optional SCHED_FIFO, mlockall and a CPU list, for the calling thread (the loop's); returns
+    what was applied (off by default). Called after start-up, so the start-up is never squeezed onto
+    the loop's CPUs, and the threads it made (MAVLink) stay free to run elsewhere: pinned beside two
+    SCHED_FIFO loops that keep a CPU busy in lockstep, a normal thread would get the leftovers only."""
     applied = []
     if cpus:
         try:
-            wanted = parse_cpus(cpus)
-            for tid in os.listdir("/proc/self/task"):  # every thread the start-up made, then new ones inherit
-                os.sched_setaffinity(int(tid), wanted)
-            applied.append(f"on CPU {cpus}")
+            os.sched_setaffinity(0, parse_cpus(cpus))
+            applied.append(f"loop on CPU {cpus}")
         except (ValueError, OSError) as exc:
             applied.append(f"CPU placement {cpus!r} refused: {exc}")
     if fifo_priority > 0:

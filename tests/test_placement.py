@@ -20,6 +20,8 @@ def test_lockstep_puts_the_nodes_on_one_cpu_and_real_time_leaves_them():
     assert placement.resolve({}, "lockstep", cpus=frozenset({3}))["plant"] == ""  # one CPU: nothing to place
     assert placement.resolve({}, "lockstep", threads=True, cpus=TWO)["plant"] == ""  # threads of the bench
     assert placement.resolve({"placement": "off"}, "lockstep", cpus=TWO)["controller"] == ""
+    got = placement.resolve({}, "lockstep", fifo=50, cpus=TWO)  # the loops under SCHED_FIFO
+    assert got["plant"] == "" and "SCHED_FIFO" in got["why"]
 
 
 def test_the_plans_lists_win_and_are_checked_against_the_machine():
@@ -43,7 +45,7 @@ def test_a_bad_cpu_list_in_a_plan_is_refused_at_load_naming_the_field(bad):
         plan_mod.from_dict(d)
 
 
-def test_a_node_pins_every_thread_it_has_and_says_so():
+def test_a_node_pins_its_loop_thread_and_leaves_the_others_free():
     import os
     import threading
 
@@ -51,7 +53,7 @@ def test_a_node_pins_every_thread_it_has_and_says_so():
     ready, done = threading.Event(), threading.Event()
     seen: list[set[int]] = []
 
-    def other() -> None:
+    def other() -> None:  # a thread the start-up made, as the MAVLink link's
         ready.set()
         done.wait(5)
         seen.append(os.sched_getaffinity(0))
@@ -61,14 +63,13 @@ def test_a_node_pins_every_thread_it_has_and_says_so():
     ready.wait(5)
     one = str(max(before))
     try:
-        assert try_realtime(cpus=one) == [f"on CPU {one}"]
+        assert try_realtime(cpus=one) == [f"loop on CPU {one}"]
         assert os.sched_getaffinity(0) == {int(one)}
     finally:
         done.set()
         th.join(5)
-        for tid in os.listdir("/proc/self/task"):
-            os.sched_setaffinity(int(tid), before)
-    assert seen == [{int(one)}]  # a thread started before the pinning is pinned too
+        os.sched_setaffinity(0, before)
+    assert seen == [before]
     assert "refused" in try_realtime(cpus="x")[0]
 
 

@@ -86,7 +86,8 @@ class Session:
     def _run(self, top: Topology) -> RunRecord:
         plan = self.plan
         # a CPU the machine lacks is refused here, before any file
-        self.placement = placement.resolve(plan.cpus, plan.mode, top.plant_bus.in_process_only)
+        self.placement = placement.resolve(plan.cpus, plan.mode, top.plant_bus.in_process_only,
+                                           int(plan.realtime.get("fifo", 0)))
         self.run_dir.mkdir(parents=True, exist_ok=False)
         record_bus(self.run_dir, top.plant_bus)  # bus.json, for `hil-bench attach`
         started = datetime.now(UTC).isoformat()
