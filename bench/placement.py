@@ -3,15 +3,14 @@
 In lockstep the plant and the controller never compute at once: each waits for the other's
 frame. On one CPU every hand-over wakes the other process on the CPU that just went idle, with
 warm caches and no inter-processor interrupt; spread over two CPUs every step pays a cross-CPU
-wake-up, and a VM pays that dearly. Measured on the 2-core VM while its host stole about a third
-of the CPU (seed-sine, 5,000 lockstep steps): 9.1-10.7 s of stepping unpinned, 6.0-6.8 s with both
-nodes on one CPU, whichever CPU. Each node pins its loop thread once started up (`--cpus`), so the start-ups still run side
-by side and its other threads (MAVLink) stay free to run elsewhere. The supervisor (recorder
-threads, ground station) and its Rerun writer are left to the scheduler, which puts them beside
-the busy CPU. On a quiet VM the gain is within the noise (10,000 steps: 6.9-8.0 s pinned, 6.6-8.8 s
-not), and under SCHED_FIFO pinning lost 12%, so only lockstep under normal scheduling (the test
-suite's, a user without privileges) is placed by default. Real time is not placed unless the plan
-says so.
+wake-up, and a VM pays that dearly. `python -m bench.benchmarks.placement` measures it (figures in
+the README's "[cpus]"): on the 2-core VM, 10,000 steps took a median 0.83 of the unplaced time, and
+while the host stole a third of the CPU 5,000 steps took 5.5-7.7 s against 9.1-11.6 s. Under
+SCHED_FIFO pinning lost 12%, so only lockstep under normal scheduling (the test suite's, a user
+without privileges) is placed by default; real time is not placed unless the plan says so. Each
+node pins its loop thread once started up (`--cpus`), so the start-ups still run side by side and
+its other threads (MAVLink) stay free to run elsewhere. The supervisor (recorder threads, ground
+station) and its Rerun writer are left to the scheduler.
 """
 
 from __future__ import annotations
@@ -63,20 +62,21 @@ def resolve(table: Mapping[str, Any], mode: str, threads: bool = False, fifo: in
         if mode == "lockstep" and fifo:
             why = "lockstep under SCHED_FIFO: the loops preempt everything else, not placed"
         elif mode == "lockstep" and len(cpus) >= 2:
-            last = text(frozenset({max(cpus)}))
+            last = str(max(cpus))
             out.update(dict.fromkeys(NODES, last))
             why = (f"lockstep: the nodes take turns, so they share CPU {last} (no cross-CPU wake-up per step); "
                    "the supervisor keeps the others")
         else:
             why = ("real time: no pinning unless the plan says so" if mode == "realtime"
                    else "one CPU: nothing to place")
-    for n in NODES:
-        if table.get(n):
-            wanted = parse(str(table[n]), f"cpus.{n}")
-            if cpus and not wanted <= cpus:
-                raise PlanError(f"cpus.{n}: expected CPUs among {text(cpus)} (this process's affinity), "
-                                f"got {table[n]!r}")
-            out[n] = text(wanted)
-            why = "the plan's [cpus] lists, where given; " + why
+    given = [n for n in NODES if table.get(n)]
+    for n in given:
+        wanted = parse(str(table[n]), f"cpus.{n}")
+        if cpus and not wanted <= cpus:
+            raise PlanError(f"cpus.{n}: expected CPUs among {text(cpus)} (this process's affinity), "
+                            f"got {table[n]!r}")
+        out[n] = text(wanted)
+    if given:
+        why = f"the plan's [cpus] lists for {', '.join(given)}; otherwise " + why
     return {**out, "why": why}
 

@@ -26,7 +26,10 @@ def test_lockstep_puts_the_nodes_on_one_cpu_and_real_time_leaves_them():
 
 def test_the_plans_lists_win_and_are_checked_against_the_machine():
     got = placement.resolve({"plant": "0", "placement": "off"}, "realtime", cpus=TWO)
-    assert (got["plant"], got["controller"]) == ("0", "") and "the plan's [cpus]" in got["why"]
+    assert (got["plant"], got["controller"]) == ("0", "") and "the plan's [cpus] lists for plant;" in got["why"]
+    got = placement.resolve({"plant": "0", "controller": "1"}, "lockstep", cpus=TWO)
+    assert (got["plant"], got["controller"], got["gateway"]) == ("0", "1", "1")
+    assert got["why"].count("the plan's [cpus]") == 1 and "plant, controller;" in got["why"]
     with pytest.raises(PlanError, match=r"cpus\.controller: expected CPUs among 0,1 .* got '5'"):
         placement.resolve({"controller": "5"}, "lockstep", cpus=TWO)
 
@@ -82,3 +85,4 @@ def test_the_benchmark_places_its_sessions_nodes_where_asked():
     assert {k: plan.cpus[k] for k in placement.NODES} == dict.fromkeys(placement.NODES, "0")
     assert placement.resolve(plan.cpus, plan.mode, cpus=TWO)["plant"] == "0"
     assert suite._session_plan("realtime", 2.0, 1000.0, spec).cpus == {}  # the plans' own placement
+

@@ -242,8 +242,8 @@ def test_killed_controller_fails_the_run_by_name_and_leaves_no_orphans(runs_dir)
 
 
 EXTERNAL_HZ = 250.0  # real time at a quarter of the bench's rate: the test is of function, and a CI
-# machine 2.5x slower than this one (measured: the same suite took 28 min there) still holds it at 1 kHz's 40 us RK4 steps
-EXTERNAL_SUBSTEPS = 40
+# machine 2.5x slower than this one (the same suite took 28 min there) still holds it
+EXTERNAL_SUBSTEPS = 40  # the RK4 step stays 1 kHz's 100 us
 
 
 def _external_plan(side: str, transport: str) -> plan_mod.Plan:
