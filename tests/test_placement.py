@@ -86,3 +86,18 @@ def test_the_benchmark_places_its_sessions_nodes_where_asked():
     assert placement.resolve(plan.cpus, plan.mode, cpus=TWO)["plant"] == "0"
     assert suite._session_plan("realtime", 2.0, 1000.0, spec).cpus == {}  # the plans' own placement
 
+
+def test_the_placement_benchmark_writes_both_plans_and_reads_the_stepping_time(tmp_path):
+    import json
+
+    from bench.benchmarks import placement as bench_placement
+
+    assert plan_mod.load(str(bench_placement._plan(tmp_path, "off"))).cpus == {"placement": "off"}
+    assert plan_mod.load(str(bench_placement._plan(tmp_path, "auto"))).cpus == {}  # the default
+    run = tmp_path / "run"
+    run.mkdir()
+    events = [{"t": 100.0, "source": "bench", "code": "started"}, {"t": 107.5, "source": "controller", "code": "stopped"},
+              {"t": 106.25, "source": "plant", "code": "stopped"}]
+    (run / "summary.json").write_text(json.dumps({"verdict": "PASS", "events": events}))
+    (run / "record.json").write_text(json.dumps({"placement": {"plant": "1"}}))
+    assert bench_placement._stepping_s(run) == (6.25, {"verdict": "PASS", "placed": {"plant": "1"}})
