@@ -128,6 +128,7 @@ def _rrd_scalars(path: Path, entity: str) -> list[tuple[int, float]]:
 
 
 def _plant_pid(run_dir: Path) -> int | None:
+    """Found as a user finds it: by its command line (a node forked from the fork server shows its own)."""
     out = subprocess.run(["pgrep", "-af", "python.*-m plant_emulator run"], capture_output=True, text=True).stdout
     return next((int(ln.split()[0]) for ln in out.splitlines() if str(run_dir) in ln), None)
 

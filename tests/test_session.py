@@ -17,7 +17,7 @@ import pytest
 
 from bench import plan as plan_mod
 from bench.errors import PlanError
-from bench.session import Session
+from bench.session import Session, forkserver
 from protocols.codec import Codec
 from protocols.telemetry import (
     CONTROLLER,
@@ -138,14 +138,21 @@ def test_lockstep_over_virtual_in_one_process(runs_dir):
 
 @needs_isolated
 @pytest.mark.isolated
-def test_lockstep_over_isolated_is_deterministic_and_logs_decode(runs_dir):
+def test_lockstep_over_isolated_is_deterministic_and_logs_decode(runs_dir, monkeypatch):
     plan = short_plan(duration=3.0, transport="isolated")
     unplaced = plan.to_dict()
     unplaced.pop("resolved")
     unplaced["cpus"] = {"placement": "off"}
+    monkeypatch.setenv(forkserver.LAUNCH_ENV, "fork")
+    forkserver.warm()
     a = Session(plan, runs_dir, progress=False).run()
-    b = Session(plan_mod.from_dict(unplaced), runs_dir, progress=False).run()  # the same, nodes not pinned
+    monkeypatch.setenv(forkserver.LAUNCH_ENV, "exec")
+    # the same, nodes not pinned and started as new interpreters, not forked from the warm server
+    b = Session(plan_mod.from_dict(unplaced), runs_dir, progress=False).run()
     assert a.error == "" and b.error == "", (a.error, b.error)
+    for rec, how in ((a, "fork"), (b, "exec")):
+        launched = {e.fields["target"]: e.fields["launch"] for e in rec.events if e.code == "launched"}
+        assert launched == {"plant": how, "controller": how}, (rec.run_dir.name, launched)
     cpus = sorted(os.sched_getaffinity(0))
     for rec, want in ((a, cpus[-1:] if len(cpus) >= 2 else cpus), (b, cpus)):  # bench/placement.py
         for name in ("plant", "controller"):

@@ -1,11 +1,11 @@
 """One HIL session: start the plant and the controller, run the plan, stop, judge, record.
 
 The parts, each a module: `topology` (which buses), `launch` (one description per node, a
-process or a thread), `children` (process supervision), `bringup` (the ground station's
-script), `monitor` (while it runs), `verdict` (metrics and judgement into one frozen
-`RunRecord`), `outputs` (writers over that record). Every resource is acquired in an
-ExitStack: whatever fails, the children are stopped, the logs and the .rrd are closed, and
-record.json is final.
+process or a thread), `children` (process supervision), `forkserver` (node processes forked
+from a warm interpreter), `bringup` (the ground station's script), `monitor` (while it runs),
+`verdict` (metrics and judgement into one frozen `RunRecord`), `outputs` (writers over that
+record). Every resource is acquired in an ExitStack: whatever fails, the children are stopped,
+the logs and the .rrd are closed, and record.json is final.
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ from bench.events import RunEvent
 from bench.outcomes import RunOutcome
 from bench.plan import Plan
 from bench.recording import CanRecorder, RerunWriter, TelemetryStore
-from bench.session import launch
+from bench.session import forkserver, launch
 from bench.session import outputs as output_writers
 from bench.session.bringup import bring_up
 from bench.session.children import Children
@@ -76,6 +76,8 @@ class Session:
 
     def run(self) -> RunRecord:
         top = plan_buses(self.plan)
+        if not top.plant_bus.in_process_only:
+            forkserver.note_session()  # from a process's second session on, nodes fork from a warm server
         # a SocketCAN channel is this session's alone while it runs (bench/busguard.py)
         claim = busguard.claim({top.plant_bus, top.controller_bus}, busguard.session_ids(self.plan.external))
         try:

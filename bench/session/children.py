@@ -19,6 +19,7 @@ from typing import Any
 
 from bench import lifetime
 from bench.events import RunEvent
+from bench.session import forkserver
 
 
 @dataclass
@@ -29,6 +30,7 @@ class Child:
     stop: Any = None  # a StopFlag or anything with set(reason)
     exit_code: int | None = None
     exit_signal: str = ""
+    launch: str = ""  # fork (from the warm fork server) or exec (a fresh interpreter); "" for a thread
 
     def how_it_ended(self) -> str:
         return f"signal {self.exit_signal}" if self.exit_signal else f"exit code {self.exit_code}"
@@ -49,12 +51,28 @@ class Children:
         return self.by_name[name]
 
     def spawn(self, name: str, argv: list[str]) -> Child:
+        """Forked from this process's fork server where one was started (bench/session/forkserver/),
+        else a new interpreter; the same argv either way, and the run's events say which."""
         with (self.run_dir / f"{name}.log").open("w") as fh:
-            env = dict(os.environ)
-            env.pop("HIL_BENCH_NETNS", None)
-            proc = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                    start_new_session=True, env=env, preexec_fn=lifetime.preexec())
-        self.by_name[name] = Child(name, proc=proc)
+            env = forkserver.launch_env()
+            proc: subprocess.Popen | forkserver.ForkedProcess | None = None
+            how = "exec"
+            server = forkserver.existing(env) if forkserver.enabled() and forkserver.node_module(argv) else None
+            if server is not None:
+                try:
+                    proc = server.spawn(argv, fh.fileno(), os.getcwd(), env)
+                    how = "fork"
+                except forkserver.ForkServerError as exc:
+                    self._log(RunEvent(time.time(), "bench", "launch_fallback",
+                                       f"{name}: started as a new interpreter, the fork server failed: {exc}",
+                                       fields={"target": name}))
+            if proc is None:
+                proc = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                        start_new_session=True, env=env, preexec_fn=lifetime.preexec())
+        self.by_name[name] = Child(name, proc=proc, launch=how)  # type: ignore[arg-type]
+        self._log(RunEvent(time.time(), "bench", "launched", f"{name}: pid {proc.pid}, "
+                           + ("forked from the warm fork server" if how == "fork" else "a new interpreter"),
+                           fields={"target": name, "pid": proc.pid, "launch": how}))
         return self.by_name[name]
 
     def thread(self, name: str, target: Callable[[], None], stop: Any) -> Child:
