@@ -114,6 +114,31 @@ LOCKSTEP_MAX_DETECTED = 1.1
 SETTLE_SAMPLES = 100  # a fault's last frames (delayed, reordered) may be counted this long after its window
 
 
+# a junk fault's random frames land in this receiver counter (they fail the CRC, barring a 1-in-256 match)
+JUNK_COUNTS = ("bad_crc",)
+
+
+def _rivals(events: list[Any], e: Any, end: int) -> list[int]:
+    """Where a later fault starts that its receiver counts under the same counter as `e`'s, for the same
+    frame, or a junk fault (fuzz, flood) when that counter is the CRC's: a window settles into anything
+    else. Ending every window at the next event of any kind lost the last frozen frame, counted a
+    sample after the freeze, when a fuzz fault followed it at once (the SocketCAN lane)."""
+    rx_key = BUS_DETECTION[e.name][0]
+    receivers = set(RECEIVER[e.direction])
+    out = []
+    for o in events:
+        if o is e or o.target != "bus" or o.action != "fault" or o.sample < end:
+            continue
+        if not receivers & set(RECEIVER.get(o.direction, ("controller", "plant"))):
+            continue
+        same = (o.name in BUS_DETECTION and BUS_DETECTION[o.name][0] == rx_key
+                and (not o.frame or not e.frame or o.frame == e.frame))
+        junk = o.name in ("fuzz", "flood") and rx_key in JUNK_COUNTS
+        if same or junk:
+            out.append(o.sample)
+    return out
+
+
 def counted_in_window(report: dict[str, Any], frame: str, key: str, first: int, last: int) -> int:
     """What a receiver counted under `key` for `frame` (every frame when empty) from sample `first` to
     `last`, read off its timeline (counter marks by run-relative sample, protocols/codec.py): the
@@ -144,7 +169,6 @@ def _bus_metrics(events: list[Any], processes: dict[str, Any]) -> dict[str, Any]
     m: dict[str, Any] = {}
     seen: dict[str, int] = {}  # per fault name: counted inside each of its events' windows
     hit: dict[str, set[str]] = {}  # per fault name: the gateway sides its events spoiled frames on
-    starts = sorted({e.sample for e in events})
     for e in events:
         if e.target != "bus" or e.action != "fault":
             continue
@@ -154,7 +178,7 @@ def _bus_metrics(events: list[Any], processes: dict[str, Any]) -> dict[str, Any]
             hit.setdefault(e.name, set()).update(SIDE[r] for r in receivers)
             injected = sum(sides.get(side, {}).get(gw_key, 0) for side in hit[e.name])  # each side's total once
             end = e.sample + e.duration_samples
-            last = min([end + SETTLE_SAMPLES, *(s for s in starts if s >= end)])  # settle, never into the next event
+            last = min([end + SETTLE_SAMPLES, *_rivals(events, e, end)])  # settle, never into a rival's window
             seen[e.name] = seen.get(e.name, 0) + sum(
                 counted_in_window(processes.get(r, {}).get("report", {}), e.frame, rx_key, e.sample, last)
                 for r in receivers)

@@ -230,3 +230,39 @@ def test_the_shipped_bus_fault_plan_passes_through_a_gateway_process(runs_dir):
     assert sides["to_plant"]["flooded"] > 100 and sides["to_controller"]["fuzzed"] > 100
     for name in ("can.asc", "can_controller_side.asc", "can_controller_side.blf"):
         assert (run_dir / name).stat().st_size > 0
+
+
+def _timeline(marks: dict[int, int], frame: str, key: str) -> list:
+    return [[k, {frame: {key: n}}] for k, n in sorted(marks.items())]
+
+
+def test_a_window_settles_past_a_following_fault_that_counts_elsewhere_but_never_into_a_rival():
+    """Freeze 700-900, fuzz from 900: the last frozen frame, counted by the plant at sample 901 (the
+    lane's emulated guest), is the freeze's. Corrupt 700-900, fuzz from 900: a CRC failure from 900 on
+    is the fuzzer's (its random frames fail the CRC), never the corruption's."""
+    from types import SimpleNamespace
+
+    from bench.faults import _bus_metrics
+
+    def ev(name: str, sample: int, frame: str = "EHA_ControllerStatus") -> SimpleNamespace:
+        return SimpleNamespace(target="bus", action="fault", name=name, sample=sample, duration_samples=200,
+                               frame=frame if name != "fuzz" else "", direction="to_plant" if name != "fuzz" else "both")
+
+    # three frames frozen; the plant counted two by its mark at 900 and the third by 950
+    freeze = {"gateway": {"report": {"sides": {"to_plant": {"frozen": 3}}}},
+              "plant": {"report": {"rx": {"frames": {"EHA_ControllerStatus": {"duplicate": 3}},
+                                          "timeline": _timeline({650: 0, 700: 0, 900: 2, 950: 3, 1100: 3},
+                                                                "EHA_ControllerStatus", "duplicate")}}}}
+    m = _bus_metrics([ev("freeze_stale", 700), ev("fuzz", 900)], freeze)
+    assert m["bus_freeze_stale_detected"] == 1.0, m
+    # corrupt: 3 spoiled, all counted by 900; the fuzzer's CRC failures after 900 are not the corruption's
+    corrupt = {"gateway": {"report": {"sides": {"to_plant": {"corrupted": 3}}}},
+               "plant": {"report": {"rx": {"frames": {"EHA_ControllerStatus": {"bad_crc": 40}},
+                                           "timeline": _timeline({650: 0, 700: 0, 900: 3, 950: 20, 1100: 40},
+                                                                 "EHA_ControllerStatus", "bad_crc")}}}}
+    m = _bus_metrics([ev("corrupt", 700), ev("fuzz", 900)], corrupt)
+    assert m["bus_corrupt_detected"] == 1.0, m
+    # and a freeze followed at once by a duplicate fault on the same frame: the duplicate's counts stay its own
+    m = _bus_metrics([ev("freeze_stale", 700), ev("duplicate", 900)],
+                     {**freeze, "gateway": {"report": {"sides": {"to_plant": {"frozen": 2, "duplicated": 1}}}}})
+    assert m["bus_freeze_stale_detected"] == 1.0, m

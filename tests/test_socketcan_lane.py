@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import socket
 import subprocess
 import sys
 import threading
@@ -20,7 +21,7 @@ import pytest
 from bench import busguard
 from bench import plan as plan_mod
 from bench.errors import BusInUse
-from bench.session import Session
+from bench.session import Session, forkserver
 from protocols import transport
 from protocols.codec import Codec
 from protocols.transport import TransportSpec
@@ -39,6 +40,13 @@ GUEST_HEARTBEAT_S, GUEST_STOP_GRACE_S, GUEST_MAVLINK_S = 600.0, 120.0, 300.0
 QUEUE10 = "vcan2"  # scripts/guest-init: 50 kbit/s, queue of 10 frames
 needs_queue10 = pytest.mark.skipif(not os.path.exists(f"/sys/class/net/{QUEUE10}"),
                                    reason=f"no {QUEUE10} (a rate-limited vcan, 10-frame queue, as scripts/guest-init makes)")
+
+
+@pytest.fixture(autouse=True)
+def _fork_server_early():
+    """The fork server's imports (minutes under emulation) under way from the first test on, beside it:
+    every later session forks its nodes from it instead of importing the bench once per node."""
+    forkserver.warm()
 
 
 def plan_of(plan_name: str, duration: float | None = None, transport_text: str | None = None,
@@ -75,7 +83,8 @@ def frames_clean(rec: object) -> None:
 def warm_numba_cache(runs_dir: Path | None = None) -> None:
     """Every kernel a session uses, compiled (or loaded) in this process by a 20 ms in-process session.
     scripts/socketcan-lane calls it on the host, natively, with NUMBA_CPU_NAME=generic and the
-    guest's NUMBA_CACHE_DIR: generic code carries no host-only instruction, so the guest loads it."""
+    guest's NUMBA_CACHE_DIR: generic code carries no host-only instruction, so the guest's fork
+    server loads it (the guest's supervisor itself imports no numba)."""
     import tempfile
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -84,27 +93,20 @@ def warm_numba_cache(runs_dir: Path | None = None) -> None:
     assert rec.error == "", rec.error
 
 
-def _kernel_cache_stats() -> tuple[int, int]:
-    """(hits, misses) of the plant's and controller's cached kernels in this process so far."""
-    import controller_target.laws
-    import plant_emulator.model
-
-    kernels = [k for mod in (plant_emulator.model, controller_target.laws) for k in vars(mod).values()
-               if hasattr(k, "stats") and hasattr(k, "py_func")]
-    return (sum(sum(k.stats.cache_hits.values()) for k in kernels),
-            sum(sum(k.stats.cache_misses.values()) for k in kernels))
+NODE_KERNELS = {"plant_emulator.model._rk4_substeps", "controller_target.laws.step"}  # what each node's loop calls
 
 
-def test_warm_the_numba_cache_in_process(runs_dir):
-    """First: every later session's nodes load their kernels from the cache this leaves. Where the lane
-    warmed it on the host (HIL_LANE_NUMBA_WARMED=1, NUMBA_CPU_NAME=generic) every kernel must load,
-    none compile: a miss here means minutes of compiling under emulation in every lane run."""
-    warm_numba_cache(runs_dir)
-    if os.environ.get("HIL_LANE_NUMBA_WARMED") == "1":
-        hits, misses = _kernel_cache_stats()
-        assert hits > 0 and misses == 0, (f"expected the host-warmed kernels from {os.environ.get('NUMBA_CACHE_DIR')} "
-                                          f"(NUMBA_CPU_NAME={os.environ.get('NUMBA_CPU_NAME')}); {hits} loaded, "
-                                          f"{misses} compiled in the guest")
+def test_the_fork_server_loads_every_node_kernel_from_the_cache():
+    """First: every later session forks its nodes from this server. Where the lane warmed the cache on
+    the host (HIL_LANE_NUMBA_WARMED=1, NUMBA_CPU_NAME=generic) every kernel must load from it: one that
+    does not is compiled by every node, minutes under emulation. Natively the cache is filled first."""
+    if os.environ.get("HIL_LANE_NUMBA_WARMED") != "1":
+        warm_numba_cache()
+        forkserver.shutdown()  # one started before the cache was filled would have found nothing
+    srv = forkserver.server_for(forkserver.launch_env())
+    srv.wait_ready()
+    assert NODE_KERNELS <= set(srv.kernels), (f"expected {sorted(NODE_KERNELS)} from {os.environ.get('NUMBA_CACHE_DIR')} "
+                                              f"(NUMBA_CPU_NAME={os.environ.get('NUMBA_CPU_NAME')}); loaded {srv.kernels}")
 
 
 def test_auto_chooses_vcan0():
@@ -207,17 +209,37 @@ def test_a_full_transmit_queue_gives_enobufs_that_are_retried_and_counted():
     bounds and counts what it could not send. How many is not deterministic: the behaviour is."""
     codec = Codec()
     na = transport.open_node_bus(TransportSpec("socketcan", channel=QUEUE10), codec.ids_sent_by("Plant"))
-    rx = NodeBus(transport.open_bus(TransportSpec("socketcan", channel=QUEUE10)), frozenset())
+    raw = transport.open_bus(TransportSpec("socketcan", channel=QUEUE10))
+    # a reader's socket holds ~208 KiB by default, ~750 bytes a frame: the guest's reader, draining
+    # only after the burst, got 278 of 297. It drains beside the burst now, with room for all of it
+    # where permitted (root may pass the system's limit)
+    try:
+        raw.socket.setsockopt(socket.SOL_SOCKET, getattr(socket, "SO_RCVBUFFORCE", 33), 1 << 22)
+    except PermissionError:
+        pass
+    rx = NodeBus(raw, frozenset())
+    got, burst_done = [0], threading.Event()
+
+    def drain() -> None:  # until a second of silence after the burst
+        while True:
+            if rx.recv(1.0) is not None:
+                got[0] += 1
+            elif burst_done.is_set():
+                return
+
+    reader = threading.Thread(target=drain, daemon=True)
+    reader.start()
     try:
         msg = codec.encode("EHA_LVDT", SAMPLE_VALUES["EHA_LVDT"])
         ok = sum(na.send(msg) for _ in range(300))
+        burst_done.set()
         assert na.tx.retried + na.tx.dropped > 0, na.tx  # the queue really filled
         assert ok == na.tx.sent == 300 - na.tx.dropped
-        got = 0
-        while rx.recv(1.0) is not None:
-            got += 1
-        assert got == na.tx.sent  # what was reported sent arrived; the rest was counted as dropped
+        reader.join(120)
+        assert got[0] == na.tx.sent  # what was reported sent arrived; the rest was counted as dropped
     finally:
+        burst_done.set()
+        reader.join(10)
         na.shutdown()
         rx.shutdown()
 
@@ -231,6 +253,8 @@ def test_lockstep_on_a_10_frame_queue_loses_no_sample(runs_dir):
         tx = rec.metrics["frames_sent"][node]
         assert set(tx) >= {"sent", "retried", "dropped"} and tx["sent"] > 0, tx  # reported, whatever the count
         assert rec.processes[node]["exit_code"] == 0
+    # forked from the warm server, not imported anew: what makes the lane's sessions fit its budget
+    assert {e.fields["launch"] for e in rec.events if e.code == "launched"} == {"fork"}, rec.events
     print(f"ENOBUFS on {QUEUE10} in lockstep: " + json.dumps(rec.metrics["frames_sent"]))
 
 
