@@ -9,10 +9,11 @@ from __future__ import annotations
 
 import json
 import os
-import socket
+import select
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
 import can
@@ -25,7 +26,6 @@ from bench.session import Session, forkserver
 from protocols import transport
 from protocols.codec import Codec
 from protocols.transport import TransportSpec
-from protocols.transport.nodebus import NodeBus
 from tests.test_protocol import SAMPLE_VALUES
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -206,42 +206,45 @@ def test_external_controller_started_by_hand_on_vcan0(runs_dir):
 @needs_queue10
 def test_a_full_transmit_queue_gives_enobufs_that_are_retried_and_counted():
     """A burst into a 10-frame queue at 50 kbit/s: the kernel says ENOBUFS; NodeBus retries it in
-    bounds and counts what it could not send. How many is not deterministic: the behaviour is."""
+    bounds and counts what it could not send. How many is not deterministic: the behaviour is.
+    What arrived is counted by can-utils' candump in a process of its own, reading as the burst goes
+    with room for all of it (-r): a reader after the burst lost frames to its socket's 208 KiB, and
+    a reader thread beside the sender slowed it below the bus's rate, so the queue never filled."""
     codec = Codec()
+    lvdt, probe_id = codec.spec("EHA_LVDT").frame_id, 0x7FE  # the probe: an ID the DBC leaves free
+    dump = subprocess.Popen(["candump", "-L", "-T", "3000", "-r", str(1 << 22),
+                             f"{QUEUE10},{lvdt:03X}:7FF,{probe_id:03X}:7FF"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    raw = can.Bus(interface="socketcan", channel=QUEUE10)
     na = transport.open_node_bus(TransportSpec("socketcan", channel=QUEUE10), codec.ids_sent_by("Plant"))
-    raw = transport.open_bus(TransportSpec("socketcan", channel=QUEUE10))
-    # a reader's socket holds ~208 KiB by default, ~750 bytes a frame: the guest's reader, draining
-    # only after the burst, got 278 of 297. It drains beside the burst now, with room for all of it
-    # where permitted (root may pass the system's limit)
     try:
-        raw.socket.setsockopt(socket.SOL_SOCKET, getattr(socket, "SO_RCVBUFFORCE", 33), 1 << 22)
-    except PermissionError:
-        pass
-    rx = NodeBus(raw, frozenset())
-    got, burst_done = [0], threading.Event()
-
-    def drain() -> None:  # until a second of silence after the burst
-        while True:
-            if rx.recv(1.0) is not None:
-                got[0] += 1
-            elif burst_done.is_set():
-                return
-
-    reader = threading.Thread(target=drain, daemon=True)
-    reader.start()
-    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and dump.poll() is None:  # candump is up once it prints a probe
+            raw.send(can.Message(arbitration_id=probe_id, data=b"", is_extended_id=False))
+            if _seen_by(dump):
+                break
+        assert dump.poll() is None and time.monotonic() < deadline, dump.stderr.read() if dump.stderr else ""
         msg = codec.encode("EHA_LVDT", SAMPLE_VALUES["EHA_LVDT"])
         ok = sum(na.send(msg) for _ in range(300))
-        burst_done.set()
         assert na.tx.retried + na.tx.dropped > 0, na.tx  # the queue really filled
         assert ok == na.tx.sent == 300 - na.tx.dropped
-        reader.join(120)
-        assert got[0] == na.tx.sent  # what was reported sent arrived; the rest was counted as dropped
+        out, err = dump.communicate(timeout=120)  # it ends after 3 s without a frame
+        got = sum(1 for line in out.splitlines() if f" {QUEUE10} {lvdt:03X}#" in line)
+        assert got == na.tx.sent, (got, na.tx, err)  # what was reported sent arrived; the rest was counted
     finally:
-        burst_done.set()
-        reader.join(10)
+        if dump.poll() is None:
+            dump.kill()
+        raw.shutdown()
         na.shutdown()
-        rx.shutdown()
+
+
+def _seen_by(dump: subprocess.Popen) -> bool:
+    """Whether candump has printed a line within half a second."""
+    assert dump.stdout is not None
+    if not select.select([dump.stdout], [], [], 0.5)[0]:
+        return False
+    dump.stdout.readline()
+    return True
 
 
 @needs_queue10
