@@ -66,7 +66,8 @@ class ForkServerError(RuntimeError):
 
 @dataclass
 class ForkedProcess:
-    """A node forked by the server: what `Children` needs of a `subprocess.Popen`."""
+    """A node forked by the server: what `Children` needs of a `subprocess.Popen` (it signals the
+    process group by pid itself)."""
 
     pid: int
     _server: ForkServer = field(repr=False)
@@ -87,16 +88,6 @@ class ForkedProcess:
             self._server.wait_change(0.05 if left is None else min(0.05, left))
         assert self.returncode is not None
         return self.returncode
-
-    def send_signal(self, sig: int) -> None:
-        if self.poll() is None:
-            os.kill(self.pid, sig)
-
-    def terminate(self) -> None:
-        self.send_signal(signal.SIGTERM)
-
-    def kill(self) -> None:
-        self.send_signal(signal.SIGKILL)
 
 
 class ForkServer:
@@ -233,16 +224,21 @@ _servers_lock = threading.Lock()
 _sessions = 0  # sessions this process has started with process nodes (note_session)
 
 
+def _find(env: dict[str, str]) -> ForkServer | None:
+    """(Under _servers_lock.)"""
+    return next((srv for srv in _servers if srv.usable and srv.fits(env)), None)
+
+
 def existing(env: dict[str, str]) -> ForkServer | None:
     """A usable server made for this environment, if one was started (it may still be importing)."""
     with _servers_lock:
-        return next((srv for srv in _servers if srv.usable and srv.fits(env)), None)
+        return _find(env)
 
 
 def server_for(env: dict[str, str]) -> ForkServer:
     """A server made for this environment (what its imports saw), started on first use."""
     with _servers_lock:
-        srv = next((srv for srv in _servers if srv.usable and srv.fits(env)), None)
+        srv = _find(env)
         if srv is None:
             if not _servers:
                 atexit.register(shutdown)

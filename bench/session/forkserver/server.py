@@ -7,7 +7,6 @@ descriptor beside it (SCM_RIGHTS); the replies are the child's pid and, later, i
 
 from __future__ import annotations
 
-import ctypes
 import gc
 import importlib
 import json
@@ -18,11 +17,11 @@ import signal
 import socket
 import sys
 import traceback
-from collections.abc import Sequence
-from typing import Any
+from collections.abc import Callable, Sequence
 
 import setproctitle
 
+from bench import lifetime
 from bench.session.forkserver import MAX_MESSAGE
 
 # what a plant, a controller and a gateway import on their way to the first sample
@@ -33,9 +32,6 @@ PRELOAD = (
     "can.interfaces.socketcan", "can.interfaces.udp_multicast",
 )  # fmt: skip
 
-PR_SET_PDEATHSIG = 1
-
-
 def _node_main(module: str) -> object:
     mod = importlib.import_module(module)
     if not hasattr(mod, "main"):
@@ -43,7 +39,7 @@ def _node_main(module: str) -> object:
     return mod.main
 
 
-def _become_node(req: dict, log_fd: int, server: int, close: Sequence[int], prctl: Any) -> None:
+def _become_node(req: dict, log_fd: int, close: Sequence[int], die_with_server: Callable[[], None]) -> None:
     """In the forked child: everything `python -m MODULE` would have had, then the node. Never returns."""
     code = 1
     try:
@@ -52,8 +48,7 @@ def _become_node(req: dict, log_fd: int, server: int, close: Sequence[int], prct
         for fd in close:
             os.close(fd)
         os.setsid()
-        if prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0) != 0 or os.getppid() != server:
-            os._exit(70)
+        die_with_server()
         os.dup2(log_fd, 1)
         os.dup2(log_fd, 2)
         os.close(log_fd)
@@ -142,8 +137,8 @@ def serve(sock: socket.socket) -> int:
     # imports set the same is still in the environment this server was made for
     _send(sock, {"ready": "", "kernels": kernels, "env_set": {k: v for k, v in os.environ.items() if k not in started}})
     kids: dict[int, int] = {}  # pid -> request id
-    me = os.getpid()
-    prctl = ctypes.CDLL(None, use_errno=True).prctl  # resolved once: a child only calls it
+    die_with_server = lifetime.preexec()  # what a Popen child of this process would run (Linux: prctl)
+    assert die_with_server is not None, "the fork server runs on Linux only (forkserver.enabled)"
     while True:
         ready = select.select([sock, wake_r], [], [])[0]
         if wake_r in ready:
@@ -189,7 +184,7 @@ def serve(sock: socket.socket) -> int:
             os.close(fds[0])
             continue
         if pid == 0:
-            _become_node(req, fds[0], me, (sock.fileno(), wake_r, wake_w), prctl)
+            _become_node(req, fds[0], (sock.fileno(), wake_r, wake_w), die_with_server)
         os.close(fds[0])
         kids[pid] = req["id"]
         _send(sock, {"id": req["id"], "pid": pid})
