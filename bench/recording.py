@@ -22,6 +22,7 @@ from protocols.codec import Codec
 from protocols.telemetry import CONTROLLER_COLUMNS as CTRL_COLUMNS
 from protocols.telemetry import PLANT_COLUMNS
 from protocols.transport.nodebus import enlarge_receive_buffer
+from protocols.transport.wire import wire_for
 
 
 class TelemetryStore:
@@ -140,6 +141,7 @@ class CanRecorder:
     def __init__(self, bus: can.BusABC, run_dir: Path, write_blf: bool = True, stem: str = "can",
                  channel: int = 1, rotate_bytes: int = ROTATE_BYTES, formats: tuple[str, ...] = LOG_FORMATS) -> None:
         self.bus = bus
+        self.wire = wire_for(bus)  # python-can's frames, fewer layers per frame (protocols/transport/wire.py)
         self.rcvbuf = enlarge_receive_buffer(bus, RECORDER_RCVBUF)  # it drains in batches: hold what comes meanwhile
         self.channel = channel  # the log's channel number as tools show it (1 plant side, 2 controller side)
         self.write_errors = 0
@@ -179,7 +181,7 @@ class CanRecorder:
             drained = 0
             while True:
                 try:
-                    msg = self.bus.recv(0.0)
+                    msg = self.wire.recv(0.0)
                 except (can.CanError, OSError):
                     msg = None
                 if msg is None:

@@ -62,7 +62,8 @@ class NodeRunner(ABC):
         return None
 
     def write_report(self, path: Path) -> None:
-        report = {"exit_reason": self.exit_reason, "tx": self.bus.tx.as_dict(), "rx_bus": self.bus.rx_counts(),
+        report = {"exit_reason": self.exit_reason, "wire": self.bus.wire.name, "tx": self.bus.tx.as_dict(),
+                  "rx_bus": self.bus.rx_counts(),
                   **self.node.counters(), "usage": self.usage.as_dict(), "scheduling": scheduling()}
         if self.ring is not None:
             report["telemetry_overflow"] = self.ring.overflow

@@ -73,24 +73,24 @@ class TransportContract:
 
     def test_full_transmit_buffer_is_retried_and_counted(self, pair, monkeypatch):
         na, _ = pair
-        real_send = na.bus.send
+        real_send = na.wire.send
         calls = {"n": 0}
 
-        def flaky(msg, timeout=None):
+        def flaky(msg):
             calls["n"] += 1
             if calls["n"] % 3:
                 raise can.CanOperationError("No buffer space available", error_code=errno.ENOBUFS)
             return real_send(msg)
 
-        monkeypatch.setattr(na.bus, "send", flaky)
+        monkeypatch.setattr(na.wire, "send", flaky)
         msg = Codec().encode("EHA_LVDT", SAMPLE_VALUES["EHA_LVDT"])
         assert all(na.send(msg) for _ in range(5))
         assert na.tx.retried == 10 and na.tx.dropped == 0
 
-        def always_full(msg, timeout=None):
+        def always_full(msg):
             raise OSError(errno.ENOBUFS, "No buffer space available")
 
-        monkeypatch.setattr(na.bus, "send", always_full)
+        monkeypatch.setattr(na.wire, "send", always_full)
         assert na.send(msg) is False
         assert na.tx.dropped == 1
 

@@ -18,6 +18,7 @@ from typing import Any
 
 from protocols.mavlink import params as param_codec
 from protocols.mavlink import stream
+from protocols.mavlink.fastpack import TelemetryPacker
 from protocols.mavlink.link import COMPID, GCS_SYSID, HEARTBEAT_PERIOD_S, commands, connect, dialect
 from protocols.mavlink.params import ParamTable
 from protocols.mavlink.stream import TelemetryRing
@@ -112,6 +113,7 @@ class ComponentLink:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._lock = threading.Lock()
+        self._packer = TelemetryPacker()
         self.event_queue: collections.deque[NodeEvent] = collections.deque()
 
     # --- real-time side (cheap, no I/O) ---
@@ -174,8 +176,16 @@ class ComponentLink:
                 text = ev.text.encode()[:MAX_STATUSTEXT]
                 self.conn.mav.eha_event_send(ev.wire_sample(), ev.code, ev.values(), text)
                 self.conn.mav.statustext_send(ev.severity, text)
+            fast = self._packer.supported(self.conn.mav)
             for name, ring in self.rings.items():
                 sid = stream.STREAM_IDS[name]
+                if fast:  # every waiting row in one go (protocols/mavlink/fastpack.py)
+                    rows = ring.take_all()
+                    if rows is not None:
+                        messages, self._tx_seq[name] = self._packer.pack(self.conn.mav, sid, self._tx_seq[name], rows)
+                        for buf in messages:
+                            self.conn.mav.file.write(buf)
+                    continue
                 for sample, n, values in stream.batches(ring):
                     seq = self._tx_seq[name]
                     self._tx_seq[name] = (seq + 1) & 0xFFFF

@@ -39,7 +39,8 @@ class TelemetryRing:
     def commit(self) -> None:
         self.written += 1
 
-    def take(self, max_rows: int) -> np.ndarray | None:
+    def take_all(self, max_rows: int = 1 << 30) -> np.ndarray | None:
+        """Every waiting row (at most `max_rows`) as one new array: two slices at most, no index array."""
         avail = self.written - self.read
         if avail <= 0:
             return None
@@ -48,10 +49,14 @@ class TelemetryRing:
             self.read = self.written - self.rows
             avail = self.rows
         n = min(avail, max_rows)
-        idx = np.arange(self.read, self.read + n) % self.rows
-        out = self.buf[idx].copy()
+        start = self.read % self.rows
+        end = start + n
+        out = self.buf[start:end].copy() if end <= self.rows else np.concatenate((self.buf[start:], self.buf[: end - self.rows]))
         self.read += n
         return out
+
+    def take(self, max_rows: int) -> np.ndarray | None:
+        return self.take_all(max_rows)
 
 
 def rows_per_message(ncols: int) -> int:

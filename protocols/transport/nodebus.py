@@ -14,6 +14,8 @@ from dataclasses import dataclass
 
 import can
 
+from protocols.transport.wire import Wire, wire_for
+
 MAX_TX_TRIES = 4
 TX_RETRY_SLEEP_S = 0.0002
 
@@ -41,8 +43,9 @@ class NodeBus:
     """Wraps a python-can bus for one node (the plant, the controller, a gateway side)."""
 
     def __init__(self, bus: can.BusABC, own_ids: frozenset[int], listen_ids: frozenset[int] | None = None,
-                 drop_own: bool = True, echoes_own: bool = False) -> None:
+                 drop_own: bool = True, echoes_own: bool = False, direct: bool | None = None) -> None:
         self.bus = bus
+        self.wire: Wire = wire_for(bus, direct)  # the same frames and errors as bus.send/recv, fewer layers
         self.echoes_own = echoes_own  # the transport hands our own frames back (udp_multicast)
         self.own_ids = own_ids
         self.listen_ids = listen_ids
@@ -58,7 +61,7 @@ class NodeBus:
         """True when sent; a full buffer is retried MAX_TX_TRIES times, then counted as dropped."""
         for attempt in range(MAX_TX_TRIES):
             try:
-                self.bus.send(msg)
+                self.wire.send(msg)
                 self.tx.sent += 1
                 return True
             except (can.CanOperationError, OSError) as exc:
@@ -75,7 +78,7 @@ class NodeBus:
         while True:
             remaining = None if deadline is None else max(0.0, deadline - time.monotonic())
             try:
-                msg = self.bus.recv(remaining)
+                msg = self.wire.recv(remaining)
             except (can.CanOperationError, OSError):
                 return None
             if msg is None:
