@@ -131,6 +131,8 @@ def _flush(writer: can.Listener) -> None:
 
 
 RECORDER_RCVBUF = 16 << 20  # bytes: seconds of the bench's traffic, whatever the supervisor is doing
+STOP_DRAIN_S = 10.0  # a stop waits this long for the last drain (a full 16 MiB buffer of a flood: ~20,000 frames, ~1 s)
+PASS_FRAMES = 4096  # frames one drain takes before it looks at the stop again
 
 
 class CanRecorder:
@@ -153,6 +155,8 @@ class CanRecorder:
         self.frames = 0
         self.by_id: dict[int, int] = {}
         self._stop = threading.Event()
+        self._abandon = threading.Event()  # the last drain took longer than STOP_DRAIN_S: stop at the next frame
+        self.abandoned = False
         self._thread = threading.Thread(target=self._serve, name="can-recorder", daemon=True)
 
     def start(self) -> None:
@@ -179,12 +183,14 @@ class CanRecorder:
         while True:
             stopping = self._stop.is_set()
             drained = 0
-            while True:
+            # a pass ends when the socket is empty, or (but for the last) after PASS_FRAMES: under a
+            # flood faster than the writers the loop still comes round to see the stop
+            while stopping or drained < PASS_FRAMES:
                 try:
                     msg = self.wire.recv(0.0)
                 except (can.CanError, OSError):
                     msg = None
-                if msg is None:
+                if msg is None or self._abandon.is_set():
                     break
                 self.record(msg)
                 drained += 1
@@ -198,11 +204,18 @@ class CanRecorder:
                 for w in self._per_second:
                     _flush(w)
                 last_flush = now
-            self._stop.wait(DRAIN_S)
+            if drained < PASS_FRAMES:
+                self._stop.wait(DRAIN_S)
 
     def stop(self) -> None:
+        """After the last drain: the writers are closed only once the thread has left them (a writer
+        closed under a draining thread lost the frames still queued, and the thread with them)."""
         self._stop.set()
-        self._thread.join(timeout=3.0)
+        self._thread.join(timeout=STOP_DRAIN_S)
+        if self._thread.is_alive():
+            self.abandoned = True
+            self._abandon.set()
+            self._thread.join()
         for writer in self.writers.values():
             writer.stop()
         self.bus.shutdown()

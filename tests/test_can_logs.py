@@ -118,3 +118,46 @@ def test_rotated_logs_are_each_readable_and_together_complete(logs):
         assert len(log_parts(rotated, "can", suffix)) >= 3, suffix  # rotated several times
     _check_decoded(logs["decoded"]["rotated"], logs["sent_rotated"])
     assert len(read_can_log(rotated)) == len(logs["sent_rotated"])  # what replay and export read: every part, in order
+
+
+def _queued(run_dir: Path, n: int) -> tuple[can.BusABC, CanRecorder]:
+    """A recorder whose bus already holds n frames (python-can's virtual bus queues without bound)."""
+    channel = f"queued-{run_dir.name}"
+    tx, rx = can.Bus(interface="virtual", channel=channel), can.Bus(interface="virtual", channel=channel)
+    rec = CanRecorder(rx, run_dir, formats=("log",))  # type: ignore[arg-type]
+    msg = can.Message(arbitration_id=0x110, data=bytes(8), is_extended_id=False)
+    for _ in range(n):
+        tx.send(msg)
+    return tx, rec
+
+
+def test_a_stop_under_a_backlog_records_all_of_it_before_the_writers_close(tmp_path, monkeypatch):
+    """The last drain used to get 3 s: a backlog left the thread writing into closed files
+    ("I/O operation on closed file", `hil-bench bench` fuzz part, 2026-12-17) and lost the rest."""
+    tx, rec = _queued(tmp_path, 9_000)  # more than two passes of PASS_FRAMES
+    slow = rec.record
+    monkeypatch.setattr(rec, "record", lambda m: (time.sleep(0.0004), slow(m)))  # 9,000 frames: about 4 s
+    rec.start()
+    rec.stop()
+    tx.shutdown()
+    assert not rec._thread.is_alive() and not rec.abandoned
+    assert rec.frames == 9_000
+    assert sum(1 for _ in open(tmp_path / "can.log")) == 9_000
+
+
+def test_a_last_drain_that_runs_out_of_time_stops_and_says_so(tmp_path, monkeypatch):
+    import bench.recording as recording
+
+    monkeypatch.setattr(recording, "STOP_DRAIN_S", 0.3)
+    tx, rec = _queued(tmp_path, 2_000)
+    slow = rec.record
+    monkeypatch.setattr(rec, "record", lambda m: (time.sleep(0.002), slow(m)))  # 2,000 frames: 4 s
+    rec._stop.set()  # the first pass is the last: no frame is drained before the stop
+    rec.start()
+    t0 = time.monotonic()
+    rec.stop()
+    tx.shutdown()
+    assert rec.abandoned and not rec._thread.is_alive()
+    assert time.monotonic() - t0 < 2.0
+    assert 0 < rec.frames < 2_000
+    assert sum(1 for _ in open(tmp_path / "can.log")) == rec.frames  # what was taken was written, and closed whole

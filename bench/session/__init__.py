@@ -29,7 +29,7 @@ from bench.attach import record_bus
 from bench.events import RunEvent
 from bench.outcomes import RunOutcome
 from bench.plan import Plan
-from bench.recording import CanRecorder, RerunWriter, TelemetryStore
+from bench.recording import STOP_DRAIN_S, CanRecorder, RerunWriter, TelemetryStore
 from bench.session import forkserver, launch
 from bench.session import outputs as output_writers
 from bench.session.bringup import bring_up
@@ -125,6 +125,11 @@ class Session:
                     ending = self._drive(top, port, gcs, children, monitor, streamer)
             except Exception as exc:  # the bench failed: record it, judge what there is
                 ending = Ending.bench(f"bench error: {type(exc).__name__}: {exc}")
+            for r in recorders:
+                if r.abandoned:  # frames still queued when the last drain ran out of time are not in the log
+                    self.log(RunEvent(time.time(), "bench", "can_log_cut", f"CAN recorder (channel {r.channel}): "
+                                      f"the last drain outlasted {STOP_DRAIN_S:g} s; {r.frames} frames recorded, "
+                                      "the rest of the queue was not", fields={"frames": r.frames}))
             try:
                 store.close()  # the ground station is closed: no batch comes after this
                 if rrd is not None:
