@@ -133,6 +133,7 @@ def _flush(writer: can.Listener) -> None:
 RECORDER_RCVBUF = 16 << 20  # bytes: seconds of the bench's traffic, whatever the supervisor is doing
 STOP_DRAIN_S = 10.0  # a stop waits this long for the last drain (a full 16 MiB buffer of a flood: ~20,000 frames, ~1 s)
 PASS_FRAMES = 4096  # frames one drain takes before it looks at the stop again
+MAX_BAD_READS = 16  # unreadable reads in a row that end a drain (a closed socket, not a bad datagram)
 
 
 class CanRecorder:
@@ -157,6 +158,7 @@ class CanRecorder:
         self._stop = threading.Event()
         self._abandon = threading.Event()  # the last drain took longer than STOP_DRAIN_S: stop at the next frame
         self.abandoned = False
+        self.read_errors = 0
         self._thread = threading.Thread(target=self._serve, name="can-recorder", daemon=True)
 
     def start(self) -> None:
@@ -185,13 +187,19 @@ class CanRecorder:
             drained = 0
             # a pass ends when the socket is empty, or (but for the last) after PASS_FRAMES: under a
             # flood faster than the writers the loop still comes round to see the stop
-            while stopping or drained < PASS_FRAMES:
+            bad = 0
+            while (stopping or drained < PASS_FRAMES) and not self._abandon.is_set():
                 try:
                     msg = self.wire.recv(0.0)
-                except (can.CanError, OSError):
-                    msg = None
-                if msg is None or self._abandon.is_set():
+                except (can.CanError, OSError):  # a datagram python-can cannot read, or a closed socket
+                    self.read_errors += 1
+                    bad += 1
+                    if bad < MAX_BAD_READS:
+                        continue  # one bad datagram does not end the drain: what queues behind it is read
                     break
+                if msg is None:
+                    break
+                bad = 0
                 self.record(msg)
                 drained += 1
             if stopping:  # the last drain ran after the stop was asked: nothing queued is lost
@@ -215,7 +223,7 @@ class CanRecorder:
         if self._thread.is_alive():
             self.abandoned = True
             self._abandon.set()
-            self._thread.join()
+            self._thread.join(timeout=STOP_DRAIN_S)  # it stops at its next frame, unless a write hangs
         for writer in self.writers.values():
             writer.stop()
         self.bus.shutdown()

@@ -17,6 +17,7 @@ import pytest
 
 from bench.recording import CanRecorder, log_parts, read_can_log
 from protocols.codec import DBC_PATH, Codec
+from tests.conftest import needs_isolated
 
 LINE = re.compile(r"^\((?P<t>[0-9.]+)\) (?P<ch>\S+) (?P<id>[0-9A-F]+)#(?P<data>[0-9A-F]*).*?:: (?P<name>\w+)\((?P<sigs>.*)\)$")
 
@@ -161,3 +162,30 @@ def test_a_last_drain_that_runs_out_of_time_stops_and_says_so(tmp_path, monkeypa
     assert time.monotonic() - t0 < 2.0
     assert 0 < rec.frames < 2_000
     assert sum(1 for _ in open(tmp_path / "can.log")) == rec.frames  # what was taken was written, and closed whole
+
+
+@needs_isolated
+def test_an_unreadable_datagram_is_counted_and_the_drain_reads_what_follows(tmp_path):
+    import socket
+
+    from protocols import transport
+    from protocols.mavlink import free_udp_port
+    from protocols.transport import TransportSpec
+
+    spec = TransportSpec("isolated", port=free_udp_port())
+    rx, tx = transport.open_bus(spec), transport.open_bus(spec)
+    rec = CanRecorder(rx, tmp_path, formats=("log",))
+    junk = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        msg = can.Message(arbitration_id=0x110, data=bytes(8), is_extended_id=False)
+        tx.send(msg)
+        junk.sendto(b"\xc1 not msgpack", (spec.group, spec.port))
+        tx.send(msg)
+        time.sleep(0.1)
+        rec._stop.set()  # one pass, the last: the bad datagram sits between two frames
+        rec.start()
+        rec.stop()
+    finally:
+        junk.close()
+        tx.shutdown()
+    assert rec.frames == 2 and rec.read_errors == 1

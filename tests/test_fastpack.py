@@ -66,12 +66,25 @@ def test_pymavlinks_parser_reads_every_row_back():
     assert np.array_equal(back[:, 1:], rows[:, 1:].astype(np.float32))
 
 
-def test_a_signing_link_goes_through_pymavlink():
-    mav = dialect().MAVLink(None, srcSystem=2, srcComponent=1)
+def test_a_signing_link_or_one_with_a_send_callback_goes_through_pymavlink():
     packer = TelemetryPacker()
+    mav = dialect().MAVLink(None, srcSystem=2, srcComponent=1)
     assert packer.supported(mav)
     mav.signing.sign_outgoing = True
     assert not packer.supported(mav)
+    mav = dialect().MAVLink(None, srcSystem=2, srcComponent=1)
+    mav.set_send_callback(lambda msg: None)
+    assert not packer.supported(mav)
+
+
+@pytest.mark.parametrize("bad", [np.nan, -1.0, 2.0**64])
+def test_a_sample_index_pymavlink_refuses_is_refused_too(bad):
+    rows = _rows(3, 12, 1)
+    rows[1, 0] = bad
+    mav = dialect().MAVLink(None, srcSystem=2, srcComponent=1)
+    with pytest.raises(ValueError, match="EHA_TELEMETRY.sample"):
+        TelemetryPacker().pack(mav, 0, 0, rows)
+    assert mav.seq == 0  # nothing was counted as sent
 
 
 def test_take_all_gives_the_waiting_rows_in_order_across_the_wrap():

@@ -136,6 +136,25 @@ class TestUdpMulticastWire(WireContract):
         finally:
             classic.shutdown()
 
+    def test_a_zero_timeout_returns_after_dropping_an_fd_frame(self, ends):
+        _, fd_sender = ends
+        classic = can.Bus(**transport.bus_kwargs(self.spec_used), fd=False)
+        try:
+            wire = UdpMulticastWire(classic)
+            fd_sender.send(can.Message(arbitration_id=0x110, data=bytes(12), is_fd=True, is_extended_id=False))
+            time.sleep(0.05)
+            assert wire.recv(0.0) is None  # python-can: one dropped frame, no time left, None
+        finally:
+            classic.shutdown()
+
+    def test_filters_set_after_the_wire_are_applied(self, ends):
+        wire, other = ends
+        wire.bus.set_filters([{"can_id": 0x7FF, "can_mask": 0x7FF, "extended": False}])
+        other.send(frames()[0])  # 0x110: filtered out
+        other.send(frames()[2])  # 0x7FF: kept
+        got = wire.recv(2.0)
+        assert got is not None and got.arbitration_id == 0x7FF
+
     def test_a_bus_with_filters_gets_python_cans_own_calls(self, ends):
         wire, _ = ends
         wire.bus.set_filters([{"can_id": 0x110, "can_mask": 0x7FF}])

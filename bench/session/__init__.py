@@ -130,6 +130,10 @@ class Session:
                     self.log(RunEvent(time.time(), "bench", "can_log_cut", f"CAN recorder (channel {r.channel}): "
                                       f"the last drain outlasted {STOP_DRAIN_S:g} s; {r.frames} frames recorded, "
                                       "the rest of the queue was not", fields={"frames": r.frames}))
+                if r.read_errors:
+                    self.log(RunEvent(time.time(), "bench", "can_log_unreadable", f"CAN recorder (channel {r.channel}): "
+                                      f"{r.read_errors} datagrams or reads python-can could not decode",
+                                      fields={"read_errors": r.read_errors}))
             try:
                 store.close()  # the ground station is closed: no batch comes after this
                 if rrd is not None:

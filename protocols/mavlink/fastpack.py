@@ -10,8 +10,8 @@ header and CRC, so a flush of 40 rows costs about what one message did.
 Nothing here defines the message: the payload's layout, the message id and CRC_EXTRA come from
 pymavlink's class generated from `protocols/dialect/eha.xml`, and the CRC from the dialect's own
 x25crc. tests/test_fastpack.py checks every byte against pymavlink's `pack` and reads the
-output back with pymavlink's parser. MAVLink 2 only, unsigned; anything else is `supported()`
-False and goes through pymavlink.
+output back with pymavlink's parser. MAVLink 2 only, unsigned, no send callback; anything else is
+`supported()` False and goes through pymavlink.
 """
 
 from __future__ import annotations
@@ -42,19 +42,24 @@ class TelemetryPacker:
             raise RuntimeError(f"EHA_TELEMETRY: expected the payload <4Q52fHBBB, the dialect has {cls.unpacker.format}")
 
     def supported(self, mav: Any) -> bool:
-        return float(self._m.WIRE_PROTOCOL_VERSION) == 2.0 and not mav.signing.sign_outgoing
+        return (float(self._m.WIRE_PROTOCOL_VERSION) == 2.0 and not mav.signing.sign_outgoing
+                and mav.send_callback is None)
 
     def pack(self, mav: Any, stream_id: int, seq: int, rows: np.ndarray) -> tuple[list[bytes], int]:
         """(messages, next batch seq) for `rows` ([sample, values...] each), `per` rows a message
         in arrival order; mav.seq and its counters advance as pymavlink's send advances them."""
         n, ncols = rows.shape
+        index_f = rows[:, 0]
+        if not (np.isfinite(index_f).all() and (index_f >= 0).all() and (index_f < 2.0**64).all()):
+            raise ValueError("EHA_TELEMETRY.sample: expected sample indices 0 <= k < 2**64, got "
+                             f"{index_f[~(np.isfinite(index_f) & (index_f >= 0) & (index_f < 2.0**64))][:3].tolist()}")
         per = rows_per_message(ncols)
         count = -(-n // per)
         width = ncols - 1
         pad = count * per - n
         a = np.zeros(count, dtype=self.dtype)
         index = np.zeros(count * per, dtype=np.uint64)
-        index[:n] = rows[:, 0]
+        index[:n] = index_f
         a["sample"][:, :per] = index.reshape(count, per)
         values = np.zeros((count * per, width), dtype=np.float32)
         values[:n] = rows[:, 1:]

@@ -43,7 +43,8 @@ class Wire(ABC):
 
     @abstractmethod
     def send(self, msg: can.Message) -> None:
-        """Raises can.CanOperationError (errno in error_code) or OSError, as python-can does."""
+        """Raises can.CanOperationError or OSError as python-can does (UdpMulticastWire also keeps
+        the errno in error_code, so NodeBus retries a full buffer there)."""
 
     @abstractmethod
     def recv(self, timeout: float | None) -> can.Message | None:
@@ -87,7 +88,7 @@ class UdpMulticastWire(Wire):
             from can.interfaces.udp_multicast import UdpMulticastBus
         except ImportError:
             return False
-        if not isinstance(bus, UdpMulticastBus) or bus.filters:
+        if not isinstance(bus, UdpMulticastBus) or bus.filters:  # filters set later are applied in recv
             return False
         mc = getattr(bus, "_multicast", None)
         needed = ("_socket", "_send_destination", "max_buffer", "received_ancillary_buffer_size",
@@ -104,22 +105,20 @@ class UdpMulticastWire(Wire):
 
     def recv(self, timeout: float | None) -> can.Message | None:
         sock = self._sock
-        deadline = None
+        deadline = None if timeout is None else time.monotonic() + timeout
         while True:
             try:
                 data, anc, _, _ = sock.recvmsg(self._max, self._anc, socket.MSG_DONTWAIT)
             except BlockingIOError:
                 # select, as python-can: poll and epoll round a timeout up to whole milliseconds,
                 # and a real-time loop waits here for what is left of a 1 ms period
-                if timeout is not None:
-                    if deadline is None:
-                        deadline = time.monotonic() + timeout
+                if deadline is None:
+                    ready = select.select((sock,), (), ())[0]
+                else:
                     left = deadline - time.monotonic()
                     if left <= 0.0:
                         return None
                     ready = select.select((sock,), (), (), left)[0]
-                else:
-                    ready = select.select((sock,), (), ())[0]
                 if not ready:
                     return None
                 continue
@@ -132,9 +131,13 @@ class UdpMulticastWire(Wire):
                 msg = self._unpack(data, replace={"timestamp": seconds + nanoseconds * 1.0e-9}, check=True)
             except Exception as exc:
                 raise can.CanOperationError("could not unpack received message") from exc
-            if msg.is_fd and not self._fd:
-                continue  # python-can drops it and waits on for what is left of the timeout; so does this
+            if (msg.is_fd and not self._fd) or (self.bus.filters and not self.bus._matches_filters(msg)):
+                # python-can drops it and waits on for what is left of the timeout; so does this
+                if deadline is not None and time.monotonic() >= deadline:
+                    return None
+                continue
             return msg
+
 
 WIRES: tuple[type[Wire], ...] = (UdpMulticastWire, BusWire)
 
