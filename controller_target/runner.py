@@ -99,6 +99,7 @@ class ControllerRunner(NodeRunner):
         if self._t_first is None or now < expected:
             self._t_first, self._k_first, expected = now, self.node.k, now
         self._telemetry(now - expected, compute)
+        self._send_telemetry()
         return True
 
     def _await_demand(self, raw: int) -> None:

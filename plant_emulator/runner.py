@@ -189,6 +189,7 @@ class PlantRunner(NodeRunner):
             compute = time.perf_counter() - c0  # the model (and any catch-up), not the sends
             self._publish()
             self._telemetry(applied, lateness, compute, latency)
+            self._send_telemetry()
             if (node.sample - node.first_sample) % 50 == 0 and not self._housekeeping():
                 break
 
@@ -235,5 +236,6 @@ class PlantRunner(NodeRunner):
             compute = time.perf_counter() - c0
             self._publish()
             self._telemetry(float(cmds[-1]), 0.0, compute, latency)
+            self._send_telemetry()
             if (node.sample - node.first_sample) % 50 == 0 and not self._housekeeping():
                 break

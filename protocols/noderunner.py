@@ -24,6 +24,8 @@ from protocols.realtime import (
 )
 from protocols.transport.nodebus import NodeBus
 
+LOOP_FLUSH_ROWS = 20  # telemetry rows the loop sends itself, after its frame: five messages, one datagram
+
 
 class NodeRunner(ABC):
     name: ClassVar[str]  # "plant" or "controller": in status texts
@@ -52,6 +54,14 @@ class NodeRunner(ABC):
         if self.link is not None:
             self.link.event(NodeEvent(EventCode.STOPPED, f"{self.name} stopped: {self.exit_reason}"))
         return self.exit_reason
+
+    def _send_telemetry(self) -> None:
+        """Call where the loop has just sent its frame and would wait: a datagram's worth of rows goes
+        out from here, so the link thread rarely packs any (issue 16: while it did, the loop's sends
+        waited for the GIL, steps 10-30 at a time)."""
+        ring = self.ring
+        if ring is not None and ring.written - ring.read >= LOOP_FLUSH_ROWS and self.link is not None:
+            self.link.send_telemetry()
 
     @abstractmethod
     def _loop(self) -> None:

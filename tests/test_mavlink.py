@@ -27,6 +27,7 @@ from protocols.mavlink import (
     heartbeat_fields,
     mavutil,
 )
+from protocols.nodeevents import EventCode, NodeEvent
 
 os.environ.setdefault("MAVLINK20", "1")
 
@@ -256,3 +257,55 @@ def test_telemetry_goes_several_messages_to_a_datagram_and_pymavlink_parses_ever
     assert [int(m.sample[0]) for m in tele] == list(range(0, 100, 4))
     assert all(len(d) <= DATAGRAM_BYTES for d in datagrams)
     assert len(datagrams) <= len(msgs) // 4  # several messages each, not one
+
+
+def test_the_loop_sends_its_own_telemetry_and_the_link_thread_only_what_piles_up_or_waits():
+    """Issue 16: while the link thread packed rows it took the GIL from the loop at each of the
+    loop's sends, and a lockstep trace showed bursts of 10-30 slow steps (controller send p90
+    300-400 us, 54-77 us once the loop sent the rows itself)."""
+    import socket
+
+    from protocols.mavlink.component import LINK_FLUSH_ROWS, LINK_FLUSH_S
+    from protocols.mavlink.link import dialect
+    from protocols.noderunner import LOOP_FLUSH_ROWS
+
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    sock.settimeout(0.3)
+    link = ComponentLink(f"127.0.0.1:{sock.getsockname()[1]}", CONTROLLER_SYSID, ParamTable())
+    ring = link.ring("controller", 14)
+
+    def rows(n: int) -> None:
+        for _ in range(n):
+            ring.row()[:] = ring.written
+            ring.commit()
+
+    try:
+        now = link._last_telemetry
+        rows(LOOP_FLUSH_ROWS)
+        assert not link._flush_due(now)  # the loop's to send
+        assert link._flush_due(now + 2 * LINK_FLUSH_S)  # unless it sits too long
+        assert link.send_telemetry()  # the loop's call: no thread involved
+        assert ring.read == ring.written and not link._flush_due(now + 10)
+        rows(LINK_FLUSH_ROWS)
+        assert link._flush_due(now)  # piled up: the link thread takes them
+        link.flush()
+        link.event(NodeEvent(EventCode.STOPPED, "stopped"))
+        assert link._flush_due(now)  # events wait for nobody
+        link.flush()
+        with link._lock:  # the link thread holds the link: the loop does not wait for it
+            assert link.send_telemetry() is False
+        got = []
+        while True:
+            try:
+                got.append(sock.recv(65536))
+            except TimeoutError:
+                break
+    finally:
+        link.conn.close()
+        sock.close()
+    msgs = [m for d in got for m in (dialect().MAVLink(None).parse_buffer(d) or [])]
+    tele = [m for m in msgs if m.get_type() == "EHA_TELEMETRY"]
+    assert sum(m.rows for m in tele) == LOOP_FLUSH_ROWS + LINK_FLUSH_ROWS
+    assert [m.seq for m in tele] == list(range(len(tele)))
+    assert [m.get_type() for m in msgs][-2:] == ["EHA_EVENT", "STATUSTEXT"]

@@ -90,6 +90,10 @@ class Datagrams:
             self._send()
 
 
+LINK_FLUSH_ROWS = 40  # rows waiting before the link thread packs them itself (the loop sends at 20: noderunner)
+LINK_FLUSH_S = 0.1  # or rows waiting this long (a 10 Hz loop)
+
+
 class ComponentLink:
     """Commands are queued for the real-time loop (`pending_commands`), so nothing in the loop
     runs on this thread; parameter writes are applied at once and bump the table version."""
@@ -114,6 +118,7 @@ class ComponentLink:
         self._thread: threading.Thread | None = None
         self._lock = threading.Lock()
         self._packer = TelemetryPacker()
+        self._last_telemetry = time.monotonic()
         self.event_queue: collections.deque[NodeEvent] = collections.deque()
 
     # --- real-time side (cheap, no I/O) ---
@@ -157,7 +162,18 @@ class ComponentLink:
                 self._heartbeat()
                 next_hb = now + HEARTBEAT_PERIOD_S
             self.poll(0.02)
-            self.flush()
+            if self._flush_due(time.monotonic()):
+                self.flush()
+
+    def _flush_due(self, now: float) -> bool:
+        """Events wait for nobody; rows are the loop's to send (`send_telemetry`) unless they pile
+        up or sit too long (a slow loop, one that never calls it): each time this thread packs
+        rows it takes the GIL from the loop, and on this VM each hand-over costs a wake-up."""
+        if self.event_queue:
+            return True
+        waiting = [r.written - r.read for r in self.rings.values()]
+        return any(n >= LINK_FLUSH_ROWS for n in waiting) or (
+            any(waiting) and now - self._last_telemetry >= LINK_FLUSH_S)
 
     def heartbeat_fields(self) -> tuple[int, int, int]:
         return heartbeat_fields(self.status() if self.status is not None else Safety())
@@ -176,20 +192,37 @@ class ComponentLink:
                 text = ev.text.encode()[:MAX_STATUSTEXT]
                 self.conn.mav.eha_event_send(ev.wire_sample(), ev.code, ev.values(), text)
                 self.conn.mav.statustext_send(ev.severity, text)
-            fast = self._packer.supported(self.conn.mav)
-            for name, ring in self.rings.items():
-                sid = stream.STREAM_IDS[name]
-                if fast:  # every waiting row in one go (protocols/mavlink/fastpack.py)
-                    rows = ring.take_all()
-                    if rows is not None:
-                        messages, self._tx_seq[name] = self._packer.pack(self.conn.mav, sid, self._tx_seq[name], rows)
-                        for buf in messages:
-                            self.conn.mav.file.write(buf)
-                    continue
-                for sample, n, values in stream.batches(ring):
-                    seq = self._tx_seq[name]
-                    self._tx_seq[name] = (seq + 1) & 0xFFFF
-                    self.conn.mav.eha_telemetry_send(sample, seq, sid, n, ring.ncols - 1, values)
+            self._send_rings()
+
+    def send_telemetry(self) -> bool:
+        """The real-time loop's own flush, called where it would wait anyway (after its frame went
+        out): the link thread then finds nothing to pack and does not take the GIL from the loop
+        in the middle of a step. False, and nothing sent, when the link thread holds the link."""
+        if not self._lock.acquire(blocking=False):
+            return False
+        try:
+            with Datagrams(self.conn.mav):
+                self._send_rings()
+        finally:
+            self._lock.release()
+        return True
+
+    def _send_rings(self) -> None:
+        self._last_telemetry = time.monotonic()
+        fast = self._packer.supported(self.conn.mav)
+        for name, ring in self.rings.items():
+            sid = stream.STREAM_IDS[name]
+            if fast:  # every waiting row in one go (protocols/mavlink/fastpack.py)
+                rows = ring.take_all()
+                if rows is not None:
+                    messages, self._tx_seq[name] = self._packer.pack(self.conn.mav, sid, self._tx_seq[name], rows)
+                    for buf in messages:
+                        self.conn.mav.file.write(buf)
+                continue
+            for sample, n, values in stream.batches(ring):
+                seq = self._tx_seq[name]
+                self._tx_seq[name] = (seq + 1) & 0xFFFF
+                self.conn.mav.eha_telemetry_send(sample, seq, sid, n, ring.ncols - 1, values)
 
     def poll(self, timeout: float) -> None:
         self.conn.select(timeout)
