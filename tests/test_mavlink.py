@@ -219,6 +219,16 @@ def test_the_control_plane_is_kept_as_a_tlog_that_mavutil_reads_back(tmp_path):
     assert stamps == sorted(stamps) and abs(stamps[-1] - time.time()) < 60
 
 
+def _datagrams(sock: object) -> list[bytes]:
+    """Every datagram that came, until the socket's timeout passes without one."""
+    out = []
+    while True:
+        try:
+            out.append(sock.recv(65536))  # type: ignore[attr-defined]
+        except TimeoutError:
+            return out
+
+
 def test_telemetry_goes_several_messages_to_a_datagram_and_pymavlink_parses_every_one():
     """Issue 16: 250 EHA_TELEMETRY messages a second per node went out as 250 datagrams; packed
     back to back, pymavlink's own parser (the generated dialect's parse_buffer) reads them all,
@@ -240,12 +250,7 @@ def test_telemetry_goes_several_messages_to_a_datagram_and_pymavlink_parses_ever
         ring.commit()
     try:
         link.flush()
-        datagrams = []
-        while True:
-            try:
-                datagrams.append(sock.recv(65536))
-            except TimeoutError:
-                break
+        datagrams = _datagrams(sock)
     finally:
         link.conn.close()
         sock.close()
@@ -295,12 +300,7 @@ def test_the_loop_sends_its_own_telemetry_and_the_link_thread_only_what_piles_up
         link.flush()
         with link._lock:  # the link thread holds the link: the loop does not wait for it
             assert link.send_telemetry() is False
-        got = []
-        while True:
-            try:
-                got.append(sock.recv(65536))
-            except TimeoutError:
-                break
+        got = _datagrams(sock)
     finally:
         link.conn.close()
         sock.close()
