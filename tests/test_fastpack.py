@@ -87,11 +87,11 @@ def test_a_sample_index_pymavlink_refuses_is_refused_too(bad):
     assert mav.seq == 0  # nothing was counted as sent
 
 
-def test_take_all_gives_the_waiting_rows_in_order_across_the_wrap():
+def test_take_gives_the_waiting_rows_in_order_across_the_wrap():
     ring = stream.TelemetryRing(3, rows=8)
     for i in range(13):  # rows 0-4 overwritten, 5-12 wait, the last five wrapped to the front
         ring.row()[:] = i
         ring.commit()
     assert [int(v) for v in ring.take(3)[:, 0]] == [5, 6, 7]
-    assert [int(v) for v in ring.take_all()[:, 0]] == list(range(8, 13)) and ring.overflow == 5
-    assert ring.take_all() is None
+    assert [int(v) for v in ring.take()[:, 0]] == list(range(8, 13)) and ring.overflow == 5
+    assert ring.take() is None

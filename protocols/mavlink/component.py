@@ -213,7 +213,7 @@ class ComponentLink:
         for name, ring in self.rings.items():
             sid = stream.STREAM_IDS[name]
             if fast:  # every waiting row in one go (protocols/mavlink/fastpack.py)
-                rows = ring.take_all()
+                rows = ring.take()
                 if rows is not None:
                     messages, self._tx_seq[name] = self._packer.pack(self.conn.mav, sid, self._tx_seq[name], rows)
                     for buf in messages:

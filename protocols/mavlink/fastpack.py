@@ -50,9 +50,9 @@ class TelemetryPacker:
         in arrival order; mav.seq and its counters advance as pymavlink's send advances them."""
         n, ncols = rows.shape
         index_f = rows[:, 0]
-        if not (np.isfinite(index_f).all() and (index_f >= 0).all() and (index_f < 2.0**64).all()):
-            raise ValueError("EHA_TELEMETRY.sample: expected sample indices 0 <= k < 2**64, got "
-                             f"{index_f[~(np.isfinite(index_f) & (index_f >= 0) & (index_f < 2.0**64))][:3].tolist()}")
+        fits = np.isfinite(index_f) & (index_f >= 0) & (index_f < 2.0**64)
+        if not fits.all():
+            raise ValueError(f"EHA_TELEMETRY.sample: expected sample indices 0 <= k < 2**64, got {index_f[~fits][:3].tolist()}")
         per = rows_per_message(ncols)
         count = -(-n // per)
         width = ncols - 1

@@ -39,8 +39,8 @@ class TelemetryRing:
     def commit(self) -> None:
         self.written += 1
 
-    def take_all(self, max_rows: int = 1 << 30) -> np.ndarray | None:
-        """Every waiting row (at most `max_rows`) as one new array: two slices at most, no index array."""
+    def take(self, max_rows: int = 1 << 30) -> np.ndarray | None:
+        """The waiting rows (at most `max_rows`) as one new array: two slices at most, no index array."""
         avail = self.written - self.read
         if avail <= 0:
             return None
@@ -54,9 +54,6 @@ class TelemetryRing:
         out = self.buf[start:end].copy() if end <= self.rows else np.concatenate((self.buf[start:], self.buf[: end - self.rows]))
         self.read += n
         return out
-
-    def take(self, max_rows: int) -> np.ndarray | None:
-        return self.take_all(max_rows)
 
 
 def rows_per_message(ncols: int) -> int:

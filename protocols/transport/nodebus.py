@@ -43,9 +43,9 @@ class NodeBus:
     """Wraps a python-can bus for one node (the plant, the controller, a gateway side)."""
 
     def __init__(self, bus: can.BusABC, own_ids: frozenset[int], listen_ids: frozenset[int] | None = None,
-                 drop_own: bool = True, echoes_own: bool = False, direct: bool | None = None) -> None:
+                 drop_own: bool = True, echoes_own: bool = False) -> None:
         self.bus = bus
-        self.wire: Wire = wire_for(bus, direct)  # the same frames and errors as bus.send/recv, fewer layers
+        self.wire: Wire = wire_for(bus)  # the same frames and errors as bus.send/recv, fewer layers
         self.echoes_own = echoes_own  # the transport hands our own frames back (udp_multicast)
         self.own_ids = own_ids
         self.listen_ids = listen_ids
