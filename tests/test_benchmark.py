@@ -35,3 +35,17 @@ def test_bench_writes_baselines_ratios_and_costs(tmp_path):
     assert {"cycle_lateness_p99", "latency_p50", "lockstep_step", "overrun_rate"} <= set(d["ratios"])
     assert "lockstep_x_realtime" in d
     assert "figure" in r.stdout and "baseline (same run)" in r.stdout
+
+
+@needs_isolated
+@pytest.mark.isolated
+def test_the_wire_benchmark_measures_both_paths_and_saves_its_figures(tmp_path):
+    out = tmp_path / "wire.json"
+    r = subprocess.run([sys.executable, "-m", "bench.benchmarks.wire", "--frames", "20", "--rows", "8", "--rounds", "3",
+                        "--json", str(out)], capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert r.returncode == 0, r.stdout + r.stderr
+    d = json.loads(out.read_text())
+    for wire in ("python-can", "direct"):
+        assert d["frames"][wire]["send"] > 0 and d["frames"][wire]["recv"] > 0
+    assert d["telemetry"]["pymavlink"] > 0 and d["telemetry"]["packer"] > 0 and d["telemetry"]["rows"] == 8
+    assert "frame recv: python-can" in r.stdout and "telemetry per row" in r.stdout

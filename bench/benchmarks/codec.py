@@ -10,17 +10,15 @@ second to second still gives a fair ratio (the median); times are the thread's C
 
 from __future__ import annotations
 
-import argparse
-import json
 import statistics
 import sys
 import time
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 import can
 
+from bench.benchmarks import parser, save_json
 from bench.errors import BenchError
 from protocols.codec import Codec, Receiver
 
@@ -129,15 +127,12 @@ def format_report(r: dict[str, Any]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m bench.benchmarks.codec", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = parser("bench.benchmarks.codec", __doc__)
     ap.add_argument("--calls", type=int, default=5000, help="calls per frame and round (default 5000)")
     ap.add_argument("--rounds", type=int, default=7, help="alternating rounds (default 7)")
-    ap.add_argument("--json", type=Path, help="also save the figures here")
     args = ap.parse_args(argv)
     out = costs(args.calls, args.rounds)
-    if args.json:
-        args.json.write_text(json.dumps(out, indent=2))
+    save_json(args.json, out)
     print(format_report(out))
     return 0
 

@@ -26,6 +26,8 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any
 
+from bench.benchmarks import parser, save_json
+
 VARIANTS = ("fork", "exec")
 
 
@@ -109,11 +111,9 @@ def run(runs: int, duration_s: float) -> dict[str, Any]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m bench.benchmarks.launch", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = parser("bench.benchmarks.launch", __doc__)
     p.add_argument("--runs", type=int, default=3, help="runs of each variant and way (default 3)")
     p.add_argument("--duration", type=float, default=3.0, help="seconds of scenario per run (default 3)")
-    p.add_argument("--json", type=Path, help="save the figures here")
     p.add_argument("--in-process-child", type=Path, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.in_process_child:
@@ -123,8 +123,7 @@ def main(argv: list[str] | None = None) -> int:
     for key, med in out["median"].items():
         print(f"median {key}: fork {med['fork']:.2f} s, exec {med['exec']:.2f} s")
     print("ratios fork / exec: " + ", ".join(f"{k} {v:.3f}" for k, v in out["ratio_fork_to_exec"].items()))
-    if args.json:
-        args.json.write_text(json.dumps(out, indent=2))
+    save_json(args.json, out)
     return 0
 
 

@@ -9,7 +9,6 @@ machine whose load drifts fair to both; the ratio of the medians is printed besi
 
 from __future__ import annotations
 
-import argparse
 import json
 import statistics
 import subprocess
@@ -18,6 +17,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from bench.benchmarks import parser, save_json
 from bench.plan import PLAN_DIR
 
 VARIANTS = ("auto", "off")
@@ -64,20 +64,18 @@ def run(runs: int, duration_s: float, realtime: str) -> dict[str, Any]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m bench.benchmarks.placement", description=__doc__)
+    p = parser("bench.benchmarks.placement", __doc__)
     p.add_argument("--runs", type=int, default=3, help="pairs of runs, alternated (default 3)")
     p.add_argument("--duration", type=float, default=10.0, help="seconds of scenario per run (default 10)")
     p.add_argument("--realtime", choices=("off", "auto"), default="off",
                    help="off (default): normal scheduling; auto: SCHED_FIFO where permitted")
-    p.add_argument("--json", type=Path, help="save the figures here")
     args = p.parse_args(argv)
     out = run(args.runs, args.duration, args.realtime)
     for v in VARIANTS:
         f = out[v]
         print(f"{v}: {f['min_s']:.2f}-{f['max_s']:.2f} s, median {f['median_s']:.2f} s")
     print(f"median ratio auto / off: {out['median_ratio_auto_to_off']:.3f}")
-    if args.json:
-        args.json.write_text(json.dumps(out, indent=2))
+    save_json(args.json, out)
     return 0
 
 

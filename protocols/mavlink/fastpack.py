@@ -1,11 +1,9 @@
 """EHA_TELEMETRY messages for a whole ring's worth of rows at once, as pymavlink would pack them.
 
-pymavlink packs one message at a time through Python: about 25 us of CPU per telemetry row
-here, on the node's link thread, while the real-time loop waits for the same GIL. A lockstep
-trace showed what that costs: with telemetry on, the controller's `send` took p90 404 us
-against 54 us without it, and the step 460 against 332 us (issue 16). This packer fills one
-numpy array shaped like the message's payload for all the rows, then adds each message's
-header and CRC, so a flush of 40 rows costs about what one message did.
+pymavlink packs one message at a time through Python: 11 us of CPU per telemetry row here,
+on the node's link thread, while the real-time loop waits for the same GIL (issue 16). This
+packer fills one numpy array shaped like the message's payload for all the rows, then adds
+each message's header and CRC: 4.2-4.9 us a row (`python -m bench.benchmarks.wire`).
 
 Nothing here defines the message: the payload's layout, the message id and CRC_EXTRA come from
 pymavlink's class generated from `protocols/dialect/eha.xml`, and the CRC from the dialect's own

@@ -1,12 +1,12 @@
 """How a node's frames reach the socket: python-can's own bus calls, or a shorter path to the same socket.
 
 A node's hot loop sends about one frame and receives about two per period (its own come back on
-udp_multicast). On this 2-core VM python-can 4.6.1's udp_multicast `recv` costs 26-36 us of CPU
-per frame and `send` 12-16 us (`python -m bench.benchmarks.wire`): a `select` before every
-`recvmsg`, even when a datagram is waiting, then three layers of calls. `UdpMulticastWire` keeps
-python-can's socket, its wire format (`pack_message`, `unpack_message`: the same bytes, the same
-messages) and its kernel timestamps, and only shortens the path: `recvmsg` at once, `select` only
-when nothing waits. Every other bus goes through `BusWire`, python-can's own calls.
+udp_multicast). On this 2-core VM python-can 4.6.1's udp_multicast `recv` costs 22-23 us of CPU
+per frame and `send` 9-10 us, against 15 and 8.5 us on this path (`python -m bench.benchmarks.wire`):
+python-can selects before every `recvmsg`, even when a datagram is waiting, and adds three
+layers of calls. `UdpMulticastWire` keeps python-can's socket, its wire format (`pack_message`,
+`unpack_message`: the same bytes, the same messages) and its kernel timestamps, and only shortens
+the path: `recvmsg` at once, `select` only when nothing waits. Every other bus goes through `BusWire`, python-can's own calls.
 
 One abstract base, one registry (`WIRES`, first match wins), the base choosing nothing itself:
 a bus a wire does not recognise exactly (another python-can version, filters set on the bus)
