@@ -248,18 +248,19 @@ def test_a_window_settles_past_a_following_fault_that_counts_elsewhere_but_never
         return SimpleNamespace(target="bus", action="fault", name=name, sample=sample, duration_samples=200,
                                frame=frame if name != "fuzz" else "", direction="to_plant" if name != "fuzz" else "both")
 
+    def reports(done: str, n_done: int, counted: str, total: int, marks: dict[int, int]) -> dict:
+        """The gateway did `n_done` of `done` to EHA_ControllerStatus; the plant counted it as `counted`."""
+        frame = "EHA_ControllerStatus"
+        return {"gateway": {"report": {"sides": {"to_plant": {done: n_done}}}},
+                "plant": {"report": {"rx": {"frames": {frame: {counted: total}},
+                                            "timeline": _timeline(marks, frame, counted)}}}}
+
     # three frames frozen; the plant counted two by its mark at 900 and the third by 950
-    freeze = {"gateway": {"report": {"sides": {"to_plant": {"frozen": 3}}}},
-              "plant": {"report": {"rx": {"frames": {"EHA_ControllerStatus": {"duplicate": 3}},
-                                          "timeline": _timeline({650: 0, 700: 0, 900: 2, 950: 3, 1100: 3},
-                                                                "EHA_ControllerStatus", "duplicate")}}}}
+    freeze = reports("frozen", 3, "duplicate", 3, {650: 0, 700: 0, 900: 2, 950: 3, 1100: 3})
     m = _bus_metrics([ev("freeze_stale", 700), ev("fuzz", 900)], freeze)
     assert m["bus_freeze_stale_detected"] == 1.0, m
     # corrupt: 3 spoiled, all counted by 900; the fuzzer's CRC failures after 900 are not the corruption's
-    corrupt = {"gateway": {"report": {"sides": {"to_plant": {"corrupted": 3}}}},
-               "plant": {"report": {"rx": {"frames": {"EHA_ControllerStatus": {"bad_crc": 40}},
-                                           "timeline": _timeline({650: 0, 700: 0, 900: 3, 950: 20, 1100: 40},
-                                                                 "EHA_ControllerStatus", "bad_crc")}}}}
+    corrupt = reports("corrupted", 3, "bad_crc", 40, {650: 0, 700: 0, 900: 3, 950: 20, 1100: 40})
     m = _bus_metrics([ev("corrupt", 700), ev("fuzz", 900)], corrupt)
     assert m["bus_corrupt_detected"] == 1.0, m
     # and a freeze followed at once by a duplicate fault on the same frame: the duplicate's counts stay its own
