@@ -189,7 +189,7 @@ def from_dict(data: dict[str, Any], source: str = "<plan>") -> Plan:
         seed=t.seed, transient_s=float(t.transient_s), plant=plant, controller=dict(t.controller),
         reference=dict(t.reference), criteria=criteria, timeout_s=float(t.timeout_s), events=tuple(events),
         external=t.external, demand=dict(t.demand), gateway=t.gateway,
-        realtime={k: v for k, v in msgspec.structs.asdict(t.realtime).items() if v},
+        realtime={k: v for k, v in msgspec.structs.asdict(t.realtime).items() if v or (k == "spin_us" and v == 0)},
         cpus={k: v for k, v in msgspec.structs.asdict(t.cpus).items() if v and (k, v) != ("placement", "auto")},
         heartbeat_timeout_s=float(t.heartbeat_timeout_s), stop_grace_s=float(t.stop_grace_s),
         mavlink_timeout_s=float(t.mavlink_timeout_s), bench_faults=msgspec.structs.asdict(t.bench_faults),

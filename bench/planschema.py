@@ -69,6 +69,9 @@ STOP_GRACE_S = 5.0  # a child writes its report in well under a second on a host
 class RealtimeTable(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     fifo: Annotated[int, Meta(ge=0, le=99, description="SCHED_FIFO priority, 0 = off")] = 0
     mlock: bool = False
+    spin_us: Annotated[int, Meta(ge=0, le=100_000, description="lockstep under SCHED_FIFO: the plant and the "
+                                 "controller poll the bus this long before sleeping; 0 = off; unset = the "
+                                 "nodes' default")] | None = None
 
 
 class CpusTable(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):

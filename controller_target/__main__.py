@@ -121,7 +121,7 @@ def launch(args: argparse.Namespace, stop: Any = None, in_process: bool = False)
         node.command("start", [0.0])
     runner = ControllerRunner(node, bus, RunOptions(args.clock, args.duration,
                                                     args.supervisor_timeout if link else 0.0,
-                                                    lockstep=args.lockstep), link,
+                                                    lockstep=args.lockstep, spin_us=args.spin_us), link,
                               stop if stop is not None else StopFlag())
     return Launched(node, bus, link, runner, args)
 

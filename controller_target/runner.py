@@ -34,6 +34,7 @@ class RunOptions:
     supervisor_timeout_s: float = 3.0
     exit_on_supervisor_loss_s: float = 6.0
     lockstep: bool = False  # the plant paces the run: nothing here may depend on wall time
+    spin_us: float = 0.0  # lockstep: poll the bus this long before sleeping (under SCHED_FIFO only)
 
 
 class ControllerRunner(NodeRunner):
@@ -150,6 +151,8 @@ class ControllerRunner(NodeRunner):
         next_hk = time.monotonic()
         period = self.node.config.period
         next_tick = time.monotonic() + period
+        if self.opt.lockstep:
+            self._lockstep_spin(self.opt.spin_us)
         while not self.stop:
             now = time.monotonic()
             wait = max(0.0, next_hk - now)

@@ -168,7 +168,7 @@ def launch(args: argparse.Namespace, stop: Any = None, in_process: bool = False)
         link = ComponentLink(args.mavlink, args.sysid, table, status=node.heartbeat_status)
         link.start()
     runner = PlantRunner(node, bus, RunOptions(args.mode, args.duration, args.lockstep_timeout,
-                                               lockstep_repeats=args.lockstep_repeats,
+                                               lockstep_repeats=args.lockstep_repeats, spin_us=args.spin_us,
                                                supervisor_timeout_s=args.supervisor_timeout if link else 0.0), link,
                          stop if stop is not None else StopFlag())
     return Launched(node, bus, link, runner, args)

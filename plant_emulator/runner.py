@@ -37,6 +37,7 @@ class RunOptions:
     lockstep_timeout_s: float = 2.0  # no answer to a sample within this: the controller is silent
     lockstep_repeats: int = MAX_REPEATS  # re-sends of the sample within that time (0 = none)
     supervisor_timeout_s: float = 3.0  # no GCS heartbeat for this long: stop (0 = ignore)
+    spin_us: float = 0.0  # lockstep: poll the bus this long before sleeping (under SCHED_FIFO only)
 
 
 class PlantRunner(NodeRunner):
@@ -214,6 +215,7 @@ class PlantRunner(NodeRunner):
         timeout = self.opt.lockstep_timeout_s
         repeats = max(0, self.opt.lockstep_repeats)
         wait = timeout / (repeats + 1)
+        self._lockstep_spin(self.opt.spin_us)
         self._publish()
         while True:
             k = node.sample

@@ -7,6 +7,7 @@ report at exit; subclasses write only the loop itself (`_loop`).
 
 from __future__ import annotations
 
+import sys
 from abc import ABC, abstractmethod
 from pathlib import Path
 from typing import Any, ClassVar
@@ -20,6 +21,7 @@ from protocols.realtime import (
     scheduling,
     set_gil_switch_interval,
     set_timer_slack_ns,
+    spin_permitted,
     write_json_atomic,
 )
 from protocols.transport.nodebus import NodeBus
@@ -43,6 +45,7 @@ class NodeRunner(ABC):
         self.exit_reason = ""
         self.peer_silent = False  # the peer answered nothing through every lockstep re-send (exit PEER_SILENT)
         self.usage = LoopUsage()
+        self.spin: dict[str, object] = {"requested_us": 0, "applied_us": 0, "why": "real time: never"}
 
     def run(self) -> str:
         set_timer_slack_ns(1000)
@@ -63,6 +66,17 @@ class NodeRunner(ABC):
         if ring is not None and ring.written - ring.read >= LOOP_FLUSH_ROWS and self.link is not None:
             self.link.send_telemetry()
 
+    def _lockstep_spin(self, spin_us: float) -> None:
+        """Lockstep: the bus polls up to `spin_us` before sleeping, where the loop's policy makes that
+        pay (protocols.realtime.spin_permitted); what was applied goes to stderr and to the report."""
+        ok, why = spin_permitted() if spin_us > 0 else (False, "off")
+        applied = spin_us if ok else 0
+        self.spin = {"requested_us": spin_us, "applied_us": applied, "why": why}
+        self.bus.spin_s = applied * 1e-6
+        if spin_us > 0:
+            print(f"{self.name}: lockstep: polls the bus {applied:g} us before sleeping ({why})", file=sys.stderr,
+                  flush=True)
+
     @abstractmethod
     def _loop(self) -> None:
         """Until self.stop: the node's cycles. No logging, no allocation that can be avoided."""
@@ -74,7 +88,7 @@ class NodeRunner(ABC):
     def write_report(self, path: Path) -> None:
         report = {"exit_reason": self.exit_reason, "wire": self.bus.wire.name, "tx": self.bus.tx.as_dict(),
                   "rx_bus": self.bus.rx_counts(),
-                  **self.node.counters(), "usage": self.usage.as_dict(), "scheduling": scheduling()}
+                  **self.node.counters(), "usage": self.usage.as_dict(), "scheduling": scheduling(), "spin": self.spin}
         if self.ring is not None:
             report["telemetry_overflow"] = self.ring.overflow
         write_json_atomic(path, report)

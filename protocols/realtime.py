@@ -46,6 +46,7 @@ def set_gil_switch_interval(seconds: float = GIL_SWITCH_S) -> float:
 
 
 DEFAULT_FIFO = 50  # below the kernel's threaded IRQs (50 too, created first) and far below watchdogs (99)
+DEFAULT_SPIN_US = 300  # lockstep under SCHED_FIFO: poll this long before sleeping (README, Timing, "Lockstep polls")
 CAP_SYS_NICE = 23
 
 
@@ -69,6 +70,20 @@ def realtime_permitted(priority: int = DEFAULT_FIFO) -> tuple[bool, str]:
     if soft == resource.RLIM_INFINITY or soft >= priority:
         return True, f"RLIMIT_RTPRIO {soft}"
     return False, f"not root, no CAP_SYS_NICE, RLIMIT_RTPRIO {soft} < {priority}"
+
+
+def spin_permitted() -> tuple[bool, str]:
+    """Whether a loop waiting on the bus may poll instead of sleeping: only under SCHED_FIFO or
+    SCHED_RR. A sleeping thread's wake-up costs this VM 40-70 us per frame, two per lockstep step;
+    polling saves them, but under the normal scheduler a polling loop is preempted for whole time
+    slices (lockstep step 524 -> 1,108 us measured), so there it is refused."""
+    try:
+        policy = os.sched_getscheduler(0)
+    except (AttributeError, OSError) as exc:
+        return False, f"the scheduling policy is unknown ({exc})"
+    if policy in (os.SCHED_FIFO, os.SCHED_RR):
+        return True, "under a real-time policy"
+    return False, "under normal scheduling, where a polling loop loses its CPU for whole time slices"
 
 
 def parse_cpus(text: str) -> frozenset[int]:

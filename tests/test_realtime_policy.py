@@ -10,8 +10,11 @@ import pytest
 
 from bench import plan as plan_mod
 from bench.cli import _realtime
-from bench.session import Session
-from protocols.realtime import DEFAULT_FIFO, realtime_permitted, scheduling
+from bench.session import Session, launch
+from bench.session.topology import Topology
+from protocols import realtime
+from protocols.realtime import DEFAULT_FIFO, DEFAULT_SPIN_US, realtime_permitted, scheduling, spin_permitted
+from protocols.transport import TransportSpec
 from tests.conftest import needs_isolated
 
 
@@ -24,8 +27,8 @@ def _parser() -> argparse.ArgumentParser:
 def test_auto_applies_fifo_and_mlock_where_permitted(monkeypatch):
     monkeypatch.setattr(_realtime, "realtime_permitted", lambda priority: (True, "CAP_SYS_NICE"))
     table, said = _realtime.choose("auto", {})
-    assert table == {"fifo": DEFAULT_FIFO, "mlock": True}
-    assert f"SCHED_FIFO {DEFAULT_FIFO}" in said and "CAP_SYS_NICE" in said
+    assert table == {"fifo": DEFAULT_FIFO, "mlock": True, "spin_us": DEFAULT_SPIN_US}
+    assert f"SCHED_FIFO {DEFAULT_FIFO}" in said and "CAP_SYS_NICE" in said and f"{DEFAULT_SPIN_US} us" in said
 
 
 def test_auto_falls_back_to_normal_scheduling_and_says_why(monkeypatch):
@@ -63,20 +66,25 @@ def test_a_process_reports_what_it_runs_under():
     assert isinstance(s["locked_kib"], int)
 
 
+def _short_session(runs_dir, mode: str, table: dict):
+    """A 0.6 s seed-sine session with this [realtime] table; skipped where SCHED_FIFO is asked but refused."""
+    ok, why = realtime_permitted()
+    if table.get("fifo") and not ok:
+        pytest.skip(f"SCHED_FIFO not permitted here: {why}")
+    d = plan_mod.load("seed-sine").to_dict()
+    d.pop("resolved")
+    d.update(duration_s=0.6, transient_s=0.2, transport="isolated", criteria=[], mode=mode, realtime=table)
+    rec = Session(plan_mod.from_dict(d), runs_dir, progress=False).run()
+    assert rec.error == "", rec.error
+    return rec
+
+
 @needs_isolated
 @pytest.mark.isolated
 @pytest.mark.slow
 @pytest.mark.parametrize("asked", [True, False], ids=["fifo-asked", "default"])
 def test_nodes_run_under_fifo_only_when_the_plan_asks(runs_dir, asked):
-    ok, why = realtime_permitted()
-    if asked and not ok:
-        pytest.skip(f"SCHED_FIFO not permitted here: {why}")
-    d = plan_mod.load("seed-sine").to_dict()
-    d.pop("resolved")
-    d.update(duration_s=0.6, transient_s=0.2, transport="isolated", criteria=[],
-             realtime={"fifo": DEFAULT_FIFO, "mlock": True} if asked else {})
-    rec = Session(plan_mod.from_dict(d), runs_dir, progress=False).run()
-    assert rec.error == "", rec.error
+    rec = _short_session(runs_dir, "lockstep", {"fifo": DEFAULT_FIFO, "mlock": True} if asked else {})
     for node in ("plant", "controller"):
         s = rec.processes[node]["report"]["scheduling"]
         if asked:
@@ -84,3 +92,48 @@ def test_nodes_run_under_fifo_only_when_the_plan_asks(runs_dir, asked):
             assert s["locked_kib"] > 10_000, (node, s)  # mlockall: the whole interpreter is locked
         else:
             assert s["policy"] == "SCHED_OTHER" and s["locked_kib"] == 0, (node, s)
+
+
+@pytest.mark.parametrize(("policy", "ok"), [("SCHED_FIFO", True), ("SCHED_RR", True), ("SCHED_OTHER", False),
+                                            ("SCHED_BATCH", False)])
+def test_the_lockstep_poll_is_permitted_under_a_real_time_policy_only(monkeypatch, policy, ok):
+    monkeypatch.setattr(realtime.os, "sched_getscheduler", lambda pid: getattr(os, policy))
+    allowed, why = spin_permitted()
+    assert allowed is ok
+    assert ("real-time policy" in why) if ok else ("normal scheduling" in why)
+
+
+def test_the_poll_is_frozen_into_the_plan_and_reaches_both_nodes_only():
+    direct = Topology(TransportSpec("isolated"), TransportSpec("isolated"), "test")
+    plan = plan_mod.load("seed-sine").with_overrides(realtime={"fifo": DEFAULT_FIFO, "spin_us": 0})
+    assert plan_mod.from_dict(plan.to_dict() | {"resolved": {}}).realtime == {"fifo": DEFAULT_FIFO, "spin_us": 0}
+    assert launch._rt_flags(plan, direct)[-2:] == ["--spin-us", "0.0"]  # 0 is off, not "unset"
+    asked = plan_mod.load("seed-sine").with_overrides(realtime={"fifo": DEFAULT_FIFO, "spin_us": 250})
+    assert launch._rt_flags(asked, direct)[-2:] == ["--spin-us", "250.0"]
+    unset = plan_mod.load("seed-sine").with_overrides(realtime={"fifo": DEFAULT_FIFO})
+    assert "--spin-us" not in launch._rt_flags(unset, direct)  # the nodes' default
+    assert "--spin-us" not in launch._fifo_flags(asked)  # the gateway's
+
+
+@pytest.mark.parametrize("plan_name", ["fault-bus", "streamed-square"])
+def test_no_poll_where_a_third_process_is_on_the_steps_path(plan_name):
+    """The gateway between the buses, or the supervisor streaming the demand: two polling nodes on
+    two cores would hold the CPUs that process needs, every step."""
+    plan = plan_mod.load(plan_name)
+    plan = plan.with_overrides(realtime={"fifo": DEFAULT_FIFO, "spin_us": 250})
+    top = Topology(TransportSpec("isolated"), TransportSpec("isolated", port=1) if plan.needs_gateway
+                   else TransportSpec("isolated"), "test")
+    assert top.gateway or plan.demand
+    assert launch._rt_flags(plan, top)[-2:] == ["--spin-us", "0"]
+
+
+@needs_isolated
+@pytest.mark.isolated
+@pytest.mark.slow
+@pytest.mark.parametrize("asked", [True, False], ids=["fifo-asked", "default"])
+def test_lockstep_nodes_poll_only_under_fifo_and_report_it(runs_dir, asked):
+    rec = _short_session(runs_dir, "lockstep", {"fifo": DEFAULT_FIFO, "spin_us": 200} if asked else {"spin_us": 200})
+    for node in ("plant", "controller"):
+        spin = rec.processes[node]["report"]["spin"]
+        assert spin["requested_us"] == 200, (node, spin)
+        assert spin["applied_us"] == (200 if asked else 0), (node, spin)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import errno
 import os
+import threading
 
 import can
 import pytest
@@ -70,6 +71,26 @@ class TransportContract:
         finally:
             a.shutdown()
             b.shutdown()
+
+    def test_a_polling_recv_gets_what_a_sleeping_one_gets(self, pair):
+        """Lockstep's poll (NodeBus.spin_s): a frame waiting, one that comes after the poll is
+        over, and a timeout shorter than the poll, on this transport's own recv(0)."""
+        na, nb = pair
+        codec = Codec()
+        lvdt = codec.spec("EHA_LVDT").frame_id
+        nb.spin_s = 0.5
+        na.send(codec.encode("EHA_LVDT", SAMPLE_VALUES["EHA_LVDT"]))
+        got = nb.recv(2.0)
+        assert got is not None and got.arbitration_id == lvdt
+        assert nb.recv(0.05) is None  # the timeout ends the poll
+        nb.spin_s = 0.01
+        later = threading.Timer(0.2, lambda: na.send(codec.encode("EHA_LVDT", SAMPLE_VALUES["EHA_LVDT"])))
+        later.start()
+        try:
+            got = nb.recv(5.0)  # polls 10 ms, then sleeps until the frame
+        finally:
+            later.join()
+        assert got is not None and got.arbitration_id == lvdt
 
     def test_full_transmit_buffer_is_retried_and_counted(self, pair, monkeypatch):
         na, _ = pair
@@ -145,3 +166,67 @@ def test_auto_chooses_by_what_the_machine_has_and_says_why(monkeypatch, vcan, ne
     monkeypatch.setattr(transport.netns, "can_unshare", lambda: netns_ok)
     spec, why = transport.resolve_auto(transport.parse("auto"))
     assert spec.kind == kind and word in why
+
+
+class _ScriptedWire:
+    """A wire that answers from a script and records the timeout of every call."""
+
+    name = "scripted"
+
+    def __init__(self, answers):
+        self.answers = list(answers)  # None: nothing there; "block": a frame, but only to a sleeping call
+        self.timeouts: list[float | None] = []
+
+    def recv(self, timeout):
+        self.timeouts.append(timeout)
+        frame = can.Message(arbitration_id=0x101, data=bytes(8), is_extended_id=False)
+        if self.answers and self.answers[0] == "block":
+            if timeout == 0.0:
+                return None
+            self.answers.pop(0)
+            return frame
+        return frame if self.answers and self.answers.pop(0) else None
+
+
+def _bus_on(wire) -> NodeBus:
+    nb = NodeBus(can.Bus(interface="virtual", channel=f"scripted-{os.getpid()}-{id(wire)}"), frozenset())
+    nb.wire = wire
+    return nb
+
+
+def test_the_poll_asks_the_wire_with_a_zero_timeout_and_never_sleeps_in_it():
+    wire = _ScriptedWire([None, None, None, True])
+    nb = _bus_on(wire)
+    nb.spin_s = 10.0
+    assert nb.recv(30.0) is not None
+    assert wire.timeouts == [0.0, 0.0, 0.0, 0.0]
+    nb.shutdown()
+
+
+def test_without_a_poll_the_wire_sleeps_for_the_whole_timeout():
+    wire = _ScriptedWire([True])
+    nb = _bus_on(wire)
+    assert nb.recv(30.0) is not None
+    assert len(wire.timeouts) == 1 and wire.timeouts[0] > 29.0
+    nb.shutdown()
+
+
+@pytest.mark.parametrize("timeout", [5.0, None], ids=["timeout", "forever"])
+def test_after_the_poll_the_wire_sleeps_for_what_is_left(timeout):
+    wire = _ScriptedWire(["block"])
+    nb = _bus_on(wire)
+    nb.spin_s = 0.002
+    assert nb.recv(timeout) is not None
+    polls, last = wire.timeouts[:-1], wire.timeouts[-1]
+    assert polls and all(t == 0.0 for t in polls)
+    assert last is None if timeout is None else 4.0 < last < 5.0
+    nb.shutdown()
+
+
+def test_a_timeout_inside_the_poll_ends_it_without_sleeping():
+    wire = _ScriptedWire([])
+    nb = _bus_on(wire)
+    nb.spin_s = 10.0
+    assert nb.recv(0.01) is None
+    assert wire.timeouts and all(t == 0.0 for t in wire.timeouts)
+    nb.shutdown()

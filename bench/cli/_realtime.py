@@ -13,7 +13,7 @@ import argparse
 import os
 from typing import Any
 
-from protocols.realtime import DEFAULT_FIFO, realtime_permitted
+from protocols.realtime import DEFAULT_FIFO, DEFAULT_SPIN_US, realtime_permitted
 
 ENV = "HIL_BENCH_REALTIME"
 CHOICES = ("auto", "off")
@@ -36,5 +36,6 @@ def choose(choice: str, plan_realtime: dict[str, Any], priority: int = DEFAULT_F
     ok, why = realtime_permitted(priority)
     if not ok:
         return {}, f"real time: normal scheduling, SCHED_FIFO not permitted ({why})"
-    said = f"real time: plant, controller and gateway under SCHED_FIFO {priority} + mlockall ({why})"
-    return {"fifo": priority, "mlock": True}, said
+    said = (f"real time: plant, controller and gateway under SCHED_FIFO {priority} + mlockall ({why}); in lockstep "
+            f"the plant and the controller poll the bus {DEFAULT_SPIN_US} us before sleeping")
+    return {"fifo": priority, "mlock": True, "spin_us": DEFAULT_SPIN_US}, said

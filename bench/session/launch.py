@@ -47,8 +47,18 @@ def _fifo_flags(plan: Plan) -> list[str]:
     return ["--fifo", str(plan.realtime["fifo"])] if plan.realtime.get("fifo") else []
 
 
-def _rt_flags(plan: Plan) -> list[str]:
-    return _fifo_flags(plan) + (["--mlock"] if plan.realtime.get("mlock") else [])
+def _rt_flags(plan: Plan, top: Topology) -> list[str]:
+    """The plant's and the controller's (the gateway takes the priority only: it never waits on one peer)."""
+    return _fifo_flags(plan) + (["--mlock"] if plan.realtime.get("mlock") else []) + _spin_flags(plan, top)
+
+
+def _spin_flags(plan: Plan, top: Topology) -> list[str]:
+    """The lockstep poll (the nodes' default unless the plan sets it). Off where a third process is
+    on the step's path, the gateway between the buses or the supervisor streaming the demand: on
+    two cores the two polling nodes would hold the CPUs it needs, every step."""
+    if top.gateway or plan.demand:
+        return ["--spin-us", "0"]
+    return ["--spin-us", repr(float(plan.realtime["spin_us"]))] if "spin_us" in plan.realtime else []
 
 
 def _supervisor_flags(plan: Plan) -> list[str]:
@@ -72,7 +82,7 @@ def plant(plan: Plan, top: Topology, port: int, run_dir: Path, cpus: str = "") -
             "--status-hz", repr(ps.status_hz), "--watchdog", repr(ps.watchdog_s), "--seed", str(plan.seed),
             "--duration", repr(plan.duration_s), "--mavlink", f"127.0.0.1:{port}", "--sysid", str(PLANT_SYSID),
             "--wait-start", "--report", str(run_dir / "plant.report.json"), "--events", _events_json(plan),
-            *_rt_flags(plan), *_supervisor_flags(plan), *_first_sample(plan), *_cpus(cpus)]
+            *_rt_flags(plan, top), *_supervisor_flags(plan), *_first_sample(plan), *_cpus(cpus)]
     for k, v in ps.perturbation.items():
         args += ["--perturb", f"{k}={v!r}"]
     return Launch("plant", "plant_emulator", tuple(args))
@@ -103,7 +113,7 @@ def controller(plan: Plan, top: Topology, port: int, run_dir: Path, cpus: str = 
     args = ["--transport", str(top.controller_bus), *_flashed(plan),
             "--reference", json.dumps(plan.reference), "--mavlink", f"127.0.0.1:{port}",
             "--sysid", str(CONTROLLER_SYSID), "--report", str(run_dir / "controller.report.json"),
-            "--events", _events_json(plan), *_rt_flags(plan), *_supervisor_flags(plan), *_first_sample(plan),
+            "--events", _events_json(plan), *_rt_flags(plan, top), *_supervisor_flags(plan), *_first_sample(plan),
             *(["--lockstep"] if plan.mode == "lockstep" else []), *_cpus(cpus)]
     return Launch("controller", "controller_target", tuple(args))
 

@@ -56,6 +56,7 @@ class NodeBus:
         self.rx_filtered = 0  # standard IDs this node does not listen to
         self.rx_extended = 0  # 29-bit IDs (the bench uses none)
         self.rx_error_frames = 0
+        self.spin_s = 0.0  # recv polls this long before it sleeps (NodeRunner sets it in lockstep)
 
     def send(self, msg: can.Message) -> bool:
         """True when sent; a full buffer is retried MAX_TX_TRIES times, then counted as dropped."""
@@ -73,15 +74,26 @@ class NodeBus:
         return False
 
     def recv(self, timeout: float | None) -> can.Message | None:
-        """Next frame from another node, or None at the timeout."""
-        deadline = None if timeout is None else time.monotonic() + timeout
+        """Next frame from another node, or None at the timeout. With `spin_s` set, the first
+        spin_s of the wait poll the wire (recv with a zero timeout) instead of sleeping in it."""
+        now = time.monotonic()
+        deadline = None if timeout is None else now + timeout
+        spin_end = now + self.spin_s if self.spin_s > 0.0 else 0.0
         while True:
-            remaining = None if deadline is None else max(0.0, deadline - time.monotonic())
+            now = time.monotonic()
+            remaining = None if deadline is None else max(0.0, deadline - now)
+            if spin_end:
+                if now < spin_end and remaining != 0.0:
+                    remaining = 0.0
+                else:
+                    spin_end = 0.0  # the poll is over: sleep for what is left
             try:
                 msg = self.wire.recv(remaining)
             except (can.CanOperationError, OSError):
                 return None
             if msg is None:
+                if spin_end:
+                    continue
                 return None
             if msg.is_error_frame:
                 self.rx_error_frames += 1
