@@ -247,13 +247,21 @@ class PlantNode:
 
     def frames(self) -> list[can.Message]:
         """The frames due at the current sample (LVDT every sample, the others at their rates)."""
+        return [self.lvdt_frame(), *self.other_frames()]
+
+    def lvdt_frame(self) -> can.Message:
+        """The current sample's LVDT frame: the one the controller waits for, so sent first."""
+        self.lvdt_published += 1
+        lvdt_ok = 0 if "lvdt_fail" in self.overrides else 1
+        self._lvdt_signals = {"Sample": self.sample & 0xFFFF, "SensorOK": lvdt_ok, "Position": self.lvdt()}
+        return self.codec.encode("EHA_LVDT", self._lvdt_signals)
+
+    def other_frames(self) -> list[can.Message]:
+        """The current sample's other frames at their rates (often none); after lvdt_frame."""
         k = self.sample
         n = k - self.first_sample  # frame rates keep their phase to the run's start
         sensor_ok = "pressure_fail" not in self.overrides
-        self.lvdt_published += 1
-        lvdt_ok = 0 if "lvdt_fail" in self.overrides else 1
-        self._lvdt_signals = {"Sample": k & 0xFFFF, "SensorOK": lvdt_ok, "Position": self.lvdt()}
-        out = [self.codec.encode("EHA_LVDT", self._lvdt_signals)]
+        out: list[can.Message] = []
         if self._every_speed and n % self._every_speed == 0:
             sp = self.params.sensors
             w = self.motor_speed() + sp.encoder_noise_rad_s * self._noise_enc.next()

@@ -56,9 +56,12 @@ class PlantRunner(NodeRunner):
 
     # --- shared per-cycle work ---
     def _publish(self) -> None:
-        for msg in self.node.frames():
-            self.bus.send(msg)
+        """The LVDT frame goes out before the others are built: the controller's step waits on it alone."""
+        bus = self.bus
+        bus.send(self.node.lvdt_frame())
         self._publish_time[self.node.sample & 1023] = time.monotonic()
+        for msg in self.node.other_frames():
+            bus.send(msg)
 
     def _telemetry(self, cmd: float, lateness: float, compute: float, latency: float) -> None:
         if self.ring is None:
