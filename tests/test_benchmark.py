@@ -32,7 +32,9 @@ def test_bench_writes_baselines_ratios_and_costs(tmp_path):
     assert base["pingpong"]["round_trips"] + base["pingpong"]["lost"] == 300
     assert base["periodic_1khz"]["echo"]["answered"] > 0
     assert d["inprocess_s_per_40s"] > 0 and d["steps"]["plant_step_us"] > 0 and d["codec"]["encode_us"] > 0
-    assert {"cycle_lateness_p99", "latency_p50", "lockstep_step", "overrun_rate"} <= set(d["ratios"])
+    cp = d["critical_path"]  # the nodes' code of a lockstep step, one process, no bus
+    assert cp["plant_us"] > 0 and cp["controller_us"] > 0 and cp["commands_accepted"] == cp["steps"]
+    assert {"cycle_lateness_p99", "latency_p50", "lockstep_step", "overrun_rate", "lockstep_step_vs_floor"} <= set(d["ratios"])
     assert "lockstep_x_realtime" in d
     assert "figure" in r.stdout and "baseline (same run)" in r.stdout
 
@@ -49,3 +51,16 @@ def test_the_wire_benchmark_measures_both_paths_and_saves_its_figures(tmp_path):
         assert d["frames"][wire]["send"] > 0 and d["frames"][wire]["recv"] > 0
     assert d["telemetry"]["pymavlink"] > 0 and d["telemetry"]["packer"] > 0 and d["telemetry"]["rows"] == 8
     assert "frame recv: python-can" in r.stdout and "telemetry per row" in r.stdout
+
+
+@needs_isolated
+@pytest.mark.isolated
+def test_the_polled_round_trip_baseline_polls_on_both_sides(tmp_path):
+    """Lockstep's nodes poll under SCHED_FIFO; its baseline is python-can's recv(0) on both sides."""
+    from bench.benchmarks import suite
+    from protocols.transport import TransportSpec
+
+    settings = suite.Settings(spec=TransportSpec("isolated"), round_trips=200)
+    r = suite.bare_pingpong(settings, poll_us=150)
+    assert r["poll_us"] == 150.0 and r["round_trips"] + r["lost"] == 200 and r["rtt"]["n"] == r["round_trips"]
+    assert r["echo"]["answered"] >= r["round_trips"]

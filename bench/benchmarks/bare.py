@@ -5,9 +5,12 @@ by these, measured in the same run on the same transport, so a ratio says what t
 costs on top of what the machine and python-can already cost.
 
     python -m bench.benchmarks.bare sleep RATE_HZ SECONDS
-    python -m bench.benchmarks.bare echo BUS_KWARGS_JSON SECONDS
-    python -m bench.benchmarks.bare pingpong BUS_KWARGS_JSON COUNT
+    python -m bench.benchmarks.bare echo BUS_KWARGS_JSON SECONDS [POLL_US]
+    python -m bench.benchmarks.bare pingpong BUS_KWARGS_JSON COUNT [POLL_US]
     python -m bench.benchmarks.bare periodic BUS_KWARGS_JSON RATE_HZ SECONDS
+
+POLL_US > 0: each wait first polls (`recv(0)`) that long before it sleeps in `recv`, as the
+bench's lockstep nodes do under SCHED_FIFO: the round trip without the two wake-ups.
 
 Frame IDs 0x7A0 (ping) and 0x7A1 (pong) are outside the DBC. On udp_multicast every bus gets
 its own frames back, so each side filters by ID, as a bench node does.
@@ -70,7 +73,19 @@ def _msg(fid: int, seq: int):
     return can.Message(arbitration_id=fid, data=seq.to_bytes(4, "little") + b"\0\0\0\0", is_extended_id=False)
 
 
-def echo(kwargs_json: str, seconds: float) -> dict[str, object]:
+def _recv(bus, timeout: float, poll_s: float):  # noqa: ANN001
+    """bus.recv(timeout), polling for the first poll_s of it."""
+    if poll_s > 0:
+        end = time.monotonic() + min(poll_s, timeout)
+        while time.monotonic() < end:
+            m = bus.recv(0.0)
+            if m is not None:
+                return m
+        timeout = max(0.0, timeout - poll_s)
+    return bus.recv(timeout)
+
+
+def echo(kwargs_json: str, seconds: float, poll_us: float = 0.0) -> dict[str, object]:
     """Answer every ping with a pong carrying the same payload; the bare analogue of the controller."""
     bus = _bus(kwargs_json)
     import can
@@ -81,7 +96,7 @@ def echo(kwargs_json: str, seconds: float) -> dict[str, object]:
     answered = 0
     try:
         while time.monotonic() < end:
-            m = bus.recv(0.2)
+            m = _recv(bus, 0.2, poll_us * 1e-6)
             if m is None:
                 continue
             if m.arbitration_id == PING:
@@ -95,26 +110,26 @@ def echo(kwargs_json: str, seconds: float) -> dict[str, object]:
     return {"answered": answered, "wall_s": wall, "cpu_s": cpu, "cpu_share": cpu / wall if wall else 0.0}
 
 
-def _await_pong(bus, seq: int, timeout: float) -> float | None:  # noqa: ANN001
+def _await_pong(bus, seq: int, timeout: float, poll_s: float = 0.0) -> float | None:  # noqa: ANN001
     end = time.monotonic() + timeout
     while True:
         left = end - time.monotonic()
         if left <= 0:
             return None
-        m = bus.recv(left)
+        m = _recv(bus, left, poll_s)
         if m is not None and m.arbitration_id == PONG and int.from_bytes(m.data[:4], "little") == seq:
             return time.monotonic()
 
 
-def pingpong(kwargs_json: str, count: int) -> dict[str, object]:
-    """Round trips, one at a time: what one lockstep step cannot go below."""
+def pingpong(kwargs_json: str, count: int, poll_us: float = 0.0) -> dict[str, object]:
+    """Round trips, one at a time: what one lockstep step cannot go below (polling, with POLL_US)."""
     bus = _bus(kwargs_json)
     rtt, lost = [], 0
     try:
         for seq in range(count + 100):  # the first 100 warm up
             t0 = time.monotonic()
             bus.send(_msg(PING, seq))
-            t1 = _await_pong(bus, seq, 0.5)
+            t1 = _await_pong(bus, seq, 0.5, poll_us * 1e-6)
             if t1 is None:
                 lost += 1
             elif seq >= 100:
@@ -122,7 +137,7 @@ def pingpong(kwargs_json: str, count: int) -> dict[str, object]:
         bus.send(_msg(STOP, 0))
     finally:
         bus.shutdown()
-    return {"round_trips": len(rtt), "lost": lost, "rtt": stats(rtt)}
+    return {"round_trips": len(rtt), "lost": lost, "rtt": stats(rtt), "poll_us": poll_us}
 
 
 def periodic(kwargs_json: str, rate_hz: float, seconds: float) -> dict[str, object]:
@@ -164,9 +179,9 @@ def main(argv: list[str]) -> int:
     if cmd == "sleep":
         out = sleep_loop(float(rest[0]), float(rest[1]))
     elif cmd == "echo":
-        out = echo(rest[0], float(rest[1]))
+        out = echo(rest[0], float(rest[1]), *(float(x) for x in rest[2:3]))
     elif cmd == "pingpong":
-        out = pingpong(rest[0], int(rest[1]))
+        out = pingpong(rest[0], int(rest[1]), *(float(x) for x in rest[2:3]))
     elif cmd == "periodic":
         out = periodic(rest[0], float(rest[1]), float(rest[2]))
     else:

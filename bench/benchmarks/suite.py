@@ -22,6 +22,7 @@ from bench import plan as plan_mod
 from bench.benchfaults import OUTSIDE
 from bench.telemetry_tables import Tables
 from protocols import transport
+from protocols.realtime import DEFAULT_SPIN_US
 from protocols.transport import TransportSpec
 
 RATES_HZ = (1000.0, 2000.0, 3000.0, 5000.0)
@@ -37,6 +38,7 @@ class Settings:
     repeats: int = 5
     cpu: str = ""  # taskset CPU list for the children, "" = no pinning
     fifo: int = 0  # SCHED_FIFO priority for the plant and controller of the bench's sessions (0 = off)
+    spin_us: int = DEFAULT_SPIN_US  # their lockstep poll before sleeping, under that priority (0 = off)
     node_cpus: str = ""  # the sessions' [cpus] for every node, "" = the plans' own placement (bench/placement.py)
     runs_dir: Path = Path("runs")
 
@@ -66,7 +68,8 @@ def _bare(settings: Settings, *args: str, timeout: float = 600.0) -> dict[str, A
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def _with_echo(settings: Settings, seconds: float, fn: Callable[[str], dict[str, Any]]) -> dict[str, Any]:
+def _with_echo(settings: Settings, seconds: float, fn: Callable[[str], dict[str, Any]],
+               *echo_args: str) -> dict[str, Any]:
     """Run fn(kwargs_json) against a bare echo process on a bus of its own (fresh port)."""
     from protocols.mavlink import free_udp_port
 
@@ -74,7 +77,7 @@ def _with_echo(settings: Settings, seconds: float, fn: Callable[[str], dict[str,
     if spec.kind == "isolated":
         spec = spec.with_port(free_udp_port())
     kw = json.dumps(transport.bus_kwargs(spec))
-    argv = _placed(settings, [sys.executable, "-m", "bench.benchmarks.bare", "echo", kw, repr(seconds)])
+    argv = _placed(settings, [sys.executable, "-m", "bench.benchmarks.bare", "echo", kw, repr(seconds), *echo_args])
     echo = subprocess.Popen(argv, stdout=subprocess.PIPE, text=True)
     try:
         # its bus is open when it says so (a fixed wait was too short where imports take seconds)
@@ -95,9 +98,11 @@ def bare_sleep(settings: Settings, rate_hz: float, seconds: float) -> dict[str, 
     return _bare(settings, "sleep", repr(rate_hz), repr(seconds))
 
 
-def bare_pingpong(settings: Settings) -> dict[str, Any]:
+def bare_pingpong(settings: Settings, poll_us: float = 0.0) -> dict[str, Any]:
+    """Round trips; with poll_us, both sides poll that long before sleeping (lockstep's own wait)."""
     n = settings.round_trips
-    return _with_echo(settings, 10 + n * 0.01, lambda kw: _bare(settings, "pingpong", kw, str(n)))
+    poll = (repr(float(poll_us)),) if poll_us else ()
+    return _with_echo(settings, 10 + n * 0.01, lambda kw: _bare(settings, "pingpong", kw, str(n), *poll), *poll)
 
 
 def bare_periodic(settings: Settings, rate_hz: float, seconds: float) -> dict[str, Any]:
@@ -107,7 +112,8 @@ def bare_periodic(settings: Settings, rate_hz: float, seconds: float) -> dict[st
 
 # --- the bench ---
 def _session_plan(mode: str, duration_s: float, rate_hz: float, spec: TransportSpec,
-                  extra: dict[str, Any] | None = None, fifo: int = 0, node_cpus: str = "") -> plan_mod.Plan:
+                  extra: dict[str, Any] | None = None, fifo: int = 0, node_cpus: str = "",
+                  spin_us: int = DEFAULT_SPIN_US) -> plan_mod.Plan:
     d = plan_mod.load("seed-sine").to_dict()
     d.pop("resolved")
     # the real-time session at the plan's rate is judged by its tracking criterion, outside the
@@ -119,7 +125,7 @@ def _session_plan(mode: str, duration_s: float, rate_hz: float, spec: TransportS
     if duration_s <= d["transient_s"]:  # a short session (the SocketCAN lane's): measure its second half
         d["transient_s"] = duration_s / 2
     if fifo:
-        d["realtime"] = {"fifo": fifo, "mlock": True}
+        d["realtime"] = {"fifo": fifo, "mlock": True, "spin_us": spin_us}
     if node_cpus:
         d["cpus"] = dict.fromkeys(("plant", "controller", "gateway"), node_cpus)
     d["plant"]["io_hz"] = rate_hz
@@ -131,7 +137,8 @@ def _session(settings: Settings, mode: str, duration_s: float, rate_hz: float = 
              extra: dict[str, Any] | None = None) -> dict[str, Any]:
     from bench.session import Session
 
-    plan = _session_plan(mode, duration_s, rate_hz, settings.spec, extra, settings.fifo, settings.node_cpus)
+    plan = _session_plan(mode, duration_s, rate_hz, settings.spec, extra, settings.fifo, settings.node_cpus,
+                         settings.spin_us)
     rec = Session(plan, settings.runs_dir, progress=False).run()
     tables = Tables(rec.run_dir)  # a benchmark session is short: its tables are read whole
     plant_t, ctrl_t = tables.load("plant"), tables.load("controller")
@@ -241,6 +248,48 @@ def step_costs(settings: Settings) -> dict[str, Any]:
     ctrl_us = (time.perf_counter() - t0) / n * 1e6
     return {"plant_step_us": plant_us, "controller_step_us": ctrl_us, "substeps": nsub,
             "note": "per call from Python, including the call overhead of the compiled kernel"}
+
+
+def critical_path(steps: int = 5000) -> dict[str, Any]:
+    """The nodes' own code on a lockstep step's critical path, in one process with no bus: the plant
+    builds the LVDT frame, the controller checks and decodes it and runs its law, the plant takes
+    the command and integrates a period. A step over the bus cannot cost less than this plus one
+    round trip; thread CPU time, medians of five rounds, microseconds per step."""
+    from controller_target.node import ControllerNode
+    from plant_emulator.node import PlantNode, PlantRates
+
+    plan = plan_mod.load("seed-sine")
+    ps = plan.plant
+    plant = PlantNode(ps.params(), PlantRates(io_hz=ps.io_hz, substeps=ps.substeps, speed_hz=ps.speed_hz,
+                                              pressure_hz=ps.pressure_hz, status_hz=ps.status_hz), seed=plan.seed)
+    ctrl = ControllerNode(plan.controller_config(), plan.reference)
+    ctrl.command("arm", [1.0])
+    ctrl.command("start", [1.0])
+    rounds: dict[str, list[float]] = {"plant_us": [], "controller_us": []}
+    for _ in range(5):
+        tp = tc = 0.0
+        for _ in range(steps):
+            t0 = time.thread_time()
+            lvdt = plant.lvdt_frame()
+            plant.other_frames()
+            t1 = time.thread_time()
+            got = ctrl.receiver.receive(lvdt)
+            cmd = ctrl.on_lvdt(got[1], 0.0) if got is not None else None
+            t2 = time.thread_time()
+            if cmd is not None:
+                plant.on_frame(cmd, 0.0)
+            plant.cmds[:] = plant.held_cmd
+            plant.advance(plant.cmds)
+            t3 = time.thread_time()
+            tp += (t1 - t0) + (t3 - t2)
+            tc += t2 - t1
+        rounds["plant_us"].append(tp / steps * 1e6)
+        rounds["controller_us"].append(tc / steps * 1e6)
+    out = {k: float(np.median(v)) for k, v in rounds.items()}
+    out["step_us"] = out["plant_us"] + out["controller_us"]
+    out["commands_accepted"] = plant.cmd_stats.accepted
+    out["steps"] = 5 * steps
+    return out
 
 
 def codec_costs() -> dict[str, Any]:

@@ -17,7 +17,7 @@ from typing import Any
 
 from bench.cli import _realtime
 from bench.errors import BenchError
-from protocols.realtime import DEFAULT_FIFO
+from protocols.realtime import DEFAULT_FIFO, DEFAULT_SPIN_US
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -34,6 +34,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fifo", type=int, help="the SCHED_FIFO priority under --realtime auto (default "
                    f"{DEFAULT_FIFO}); 0 = off. The bare baselines run under the same priority (chrt)")
     _realtime.add_argument(p)
+    p.add_argument("--spin-us", type=int, default=DEFAULT_SPIN_US, metavar="US",
+                   help=f"lockstep under SCHED_FIFO: the nodes poll the bus this long before sleeping (default "
+                   f"{DEFAULT_SPIN_US}; 0 = off, for A/B runs)")
     p.add_argument("--cpu", default="", help="pin the bare baselines to this taskset CPU list (default: no pinning)")
     p.add_argument("--node-cpus", default="", help="the sessions' nodes (plant, controller, gateway) on this taskset "
                    "CPU list, as a plan's [cpus] puts them (default: the plans' own placement)")
@@ -76,6 +79,7 @@ def run(args: argparse.Namespace) -> int:
         spec=spec, realtime_s=args.duration or (10.0 if quick else 60.0), sweep_s=5.0 if quick else 10.0,
         baseline_s=args.baseline_duration or (10.0 if quick else 60.0), round_trips=args.round_trips,
         repeats=3 if quick else 5, cpu=args.cpu, runs_dir=runs_dir, fifo=fifo, node_cpus=args.node_cpus,
+        spin_us=args.spin_us,
     )  # fmt: skip
     rates = tuple(float(r) for r in args.rates.split(",")) if args.rates else ((1000.0, 2000.0) if quick else suite.RATES_HZ)
     skip = {s for s in args.skip.split(",") if s}
@@ -91,6 +95,7 @@ def run(args: argparse.Namespace) -> int:
     step("codec and step costs")
     out["codec"] = suite.codec_costs()
     out["steps"] = suite.step_costs(settings)
+    out["critical_path"] = suite.critical_path()
     if "inprocess" not in skip:
         step("in-process 40 s scenario")
         out["inprocess"] = suite.inprocess(settings)
@@ -99,6 +104,7 @@ def run(args: argparse.Namespace) -> int:
         out["baseline"] = {
             "sleep_1khz": suite.bare_sleep(settings, 1000.0, settings.baseline_s),
             "pingpong": suite.bare_pingpong(settings),
+            **({"pingpong_polled": suite.bare_pingpong(settings, settings.spin_us)} if fifo and settings.spin_us else {}),
             "periodic_1khz": suite.bare_periodic(settings, 1000.0, settings.baseline_s),
         }
     if "realtime" not in skip:
@@ -157,6 +163,19 @@ def _parts(out: dict[str, Any]) -> tuple[dict[str, Any], ...]:
             base.get("periodic_1khz", {}), base.get("sleep_1khz", {}))
 
 
+def _polled_rtt(out: dict[str, Any]) -> dict[str, Any]:
+    """The round trip with both sides polling as lockstep's nodes do (measured under SCHED_FIFO only)."""
+    return out.get("baseline", {}).get("pingpong_polled", {}).get("rtt", {})
+
+
+def _floor_us(out: dict[str, Any]) -> float | None:
+    """What a lockstep step cannot go below: the nodes' own code on its critical path, measured in one
+    process with no bus, plus a round trip (polled where the nodes poll)."""
+    rtt = _polled_rtt(out) or out.get("baseline", {}).get("pingpong", {}).get("rtt", {})
+    code = out.get("critical_path", {}).get("step_us")
+    return None if code is None or rtt.get("p50_us") is None else code + rtt["p50_us"]
+
+
 def _derived(out: dict[str, Any]) -> dict[str, Any]:
     """Top-level ratios: each bench figure over its bare baseline from this run."""
     rt, ls, rtt, per, slp = _parts(out)
@@ -169,6 +188,8 @@ def _derived(out: dict[str, Any]) -> dict[str, Any]:
         "latency_p50": _ratio(rt.get("latency", {}).get("p50_us"), rtt.get("p50_us")),
         "latency_p99": _ratio(rt.get("latency", {}).get("p99_us"), rtt.get("p99_us")),
         "lockstep_step": _ratio(ls.get("step_us"), rtt.get("p50_us")),
+        "lockstep_step_vs_polled_rtt": _ratio(ls.get("step_us"), _polled_rtt(out).get("p50_us")),
+        "lockstep_step_vs_floor": _ratio(ls.get("step_us"), _floor_us(out)),
         "plant_cpu_vs_bare_echo": _ratio(rt.get("cpu_share", {}).get("plant"), echo_cpu),
         "controller_cpu_vs_bare_echo": _ratio(rt.get("cpu_share", {}).get("controller"), echo_cpu),
         "plant_cpu_vs_bare_periodic": _ratio(rt.get("cpu_share", {}).get("plant"), per.get("cpu_share")),
@@ -219,7 +240,16 @@ def format_table(out: dict[str, Any]) -> str:
         ]
     if ls:
         rows += [("lockstep step period", _fmt(ls.get("step_us"), " us"), us(rtt, "p50_us") + " round trip",
-                  _fmt(r.get("lockstep_step"))),
+                  _fmt(r.get("lockstep_step")))]
+        if _polled_rtt(out):
+            rows.append(("lockstep step period vs a polling round trip", _fmt(ls.get("step_us"), " us"),
+                         us(_polled_rtt(out), "p50_us") + " polled", _fmt(r.get("lockstep_step_vs_polled_rtt"))))
+        cp = out.get("critical_path", {})
+        if cp:
+            rows.append(("lockstep step period vs its floor (round trip + the nodes' code)", _fmt(ls.get("step_us"), " us"),
+                         _fmt(_floor_us(out), " us") + f" ({_fmt(cp.get('step_us'), ' us')} code)",
+                         _fmt(r.get("lockstep_step_vs_floor"))))
+        rows += [
                  ("lockstep, 40 s scenario", _fmt(ls.get("x_realtime"), "x real time"), "", "")]
     ip = out.get("inprocess")
     if ip:
