@@ -17,7 +17,8 @@ from protocols.nodeevents import NodeEvent
 _AT_SAMPLE = re.compile(r"at sample (\d+)")
 # the bench's own codes that warn (every other one is INFO); a node's codes carry their level
 BENCH_WARNINGS = frozenset({"bench_fault", "bench_fault_window", "bench_fault_windows_more", "planned_kill", "sigkill",
-                            "launch_fallback", "can_log_cut", "can_log_unreadable"})
+                            "launch_fallback", "can_log_cut", "can_log_unreadable",
+                            "telemetry_cut"})
 
 
 @dataclass(frozen=True)

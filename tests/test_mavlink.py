@@ -309,3 +309,41 @@ def test_the_loop_sends_its_own_telemetry_and_the_link_thread_only_what_piles_up
     assert sum(m.rows for m in tele) == LOOP_FLUSH_ROWS + LINK_FLUSH_ROWS
     assert [m.seq for m in tele] == list(range(len(tele)))
     assert [m.get_type() for m in msgs][-2:] == ["EHA_EVENT", "STATUSTEXT"]
+
+
+def _backlog(sink_s: float, rows: int) -> tuple[GroundStation, list[int]]:
+    """A ground station whose telemetry sink takes sink_s a batch, sent `rows` rows at once."""
+    got: list[int] = []
+
+    def slow_sink(sysid, name, seq, first, batch):
+        time.sleep(sink_s)
+        got.extend(int(k) for k in batch[:, 0])
+
+    port = free_udp_port()
+    gcs = GroundStation(port, {CONTROLLER_SYSID}, telemetry_sink=slow_sink)
+    link = ComponentLink(f"127.0.0.1:{port}", CONTROLLER_SYSID, ParamTable())
+    ring = link.ring("controller", 14)
+    for k in range(rows):
+        r = ring.row()
+        r[0] = k
+        r[1:] = 0.0
+        ring.commit()
+        if k % 20 == 19:
+            assert link.send_telemetry()  # one datagram, five messages of four rows
+    link.conn.close()
+    return gcs, got
+
+
+def test_at_close_the_ground_station_reads_every_batch_that_arrived_however_far_behind_it_was():
+    """A starved supervisor falls seconds behind a fast lockstep run (the nodes poll under SCHED_FIFO):
+    what reached its socket before the stop is still read, beyond the old 2 s bound."""
+    gcs, got = _backlog(0.01, 1200)  # 300 batches: 3 s of sink time queued in the socket
+    gcs.close()
+    assert not gcs.cut
+    assert got == list(range(1200))
+
+
+def test_a_drain_that_runs_out_says_so():
+    gcs, got = _backlog(0.01, 400)
+    gcs.close(drain_s=0.0)
+    assert gcs.cut and len(got) < 400

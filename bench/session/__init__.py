@@ -42,6 +42,7 @@ from bench.session.topology import Topology, plan_buses
 from bench.session.verdict import Evidence, judge
 from protocols import transport
 from protocols.mavlink import CONTROLLER_SYSID, PLANT_SYSID, GroundStation, free_udp_port
+from protocols.mavlink.ground import STOP_DRAIN_S as GCS_STOP_DRAIN_S
 from protocols.realtime import cpu_seconds
 
 __all__ = ["ACQUISITIONS", "RunEvent", "RunRecord", "Session", "machine", "versions"]
@@ -125,6 +126,9 @@ class Session:
                     ending = self._drive(top, port, gcs, children, monitor, streamer)
             except Exception as exc:  # the bench failed: record it, judge what there is
                 ending = Ending.bench(f"bench error: {type(exc).__name__}: {exc}")
+            if gcs is not None and gcs.cut:
+                self.log(RunEvent(time.time(), "bench", "telemetry_cut", "ground station: telemetry still queued "
+                                  f"after {GCS_STOP_DRAIN_S:g} s of draining at the stop was not read"))
             for r in recorders:
                 if r.abandoned:  # frames still queued when the last drain ran out of time are not in the log
                     self.log(RunEvent(time.time(), "bench", "can_log_cut", f"CAN recorder (channel {r.channel}): "

@@ -35,6 +35,7 @@ from protocols.mavlink.tlog import TlogWriter
 from protocols.nodeevents import NodeEvent, level_of
 
 READ_SLICE_S = 0.1  # longest the receive thread reads before it looks at the heartbeat clock again
+STOP_DRAIN_S = 10.0  # what arrived before the stop is read for up to this long (then `cut`)
 TelemetrySink = Callable[[int, str, int, int, np.ndarray], None]  # (sysid, stream, seq, first sample, rows)
 
 
@@ -78,14 +79,17 @@ class GroundStation:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._serve, name="gcs", daemon=True)
         self.send_heartbeats = True
+        self.cut = False  # close() left datagrams unread
         self._hb_now = False
         self._thread.start()
 
-    def close(self, drain_s: float = 2.0) -> None:
-        """Stop; what already arrived (queued in the socket while the thread lagged) is still dispatched."""
+    def close(self, drain_s: float = STOP_DRAIN_S) -> None:
+        """Stop; what already arrived (queued in the socket while the thread lagged) is still
+        dispatched, until the socket is empty or `drain_s` ran out (then `cut` is True). A starved
+        supervisor falls seconds behind a fast lockstep run: a 2 s bound once lost 3,677 rows."""
         self._stop.set()
         self._thread.join(timeout=2.0)
-        self._read_waiting(time.monotonic() + drain_s)
+        self.cut = not self._read_waiting(time.monotonic() + drain_s)
         self.conn.close()
         if self.tlog is not None:
             self.tlog.close()
@@ -111,15 +115,17 @@ class GroundStation:
             # stop when they miss it for 3 s): seen as a plant lost mid-run on a loaded machine
             self._read_waiting(time.monotonic() + READ_SLICE_S)
 
-    def _read_waiting(self, deadline: float = float("inf")) -> None:
+    def _read_waiting(self, deadline: float = float("inf")) -> bool:
+        """Dispatch what is waiting until the deadline; True when the socket was emptied (or failed)."""
         while time.monotonic() < deadline:
             try:
                 msg = self.conn.recv_msg()
             except (OSError, ConnectionError):
-                return
+                return True
             if msg is None:
-                return
+                return True
             self._dispatch(msg)
+        return False
 
     def _dispatch(self, msg: Any) -> None:
         mtype = msg.get_type()
