@@ -34,7 +34,7 @@ def test_bench_writes_baselines_ratios_and_costs(tmp_path):
     assert d["inprocess_s_per_40s"] > 0 and d["steps"]["plant_step_us"] > 0 and d["codec"]["encode_us"] > 0
     cp = d["critical_path"]  # the nodes' code of a lockstep step, one process, no bus
     assert cp["plant_us"] > 0 and cp["controller_us"] > 0 and cp["commands_accepted"] == cp["steps"]
-    assert {"cycle_lateness_p99", "latency_p50", "lockstep_step", "overrun_rate", "lockstep_step_vs_floor"} <= set(d["ratios"])
+    assert {"cycle_lateness_p99", "latency_p50", "lockstep_step", "overrun_rate", "lockstep_step_vs_parts"} <= set(d["ratios"])
     assert "lockstep_x_realtime" in d
     assert "figure" in r.stdout and "baseline (same run)" in r.stdout
 

@@ -168,9 +168,11 @@ def _polled_rtt(out: dict[str, Any]) -> dict[str, Any]:
     return out.get("baseline", {}).get("pingpong_polled", {}).get("rtt", {})
 
 
-def _floor_us(out: dict[str, Any]) -> float | None:
-    """What a lockstep step cannot go below: the nodes' own code on its critical path, measured in one
-    process with no bus, plus a round trip (polled where the nodes poll)."""
+def _parts_us(out: dict[str, Any]) -> float | None:
+    """A lockstep step if its parts only added up: the nodes' own code on its critical path, measured
+    in one process with no bus, plus a bare round trip (polled where the nodes poll). Not a floor:
+    the nodes' wire is cheaper than the bare programs' python-can calls (bench/benchmarks/wire.py),
+    and in situ the code runs from colder caches."""
     rtt = _polled_rtt(out) or out.get("baseline", {}).get("pingpong", {}).get("rtt", {})
     code = out.get("critical_path", {}).get("step_us")
     return None if code is None or rtt.get("p50_us") is None else code + rtt["p50_us"]
@@ -189,7 +191,7 @@ def _derived(out: dict[str, Any]) -> dict[str, Any]:
         "latency_p99": _ratio(rt.get("latency", {}).get("p99_us"), rtt.get("p99_us")),
         "lockstep_step": _ratio(ls.get("step_us"), rtt.get("p50_us")),
         "lockstep_step_vs_polled_rtt": _ratio(ls.get("step_us"), _polled_rtt(out).get("p50_us")),
-        "lockstep_step_vs_floor": _ratio(ls.get("step_us"), _floor_us(out)),
+        "lockstep_step_vs_parts": _ratio(ls.get("step_us"), _parts_us(out)),
         "plant_cpu_vs_bare_echo": _ratio(rt.get("cpu_share", {}).get("plant"), echo_cpu),
         "controller_cpu_vs_bare_echo": _ratio(rt.get("cpu_share", {}).get("controller"), echo_cpu),
         "plant_cpu_vs_bare_periodic": _ratio(rt.get("cpu_share", {}).get("plant"), per.get("cpu_share")),
@@ -246,9 +248,9 @@ def format_table(out: dict[str, Any]) -> str:
                          us(_polled_rtt(out), "p50_us") + " polled", _fmt(r.get("lockstep_step_vs_polled_rtt"))))
         cp = out.get("critical_path", {})
         if cp:
-            rows.append(("lockstep step period vs its floor (round trip + the nodes' code)", _fmt(ls.get("step_us"), " us"),
-                         _fmt(_floor_us(out), " us") + f" ({_fmt(cp.get('step_us'), ' us')} code)",
-                         _fmt(r.get("lockstep_step_vs_floor"))))
+            rows.append(("lockstep step period vs its parts (round trip + the nodes' code)", _fmt(ls.get("step_us"), " us"),
+                         _fmt(_parts_us(out), " us") + f" ({_fmt(cp.get('step_us'), ' us')} code)",
+                         _fmt(r.get("lockstep_step_vs_parts"))))
         rows += [
                  ("lockstep, 40 s scenario", _fmt(ls.get("x_realtime"), "x real time"), "", "")]
     ip = out.get("inprocess")
