@@ -71,7 +71,8 @@ class RealtimeTable(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     mlock: bool = False
     spin_us: Annotated[int, Meta(ge=0, le=100_000, description="lockstep under SCHED_FIFO: the plant and the "
                                  "controller poll the bus this long before sleeping; 0 = off; unset = the "
-                                 "nodes' default")] | None = None
+                                 "nodes' default; off where the gateway or a streamed demand is on the "
+                                 "step's path (each node's report says what it applied)")] | None = None
 
 
 class CpusTable(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):

@@ -74,16 +74,23 @@ def realtime_permitted(priority: int = DEFAULT_FIFO) -> tuple[bool, str]:
 
 def spin_permitted() -> tuple[bool, str]:
     """Whether a loop waiting on the bus may poll instead of sleeping: only under SCHED_FIFO or
-    SCHED_RR. A sleeping thread's wake-up costs this VM 40-70 us per frame, two per lockstep step;
-    polling saves them, but under the normal scheduler a polling loop is preempted for whole time
-    slices (lockstep step 524 -> 1,108 us measured), so there it is refused."""
+    SCHED_RR, on two CPUs or more. A sleeping thread's wake-up costs this VM 40-70 us per frame, two
+    per lockstep step; polling saves them, but under the normal scheduler a polling loop is
+    preempted for whole time slices (lockstep step 524 -> 1,108 us, measured with a first version
+    that polled under any policy), and on one CPU a peer of the same priority waits out each poll."""
     try:
         policy = os.sched_getscheduler(0)
     except (AttributeError, OSError) as exc:
         return False, f"the scheduling policy is unknown ({exc})"
-    if policy in (os.SCHED_FIFO, os.SCHED_RR):
-        return True, "under a real-time policy"
-    return False, "under normal scheduling, where a polling loop loses its CPU for whole time slices"
+    if policy not in (os.SCHED_FIFO, os.SCHED_RR):
+        return False, "under normal scheduling, where a polling loop loses its CPU for whole time slices"
+    try:
+        cpus = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        cpus = os.cpu_count() or 1
+    if cpus < 2:  # its peer at the same priority would wait out every poll on that CPU
+        return False, "the loop has one CPU, which a poll would hold from its peer"
+    return True, "under a real-time policy"
 
 
 def parse_cpus(text: str) -> frozenset[int]:

@@ -35,6 +35,9 @@ def test_bench_writes_baselines_ratios_and_costs(tmp_path):
     cp = d["critical_path"]  # the nodes' code of a lockstep step, one process, no bus
     assert cp["plant_us"] > 0 and cp["controller_us"] > 0 and cp["commands_accepted"] == cp["steps"]
     assert {"cycle_lateness_p99", "latency_p50", "lockstep_step", "overrun_rate", "lockstep_step_vs_parts"} <= set(d["ratios"])
+    from bench.cli import bench as bench_cli  # the step's parts: the round trip plus that code
+
+    assert bench_cli._parts_us(d) == pytest.approx(cp["step_us"] + base["pingpong"]["rtt"]["p50_us"])
     assert "lockstep_x_realtime" in d
     assert "figure" in r.stdout and "baseline (same run)" in r.stdout
 
@@ -64,3 +67,6 @@ def test_the_polled_round_trip_baseline_polls_on_both_sides(tmp_path):
     r = suite.bare_pingpong(settings, poll_us=150)
     assert r["poll_us"] == 150.0 and r["round_trips"] + r["lost"] == 200 and r["rtt"]["n"] == r["round_trips"]
     assert r["echo"]["answered"] >= r["round_trips"]
+    assert r["polls"] >= 300 and r["echo"]["polls"] >= 300  # each of 300 waits (100 warm-up) began with a poll
+    plain = suite.bare_pingpong(settings)
+    assert plain["polls"] == 0 and plain["echo"]["polls"] == 0

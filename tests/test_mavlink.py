@@ -343,7 +343,10 @@ def test_at_close_the_ground_station_reads_every_batch_that_arrived_however_far_
     assert got == list(range(1200))
 
 
-def test_a_drain_that_runs_out_says_so():
-    gcs, got = _backlog(0.01, 400)
-    gcs.close(drain_s=0.0)
+def test_a_drain_that_runs_out_says_so_and_an_emptied_one_does_not():
+    gcs, got = _backlog(0.01, 400)  # 100 batches: 1 s of sink time
+    gcs.close(drain_s=0.05)
     assert gcs.cut and len(got) < 400
+    gcs, got = _backlog(0.0, 0)  # nothing sent: even a zero drain empties the socket
+    gcs.close(drain_s=0.0)
+    assert not gcs.cut and got == []

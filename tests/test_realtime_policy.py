@@ -98,9 +98,26 @@ def test_nodes_run_under_fifo_only_when_the_plan_asks(runs_dir, asked):
                                             ("SCHED_BATCH", False)])
 def test_the_lockstep_poll_is_permitted_under_a_real_time_policy_only(monkeypatch, policy, ok):
     monkeypatch.setattr(realtime.os, "sched_getscheduler", lambda pid: getattr(os, policy))
+    monkeypatch.setattr(realtime.os, "sched_getaffinity", lambda pid: {0, 1})
     allowed, why = spin_permitted()
     assert allowed is ok
     assert ("real-time policy" in why) if ok else ("normal scheduling" in why)
+
+
+def test_no_poll_on_a_single_cpu_where_the_peer_would_wait_out_each_poll(monkeypatch):
+    monkeypatch.setattr(realtime.os, "sched_getscheduler", lambda pid: os.SCHED_FIFO)
+    monkeypatch.setattr(realtime.os, "sched_getaffinity", lambda pid: {1})  # a plan's [cpus] or --node-cpus 1
+    allowed, why = spin_permitted()
+    assert not allowed and "one CPU" in why
+
+
+def test_a_plan_that_sets_only_the_poll_keeps_the_automatic_real_time(monkeypatch):
+    monkeypatch.setattr(_realtime, "realtime_permitted", lambda priority: (True, "running as root"))
+    table, said = _realtime.choose("auto", {"spin_us": 0})
+    assert table == {"fifo": DEFAULT_FIFO, "mlock": True, "spin_us": 0} and "no lockstep poll" in said
+    table, said = _realtime.choose("auto", {}, spin_us=150)  # hil-bench bench --spin-us 150
+    assert table["spin_us"] == 150 and "150 us" in said
+    assert _realtime.choose("off", {"spin_us": 300})[0] == {}
 
 
 def test_the_poll_is_frozen_into_the_plan_and_reaches_both_nodes_only():

@@ -73,11 +73,12 @@ def _msg(fid: int, seq: int):
     return can.Message(arbitration_id=fid, data=seq.to_bytes(4, "little") + b"\0\0\0\0", is_extended_id=False)
 
 
-def _recv(bus, timeout: float, poll_s: float):  # noqa: ANN001
-    """bus.recv(timeout), polling for the first poll_s of it."""
+def _recv(bus, timeout: float, poll_s: float, polls: list[int]):  # noqa: ANN001
+    """bus.recv(timeout), polling for the first poll_s of it (polls[0] counts the polling calls)."""
     if poll_s > 0:
         end = time.monotonic() + min(poll_s, timeout)
         while time.monotonic() < end:
+            polls[0] += 1
             m = bus.recv(0.0)
             if m is not None:
                 return m
@@ -94,9 +95,10 @@ def echo(kwargs_json: str, seconds: float, poll_us: float = 0.0) -> dict[str, ob
     end = time.monotonic() + seconds
     t0, c0 = time.monotonic(), _cpu()
     answered = 0
+    polls = [0]
     try:
         while time.monotonic() < end:
-            m = _recv(bus, 0.2, poll_us * 1e-6)
+            m = _recv(bus, 0.2, poll_us * 1e-6, polls)
             if m is None:
                 continue
             if m.arbitration_id == PING:
@@ -107,16 +109,17 @@ def echo(kwargs_json: str, seconds: float, poll_us: float = 0.0) -> dict[str, ob
     finally:
         wall, cpu = time.monotonic() - t0, _cpu() - c0
         bus.shutdown()
-    return {"answered": answered, "wall_s": wall, "cpu_s": cpu, "cpu_share": cpu / wall if wall else 0.0}
+    return {"answered": answered, "wall_s": wall, "cpu_s": cpu, "cpu_share": cpu / wall if wall else 0.0,
+            "polls": polls[0]}
 
 
-def _await_pong(bus, seq: int, timeout: float, poll_s: float = 0.0) -> float | None:  # noqa: ANN001
+def _await_pong(bus, seq: int, timeout: float, poll_s: float, polls: list[int]) -> float | None:  # noqa: ANN001
     end = time.monotonic() + timeout
     while True:
         left = end - time.monotonic()
         if left <= 0:
             return None
-        m = _recv(bus, left, poll_s)
+        m = _recv(bus, left, poll_s, polls)
         if m is not None and m.arbitration_id == PONG and int.from_bytes(m.data[:4], "little") == seq:
             return time.monotonic()
 
@@ -125,11 +128,12 @@ def pingpong(kwargs_json: str, count: int, poll_us: float = 0.0) -> dict[str, ob
     """Round trips, one at a time: what one lockstep step cannot go below (polling, with POLL_US)."""
     bus = _bus(kwargs_json)
     rtt, lost = [], 0
+    polls = [0]
     try:
         for seq in range(count + 100):  # the first 100 warm up
             t0 = time.monotonic()
             bus.send(_msg(PING, seq))
-            t1 = _await_pong(bus, seq, 0.5, poll_us * 1e-6)
+            t1 = _await_pong(bus, seq, 0.5, poll_us * 1e-6, polls)
             if t1 is None:
                 lost += 1
             elif seq >= 100:
@@ -137,7 +141,7 @@ def pingpong(kwargs_json: str, count: int, poll_us: float = 0.0) -> dict[str, ob
         bus.send(_msg(STOP, 0))
     finally:
         bus.shutdown()
-    return {"round_trips": len(rtt), "lost": lost, "rtt": stats(rtt), "poll_us": poll_us}
+    return {"round_trips": len(rtt), "lost": lost, "rtt": stats(rtt), "poll_us": poll_us, "polls": polls[0]}
 
 
 def periodic(kwargs_json: str, rate_hz: float, seconds: float) -> dict[str, object]:

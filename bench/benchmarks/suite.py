@@ -253,8 +253,9 @@ def step_costs(settings: Settings) -> dict[str, Any]:
 def critical_path(steps: int = 5000) -> dict[str, Any]:
     """The nodes' own code on a lockstep step's critical path, in one process with no bus: the plant
     builds the LVDT frame, the controller checks and decodes it and runs its law, the plant takes
-    the command and integrates a period. A step over the bus cannot cost less than this plus one
-    round trip; thread CPU time, medians of five rounds, microseconds per step."""
+    the command and integrates a period (the sample's other frames go out after the LVDT frame,
+    beside the controller's work: not timed). With a round trip, what a step over the bus would
+    cost if its parts only added up; thread CPU time, medians of five rounds, us per step."""
     from controller_target.node import ControllerNode
     from plant_emulator.node import PlantNode, PlantRates
 
@@ -271,8 +272,9 @@ def critical_path(steps: int = 5000) -> dict[str, Any]:
         for _ in range(steps):
             t0 = time.thread_time()
             lvdt = plant.lvdt_frame()
-            plant.other_frames()
             t1 = time.thread_time()
+            plant.other_frames()
+            t1b = time.thread_time()
             got = ctrl.receiver.receive(lvdt)
             cmd = ctrl.on_lvdt(got[1], 0.0) if got is not None else None
             t2 = time.thread_time()
@@ -282,7 +284,7 @@ def critical_path(steps: int = 5000) -> dict[str, Any]:
             plant.advance(plant.cmds)
             t3 = time.thread_time()
             tp += (t1 - t0) + (t3 - t2)
-            tc += t2 - t1
+            tc += t2 - t1b
         rounds["plant_us"].append(tp / steps * 1e6)
         rounds["controller_us"].append(tc / steps * 1e6)
     out = {k: float(np.median(v)) for k, v in rounds.items()}

@@ -27,15 +27,21 @@ def add_argument(p: argparse.ArgumentParser) -> None:
                         "normal scheduling; off: normal scheduling. A plan's own [realtime] table wins over both")
 
 
-def choose(choice: str, plan_realtime: dict[str, Any], priority: int = DEFAULT_FIFO) -> tuple[dict[str, Any], str]:
-    """(the realtime table the session runs with, a line saying what and why)."""
-    if plan_realtime:
+def choose(choice: str, plan_realtime: dict[str, Any], priority: int = DEFAULT_FIFO,
+           spin_us: int = DEFAULT_SPIN_US) -> tuple[dict[str, Any], str]:
+    """(the realtime table the session runs with, a line saying what and why). A plan's table that
+    sets only the lockstep poll (`spin_us`) keeps the automatic choice and lays the poll on it: the
+    poll alone, without SCHED_FIFO, would be refused by the nodes."""
+    if plan_realtime and set(plan_realtime) != {"spin_us"}:
         return dict(plan_realtime), f"real time: as the plan sets it ({plan_realtime})"
+    if plan_realtime:
+        spin_us = int(plan_realtime["spin_us"])
     if choice == "off":
         return {}, "real time: off (--realtime off): plant and controller under normal scheduling"
     ok, why = realtime_permitted(priority)
     if not ok:
         return {}, f"real time: normal scheduling, SCHED_FIFO not permitted ({why})"
-    said = (f"real time: plant, controller and gateway under SCHED_FIFO {priority} + mlockall ({why}); in lockstep "
-            f"the plant and the controller poll the bus {DEFAULT_SPIN_US} us before sleeping")
-    return {"fifo": priority, "mlock": True, "spin_us": DEFAULT_SPIN_US}, said
+    poll = (f"in lockstep the plant and the controller poll the bus {spin_us} us before sleeping" if spin_us
+            else "no lockstep poll")
+    said = f"real time: plant, controller and gateway under SCHED_FIFO {priority} + mlockall ({why}); {poll}"
+    return {"fifo": priority, "mlock": True, "spin_us": spin_us}, said

@@ -70,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
     from bench.benchmarks.rates import sustained
 
     quick = args.quick
-    table, said = _realtime.choose("off" if args.fifo == 0 else args.realtime, {}, args.fifo or DEFAULT_FIFO)
+    table, said = _realtime.choose("off" if args.fifo == 0 else args.realtime, {}, args.fifo or DEFAULT_FIFO, args.spin_us)
     fifo = int(table.get("fifo", 0))
     print(f"hil-bench bench: {said}")
     stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")

@@ -116,16 +116,25 @@ class GroundStation:
             self._read_waiting(time.monotonic() + READ_SLICE_S)
 
     def _read_waiting(self, deadline: float = float("inf")) -> bool:
-        """Dispatch what is waiting until the deadline; True when the socket was emptied (or failed)."""
-        while time.monotonic() < deadline:
-            try:
-                msg = self.conn.recv_msg()
-            except (OSError, ConnectionError):
-                return True
+        """Dispatch what is waiting until the deadline; True when the socket was emptied (or failed).
+        Reads at least once, and once more at the deadline: False means a message was still there."""
+        while True:
+            msg = self._read_one()
             if msg is None:
                 return True
             self._dispatch(msg)
-        return False
+            if time.monotonic() >= deadline:
+                msg = self._read_one()
+                if msg is None:
+                    return True
+                self._dispatch(msg)
+                return False
+
+    def _read_one(self) -> Any:
+        try:
+            return self.conn.recv_msg()
+        except (OSError, ConnectionError):
+            return None
 
     def _dispatch(self, msg: Any) -> None:
         mtype = msg.get_type()
