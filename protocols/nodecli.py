@@ -11,7 +11,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from protocols.exits import NodeExit
-from protocols.realtime import DEFAULT_SPIN_US
+from protocols.realtime import SPIN_MIN_CPUS, SPIN_US
 
 TRANSPORT_HELP = ("auto | socketcan[:CH] | isolated[:GROUP[:PORT]] | virtual[:CH] | can:INTERFACE:CHANNEL[:BITRATE] "
                   "(default: auto)")
@@ -35,9 +35,10 @@ def node_flags(sysid: int, duration_help: str) -> argparse.ArgumentParser:
     p.add_argument("--allow-lan", action="store_true", help="let udp_multicast run outside a private namespace")
     p.add_argument("--fifo", type=int, default=0, help="SCHED_FIFO priority (needs privileges; default off)")
     p.add_argument("--mlock", action="store_true", help="mlockall the process (needs privileges; default off)")
-    p.add_argument("--spin-us", type=float, default=DEFAULT_SPIN_US, metavar="US",
-                   help=f"lockstep under SCHED_FIFO or SCHED_RR: poll the bus this long before sleeping (default "
-                   f"{DEFAULT_SPIN_US}; 0 = off; refused under normal scheduling, where it slows the step)")
+    p.add_argument("--spin-us", type=float, default=0.0, metavar="US",
+                   help=f"lockstep under SCHED_FIFO or SCHED_RR: poll the bus this long before sleeping (default 0 = "
+                   f"off; hil-bench asks for {SPIN_US} on {SPIN_MIN_CPUS} CPUs or more; refused under normal "
+                   "scheduling and on one CPU, where it slows the step)")
     p.add_argument("--cpus", default="", help="run the loop on these CPUs, a taskset list such as 1 or 0-1, "
                    "applied once started up (default: where the kernel puts it)")
     return p

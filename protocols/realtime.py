@@ -46,7 +46,8 @@ def set_gil_switch_interval(seconds: float = GIL_SWITCH_S) -> float:
 
 
 DEFAULT_FIFO = 50  # below the kernel's threaded IRQs (50 too, created first) and far below watchdogs (99)
-DEFAULT_SPIN_US = 300  # lockstep under SCHED_FIFO: poll this long before sleeping (README, Timing, "Lockstep polls")
+SPIN_US = 300  # lockstep under SCHED_FIFO: poll this long before sleeping (README, Timing, "Lockstep polls")
+SPIN_MIN_CPUS = 4  # asked for by default only here: two polling nodes, the supervisor and room to spare
 CAP_SYS_NICE = 23
 
 
@@ -70,6 +71,13 @@ def realtime_permitted(priority: int = DEFAULT_FIFO) -> tuple[bool, str]:
     if soft == resource.RLIM_INFINITY or soft >= priority:
         return True, f"RLIMIT_RTPRIO {soft}"
     return False, f"not root, no CAP_SYS_NICE, RLIMIT_RTPRIO {soft} < {priority}"
+
+
+def default_spin_us() -> int:
+    """The lockstep poll hil-bench asks for with SCHED_FIFO: SPIN_US on SPIN_MIN_CPUS CPUs or more,
+    else none. On this 2-core VM the two polling nodes left the supervisor so little CPU that its
+    telemetry fell seconds behind a 40 s run and its socket dropped 321 rows near the end."""
+    return SPIN_US if (os.cpu_count() or 1) >= SPIN_MIN_CPUS else 0
 
 
 def spin_permitted() -> tuple[bool, str]:

@@ -13,7 +13,7 @@ from bench.cli import _realtime
 from bench.session import Session, launch
 from bench.session.topology import Topology
 from protocols import realtime
-from protocols.realtime import DEFAULT_FIFO, DEFAULT_SPIN_US, realtime_permitted, scheduling, spin_permitted
+from protocols.realtime import DEFAULT_FIFO, SPIN_US, realtime_permitted, scheduling, spin_permitted
 from protocols.transport import TransportSpec
 from tests.conftest import needs_isolated
 
@@ -24,11 +24,15 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def test_auto_applies_fifo_and_mlock_where_permitted(monkeypatch):
+@pytest.mark.parametrize(("cpus", "spin"), [(4, SPIN_US), (2, 0)], ids=["4-cpus", "2-cpus"])
+def test_auto_applies_fifo_and_mlock_where_permitted_and_the_poll_where_there_is_room(monkeypatch, cpus, spin):
+    """The poll only from 4 CPUs: on 2 the polling nodes starved the supervisor (README, Timing)."""
     monkeypatch.setattr(_realtime, "realtime_permitted", lambda priority: (True, "CAP_SYS_NICE"))
+    monkeypatch.setattr(realtime.os, "cpu_count", lambda: cpus)
     table, said = _realtime.choose("auto", {})
-    assert table == {"fifo": DEFAULT_FIFO, "mlock": True, "spin_us": DEFAULT_SPIN_US}
-    assert f"SCHED_FIFO {DEFAULT_FIFO}" in said and "CAP_SYS_NICE" in said and f"{DEFAULT_SPIN_US} us" in said
+    assert table == {"fifo": DEFAULT_FIFO, "mlock": True, "spin_us": spin}
+    assert f"SCHED_FIFO {DEFAULT_FIFO}" in said and "CAP_SYS_NICE" in said
+    assert (f"{SPIN_US} us" in said) if spin else ("no lockstep poll" in said)
 
 
 def test_auto_falls_back_to_normal_scheduling_and_says_why(monkeypatch):

@@ -22,7 +22,6 @@ from bench import plan as plan_mod
 from bench.benchfaults import OUTSIDE
 from bench.telemetry_tables import Tables
 from protocols import transport
-from protocols.realtime import DEFAULT_SPIN_US
 from protocols.transport import TransportSpec
 
 RATES_HZ = (1000.0, 2000.0, 3000.0, 5000.0)
@@ -38,7 +37,7 @@ class Settings:
     repeats: int = 5
     cpu: str = ""  # taskset CPU list for the children, "" = no pinning
     fifo: int = 0  # SCHED_FIFO priority for the plant and controller of the bench's sessions (0 = off)
-    spin_us: int = DEFAULT_SPIN_US  # their lockstep poll before sleeping, under that priority (0 = off)
+    spin_us: int = 0  # their lockstep poll before sleeping, under that priority (0 = off)
     node_cpus: str = ""  # the sessions' [cpus] for every node, "" = the plans' own placement (bench/placement.py)
     runs_dir: Path = Path("runs")
 
@@ -113,7 +112,7 @@ def bare_periodic(settings: Settings, rate_hz: float, seconds: float) -> dict[st
 # --- the bench ---
 def _session_plan(mode: str, duration_s: float, rate_hz: float, spec: TransportSpec,
                   extra: dict[str, Any] | None = None, fifo: int = 0, node_cpus: str = "",
-                  spin_us: int = DEFAULT_SPIN_US) -> plan_mod.Plan:
+                  spin_us: int = 0) -> plan_mod.Plan:
     d = plan_mod.load("seed-sine").to_dict()
     d.pop("resolved")
     # the real-time session at the plan's rate is judged by its tracking criterion, outside the

@@ -13,7 +13,7 @@ import argparse
 import os
 from typing import Any
 
-from protocols.realtime import DEFAULT_FIFO, DEFAULT_SPIN_US, realtime_permitted
+from protocols.realtime import DEFAULT_FIFO, SPIN_MIN_CPUS, default_spin_us, realtime_permitted
 
 ENV = "HIL_BENCH_REALTIME"
 CHOICES = ("auto", "off")
@@ -28,7 +28,7 @@ def add_argument(p: argparse.ArgumentParser) -> None:
 
 
 def choose(choice: str, plan_realtime: dict[str, Any], priority: int = DEFAULT_FIFO,
-           spin_us: int = DEFAULT_SPIN_US) -> tuple[dict[str, Any], str]:
+           spin_us: int | None = None) -> tuple[dict[str, Any], str]:
     """(the realtime table the session runs with, a line saying what and why). A plan's table that
     sets only the lockstep poll (`spin_us`) keeps the automatic choice and lays the poll on it: the
     poll alone, without SCHED_FIFO, would be refused by the nodes."""
@@ -36,12 +36,14 @@ def choose(choice: str, plan_realtime: dict[str, Any], priority: int = DEFAULT_F
         return dict(plan_realtime), f"real time: as the plan sets it ({plan_realtime})"
     if plan_realtime:
         spin_us = int(plan_realtime["spin_us"])
+    elif spin_us is None:
+        spin_us = default_spin_us()
     if choice == "off":
         return {}, "real time: off (--realtime off): plant and controller under normal scheduling"
     ok, why = realtime_permitted(priority)
     if not ok:
         return {}, f"real time: normal scheduling, SCHED_FIFO not permitted ({why})"
     poll = (f"in lockstep the plant and the controller poll the bus {spin_us} us before sleeping" if spin_us
-            else "no lockstep poll")
+            else f"no lockstep poll (asked for on {SPIN_MIN_CPUS} CPUs or more)")
     said = f"real time: plant, controller and gateway under SCHED_FIFO {priority} + mlockall ({why}); {poll}"
     return {"fifo": priority, "mlock": True, "spin_us": spin_us}, said

@@ -17,7 +17,7 @@ from typing import Any
 
 from bench.cli import _realtime
 from bench.errors import BenchError
-from protocols.realtime import DEFAULT_FIFO, DEFAULT_SPIN_US
+from protocols.realtime import DEFAULT_FIFO, SPIN_MIN_CPUS, SPIN_US
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -34,9 +34,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fifo", type=int, help="the SCHED_FIFO priority under --realtime auto (default "
                    f"{DEFAULT_FIFO}); 0 = off. The bare baselines run under the same priority (chrt)")
     _realtime.add_argument(p)
-    p.add_argument("--spin-us", type=int, default=DEFAULT_SPIN_US, metavar="US",
+    p.add_argument("--spin-us", type=int, default=None, metavar="US",
                    help=f"lockstep under SCHED_FIFO: the nodes poll the bus this long before sleeping (default "
-                   f"{DEFAULT_SPIN_US}; 0 = off, for A/B runs)")
+                   f"{SPIN_US} on {SPIN_MIN_CPUS} CPUs or more, else 0 = off; set it for A/B runs)")
     p.add_argument("--cpu", default="", help="pin the bare baselines to this taskset CPU list (default: no pinning)")
     p.add_argument("--node-cpus", default="", help="the sessions' nodes (plant, controller, gateway) on this taskset "
                    "CPU list, as a plan's [cpus] puts them (default: the plans' own placement)")
@@ -71,6 +71,7 @@ def run(args: argparse.Namespace) -> int:
 
     quick = args.quick
     table, said = _realtime.choose("off" if args.fifo == 0 else args.realtime, {}, args.fifo or DEFAULT_FIFO, args.spin_us)
+    spin_us = int(table.get("spin_us", 0))
     fifo = int(table.get("fifo", 0))
     print(f"hil-bench bench: {said}")
     stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
@@ -79,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
         spec=spec, realtime_s=args.duration or (10.0 if quick else 60.0), sweep_s=5.0 if quick else 10.0,
         baseline_s=args.baseline_duration or (10.0 if quick else 60.0), round_trips=args.round_trips,
         repeats=3 if quick else 5, cpu=args.cpu, runs_dir=runs_dir, fifo=fifo, node_cpus=args.node_cpus,
-        spin_us=args.spin_us,
+        spin_us=spin_us,
     )  # fmt: skip
     rates = tuple(float(r) for r in args.rates.split(",")) if args.rates else ((1000.0, 2000.0) if quick else suite.RATES_HZ)
     skip = {s for s in args.skip.split(",") if s}
