@@ -252,8 +252,7 @@ def format_table(out: dict[str, Any]) -> str:
             rows.append(("lockstep step period vs its parts (round trip + the nodes' code)", _fmt(ls.get("step_us"), " us"),
                          _fmt(_parts_us(out), " us") + f" ({_fmt(cp.get('step_us'), ' us')} code)",
                          _fmt(r.get("lockstep_step_vs_parts"))))
-        rows += [
-                 ("lockstep, 40 s scenario", _fmt(ls.get("x_realtime"), "x real time"), "", "")]
+        rows.append(("lockstep, 40 s scenario", _fmt(ls.get("x_realtime"), "x real time"), "", ""))
     ip = out.get("inprocess")
     if ip:
         rows.append(("in-process, 40 s scenario", _fmt(ip.get("s_per_40s"), " s"), "", _fmt(ip.get("x_realtime"), "x rt")))

@@ -118,17 +118,15 @@ class GroundStation:
     def _read_waiting(self, deadline: float = float("inf")) -> bool:
         """Dispatch what is waiting until the deadline; True when the socket was emptied (or failed).
         Reads at least once, and once more at the deadline: False means a message was still there."""
+        late = False
         while True:
             msg = self._read_one()
             if msg is None:
                 return True
             self._dispatch(msg)
-            if time.monotonic() >= deadline:
-                msg = self._read_one()
-                if msg is None:
-                    return True
-                self._dispatch(msg)
+            if late:
                 return False
+            late = time.monotonic() >= deadline
 
     def _read_one(self) -> Any:
         try:
