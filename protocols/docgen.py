@@ -67,6 +67,20 @@ Checked in the tests against the independent implementation in PyPI's `autosar-e
   one that missed k's original takes the re-send as k and counts the original lost. A copy with
   `Repeat` = 0 and a fresh counter (the gateway's `freeze`) stays a duplicate.
 
+## Arming: `EHA_BenchCommand`
+
+The bench arms, disarms and emergency-stops a node on the bus it already speaks (a board needs no
+MAVLink). Each new command goes out 3 times 10 ms apart with the same `Sequence` (and a fresh
+alive counter each): `Arm` with `Target` = Controller at bring-up, before the plant's sample 0;
+`Disarm` at a normal stop; `EStop` at an abort. A controller acts once per `Sequence` and
+ignores a command whose `Target` is the other node.
+
+- Not armed (at power-up, after `Disarm`, after `EStop`): the controller still answers every
+  `EHA_LVDT` with `EHA_MotorSpeedCmd` echoing its `Sample`, with `Enable` = 0 and `SpeedCmd` = 0,
+  and reports `Armed` = 0 in `EHA_ControllerStatus`.
+- Armed: `Enable` = 1 and the law's command; `Armed` = 1.
+- `EStop` latches until the process restarts: `Armed` = 0, `EStop` = 1, a later `Arm` is refused.
+
 """
 
 _FIRMWARE = """## Firmware: the C codec
@@ -165,7 +179,8 @@ def render(codec: Codec | None = None) -> str:
     for s in specs:
         m = s.message
         out.append(f"\n### 0x{s.frame_id:03X} `{s.name}`\n\n{m.comment or ''}\n\n"
-                   f"Sender {s.sender}; cycle {s.cycle_ms or 'event'} ms; {s.length} bytes; "
+                   f"Sender {s.sender}; {f'cycle {s.cycle_ms} ms' if s.cycle_ms else 'sent on an event (no cycle)'}; "
+                   f"{s.length} bytes; "
                    f"worst-case {frame_bits(s.length)} bits on the wire; receivers check sequence on "
                    f"`{s.sequence_signal}`.\n\n"
                    "| signal | start bit | length | signed | scale | offset | min | max | unit | meaning |\n"

@@ -9,6 +9,7 @@ from protocols.codec import Codec, Receiver
 from protocols.e2e import SequenceChecker, Verdict, crc8_j1850, frame_crc
 
 SAMPLE_VALUES = {
+    "EHA_BenchCommand": {"Command": 2, "Target": 1, "Sequence": 255},
     "EHA_MotorSpeedCmd": {"Enable": 1, "EchoSample": 4321, "SpeedCmd": -123.45678},
     "EHA_LVDT": {"SensorOK": 1, "Sample": 65535, "Position": -0.0987654},
     "EHA_PositionDemand": {"Sample": 7, "Demand": 0.01234567},
@@ -143,7 +144,10 @@ def test_the_dbc_carries_the_standard_attributes_cantools_reads():
     assert db.dbc.attributes["BusType"].value == "CAN"
     assert db.dbc.attributes["Baudrate"].value == 1_000_000
     for m in db.messages:
-        assert m.send_type == "Cyclic" and m.cycle_time and m.cycle_time > 0, m.name
+        if m.name == "EHA_BenchCommand":  # the one event frame: sent when the bench commands, no cycle
+            assert m.send_type == "Spontaneous" and not m.cycle_time, m.name
+        else:
+            assert m.send_type == "Cyclic" and m.cycle_time and m.cycle_time > 0, m.name
         assert m.dbc.attributes["E2EDataID"].value == m.frame_id, m.name
         assert m.dbc.attributes["E2EDataIDMode"].value == 0, m.name  # 0 = BOTH in the ENUM's order
         for sig in m.signals:
@@ -152,6 +156,10 @@ def test_the_dbc_carries_the_standard_attributes_cantools_reads():
             assert lo is None or hi is None or lo <= sig.raw_initial * sig.scale + sig.offset <= hi, (m.name, sig.name)
     assert db.get_message_by_name("EHA_ControllerStatus").get_signal_by_name("Reason").initial == "Disarmed"
     assert db.get_message_by_name("EHA_LVDT").cycle_time == 1
+    command = db.get_message_by_name("EHA_BenchCommand")
+    assert (command.frame_id, command.senders) == (0xA0, ["Bench"])
+    assert dict(command.get_signal_by_name("Command").choices) == {0: "Disarm", 1: "Arm", 2: "EStop"}
+    assert dict(command.get_signal_by_name("Target").choices) == {0: "All", 1: "Controller", 2: "Plant"}
 
 
 def test_bus_load_reads_the_rates_from_the_dbc(tmp_path):
@@ -165,3 +173,4 @@ def test_bus_load_reads_the_rates_from_the_dbc(tmp_path):
     codec = Codec(changed)
     assert default_rates(1000.0, codec=codec)["EHA_MotorSpeed"] == 200.0
     assert bus_load(default_rates(1000.0, codec=codec), 1_000_000, codec) > bus_load(default_rates(1000.0), 1_000_000)
+    assert "EHA_BenchCommand" not in default_rates(1000.0, True)  # event frame: no steady load
