@@ -27,6 +27,8 @@ from protocols.telemetry import CONTROLLER_COLUMNS
 MODE_IDLE, MODE_RUNNING, MODE_LOCKSTEP, MODE_FAULT = range(4)
 R_NONE, R_LVDT_TIMEOUT, R_SOFT_LIMIT, R_SUPERVISOR_LOST, R_ESTOP, R_DISARMED, R_BAD_INPUT = range(7)
 REASONS = ("none", "lvdt_timeout", "soft_limit", "supervisor_lost", "estop", "disarmed", "bad_input")
+BENCH_DISARM, BENCH_ARM, BENCH_ESTOP = range(3)  # EHA_BenchCommand.Command (VAL_ in the DBC)
+TARGET_ALL, TARGET_CONTROLLER = 0, 1  # EHA_BenchCommand.Target this node obeys
 
 TELEMETRY_COLUMNS = CONTROLLER_COLUMNS  # the shared schema, protocols/telemetry.py
 
@@ -63,7 +65,8 @@ class ControllerNode:
     def __init__(self, config: ControllerConfig, reference: dict[str, Any], lvdt_timeout_s: float | None = None,
                  schedule: Schedule | None = None, first_sample: int = 0) -> None:
         self.codec = Codec()
-        listen = ("EHA_LVDT", "EHA_MotorSpeed", "EHA_Pressures", "EHA_PlantStatus", "EHA_PositionDemand")
+        listen = ("EHA_LVDT", "EHA_MotorSpeed", "EHA_Pressures", "EHA_PlantStatus", "EHA_PositionDemand",
+                  "EHA_BenchCommand")
         self.receiver = Receiver(self.codec, accept=frozenset(listen))
         self.own_ids = self.codec.ids_sent_by("Controller")
         self.listen_ids = frozenset(self.codec.spec(n).frame_id for n in listen)
@@ -96,6 +99,7 @@ class ControllerNode:
         self.params = self._param_table()
         self.schedule = schedule or Schedule([])
         self.silent = False  # scheduled fault: stop sending commands
+        self.bench_sequence: int | None = None  # EHA_BenchCommand.Sequence last acted on (its re-sends keep it)
         # compile the law now, not on the first LVDT frame
         self.kernels.step(self.state.copy(), self.p, self.g, 0.0, np.zeros(4), self.internals.copy())
 
@@ -183,7 +187,7 @@ class ControllerNode:
             self.events.append(NodeEvent(EventCode.DISARMED, f"disarmed: {REASONS[reason]} at sample {self.k}", self.k,
                                          {"reason": reason}))
         self.armed = False
-        self.reason = reason
+        self.reason = R_ESTOP if self.estop else reason  # a latched E-stop stays the reason until reset
 
     # --- real-time path ---
     def _ref(self, n: int) -> np.ndarray:
@@ -267,7 +271,28 @@ class ControllerNode:
             self.reason = R_NONE
         return False
 
+    def on_bench_command(self, values: dict[str, float]) -> None:
+        """EHA_BenchCommand: the bus's arm, disarm and E-stop, acted on once per Sequence. Arm also
+        starts a node nobody started (a board without MAVLink); EStop latches (a later Arm is refused)."""
+        sequence, command = int(values["Sequence"]), int(values["Command"])
+        if int(values["Target"]) not in (TARGET_ALL, TARGET_CONTROLLER) or sequence == self.bench_sequence:
+            return
+        self.bench_sequence = sequence
+        if command == BENCH_ARM:
+            ok, text = self.command("arm", [1.0])
+            if ok and self.mode == MODE_IDLE:
+                self.mode = MODE_RUNNING
+            if not ok:
+                self.events.append(NodeEvent(EventCode.COMMAND_REFUSED, f"EHA_BenchCommand {text}", self.k))
+        elif command == BENCH_DISARM:
+            self.command("arm", [0.0])
+        elif command == BENCH_ESTOP:
+            self.command("estop", [])
+
     def on_other(self, name: str, values: dict[str, float]) -> None:
+        if name == "EHA_BenchCommand":
+            self.on_bench_command(values)
+            return
         if name == "EHA_PositionDemand":
             if isinstance(self.reference, Streamed):
                 # demands come ahead of the last LVDT sample (before the first, the plant counts from 0)

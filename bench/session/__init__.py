@@ -26,13 +26,14 @@ import can
 
 from bench import busguard, names, placement, telemetry_stream
 from bench.attach import record_bus
+from bench.benchcommand import BenchCommander
 from bench.events import RunEvent
 from bench.outcomes import RunOutcome
 from bench.plan import Plan
 from bench.recording import STOP_DRAIN_S, CanRecorder, RerunWriter, TelemetryStore
 from bench.session import forkserver, launch
 from bench.session import outputs as output_writers
-from bench.session.bringup import bring_up
+from bench.session.bringup import bring_up, stop_on_bus
 from bench.session.children import Children
 from bench.session.ending import Ending
 from bench.session.monitor import Monitor
@@ -49,7 +50,7 @@ __all__ = ["ACQUISITIONS", "RunEvent", "RunRecord", "Session", "machine", "versi
 
 # every resource a session acquires, in order: a test fails each in turn and checks the cleanup
 ACQUISITIONS = ("recording.rrd", "ground_station", "can_recorder", "controller_side_recorder", "demand_streamer",
-                "gateway", "controller", "plant")
+                "bench_command", "gateway", "controller", "plant")
 T = TypeVar("T")
 
 
@@ -120,10 +121,14 @@ class Session:
                     stack.callback(gcs.close)
                     self._recorders(top, stack, recorders)
                     streamer = self._streamer(top, stack)
+                    commander = self.acquire("bench_command", lambda: BenchCommander(top.controller_bus))
+                    stack.callback(commander.close)
                     stack.callback(time.sleep, 0.3)  # the last telemetry batches, after the children stop
                     stack.callback(children.stop_all, lambda: _ask_stop(gcs, children))
+                    # first at the stop, nodes still up: Disarm after a normal end, EStop after an abort
+                    stack.push(lambda kind, *_: stop_on_bus(commander, kind is not None or ending is not None, self.log))
                     monitor = Monitor(plan, children, store, rrd, self.progress, self.log)
-                    ending = self._drive(top, port, gcs, children, monitor, streamer)
+                    ending = self._drive(top, port, gcs, children, monitor, streamer, commander)
             except Exception as exc:  # the bench failed: record it, judge what there is
                 ending = Ending.bench(f"bench error: {type(exc).__name__}: {exc}")
             if gcs is not None and gcs.cut:
@@ -206,7 +211,7 @@ class Session:
         return streamer
 
     def _drive(self, top: Topology, port: int, gcs: GroundStation, children: Children, monitor: Monitor,
-               streamer: Any) -> Ending | None:
+               streamer: Any, commander: BenchCommander) -> Ending | None:
         plan = self.plan
         as_thread = top.plant_bus.in_process_only
         # Ctrl-C ends the run cleanly; only the main thread may take a signal (a session run from
@@ -230,7 +235,7 @@ class Session:
             if plan.external:
                 self.log(RunEvent(time.time(), "bench", "external", f"{plan.external} is external hardware on "
                                   f"{top.plant_bus}: not started, judged from the bus log"))
-            ending = bring_up(plan, gcs, children, self.log, streamer)
+            ending = bring_up(plan, gcs, children, self.log, streamer, commander)
             return ending if ending is not None else monitor.run(round(plan.duration_s * plan.plant.io_hz))
         finally:
             if main:

@@ -1,5 +1,7 @@
 """Bring-up, the ground station's script: wait for every node, set and read back the live
-parameters, arm, start. Returns "" when the run is under way, else why not (an `Ending`)."""
+parameters, arm (MAVLink for the bench's own controller, EHA_BenchCommand on the bus for any),
+start. Returns "" when the run is under way, else why not (an `Ending`). The stop path's bus
+command (Disarm at a normal end, EStop at an abort) is here too: the one place arming is decided."""
 
 from __future__ import annotations
 
@@ -8,6 +10,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from bench.benchcommand import GAP_S, REPEATS, BenchCommander
 from bench.events import RunEvent
 from bench.plan import Plan
 from bench.session.children import Children
@@ -43,8 +46,28 @@ def _wait_heartbeats(gcs: GroundStation, children: Children, wanted: set[int], t
             return missing
 
 
+def bus_command(commander: BenchCommander | None, command: str, log: Callable[[RunEvent], None]) -> None:
+    """One EHA_BenchCommand to the controller (its copies included), logged as a run event."""
+    if commander is None:
+        return
+    sequence = commander.send(command, "controller")
+    log(RunEvent(time.time(), "bench", "bench_command", f"EHA_BenchCommand {command} to the controller "
+                 f"(Sequence {sequence}, {REPEATS} copies {GAP_S * 1000:g} ms apart)",
+                 fields={"command": command, "sequence": sequence}))
+
+
+def stop_on_bus(commander: BenchCommander | None, aborted: bool, log: Callable[[RunEvent], None]) -> None:
+    """The stop path on the bus, before the nodes are asked to stop: EStop after an abort (any
+    early ending or a bench error), Disarm at a normal end."""
+    try:
+        bus_command(commander, "estop" if aborted else "disarm", log)
+    except Exception as exc:  # the stop goes on: MAVLink, the stop flags and signals follow
+        log(RunEvent(time.time(), "bench", "bench_command_failed", f"EHA_BenchCommand at the stop: "
+                     f"{type(exc).__name__}: {exc}"))
+
+
 def bring_up(plan: Plan, gcs: GroundStation, children: Children, log: Callable[[RunEvent], None],
-             streamer: Any = None) -> Ending | None:
+             streamer: Any = None, commander: BenchCommander | None = None) -> Ending | None:
     ext = plan.external
     wanted = {sysid for side, sysid in (("plant", PLANT_SYSID), ("controller", CONTROLLER_SYSID)) if side != ext}
     missing = _wait_heartbeats(gcs, children, wanted, startup_timeout_s(plan))
@@ -65,6 +88,7 @@ def bring_up(plan: Plan, gcs: GroundStation, children: Children, log: Callable[[
             return Ending.device("controller refused to arm")
         if not gcs.command(CONTROLLER_SYSID, "start", 1.0 if plan.mode == "lockstep" else 0.0, timeout=wait):
             return Ending.device("controller refused to start")
+    bus_command(commander, "arm", log)  # before the plant's sample 0: an armed board answers it with Enable 1
     if streamer is not None:
         streamer.start()
     if ext != "plant" and not gcs.command(PLANT_SYSID, "start", timeout=plan.mavlink_timeout_s):
