@@ -1,122 +1,41 @@
-"""Metrics of a finished run: declared once (name, units, meaning, which runs produce them), then
-computed from the recorded telemetry by pure functions.
+"""Metrics of a finished run, computed from the recorded telemetry by pure functions; their
+declarations (name, unit, meaning, window, modes) are bench/metric_catalog.py's.
 
-A plan may judge only a declared metric (checked at load). A declared metric a run did not
-produce is NOT_MEASURED with the reason `not_measured_reason` gives, never a FAIL.
+A declared metric a run did not produce is NOT_MEASURED with the reason `not_measured_reason`
+gives, never a FAIL.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from bench.benchfaults import OUTSIDE
 from bench.errors import BenchError
+from bench.metric_catalog import (
+    BOTH,
+    METRICS,
+    NOT_MEASURED_KEY,
+    PER_SAMPLE,
+    PLATEAU_MIN,
+    SETTLED,
+    Metric,
+    declare,
+    not_measured_reason,
+)
 from bench.percentiles import EXACT_VALUES, Distribution
 from protocols.telemetry import CONTROLLER as CC
 from protocols.telemetry import PLANT as PC
 
-BOTH = ("lockstep", "realtime")
-NOT_MEASURED_KEY = "not_measured"  # metrics[NOT_MEASURED_KEY]: {metric: why the run did not produce it}
+__all__ = ["BOTH", "CC", "METRICS", "NOT_MEASURED_KEY", "PC", "PER_SAMPLE", "Accumulator", "Edges", "Metric", "Plateaus",
+           "catalog", "compute", "declare", "joined", "not_measured_reason", "steady_state"]
 
 
-@dataclass(frozen=True)
-class Metric:
-    name: str
-    units: str
-    description: str
-    modes: tuple[str, ...] = BOTH  # the run modes that produce it
-    needs: str = ""  # the condition besides the mode, e.g. "a square reference"
+def catalog() -> list[dict[str, Any]]:
+    """Every declared metric, the faults' too, sorted by name (`hil-bench metrics --json`, the docs site)."""
+    from bench import faults  # noqa: F401  (the faults declare their metrics with their classes)
 
-
-METRICS: dict[str, Metric] = {}
-
-
-def declare(name: str, units: str, description: str, modes: tuple[str, ...] = BOTH, needs: str = "") -> Metric:
-    """Register a metric (faults declare theirs with their class); a name is declared once."""
-    if name in METRICS and METRICS[name] != Metric(name, units, description, modes, needs):
-        raise ValueError(f"metric {name!r} declared twice, differently")
-    METRICS[name] = Metric(name, units, description, modes, needs)
-    return METRICS[name]
-
-
-def not_measured_reason(name: str, metrics: dict[str, Any], mode: str) -> str:
-    """Why a declared metric is missing from this run's metrics."""
-    said = metrics.get(NOT_MEASURED_KEY, {}).get(name) or metrics.get(NOT_MEASURED_KEY, {}).get("*")
-    if said:
-        return said
-    m = METRICS.get(name)
-    if m is None:
-        return f"{name} is not a declared metric"
-    if mode not in m.modes:
-        return f"{name} is produced by {' and '.join(m.modes)} runs only; this run was {mode}"
-    if m.needs:
-        return f"{name} needs {m.needs}; this run had none"
-    return f"{name} was not produced by this run"
-
-
-for _name, _units, _desc in (
-    ("plant_rows", "rows", "telemetry rows the plant sent"),
-    ("controller_rows", "rows", "telemetry rows the controller sent"),
-    ("joined_rows", "rows", "samples both sides recorded"),
-    ("duration_recorded_s", "s", "span of the joined samples"),
-    ("tracking_rms_m", "m", "RMS of true position minus reference over the whole run"),
-    ("tracking_max_m", "m", "largest |true position - reference| over the whole run"),
-    ("tracking_rms_after_transient_m", "m", "RMS tracking error after transient_s"),
-    ("tracking_max_after_transient_m", "m", "largest tracking error after transient_s"),
-    ("tracking_rms_lvdt_m", "m", "RMS of LVDT reading minus reference after transient_s"),
-    ("control_effort_rms_rad_s", "rad/s", "RMS motor speed command"),
-    ("saturation_time_s", "s", "time the command sat at the motor's speed limit"),
-    ("samples_missing", "samples", "samples between the first and last joined one that no side recorded"),
-    ("supervisor_cpu_share", "cores", "CPU time of the supervisor process over wall time"),
-    ("can_log_write_errors", "frames", "frames the CAN log writer could not store"),
-    ("telemetry_batch_gaps", "", "telemetry batches lost per source (dict)"),
-    ("rss_kib", "KiB", "resident memory per process over the run (dict)"),
-    ("can_frames_recorded", "frames", "recorded CAN frames per frame name (dict)"),
-    ("frames", "", "each node's receive statistics per frame (dict)"),
-    ("frames_sent", "", "each node's transmit counts (dict)"),
-):
-    declare(_name, _units, _desc)
-declare("steady_state_rms_m", "m", "RMS error over the last quarter of each square-wave plateau", needs="a square reference")
-declare("steady_state_max_m", "m", "largest error over the last quarter of each plateau", needs="a square reference")
-declare("plant_overrun_cycles", "cycles", "plant periods late by more than half a period", modes=("realtime",))
-for _prefix, _what, _modes in (("plant_lateness", "plant loop lateness", ("realtime",)),
-                               ("controller_lateness", "controller loop lateness", ("realtime",)),
-                               ("latency", "LVDT-to-command round trip", ("realtime",)),
-                               ("plant_compute", "plant compute time per period", BOTH),
-                               ("controller_compute", "controller compute time per period", BOTH)):
-    for _q in ("p50", "p99", "max"):
-        declare(f"{_prefix}_{_q}_us", "us", f"{_q} of the {_what}", modes=_modes)
-declare("demand_received", "frames", "position demands the controller received", needs="a streamed demand")
-declare("demand_late", "frames", "position demands that came after their sample", needs="a streamed demand")
-declare("external", "", "the side that is a real device", needs="an external device")
-declare("true_position_recorded", "", "false when x is the LVDT of a real rig", needs="an external device")
-declare("gateway", "", "the gateway's per-direction counts (dict)", needs="the gateway in the path")
-declare("samples_unaccounted", "samples", "samples no side recorded that were neither never sent (a plant stall swallowed "
-        "them) nor lost on the wire or the telemetry path (bench/session/verdict.py; 0 is the target)", modes=("realtime",))
-declare("lvdt_never_sent", "frames", "LVDT frames the plant never sent: periods a plant stall swallowed",
-        modes=("realtime",))
-declare("lvdt_lost_on_wire", "frames", "LVDT frames sent and not received by the controller (0 outside planned "
-        "faults)", modes=("realtime",))
-declare("commands_lost_on_wire", "frames", "command frames sent and not received by the plant (0 outside planned "
-        "faults)", modes=("realtime",))
-declare("bench_faults", "", "the bench's own timing faults: windows of samples, kinds, fraction (dict)")
-declare("bench_fault_fraction", "", "share of the run's samples inside bench-fault windows (bench/benchfaults.py)")
-declare("bench_fault_windows", "windows", "bench-fault windows found (plant late, stalls, telemetry lost, "
-        "supervisor behind)")
-
-# every metric `compute` produces, judged again on the samples outside the bench-fault windows
-# (bench/benchfaults.py): a plan picks that form by the name, e.g. tracking_rms_m_outside_bench_faults
-PER_SAMPLE = ("joined_rows", "duration_recorded_s", "tracking_rms_m", "tracking_max_m", "tracking_rms_after_transient_m",
-              "tracking_max_after_transient_m", "tracking_rms_lvdt_m", "control_effort_rms_rad_s", "saturation_time_s",
-              "samples_missing", "steady_state_rms_m", "steady_state_max_m", "plant_overrun_cycles",
-              *(n for n in METRICS if n.endswith(("_p50_us", "_p99_us", "_max_us"))))
-for _name in PER_SAMPLE:
-    _m = METRICS[_name]
-    declare(_name + OUTSIDE, _m.units, f"{_m.description}, on the samples outside bench-fault windows", _m.modes,
-            _m.needs)
+    return [METRICS[name].as_dict() for name in sorted(METRICS)]
 
 
 def _top(so_far: Any, v: np.ndarray) -> Any:
@@ -150,9 +69,6 @@ def steady_state(t: np.ndarray, e: np.ndarray, ref: np.ndarray) -> dict[str, flo
 class ChunkError(BenchError, ValueError):
     """A chunk given to `Accumulator.add` is not the next part of the joined telemetry."""
 
-
-PLATEAU_MIN = 20  # a plateau is a run of more than this many settled samples
-SETTLED = 1e-9  # |np.gradient(ref)| below this: the reference is settled
 
 
 class Plateaus:
@@ -227,6 +143,28 @@ class Plateaus:
         return {"steady_state_rms_m": float(np.sqrt(sq / count)), "steady_state_max_m": float(top)}
 
 
+class Edges:
+    """Which samples lie at least `window_s` after the latest reference edge: a sample where the reference moves
+    (|change| >= SETTLED) after resting more than PLATEAU_MIN samples. From chunks cut anywhere: it carries the
+    last reference, the rest so far and the latest edge's sample."""
+
+    def __init__(self, window_s: float, period: float) -> None:
+        self.window_s, self.period = window_s, period
+        self._ref: float | None = None
+        self._rest, self._edge_k = 0, -np.inf
+
+    def settled(self, k: np.ndarray, ref: np.ndarray) -> np.ndarray:
+        prev = np.concatenate([[ref[0] if self._ref is None else self._ref], ref[:-1]])
+        rest = np.abs(ref - prev) < SETTLED
+        idx = np.arange(ref.size)
+        moved = np.maximum.accumulate(np.where(rest, -1, idx))  # the latest moving row at or before each
+        run = np.where(moved >= 0, idx - moved, idx + 1 + self._rest)  # rows at rest ending at each (0: moving)
+        edge = ~rest & (np.concatenate([[self._rest], run[:-1]]) > PLATEAU_MIN)
+        latest = np.maximum.accumulate(np.concatenate([[self._edge_k], np.where(edge, k, -np.inf)]))[1:]
+        self._ref, self._rest, self._edge_k = float(ref[-1]), int(run[-1]), float(latest[-1])
+        return (k - latest) * self.period >= self.window_s
+
+
 class Accumulator:
     """`compute`'s metrics from the joined telemetry in chunks (`joined` of the whole run cut anywhere, empty or
     one row too), in memory bounded by the chunk plus fixed state (`Distribution`, `Plateaus`). Counts, maxima,
@@ -238,8 +176,9 @@ class Accumulator:
         self.period, self.transient_s, self.mode, self.omega_max = period, transient_s, mode, omega_max
         self.n, self._n_after, self._saturated, self._overruns = 0, 0, 0, 0
         self._k0, self._k_first, self._k_last, self._t_last = k_start, None, None, None
-        self._sq = dict.fromkeys(("e", "after", "lvdt", "u"), 0.0)  # sums of squares
-        self._max: dict[str, Any] = {"e": None, "after": None}
+        self._sq = dict.fromkeys(("e", "after", "settled", "lvdt", "u"), 0.0)  # sums of squares
+        self._max: dict[str, Any] = {"e": None, "after": None, "settled": None, "u": None}
+        self._edges, self._n_settled = Edges(transient_s, period), 0
         self._plateaus = Plateaus() if reference_kind == "square" else None
         timed = ("plant_lateness", "controller_lateness", "latency") if mode == "realtime" else ()
         self._dist = {name: Distribution(exact_values) for name in (*timed, "plant_compute", "controller_compute")}
@@ -267,8 +206,14 @@ class Accumulator:
             self._sq["after"] += np.sum(e[after] ** 2)
             self._max["after"] = _top(self._max["after"], e[after])
             self._sq["lvdt"] += np.sum((c[:, CC["y_lvdt"]] - c[:, CC["x_ref"]])[after] ** 2)
+        settled = after & self._edges.settled(k, c[:, CC["x_ref"]])
+        if settled.any():
+            self._n_settled += int(np.sum(settled))
+            self._sq["settled"] += np.sum(e[settled] ** 2)
+            self._max["settled"] = _top(self._max["settled"], e[settled])
         u = c[:, CC["motor_cmd"]]
         self._sq["u"] += np.sum(u * u)
+        self._max["u"] = _top(self._max["u"], u)
         self._saturated += int(np.sum(np.abs(u) >= self.omega_max * (1 - 1e-6)))
         if self._plateaus is not None:
             self._plateaus.add(c[:, CC["x_ref"]], e)
@@ -299,7 +244,16 @@ class Accumulator:
             why = (f"no joined sample after transient_s = {self.transient_s:g} s (recorded {m['duration_recorded_s']:g} s)")
             m[NOT_MEASURED_KEY] = dict.fromkeys(("tracking_rms_after_transient_m", "tracking_max_after_transient_m",
                                                  "tracking_rms_lvdt_m"), why)
+        if self._n_settled:
+            m["tracking_rms_settled_m"] = float(np.sqrt(self._sq["settled"] / self._n_settled))
+            m["tracking_max_settled_m"] = float(self._max["settled"])
+        else:
+            m.setdefault(NOT_MEASURED_KEY, {}).update(dict.fromkeys(
+                ("tracking_rms_settled_m", "tracking_max_settled_m"),
+                f"no joined sample at least transient_s = {self.transient_s:g} s after the start and after the "
+                "latest reference edge"))
         m["control_effort_rms_rad_s"] = float(np.sqrt(self._sq["u"] / self.n))
+        m["control_effort_max_rad_s"] = float(self._max["u"])
         m["saturation_time_s"] = float(self._saturated * self.period)
         m["samples_missing"] = int(self._k_last - self._k_first + 1 - self.n)
         if self._plateaus is not None:
@@ -309,3 +263,30 @@ class Accumulator:
             if name == "latency":  # compute's order of keys
                 m["plant_overrun_cycles"] = self._overruns
         return m
+
+
+# --- device checks (computed by bench/device_checks.py; judged by default in every run) ---
+# name -> (max, units, what it counts); the controller side always, the plant side when external
+DEVICE_LIMITS: dict[str, tuple[float, str, str]] = {
+    "controller_bad_e2e": (0, "frames", "commands failing the E2E check (CRC, counter 15, length)"),
+    "controller_counter_stuck": (0, "frames", "commands repeating the previous command's E2E alive counter"),
+    "controller_wrong_echo": (0, "frames", "commands whose EchoSample is not a sample the plant sent in the last 100"),
+    "controller_non_finite": (0, "frames", "commands with a non-finite SpeedCmd (the int32 indefinite on the bus)"),
+    "controller_out_of_range": (0, "frames", "commands with SpeedCmd beyond the DBC's +-200 rad/s"),
+    "controller_silent_s": (1.0, "s", "longest time the plant's LVDT frames went without a valid command"),
+    "plant_bad_e2e": (0, "frames", "plant frames (LVDT, status) failing the E2E check"),
+    "plant_counter_stuck": (0, "frames", "LVDT frames repeating the previous frame's E2E alive counter"),
+    "plant_sample_stuck": (0, "frames", "LVDT frames repeating a sample, beyond 3 lockstep re-sends with Repeat = 1"),
+    "plant_sample_jump": (0, "jumps", "LVDT sample counter skips while the E2E alive counter had no gap"),
+    "plant_non_finite": (0, "frames", "LVDT positions that are non-finite (the int32 indefinite on the bus)"),
+    "plant_out_of_range": (0, "frames", "LVDT positions beyond the DBC's +-0.1 m"),
+    "plant_silent_s": (1.0, "s", "longest gap between valid LVDT frames, or from the last one to the run's end"),
+    "plant_overrun_fraction": (0.01, "", "overruns the plant's EHA_PlantStatus reported, per sample of the run"),
+}
+for _name, (_max, _units, _desc) in DEVICE_LIMITS.items():
+    declare(_name, _units, _desc, how="one pass over the plant-side CAN log; frames in the plan's fault windows "
+            "(+100 samples) and in bench-fault windows left out", needs="" if _name.startswith("controller") else
+            "an external plant")
+declare("plant_overruns_reported", "cycles", "overruns the plant's EHA_PlantStatus frames reported during the run",
+        how="last minus first Overruns value on the bus")
+# --- end device checks ---

@@ -18,10 +18,9 @@ from typing import Any
 import msgspec
 
 from bench import faults as _faults  # noqa: F401  (registers the faults' metrics)
-from bench import names, placement, planschema, resources
+from bench import names, placement, plan_checks, planschema, resources
 from bench.criteria import Criterion
 from bench.errors import PlanError
-from bench.metrics import METRICS
 from controller_target.config import ControllerConfig
 from controller_target.config import from_dict as controller_from_dict
 from controller_target.errors import ControllerError
@@ -148,9 +147,10 @@ def from_dict(data: dict[str, Any], source: str = "<plan>") -> Plan:
         raise PlanError(f"transport: {exc}") from exc
     plant = PlantSection(**msgspec.structs.asdict(t.plant))
     try:
-        plant.params()
+        params = plant.params()
     except PlantError as exc:
         raise PlanError(f"plant: {exc}") from exc
+    plan_checks.check_preset(t.controller)
     try:
         config = controller_from_dict(dict(t.controller))
     except ControllerError as exc:
@@ -161,6 +161,9 @@ def from_dict(data: dict[str, Any], source: str = "<plan>") -> Plan:
             f"LVDT frame), got {plant.io_hz:g}"
         )
     _check_references(t.reference, t.demand)
+    for where, spec in (("reference", t.reference), ("demand", t.demand)):
+        if spec:
+            plan_checks.check_reference(spec, where, params, config)
     if t.external and transport.parse(t.transport).kind == "virtual":
         raise PlanError("transport: expected a bus a real device can be on (socketcan, can:..., isolated) "
                         f"with external = {t.external!r}, got {t.transport!r}")
@@ -173,11 +176,8 @@ def from_dict(data: dict[str, Any], source: str = "<plan>") -> Plan:
             raise PlanError(f"events[{i}].at_s: expected within the run (< duration_s {t.duration_s:g} s), "
                             f"got sample {ev.sample}")
         events.append(given)
-    criteria = tuple(Criterion(**msgspec.structs.asdict(c)) for c in t.criteria)
-    for i, c in enumerate(criteria):
-        if c.metric not in METRICS:
-            raise PlanError(f"criteria[{i}].metric: expected a declared metric (bench/metrics.py, bench/faults.py), "
-                            f"got {c.metric!r}; known: {', '.join(sorted(METRICS))}")
+    criteria = tuple(plan_checks.check_criterion(Criterion(**msgspec.structs.asdict(c)), f"criteria[{i}]", t.mode)
+                     for i, c in enumerate(t.criteria))
     names.check(t.name, "name")  # it becomes the run folder's name
     for node in placement.NODES:  # the lists' syntax here; whether this machine has the CPUs, at run time
         placement.parse(getattr(t.cpus, node), f"cpus.{node}")

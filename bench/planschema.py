@@ -17,31 +17,37 @@ from bench import benchfaults
 from bench.errors import PlanError
 
 
+def _text(description: str) -> Any:
+    return Annotated[str, Meta(description=description)]
+
+
 class PlantTable(msgspec.Struct, forbid_unknown_fields=True, kw_only=True, frozen=True):
-    preset: str = "seed-table1"
-    perturbation: dict[str, float] = {}
-    io_hz: Annotated[float, Meta(ge=1.0, le=20000.0, description="I/O rate, Hz")] = 1000.0
+    preset: _text("the plant's parameter preset: a shipped name or a .toml file of parameters") = "seed-table1"
+    perturbation: Annotated[dict[str, float], Meta(description="factors on the preset's parameters by name")] = {}
+    io_hz: Annotated[float, Meta(ge=1.0, le=20000.0, description="I/O rate: LVDT frames and controller steps, Hz")] = 1000.0
     substeps: Annotated[int, Meta(ge=1, le=1000, description="RK4 substeps per I/O period")] = 10
-    speed_hz: Annotated[float, Meta(ge=0.0, le=20000.0)] = 100.0
-    pressure_hz: Annotated[float, Meta(ge=0.0, le=20000.0)] = 100.0
-    status_hz: Annotated[float, Meta(ge=0.0, le=1000.0)] = 10.0
+    speed_hz: Annotated[float, Meta(ge=0.0, le=20000.0, description="EHA_MotorSpeed frame rate, Hz; 0 = off")] = 100.0
+    pressure_hz: Annotated[float, Meta(ge=0.0, le=20000.0, description="EHA_Pressures frame rate, Hz; 0 = off")] = 100.0
+    status_hz: Annotated[float, Meta(ge=0.0, le=1000.0, description="EHA_PlantStatus frame rate, Hz; 0 = off")] = 10.0
     watchdog_s: Annotated[float, Meta(ge=1e-3, le=10.0, description="command watchdog timeout, s")] = 0.05
 
 
 class EventTable(msgspec.Struct, forbid_unknown_fields=True, kw_only=True, omit_defaults=True):
-    target: str
-    action: str
-    at_s: Annotated[float, Meta(ge=0.0)] | None = None
-    at_sample: Annotated[int, Meta(ge=0)] | None = None
-    name: str = ""
-    value: float = 0.0
-    duration_s: Annotated[float, Meta(ge=0.0)] = 0.0
-    description: str = ""
-    frame: str = ""
-    direction: str = "both"
-    jitter_s: Annotated[float, Meta(ge=0.0)] = 0.0
-    burst: Annotated[int, Meta(ge=1)] = 1
-    frame_id: int = 0
+    """A scheduled event: a fault, its clearing, a parameter change or a kill, at a time of the run."""
+
+    target: _text("plant, controller or bus")
+    action: _text("fault, clear, set_param or kill (the bench SIGKILLs the target)")
+    at_s: Annotated[float, Meta(ge=0.0, description="when, s from the run's start (or at_sample)")] | None = None
+    at_sample: Annotated[int, Meta(ge=0, description="when, as a sample of the run (or at_s)")] | None = None
+    name: _text("the fault's or the parameter's name") = ""
+    value: Annotated[float, Meta(description="the fault's or the parameter's value")] = 0.0
+    duration_s: Annotated[float, Meta(ge=0.0, description="how long the fault lasts, s; 0 = until cleared")] = 0.0
+    description: _text("free text for the report") = ""
+    frame: _text("a bus fault's frame: a frame name of the DBC") = ""
+    direction: _text("a bus fault's direction: both, or one side's frames") = "both"
+    jitter_s: Annotated[float, Meta(ge=0.0, description="a bus delay's jitter, s")] = 0.0
+    burst: Annotated[int, Meta(ge=1, description="frames per burst of a bus fault")] = 1
+    frame_id: Annotated[int, Meta(description="a flood's CAN identifier")] = 0
 
     def __post_init__(self) -> None:
         if (self.at_s is None) == (self.at_sample is None):
@@ -49,12 +55,13 @@ class EventTable(msgspec.Struct, forbid_unknown_fields=True, kw_only=True, omit_
 
 
 class CriterionTable(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
-    metric: str
-    min: float | None = None
-    max: float | None = None
-    marginal: Annotated[float, Meta(ge=0.0)] = 0.0
-    units: str = ""
-    description: str = ""
+    metric: _text("a declared metric (hil-bench metrics); one the plan's mode produces")
+    min: Annotated[float, Meta(description="lower limit, in the metric's unit")] | None = None
+    max: Annotated[float, Meta(description="upper limit, in the metric's unit")] | None = None
+    marginal: Annotated[float, Meta(ge=0.0, description="band beyond each limit where the outcome is MARGINAL "
+                                    "(passes, flagged), in the metric's unit")] = 0.0
+    units: _text("the metric's declared unit, or empty (it is filled in); any other unit is refused") = ""
+    description: _text("free text for the report") = ""
 
     def __post_init__(self) -> None:
         if self.min is None and self.max is None:
@@ -68,7 +75,7 @@ STOP_GRACE_S = 5.0  # a child writes its report in well under a second on a host
 
 class RealtimeTable(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     fifo: Annotated[int, Meta(ge=0, le=99, description="SCHED_FIFO priority, 0 = off")] = 0
-    mlock: bool = False
+    mlock: Annotated[bool, Meta(description="lock the nodes' memory (mlockall)")] = False
     spin_us: Annotated[int, Meta(ge=0, le=100_000, description="lockstep under SCHED_FIFO: the plant and the "
                                  "controller poll the bus this long before sleeping; 0 = off; unset = the "
                                  "nodes' default; off where the gateway or a streamed demand is on the "
@@ -78,10 +85,11 @@ class RealtimeTable(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
 class CpusTable(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     """CPU placement of the node processes (bench/placement.py): taskset lists, "" = not pinned."""
 
-    placement: Literal["auto", "off"] = "auto"
-    plant: str = ""
-    controller: str = ""
-    gateway: str = ""
+    placement: Annotated[Literal["auto", "off"], Meta(description="auto: the bench places the nodes on CPUs of "
+                         "their own where it can; off: not pinned")] = "auto"
+    plant: _text("the plant's CPUs, a taskset list such as \"2\" or \"2-3\"") = ""
+    controller: _text("the controller's CPUs, a taskset list") = ""
+    gateway: _text("the gateway's CPUs, a taskset list") = ""
 
 
 class BenchFaultsTable(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
@@ -96,22 +104,26 @@ class BenchFaultsTable(msgspec.Struct, forbid_unknown_fields=True, kw_only=True)
 
 
 class PlanTable(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
-    name: str
+    name: _text("the plan's name; the run folder is named after it")
     duration_s: Annotated[float, Meta(gt=0.0, le=86400.0, description="run length, s (at most a day)")]
-    description: str = ""
-    mode: Literal["realtime", "lockstep"] = "lockstep"
-    transport: str = "auto"
-    seed: int = 0
-    transient_s: Annotated[float, Meta(ge=0.0, description="metrics *_after_transient skip this start")] = 2.0
+    description: _text("free text for the report") = ""
+    mode: Annotated[Literal["realtime", "lockstep"], Meta(description="lockstep: the plant waits for each answer "
+                    "(deterministic, any speed); realtime: the plant keeps its own clock")] = "lockstep"
+    transport: _text("the bus: auto, virtual, isolated, socketcan:IFACE, can:INTERFACE:CHANNEL, with ,KEY=VALUE "
+                     "options") = "auto"
+    seed: Annotated[int, Meta(description="seed of the sensors' noise")] = 0
+    transient_s: Annotated[float, Meta(ge=0.0, description="metrics *_after_transient skip this start, s; *_settled "
+                                       "skip it after every reference edge too")] = 2.0
     timeout_s: Annotated[float, Meta(ge=0.0, description="wall-clock limit; 0 = from the duration")] = 0.0
     plant: PlantTable = msgspec.field(default_factory=PlantTable)
     controller: dict[str, Any] = {}  # checked by controller_target.config (its own field paths)
     reference: dict[str, Any] = msgspec.field(default_factory=lambda: {"kind": "seed"})  # controller_target.references
     demand: dict[str, Any] = {}
-    criteria: list[CriterionTable] = []
-    events: list[EventTable] = []
-    external: Literal["controller", "plant", ""] = ""
-    gateway: bool = False
+    criteria: Annotated[list[CriterionTable], Meta(description="what the run must meet")] = []
+    events: Annotated[list[EventTable], Meta(description="scheduled faults and changes")] = []
+    external: Annotated[Literal["controller", "plant", ""], Meta(description="the side that is a real device on "
+                        "the bus; the bench starts only the other")] = ""
+    gateway: Annotated[bool, Meta(description="put the bench's gateway in the path without bus faults")] = False
     realtime: RealtimeTable = msgspec.field(default_factory=RealtimeTable)
     cpus: CpusTable = msgspec.field(default_factory=CpusTable)
     bench_faults: BenchFaultsTable = msgspec.field(default_factory=BenchFaultsTable)
@@ -141,7 +153,39 @@ def convert(data: Any, source: str) -> PlanTable:
 
 
 def json_schema() -> dict[str, Any]:
-    return msgspec.json.schema(PlanTable)
+    """The JSON Schema of a plan, every table typed: the open tables (controller, reference, demand,
+    perturbation) from bench/planfields.py, metric names and presets from their registries; each
+    property with its description, default and "x-unit"."""
+    from bench import metrics, planfields
+    from plant_emulator.params import preset_names
+
+    schema = msgspec.json.schema(PlanTable)
+    defs = schema["$defs"]
+    defs.update(planfields.reference_schema())
+    defs["Controller"], defs["Perturbation"] = planfields.controller_schema(), planfields.perturbation_schema()
+    top = defs["PlanTable"]["properties"]
+    top["controller"] = {"$ref": "#/$defs/Controller"}
+    top["reference"] = {"$ref": "#/$defs/Reference", "default": {"kind": "seed"}}
+    top["demand"] = {"$ref": "#/$defs/Reference", "description": "the reference the bench streams when "
+                     "reference.kind = \"stream\" (any kind but stream)"}
+    defs["PlantTable"]["properties"]["perturbation"] = {"$ref": "#/$defs/Perturbation"}
+    defs["PlantTable"]["properties"]["preset"] = {
+        "anyOf": [{"enum": preset_names()}, {"type": "string", "pattern": "\\.toml$"}], "default": "seed-table1",
+        "description": "the plant's parameter preset: a shipped name or a .toml file of parameters"}
+    judgeable = sorted(m["name"] for m in metrics.catalog() if m["judgeable"])
+    defs["CriterionTable"]["properties"]["metric"]["enum"] = judgeable
+    for table in defs.values():
+        for name, prop in table.get("properties", {}).items():
+            described = [a for a in prop.get("anyOf", ()) if "description" in a]  # an optional's meaning
+            if described and "description" not in prop:
+                prop["description"] = described[0].pop("description")
+            unit = next((u for end, u in _UNIT_SUFFIXES if name.endswith(end)), None)
+            if unit and "x-unit" not in prop and "$ref" not in prop:
+                prop["x-unit"] = unit
+    return schema
+
+
+_UNIT_SUFFIXES = (("_hz", "Hz"), ("_s", "s"), ("_us", "us"), ("_m", "m"))
 
 
 # --- msgspec's messages in the plan's words ---

@@ -44,7 +44,8 @@ def _steady_before(e, ref):
 
 
 def _before(plant, ctrl, period, transient_s, mode, omega_max, reference_kind, k_start=None):
-    """bench.metrics.compute as it was before the Accumulator (commit ecf0661), verbatim."""
+    """bench.metrics.compute as it was before the Accumulator (commit ecf0661), verbatim, with the metrics added
+    since (the peak command, the tracking error settled after every reference edge) written out sample by sample."""
     def pct(values, prefix):
         if values.size == 0:
             return {}
@@ -74,8 +75,18 @@ def _before(plant, ctrl, period, transient_s, mode, omega_max, reference_kind, k
         why = (f"no joined sample after transient_s = {transient_s:g} s (recorded {m['duration_recorded_s']:g} s)")
         m[NOT_MEASURED_KEY] = dict.fromkeys(("tracking_rms_after_transient_m", "tracking_max_after_transient_m",
                                              "tracking_rms_lvdt_m"), why)
+    settled = after & _settled_before(k, c[:, CC["x_ref"]], period, transient_s)
+    if settled.any():
+        m["tracking_rms_settled_m"] = float(np.sqrt(np.mean(e[settled] ** 2)))
+        m["tracking_max_settled_m"] = float(np.max(np.abs(e[settled])))
+    else:
+        m.setdefault(NOT_MEASURED_KEY, {}).update(dict.fromkeys(
+            ("tracking_rms_settled_m", "tracking_max_settled_m"),
+            f"no joined sample at least transient_s = {transient_s:g} s after the start and after the latest "
+            "reference edge"))
     u = c[:, CC["motor_cmd"]]
     m["control_effort_rms_rad_s"] = float(np.sqrt(np.mean(u * u)))
+    m["control_effort_max_rad_s"] = float(np.max(np.abs(u)))
     m["saturation_time_s"] = float(np.sum(np.abs(u) >= omega_max * (1 - 1e-6)) * period)
     m["samples_missing"] = int(k[-1] - k[0] + 1 - k.size)
     if reference_kind == "square":
@@ -89,6 +100,18 @@ def _before(plant, ctrl, period, transient_s, mode, omega_max, reference_kind, k
     m.update(pct(p[:, PC["compute_us"]], "plant_compute"))
     m.update(pct(c[:, CC["compute_us"]], "controller_compute"))
     return m
+
+
+def _settled_before(k: np.ndarray, ref: np.ndarray, period: float, window_s: float) -> np.ndarray:
+    """Rows at least window_s after the latest edge: a move (>= 1e-9 m) after more than 20 rows at rest."""
+    edge_k, rest, out = -np.inf, 0, np.zeros(k.size, dtype=bool)
+    for i in range(k.size):
+        if i > 0 and abs(ref[i] - ref[i - 1]) >= 1e-9:
+            edge_k, rest = (k[i] if rest > 20 else edge_k), 0
+        else:
+            rest += 1
+        out[i] = (k[i] - edge_k) * period >= window_s
+    return out
 
 
 def reference(rng: np.random.Generator, k: np.ndarray, kind: str) -> np.ndarray:
