@@ -1,0 +1,272 @@
+"""The example controller board in C (examples/c-controller): built with its Makefile under
+-Werror, its pure parts run through `--self-test` and checked with someone else's implementations
+(cantools for the frames, autosar-e2e for P01, the project's own BSC kernel for the law), and, in
+the SocketCAN lane, the board on vcan0 against the plant emulator: a PASS, and one run per fault
+switch that the bench must not pass.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import cantools
+import numpy as np
+import pytest
+
+from protocols.codec import DBC_PATH
+
+p01 = pytest.importorskip("e2e.p01", reason="autosar-e2e is a dev dependency (pip install -e .[dev])")
+
+ROOT = Path(__file__).resolve().parent.parent
+BOARD_DIR = ROOT / "examples" / "c-controller"
+BOARD_BIN = BOARD_DIR / "build" / "eha-controller"  # where `make -C examples/c-controller` puts it
+needs_gcc = pytest.mark.skipif(shutil.which("gcc") is None or shutil.which("make") is None,
+                               reason="needs gcc and make (.ci/run installs gcc)")
+DB = cantools.database.load_file(str(DBC_PATH))
+CMD, LVDT, STATUS = (DB.get_message_by_name(n) for n in ("EHA_MotorSpeedCmd", "EHA_LVDT", "EHA_ControllerStatus"))
+DEMAND, BENCH = DB.get_message_by_name("EHA_PositionDemand"), DB.get_message_by_name("EHA_BenchCommand")
+ARM, DISARM, ESTOP = 1, 0, 2  # EHA_BenchCommand.Command's VAL_
+ALL, CONTROLLER, PLANT = 0, 1, 2  # EHA_BenchCommand.Target's VAL_
+
+
+def make_board(build: Path | None = None) -> subprocess.CompletedProcess[str]:
+    """`make` in the board's folder with the venv's Python for cantools; BUILD elsewhere if given."""
+    args = ["make", "-C", str(BOARD_DIR), f"PYTHON={sys.executable}"] + ([f"BUILD={build}"] if build else [])
+    return subprocess.run(args, capture_output=True, text=True, timeout=300)
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, subprocess.CompletedProcess[str]]:
+    if shutil.which("gcc") is None or shutil.which("make") is None:
+        pytest.skip("needs gcc and make (.ci/run installs gcc)")
+    build = tmp_path_factory.mktemp("c_board")
+    return build / "eha-controller", make_board(build)
+
+
+@pytest.fixture(scope="module")
+def exe(built: tuple[Path, subprocess.CompletedProcess[str]]) -> Path:
+    path, made = built
+    assert made.returncode == 0, made.stdout + made.stderr
+    return path
+
+
+# --- frames as another implementation makes them: cantools packs, autosar-e2e protects ---
+
+def frame(msg: cantools.database.Message, counter: int, **signals: float) -> bytes:
+    values = {s.name: 0 for s in msg.signals} | signals | {"E2E_Counter": counter % 15}
+    data = bytearray(msg.encode(values, scaling=True, strict=False))
+    p01.e2e_p01_protect(data, msg.frame_id, data_id_mode=p01.E2E_P01_DATAID_BOTH, length=8, increment_counter=False)
+    return bytes(data)
+
+
+def rx(t: float, msg: cantools.database.Message, data: bytes) -> str:
+    return f"RX {t!r} {msg.frame_id:03X} {data.hex().upper()}"
+
+
+def lvdt(t: float, sample: int, position: float = 0.0, counter: int | None = None, repeat: int = 0) -> str:
+    return rx(t, LVDT, frame(LVDT, sample if counter is None else counter, Sample=sample, Position=position,
+                             SensorOK=1, Repeat=repeat))
+
+
+def demand(t: float, sample: int, value: float) -> str:
+    return rx(t, DEMAND, frame(DEMAND, sample, Sample=sample, Demand=value))
+
+
+def bench(t: float, command: int, sequence: int, target: int = CONTROLLER, counter: int = 0) -> list[str]:
+    """One bench command as the bench sends it: three copies, one Sequence, fresh alive counters."""
+    return [rx(t + 0.01 * i, BENCH, frame(BENCH, counter + i, Command=command, Target=target, Sequence=sequence))
+            for i in range(3)]
+
+
+def run_board(exe: Path, lines: list[str], *flags: str) -> tuple[list[tuple[int, bytes]], dict]:
+    """--self-test frames: the frames the board sent, and its counters."""
+    r = subprocess.run([str(exe), "--self-test", "frames", *flags], input="\n".join(lines) + "\n",
+                       capture_output=True, text=True, timeout=30)
+    assert r.returncode == 0, r.stderr
+    *tx, report = r.stdout.splitlines()
+    out = [(int(i, 16), bytes.fromhex(h)) for _, i, h in (line.split() for line in tx)]
+    return out, json.loads(report)
+
+
+def commands(sent: list[tuple[int, bytes]], check_e2e: bool = True) -> list[dict]:
+    got = []
+    for fid, data in sent:
+        if fid == CMD.frame_id:
+            if check_e2e:
+                assert p01.e2e_p01_check(bytearray(data), fid, length=8), data.hex()
+            got.append(DB.decode_message(fid, data, decode_choices=False) | {"_counter": data[1] & 0x0F})
+    return got
+
+
+def statuses(sent: list[tuple[int, bytes]]) -> list[dict]:
+    out = []
+    for fid, data in sent:
+        if fid == STATUS.frame_id:
+            assert p01.e2e_p01_check(bytearray(data), fid, length=8), data.hex()
+            out.append(DB.decode_message(fid, data, decode_choices=False))
+    return out
+
+
+# --- the normal suite ---
+
+@needs_gcc
+def test_make_builds_the_board_with_no_warning(built):
+    """-std=c99 -Wall -Wextra -Werror -pedantic on the board and on cantools' generated codec."""
+    path, made = built
+    assert made.returncode == 0, made.stdout + made.stderr
+    assert "warning" not in (made.stdout + made.stderr).lower(), made.stderr
+    assert "-Werror" in made.stdout and "-std=c99" in made.stdout  # the flags a build cannot drop
+    assert path.is_file() and os.access(path, os.X_OK)
+    assert (path.parent / "eha.c").is_file()  # generated at build time, into the build folder
+
+
+@needs_gcc
+def test_each_lvdt_is_answered_echoing_its_sample_with_p01_and_a_status(exe):
+    lines = [lvdt(0.001 * k, k, 0.001) for k in range(5)] + ["TICK 0.02", "TICK 0.2"]
+    sent, report = run_board(exe, lines, "--armed-at-start")
+    cmds = commands(sent)
+    assert [c["EchoSample"] for c in cmds[:5]] == list(range(5))
+    assert [c["_counter"] for c in cmds] == list(range(6))  # its own alive counter, +1 per frame
+    assert all(c["Enable"] == 1 and c["SpeedCmd"] < 0 for c in cmds[:5])  # 1 mm out, demand 0: back toward it
+    # no LVDT for 50 ms (5 periods, at least 50 ms): one zero command echoing the last sample
+    assert (cmds[5]["EchoSample"], cmds[5]["Enable"], cmds[5]["SpeedCmd"]) == (4, 0, 0)
+    before, after = statuses(sent)
+    assert (before["Armed"], before["Reason"], before["ControllerType"], before["Mode"]) == (1, 0, 3, 1)  # PID, Running
+    assert (after["Armed"], after["Reason"], after["Rejected"], after["EStop"]) == (1, 1, 0, 0)  # LvdtTimeout
+    assert report["samples"] == 5 and report["rx"]["EHA_LVDT"]["accepted"] == 5
+
+
+@needs_gcc
+def test_the_board_obeys_the_bench_command_arm_disarm_and_a_latched_estop(exe):
+    t = iter(0.05 * i for i in range(200))
+    lines = [lvdt(next(t), 0, 0.001), "TICK 0.01"]                      # not armed: Enable 0, SpeedCmd 0
+    lines += [*bench(next(t), ARM, 7, counter=0), lvdt(next(t), 1, 0.001)]  # three copies: armed once
+    lines += [*bench(next(t), DISARM, 8, target=PLANT, counter=3), lvdt(next(t), 2, 0.001)]  # the plant's: ignored
+    lines += [*bench(next(t), DISARM, 9, target=ALL, counter=6), lvdt(next(t), 3, 0.001), f"TICK {next(t)!r}"]
+    lines += bench(next(t), ESTOP, 10, counter=9) + bench(next(t), ARM, 11, counter=12)  # Arm refused after EStop
+    lines += [lvdt(next(t), 4, 0.001), f"TICK {next(t)!r}"]
+    sent, report = run_board(exe, lines)
+    cmds = commands(sent)
+    assert [c["EchoSample"] for c in cmds] == [0, 1, 2, 3, 4]
+    assert [c["Enable"] for c in cmds] == [0, 1, 1, 0, 0]
+    assert cmds[0]["SpeedCmd"] == 0 and cmds[3]["SpeedCmd"] == 0 and cmds[4]["SpeedCmd"] == 0
+    first, disarmed, stopped = statuses(sent)
+    assert (first["Armed"], first["Reason"]) == (0, 5)  # Disarmed
+    assert (disarmed["Armed"], disarmed["Reason"], disarmed["EStop"]) == (0, 5, 0)
+    assert (stopped["Armed"], stopped["Reason"], stopped["EStop"], stopped["Mode"]) == (0, 4, 1, 3)  # EStop, Fault
+    assert report["estop"] is True and report["rx"]["EHA_BenchCommand"]["accepted"] == 15
+
+
+@needs_gcc
+def test_a_lockstep_resend_is_answered_with_the_command_already_computed(exe):
+    """Repeat = 1, the same sample, the next alive counter: the same signals again (3 times at most)."""
+    lines = [demand(0.0, k, 1e-4) for k in range(20)] + [lvdt(0.001, 0), lvdt(0.002, 1)]
+    lines += [lvdt(0.003 + 0.5 * i, 1, counter=2 + i, repeat=1) for i in range(4)]  # the fourth is one too many
+    lines += [lvdt(2.1, 2, counter=6)]
+    sent, report = run_board(exe, lines, "--armed-at-start")
+    cmds = commands(sent)
+    assert [c["EchoSample"] for c in cmds] == [0, 1, 1, 1, 1, 2]
+    answer = cmds[1]
+    assert 0 < answer["SpeedCmd"] < 178  # towards the 0.1 mm demand, unsaturated
+    for again in cmds[2:5]:
+        assert (again["SpeedCmd"], again["Enable"]) == (answer["SpeedCmd"], answer["Enable"])
+    assert [c["_counter"] for c in cmds] == list(range(6))  # each re-sent answer with its next counter
+    assert cmds[5]["SpeedCmd"] != answer["SpeedCmd"]  # the next sample is computed anew
+    st = report["rx"]["EHA_LVDT"]
+    assert (st["repeated"], st["duplicate"], st["accepted"]) == (3, 1, 3)
+    assert report["answers_repeated"] == 3
+
+
+@needs_gcc
+def test_frames_failing_e2e_or_the_dbc_range_are_not_acted_on_and_are_counted_in_status(exe):
+    bad_crc = bytearray(frame(LVDT, 1, Sample=1, Position=0.001, SensorOK=1))
+    bad_crc[0] ^= 0x5A
+    lines = [lvdt(0.001, 0), rx(0.002, LVDT, bytes(bad_crc)),
+             lvdt(0.003, 1, 0.5),            # 0.5 m: beyond the DBC's +-0.1 m
+             lvdt(0.004, 0, counter=3),      # sample 0 again, no Repeat: a duplicate
+             lvdt(0.005, 1, counter=4), "TICK 0.02"]
+    sent, report = run_board(exe, lines, "--armed-at-start")
+    assert [c["EchoSample"] for c in commands(sent)] == [0, 1]
+    assert statuses(sent)[-1]["Rejected"] == 3
+    st = report["rx"]["EHA_LVDT"]
+    assert (st["bad_crc"], st["out_of_range"], st["duplicate"], st["accepted"]) == (1, 1, 1, 2)
+    assert report["rejected"] == 3
+
+
+@needs_gcc
+@pytest.mark.parametrize(("law", "rate"), [("pid", "1000"), ("bsc", "10000")])
+def test_the_board_follows_the_streamed_demand_and_holds_zero_without_one(exe, law, rate):
+    """Positive speed moves the piston positive (plant_emulator/MODEL.md): a demand above the piston
+    gives a positive command; with no demand streamed the board holds 0 and commands nothing."""
+    lvdts = [lvdt(0.001 * k, k) for k in range(10)]
+    streamed, _ = run_board(exe, [demand(0.0, k, 0.002) for k in range(30)] + lvdts, "--armed-at-start",
+                            "--law", law, "--rate-hz", rate)
+    held, _ = run_board(exe, lvdts, "--armed-at-start", "--law", law, "--rate-hz", rate)
+    assert all(c["SpeedCmd"] > 0 for c in commands(streamed)), commands(streamed)
+    assert all(c["SpeedCmd"] == 0 for c in commands(held))
+
+
+@needs_gcc
+@pytest.mark.parametrize("fault", ["bad-crc", "wrong-echo", "silent-after=0.005"])
+def test_each_fault_switch_breaks_exactly_its_clause(exe, fault):
+    lines = [lvdt(0.001 * k, k, 0.001) for k in range(10)] + ["TICK 0.5"]
+    sent, report = run_board(exe, lines, "--armed-at-start", "--fault", fault, "--lvdt-timeout-s", "0")
+    cmds = commands(sent, check_e2e=False)
+    ok = [p01.e2e_p01_check(bytearray(d), f, length=8) for f, d in sent if f == CMD.frame_id]
+    if fault == "bad-crc":
+        assert len(cmds) == 10 and not any(ok)  # every command, and only the commands
+        assert statuses(sent)
+        assert [c["EchoSample"] for c in cmds] == list(range(10))
+    elif fault == "wrong-echo":
+        assert all(ok) and len(cmds) == 10
+        assert all(c["EchoSample"] != k for k, c in enumerate(cmds))
+    else:  # 5 ms at 1 kHz: five samples answered, then nothing at all, no status either
+        assert all(ok) and [c["EchoSample"] for c in cmds] == list(range(5))
+        assert not statuses(sent) and report["silent"] is True and report["samples"] == 10
+
+
+@needs_gcc
+def test_the_c_bsc_steps_as_the_projects_kernel(exe):
+    """The chapter's BSC (eq. 31) on the Kalman estimator, Table 2's gains at 10 kHz: the C law and
+    controller_target.laws' reference path, step by step on the same inputs."""
+    from controller_target import laws
+    from controller_target.config import ControllerConfig
+
+    cfg = ControllerConfig(kind="bsc", rate_hz=10000.0, k1=50.0, k2=40.0, k3=50.0, est_q_d=1e14)
+    p, g = cfg.params_array(), cfg.gains_array()
+    st, internals = np.zeros(laws.N_STATE), np.zeros(laws.N_INTERNALS)
+    rows, expected = [], []
+    for k in range(400):
+        t = k * cfg.period
+        y = 1e-8 * round(0.002 * math.sin(40 * t) / 1e-8)  # on the LVDT's grid
+        w = 0.25 * math.pi
+        ref = np.array([0.01 * math.sin(w * t), 0.01 * w * math.cos(w * t), -0.01 * w * w * math.sin(w * t),
+                        -0.01 * w**3 * math.cos(w * t)])
+        rows.append(" ".join(repr(float(v)) for v in (y, *ref)))
+        expected.append(laws.PY.step(st, p, g, y, ref, internals))
+    r = subprocess.run([str(exe), "--self-test", "law", "--law", "bsc", "--rate-hz", "10000"],
+                       input="\n".join(rows) + "\n", capture_output=True, text=True, timeout=30)
+    assert r.returncode == 0, r.stderr
+    head, *out = r.stdout.splitlines()
+    assert [float(v) for v in head.split()[1:]] == pytest.approx(list(g[20:24]), rel=1e-9)  # the Kalman gain
+    got = np.array([float(v) for v in out])
+    assert got.shape == (400,) and np.max(np.abs(expected)) > 1.0  # the law did work
+    assert np.max(np.abs(got - np.array(expected))) < 1e-6
+
+
+@needs_gcc
+@pytest.mark.parametrize(("args", "expected"), [
+    (["--fault", "loud"], "--fault: expected none, bad-crc, silent-after=S (S >= 0) or wrong-echo, got loud"),
+    (["--law", "lqr", "--iface", "vcan0"], "--law: expected bsc or pid, got lqr"),
+    (["--rate-hz", "0", "--iface", "vcan0"], "--rate-hz: expected a rate > 0, got 0"),
+    ([], "--iface: expected a SocketCAN interface such as vcan0, got nothing"),
+])
+def test_a_bad_command_line_names_what_was_expected_and_what_came(exe, args, expected):
+    r = subprocess.run([str(exe), *args], capture_output=True, text=True, timeout=30)
+    assert r.returncode == 2 and expected in r.stderr, r.stderr
