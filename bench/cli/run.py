@@ -8,10 +8,14 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from bench import plan as plan_mod
 from bench.cli import _realtime
 from bench.cli.show import print_summary
+
+if TYPE_CHECKING:
+    from protocols.transport import TransportSpec
 
 DEFAULT_RUNS = Path("runs")
 
@@ -39,6 +43,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     config.add_bus_arguments(p)
 
 
+def shown(spec: TransportSpec) -> str:
+    """The transport as the session will use it: a bus the session makes private gets its own port or channel
+    there (the run line and bus.json say which), so it is not named here."""
+    if spec.private(0, "-") == spec:
+        return str(spec)
+    return f"{spec.kind} ({'a port' if spec.kind == 'isolated' else 'a channel'} of its own for this run)"
+
+
 def run(args: argparse.Namespace) -> int:
     from bench.cli._transport import enter
     from protocols.transport import config
@@ -54,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"hil-bench: {said}")
     from bench.session import Session
 
-    print(f"hil-bench: plan {plan.name}: {plan.mode}, {plan.duration_s:g} s, transport {spec} ({why})")
+    print(f"hil-bench: plan {plan.name}: {plan.mode}, {plan.duration_s:g} s, transport {shown(spec)} ({why})")
     from bench.session import outputs
 
     record = Session(plan, args.runs_dir, progress=not args.quiet, live=args.live,
