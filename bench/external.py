@@ -96,11 +96,11 @@ def rebuild(run_dir: Path, plan: Plan, side: str, keep: tuple[float, float] | No
     (run_dir/telemetry_<side>.npy), only samples in [keep[0], keep[1]) if given; its rows."""
     with tempfile.TemporaryDirectory(dir=run_dir, prefix=".bus-") as tmp:
         bus = bus_tables(run_dir, Path(tmp))
-        if bus.rows("lvdt") == 0:
-            raise BenchError(f"{run_dir}: external {side}: no valid EHA_LVDT frame in the bus log")
+        out = tt.TableWriter(run_dir / tt.FILES[side], len(CTRL_COLUMNS if side == "controller" else PLANT_COLUMNS))
+        if bus.rows("lvdt") == 0:  # nothing valid on the bus: an empty table; bench/device_checks.py says why
+            return out.close()
         k0 = int(bus.read("lvdt", 0, 1)[0, 0])
         ref = _ReferenceCursor(plan, k0) if side == "controller" else None
-        out = tt.TableWriter(run_dir / tt.FILES[side], len(CTRL_COLUMNS if side == "controller" else PLANT_COLUMNS))
         try:
             for lvdt in bus.chunks("lvdt", rows=BUS_CHUNK_ROWS):
                 rows = _side_rows(side, lvdt, bus.between("command", lvdt[0, 0], lvdt[-1, 0]), ref)

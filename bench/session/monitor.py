@@ -19,6 +19,7 @@ from bench.session.ending import Ending
 from protocols.telemetry import PLANT as PC
 
 RSS_EVERY_S = 5.0  # resident memory of every process, sampled for soak runs
+STALL_S = 3.0  # an external plant: no new controller sample this long ends the run (the device stopped)
 LIVE_FAULT_EVENTS = 200  # bench faults logged as run events as they happen (the 60-minute soak saw 4,025)
 
 
@@ -84,6 +85,7 @@ class Monitor:
         done_k = 0
         kills = sorted((e for e in plan.scheduled_events() if e.action == "kill"), key=lambda e: e.sample)
         k_first: int | None = None
+        t_moved = t0
         while True:
             t_tick = time.monotonic() + 0.2
             time.sleep(0.2)
@@ -105,11 +107,16 @@ class Monitor:
                 ev = kills.pop(0)
                 ch.kill(ev.target, ev.sample)
             ch.reap()
+            if progress_rows is not None and progress_rows.size:
+                t_moved = now
             if plan.external == "plant":  # the real rig never ends: the controller's samples tell the duration
                 if done_k >= n_total:
                     if self.progress:
                         _progress(n_total, n_total, now - t0, end=True)
                     return None
+                if now - t_moved > STALL_S:  # the rig stopped (or never came): the verdict reads the bus for why
+                    return Ending.stalled(f"external plant: no new sample for {STALL_S:g} s " + (
+                        f"after sample {done_k}" if k_first is not None else "and none before"))
             elif not ch.alive("plant"):
                 return self._plant_ended(done_k, n_total, now - t0)
             if plan.external != "controller" and not ch.alive("controller") and "controller" not in ch.planned_kills:
@@ -120,7 +127,7 @@ class Monitor:
             if self.interrupted:
                 return Ending.bench("interrupted (Ctrl-C)")
             if now - t0 > limit:
-                return Ending.bench(f"timeout: the run took more than {limit:.0f} s of wall time")
+                return Ending.stalled(f"timeout: the run took more than {limit:.0f} s of wall time")
 
     def _plant_ended(self, done_k: int, n_total: int, elapsed: float) -> Ending | None:
         from protocols.exits import NodeExit

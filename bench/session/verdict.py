@@ -12,9 +12,9 @@ from typing import Any
 import numpy as np
 
 from bench import benchfaults as bf
-from bench import faults, telemetry_tables
+from bench import device_checks, faults, telemetry_tables
 from bench import metrics as metrics_mod
-from bench.criteria import judge_all
+from bench.criteria import Criterion, judge_all
 from bench.events import RunEvent
 from bench.outcomes import RunOutcome, run_outcome
 from bench.plan import Plan
@@ -200,6 +200,34 @@ def window_events(wins: list[bf.Window]) -> list[RunEvent]:
     return out
 
 
+def device_metrics(ev: Evidence, tables: Tables, wins: list[bf.Window], events: list[RunEvent]) -> dict[str, Any]:
+    """bench/device_checks.py's counts over the bus log, the bench-fault windows left out; the
+    receiving nodes' own counts beside them (the cross-check)."""
+    plan = ev.plan
+    paced = "controller" if plan.external == "plant" else "plant"
+    k_first = int(tables.read(paced, 0, 1)[0, 0]) if tables.rows(paced) else None
+    rel = [(w.first - k_first, w.last - k_first) for w in wins] if k_first is not None else []
+    try:
+        m = device_checks.scan(ev.run_dir, plan, k_first, rel)
+    except Exception as exc:  # a log the checks cannot read: the device is not judged on it, said so
+        events.append(RunEvent(time.time(), "bench", "device_checks_failed",
+                               f"device checks: the bus log could not be read: {type(exc).__name__}: {exc}"))
+        return {}
+    if plan.external == "plant" and m.get("plant_frames_sent", {}).get("EHA_PlantStatus") and "plant_overruns_reported" in m:
+        m["plant_overrun_fraction"] = m["plant_overruns_reported"] / max(1, round(plan.duration_s * plan.plant.io_hz))
+        m["plant_overrun_cycles"] = m["plant_overruns_reported"]  # the rig's own count, as its status frames said
+    return m
+
+
+def device_criteria(plan: Plan, m: dict[str, Any]) -> list[Criterion]:
+    """The default device criteria (bench/metrics.py DEVICE_LIMITS) of the judged sides, for the
+    metrics this run produced."""
+    sides = device_checks.judged_sides(plan)
+    return [Criterion(name, max=float(limit), units=units, description=f"device: {what}")
+            for name, (limit, units, what) in metrics_mod.DEVICE_LIMITS.items()
+            if name.split("_")[0] in sides and name in m]
+
+
 def judge(ev: Evidence, ending: Ending | None, events: list[RunEvent]) -> tuple[Any, ...]:
     """(outcome, judgements as dicts, metrics, processes, error) of the finished run."""
     plan = ev.plan
@@ -213,14 +241,25 @@ def judge(ev: Evidence, ending: Ending | None, events: list[RunEvent]) -> tuple[
     m.update(outside)
     if nm:
         m[metrics_mod.NOT_MEASURED_KEY] = nm
+    m.update(device_metrics(ev, tables, wins, events))
+    m["device_receiver_counts"] = receiver_counts(plan, procs)
     events.extend(window_events(wins))
     expected = round(plan.duration_s * plan.plant.io_hz)
     # lockstep must record every sample; in real time the plant integrates the periods a stall
     # swallowed without a telemetry row (counted as overruns, judged by `samples_missing` criteria)
     floor = 0.0 if may_end_early(plan) else 0.99 if plan.mode == "lockstep" else 0.5
     if ending is None and m.get("joined_rows", 0) < expected * floor:
-        ending = Ending.bench(f"only {m.get('joined_rows', 0)} of {expected} samples recorded")
-    judgements = judge_all(plan.criteria + faults.default_criteria(plan), m, plan.mode)
+        ending = Ending.stalled(f"only {m.get('joined_rows', 0)} of {expected} samples recorded")
+    dev = device_criteria(plan, m)
+    judgements = judge_all(plan.criteria + faults.default_criteria(plan) + tuple(dev), m, plan.mode)
+    failed = [j.criterion.metric for j in judgements if j.outcome.value == "FAIL" and j.criterion in dev]
+    blame = device_checks.cause(m, failed, plan)
+    if blame and (ending is None or not ending.bench_failed or ending.explicable):
+        # the device's own frames, outside every bench-fault window: conclusive whatever else happened
+        why = "; ".join(x for x in (blame, ending.reason if ending else "") if x)
+        return RunOutcome.FAIL, tuple(j.as_dict() for j in judgements), m, procs, why
+    if blame and ending is not None:
+        ending = Ending.bench(f"{ending.reason} (the bus also showed: {blame})")
     if ending is not None and not ending.bench_failed:
         outcome = RunOutcome.FAIL  # the device under test ended the run: that much is conclusive
     else:
@@ -230,3 +269,16 @@ def judge(ev: Evidence, ending: Ending | None, events: list[RunEvent]) -> tuple[
     if invalid:  # the bench, not the device, shaped this run: never a FAIL of the device
         outcome, error = RunOutcome.INVALID, "; ".join(x for x in (error, invalid) if x)
     return outcome, tuple(j.as_dict() for j in judgements), m, procs, error
+
+
+def receiver_counts(plan: Plan, procs: dict[str, Any]) -> dict[str, Any]:
+    """What the bench's receiving node counted of the other side's frames (the checks' cross-check)."""
+    out: dict[str, Any] = {}
+    plant = procs.get("plant", {}).get("report", {})
+    if plant:
+        out["plant_received_commands"] = {**plant.get("rx", {}).get("frames", {}).get("EHA_MotorSpeedCmd", {}),
+                                          **plant.get("commands", {})}
+    ctrl = procs.get("controller", {}).get("report", {})
+    if ctrl:
+        out["controller_received_lvdt"] = ctrl.get("rx", {}).get("frames", {}).get("EHA_LVDT", {})
+    return out
