@@ -35,8 +35,10 @@ class Launch:
     args: tuple[str, ...]  # its command line after the module (and `run`)
 
     def argv(self) -> list[str]:
+        """-P: the installed packages, whatever folders the current directory holds (a `plant_emulator/`
+        there would otherwise come first on the node's sys.path)."""
         sub = [] if self.module == "bench.gateway" else ["run"]
-        return [sys.executable, "-m", self.module, *sub, *self.args]
+        return [sys.executable, "-P", "-m", self.module, *sub, *self.args]
 
 
 def _events_json(plan: Plan) -> str:

@@ -54,10 +54,16 @@ def enabled() -> bool:
 
 
 def node_module(argv: Sequence[str]) -> tuple[str, list[str]] | None:
-    """(module, its arguments) of `python -m MODULE ARGS` with this interpreter, else None."""
-    if len(argv) >= 3 and argv[0] == sys.executable and argv[1] == "-m":
-        return argv[2], list(argv[3:])
+    """(module, its arguments) of `python [-P] -m MODULE ARGS` with this interpreter, else None."""
+    head = 2 if safe_path(argv) else 1
+    if len(argv) >= head + 2 and argv[0] == sys.executable and argv[head] == "-m":
+        return argv[head + 1], list(argv[head + 2:])
     return None
+
+
+def safe_path(argv: Sequence[str]) -> bool:
+    """`python -P -m ...`: the current directory is not put on sys.path (the node imports the installed code)."""
+    return len(argv) > 1 and argv[1] == "-P"
 
 
 class ForkServerError(RuntimeError):
@@ -98,7 +104,8 @@ class ForkServer:
         ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
         self._sock = ours
         self._stderr = tempfile.TemporaryFile()  # read only if it fails to come up
-        self._proc = subprocess.Popen([sys.executable, "-m", "bench.session.forkserver", str(theirs.fileno()), TITLE_ROOM],
+        # -P: its preloads are the installed packages, not a folder of the same name in the current directory
+        self._proc = subprocess.Popen([sys.executable, "-P", "-m", "bench.session.forkserver", str(theirs.fileno()), TITLE_ROOM],
                                       pass_fds=(theirs.fileno(),), env=env, stdin=subprocess.DEVNULL,
                                       stdout=subprocess.DEVNULL, stderr=self._stderr, start_new_session=True)
         theirs.close()
@@ -163,7 +170,8 @@ class ForkServer:
         with self._cond:
             self._next_id += 1
             rid = self._next_id
-            body = json.dumps({"id": rid, "module": module, "args": args, "cwd": cwd, "env": env}).encode()
+            body = json.dumps({"id": rid, "module": module, "args": args, "cwd": cwd, "env": env,
+                               "safe_path": safe_path(argv)}).encode()
             if len(body) > MAX_MESSAGE:
                 raise ForkServerError(f"a launch of {len(body)} bytes is over the server's {MAX_MESSAGE}")
             try:

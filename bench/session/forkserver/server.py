@@ -58,6 +58,8 @@ def _become_node(req: dict, log_fd: int, close: Sequence[int], die_with_server: 
         # the title first: it needs the process's environment block as the kernel gave it
         setproctitle.setproctitle(shlex.join([sys.executable, "-m", req["module"], *req["args"]]))
         os.chdir(req["cwd"])
+        if not req.get("safe_path"):  # plain `python -m`: the current directory first on sys.path, as it would be
+            sys.path.insert(0, req["cwd"])
         os.environ.clear()
         os.environ.update(req["env"])
         sys.argv = [req["module"], *req["args"]]
