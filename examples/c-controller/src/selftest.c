@@ -53,6 +53,7 @@ static int frames(const struct cli *cli)
             fprintf(stderr, "eha-controller --self-test frames: expected 'RX t id hex' or 'TICK t', got %s", line);
             return 2;
         }
+        fflush(stdout); /* a line in, its frames out: a bridge can drive the board frame by frame */
     }
     if (!started) {
         board_init(&b, &cli->board, 0.0);
