@@ -1,0 +1,15 @@
+"""The plan my-square.toml as a pytest test (the bench's pytest plugin provides `hil_session`)."""
+
+from pathlib import Path
+
+import pytest
+
+from bench.pytest_plugin import HilRun
+
+PLAN = Path(__file__).with_name("my-square.toml")
+
+
+@pytest.mark.hil_plan(PLAN)
+def test_my_square(hil_session: HilRun) -> None:
+    assert hil_session.passed
+    assert hil_session.criterion("steady_state_rms_m")["value"] < 1e-6
