@@ -73,6 +73,9 @@ class ControllerNode:
         self.kernels = laws.jit_kernels()
         # default: 50 ms, or 5 periods at a slow rate (50 ms is 2.5 periods at 50 Hz: one late frame trips it)
         self.lvdt_timeout_s = lvdt_timeout_s if lvdt_timeout_s is not None else max(0.05, 5.0 / config.rate_hz)
+        position = self.codec.spec("EHA_LVDT").message.get_signal_by_name("Position")
+        self.position_range = (float(position.minimum), float(position.maximum))  # the DBC's: a reading beyond is refused
+        self.out_of_range = 0  # LVDT readings refused for lying outside position_range
         self._lock = threading.Lock()
         self.config = config
         self.reference_spec = dict(reference)
@@ -209,6 +212,13 @@ class ControllerNode:
         self.k = self.clock.update(raw)
         self.last_lvdt_time = now
         y = float(values["Position"])
+        lo, hi = self.position_range
+        if not lo <= y <= hi:  # no physical reading: answered (echoed) without motion, never fed to the law
+            self.out_of_range += 1
+            self.last_cmd = 0.0
+            self.commands_sent += 1
+            self._answer = {"EchoSample": raw, "SpeedCmd": 0.0, "Enable": 0}
+            return self.codec.encode("EHA_MotorSpeedCmd", self._answer)
         if self.k0 is None:
             self.k0 = self.k
         n = self.k - self.clock.origin  # events are keyed to the run's own samples
@@ -316,6 +326,6 @@ class ControllerNode:
         demand = ({"received": self.reference.received, "late": self.reference.late}
                   if isinstance(self.reference, Streamed) else None)
         return {"rx": self.receiver.summary(), "commands_sent": self.commands_sent, "demand": demand,
-                "answers_repeated": self.answers_repeated,
+                "answers_repeated": self.answers_repeated, "lvdt_out_of_range": self.out_of_range,
                 "nonfinite_commands": int(self.state[laws.S_NAN]), "reason": REASONS[self.reason],
                 "armed": self.armed, "estop": self.estop, "samples": self.k}
