@@ -9,6 +9,7 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
+from controller_target import layout
 from controller_target.errors import ControllerError
 from protocols.exits import NodeExit
 from protocols.mavlink.link import CONTROLLER_SYSID
@@ -32,11 +33,11 @@ def parse_run(argv: list[str]) -> argparse.Namespace:
 def _add_run(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("run", help="run a controller on a CAN bus",
                        parents=[node_flags(CONTROLLER_SYSID, "stop after this many s of samples (0 = never)")])
-    p.add_argument("--controller", default="absc", choices=["bsc", "absc", "rbsc", "pid"],
-                   help="control law (default absc; rbsc is the 1 kHz design, see DESIGN.md)")
+    p.add_argument("--controller", default="absc", choices=sorted(layout.LAWS),
+                   help="control law (default absc; rbsc is the 1 kHz design; the table in DESIGN.md)")
     p.add_argument("--preset", default=None, help="gain preset (see controller_target/config.py)")
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
-                   help="override a config field, e.g. k1=45, rate_hz=1000 or model.mass_kg=12 (repeatable)")
+                   help="override a config field, e.g. k1=45, rate_hz=1000 or model.mass=12 (repeatable)")
     p.add_argument("--config", default="", help="full controller config as JSON (as in a run record)")
     p.add_argument("--reference", default='{"kind": "seed"}', help='reference as JSON, e.g. \'{"kind": "square"}\'')
     p.add_argument("--clock", choices=["trigger", "internal"], default="trigger",

@@ -55,8 +55,7 @@ class ControllerConfig:
     model: NominalModel = field(default_factory=NominalModel)
 
     def __post_init__(self) -> None:
-        if self.kind not in layout.KIND_NAMES:
-            raise ConfigError(f"controller.kind: expected one of {sorted(layout.KIND_NAMES)}, got {self.kind!r}")
+        layout.law(self.kind)  # a registered law, or the error naming them
         if not self.rate_hz > 0:
             raise ConfigError(f"controller.rate_hz: expected > 0, got {self.rate_hz!r}")
 

@@ -24,10 +24,9 @@ from numba import njit
 
 from controller_target.layout import KIND_NAMES, PARAM_NAMES
 
-# controller kinds (the kernels' constants live in this file, numba's cache is keyed to it; the
-# names are in layout.py, which the bench imports without numba)
-BSC, ABSC, RBSC, PID = 0, 1, 2, 3
-assert {"bsc": BSC, "absc": ABSC, "rbsc": RBSC, "pid": PID} == KIND_NAMES
+# the shipped laws' codes, for `step`'s dispatch (numba's cache is keyed to this file; the registry
+# is layout.py, which the bench imports without numba)
+BSC, ABSC, RBSC, PID = (KIND_NAMES[name] for name in ("bsc", "absc", "rbsc", "pid"))
 
 # params layout
 P = {name: i for i, name in enumerate(PARAM_NAMES)}
@@ -81,65 +80,19 @@ def hydraulics(p: np.ndarray, x: float) -> tuple[float, float]:
     return b, kappa
 
 @njit(cache=True)
-def step(st: np.ndarray, p: np.ndarray, g: np.ndarray, y: float, ref: np.ndarray,
-         out: np.ndarray) -> float:
-    """One control period: estimate, then the law. Returns the saturated command.
-
-    ref = [x_d, x_d', x_d'', x_d''']; out receives N_INTERNALS values."""
+def _observe(st: np.ndarray, g: np.ndarray, y: float) -> None:
+    """The estimator's update for this period (the first sample initialises the position)."""
     if st[S_INIT] == 0.0:
         st[S_X] = y
         st[S_INIT] = 1.0
     if math.isfinite(y):
         estimate(st, g, y)
-    x1 = st[S_X]
-    x2 = st[S_V]
-    x3 = st[S_A]
-    dt = p[P_PERIOD]
-    kind = p[P_KIND]
-    z1 = x1 - ref[0]
-    z2 = 0.0
-    z3 = 0.0
-    fhat = 0.0
-    if kind == 0.0 or kind == 1.0:
-        k1 = p[P_K1]
-        k2 = p[P_K2]
-        k3 = p[P_K3]
-        alpha1 = -k1 * z1 + ref[1]
-        z2 = x2 - alpha1
-        alpha2 = -(k1 + k2) * z2 - (1.0 - k1 * k1) * z1 + ref[2]
-        z3 = x3 - alpha2
-        z1dot = z2 - k1 * z1
-        z2dot = z3 - k2 * z2 - z1
-        alpha2dot = (k1 * k1 - 1.0) * z1dot - (k1 + k2) * z2dot + ref[3]
-        b, kappa = hydraulics(p, x1)
-        # nominal f: hydraulic stiffness and pump leakage (P_L from the acceleration)
-        pl = p[P_MASS] * x3 / p[P_AREA]
-        fnom = -kappa * x2 - kappa / p[P_AREA] * p[P_LEAK] * pl
-        fhat = fnom
-        if kind == 1.0:
-            # adaptive part: disturbance observer (estimator's d) + gamma-law, eq. (38)
-            fg = st[S_FG] + p[P_GAMMA] * z3 * dt
-            lim = p[P_FGMAX]
-            fg = min(max(fg, -lim), lim)
-            st[S_FG] = fg
-            fhat = fnom + p[P_DOB] * st[S_D] + fg
-        u = (alpha2dot - k3 * z3 - z2 - fhat) / b
-    elif kind == 2.0:
-        # reduced back-stepping: pump as a velocity source, v = cp*u/area
-        integ = st[S_INT] + z1 * dt
-        st[S_INT] = integ
-        vcmd = ref[1] - p[P_KR] * z1 - p[P_KRI] * integ
-        u = p[P_AREA] / p[P_CP] * vcmd
-    else:
-        e = -z1
-        de = ref[1] - x2
-        u_unsat = p[P_KP] * e + p[P_KI] * st[S_INT] + p[P_KD] * de
-        u_unsat += p[P_FFV] * p[P_AREA] / p[P_CP] * ref[1]
-        wmax = p[P_WMAX]
-        # anti-windup: integrate only while unsaturated or unwinding
-        if (abs(u_unsat) < wmax) or (u_unsat * e < 0.0):
-            st[S_INT] += e * dt
-        u = u_unsat
+
+
+@njit(cache=True)
+def _finish(st: np.ndarray, p: np.ndarray, u: float, z1: float, z2: float, z3: float, fhat: float,
+            out: np.ndarray) -> float:
+    """Saturate the command, keep it for the next prediction, write the internals; the command sent."""
     wmax = p[P_WMAX]
     if not math.isfinite(u):
         st[S_NAN] += 1.0
@@ -157,9 +110,9 @@ def step(st: np.ndarray, p: np.ndarray, g: np.ndarray, y: float, ref: np.ndarray
     st[S_Z2] = z2
     st[S_Z3] = z3
     st[S_FHAT] = fhat
-    out[0] = x1
-    out[1] = x2
-    out[2] = x3
+    out[0] = st[S_X]
+    out[1] = st[S_V]
+    out[2] = st[S_A]
     out[3] = st[S_D]
     out[4] = z1
     out[5] = z2
@@ -168,7 +121,99 @@ def step(st: np.ndarray, p: np.ndarray, g: np.ndarray, y: float, ref: np.ndarray
     return u
 
 
-KERNELS = {"estimate": estimate, "hydraulics": hydraulics, "step": step}
+@njit(cache=True)
+def _backstepping(st: np.ndarray, p: np.ndarray, ref: np.ndarray, out: np.ndarray, adaptive: bool) -> float:
+    """BSC (eq. 31) and, adaptive, ABSC (eq. 33): DESIGN.md."""
+    x1 = st[S_X]
+    x2 = st[S_V]
+    x3 = st[S_A]
+    z1 = x1 - ref[0]
+    k1 = p[P_K1]
+    k2 = p[P_K2]
+    k3 = p[P_K3]
+    alpha1 = -k1 * z1 + ref[1]
+    z2 = x2 - alpha1
+    alpha2 = -(k1 + k2) * z2 - (1.0 - k1 * k1) * z1 + ref[2]
+    z3 = x3 - alpha2
+    z1dot = z2 - k1 * z1
+    z2dot = z3 - k2 * z2 - z1
+    alpha2dot = (k1 * k1 - 1.0) * z1dot - (k1 + k2) * z2dot + ref[3]
+    b, kappa = hydraulics(p, x1)
+    # nominal f: hydraulic stiffness and pump leakage (P_L from the acceleration)
+    pl = p[P_MASS] * x3 / p[P_AREA]
+    fnom = -kappa * x2 - kappa / p[P_AREA] * p[P_LEAK] * pl
+    fhat = fnom
+    if adaptive:
+        # adaptive part: disturbance observer (estimator's d) + gamma-law, eq. (38)
+        fg = st[S_FG] + p[P_GAMMA] * z3 * p[P_PERIOD]
+        lim = p[P_FGMAX]
+        fg = min(max(fg, -lim), lim)
+        st[S_FG] = fg
+        fhat = fnom + p[P_DOB] * st[S_D] + fg
+    u = (alpha2dot - k3 * z3 - z2 - fhat) / b
+    return _finish(st, p, u, z1, z2, z3, fhat, out)
+
+
+@njit(cache=True)
+def step_bsc(st: np.ndarray, p: np.ndarray, g: np.ndarray, y: float, ref: np.ndarray, out: np.ndarray) -> float:
+    """One control period of the BSC: estimate, then the law. Returns the saturated command.
+
+    ref = [x_d, x_d', x_d'', x_d''']; out receives N_INTERNALS values."""
+    _observe(st, g, y)
+    return _backstepping(st, p, ref, out, False)
+
+
+@njit(cache=True)
+def step_absc(st: np.ndarray, p: np.ndarray, g: np.ndarray, y: float, ref: np.ndarray, out: np.ndarray) -> float:
+    """One control period of the ABSC (as step_bsc)."""
+    _observe(st, g, y)
+    return _backstepping(st, p, ref, out, True)
+
+
+@njit(cache=True)
+def step_rbsc(st: np.ndarray, p: np.ndarray, g: np.ndarray, y: float, ref: np.ndarray, out: np.ndarray) -> float:
+    """One control period of the reduced back-stepping: the pump as a velocity source, v = cp*u/area."""
+    _observe(st, g, y)
+    z1 = st[S_X] - ref[0]
+    integ = st[S_INT] + z1 * p[P_PERIOD]
+    st[S_INT] = integ
+    vcmd = ref[1] - p[P_KR] * z1 - p[P_KRI] * integ
+    u = p[P_AREA] / p[P_CP] * vcmd
+    return _finish(st, p, u, z1, 0.0, 0.0, 0.0, out)
+
+
+@njit(cache=True)
+def step_pid(st: np.ndarray, p: np.ndarray, g: np.ndarray, y: float, ref: np.ndarray, out: np.ndarray) -> float:
+    """One control period of the PID, with anti-windup by conditional integration."""
+    _observe(st, g, y)
+    z1 = st[S_X] - ref[0]
+    e = -z1
+    de = ref[1] - st[S_V]
+    u_unsat = p[P_KP] * e + p[P_KI] * st[S_INT] + p[P_KD] * de
+    u_unsat += p[P_FFV] * p[P_AREA] / p[P_CP] * ref[1]
+    # integrate only while unsaturated or unwinding
+    if (abs(u_unsat) < p[P_WMAX]) or (u_unsat * e < 0.0):
+        st[S_INT] += e * p[P_PERIOD]
+    return _finish(st, p, u_unsat, z1, 0.0, 0.0, 0.0, out)
+
+
+@njit(cache=True)
+def step(st: np.ndarray, p: np.ndarray, g: np.ndarray, y: float, ref: np.ndarray, out: np.ndarray) -> float:
+    """Any shipped law by params[kind], for the bench's compiled in-process loop (bench/simulate.py),
+    which takes the law as data; a node calls its own law's step, chosen once (`Law.step_kernel`)."""
+    kind = p[P_KIND]
+    if kind == BSC:
+        return step_bsc(st, p, g, y, ref, out)
+    if kind == ABSC:
+        return step_absc(st, p, g, y, ref, out)
+    if kind == RBSC:
+        return step_rbsc(st, p, g, y, ref, out)
+    return step_pid(st, p, g, y, ref, out)
+
+
+KERNELS = {"estimate": estimate, "hydraulics": hydraulics, "observe": _observe, "finish": _finish,
+           "backstepping": _backstepping, "step_bsc": step_bsc, "step_absc": step_absc, "step_rbsc": step_rbsc,
+           "step_pid": step_pid, "step": step}
 
 
 def _pure_python(compiled: dict[str, Any]) -> SimpleNamespace:

@@ -14,7 +14,7 @@ from typing import Any
 import can
 import numpy as np
 
-from controller_target import laws
+from controller_target import laws, layout
 from controller_target.config import ControllerConfig
 from controller_target.references import Streamed, make_reference
 from protocols.codec import Codec, Receiver
@@ -35,7 +35,7 @@ TELEMETRY_COLUMNS = CONTROLLER_COLUMNS  # the shared schema, protocols/telemetry
 # parameters exposed over MAVLink: name -> (config field, lo, hi); the enumerations travel as INT32
 INT32_PARAMS = frozenset({"CTRL_KIND", "CTRL_DOB", "REF_KIND"})
 PARAMS = {
-    "CTRL_KIND": ("kind", 0, 3), "CTRL_K1": ("k1", 0, 1e5), "CTRL_K2": ("k2", 0, 1e5),
+    "CTRL_KIND": ("kind", *layout.code_bounds()), "CTRL_K1": ("k1", 0, 1e5), "CTRL_K2": ("k2", 0, 1e5),
     "CTRL_K3": ("k3", 0, 1e5), "CTRL_GAMMA": ("gamma", -1e9, 1e9), "CTRL_DOB": ("dob", 0, 1),
     "CTRL_KP": ("kp", 0, 1e9), "CTRL_KI": ("ki", 0, 1e12), "CTRL_KD": ("kd", 0, 1e9),
     "CTRL_FFV": ("ff_velocity", 0, 2), "CTRL_KR": ("kr", 0, 1e5), "CTRL_KRI": ("kri", 0, 1e8),
@@ -70,7 +70,6 @@ class ControllerNode:
         self.receiver = Receiver(self.codec, accept=frozenset(listen))
         self.own_ids = self.codec.ids_sent_by("Controller")
         self.listen_ids = frozenset(self.codec.spec(n).frame_id for n in listen)
-        self.kernels = laws.jit_kernels()
         # default: 50 ms, or 5 periods at a slow rate (50 ms is 2.5 periods at 50 Hz: one late frame trips it)
         self.lvdt_timeout_s = lvdt_timeout_s if lvdt_timeout_s is not None else max(0.05, 5.0 / config.rate_hz)
         position = self.codec.spec("EHA_LVDT").message.get_signal_by_name("Position")
@@ -104,15 +103,16 @@ class ControllerNode:
         self.silent = False  # scheduled fault: stop sending commands
         self.bench_sequence: int | None = None  # EHA_BenchCommand.Sequence last acted on (its re-sends keep it)
         # compile the law now, not on the first LVDT frame
-        self.kernels.step(self.state.copy(), self.p, self.g, 0.0, np.zeros(4), self.internals.copy())
+        self.step(self.state.copy(), self.p, self.g, 0.0, np.zeros(4), self.internals.copy())
 
     # --- configuration (off the real-time path) ---
     def _apply(self, config: ControllerConfig, reference: dict[str, Any]) -> None:
         p = config.params_array()
         g = config.gains_array()
         ref = make_reference(reference)
+        step = layout.law(config.kind).step_kernel()  # the law's kernel, chosen here, never per step
         with self._lock:
-            self.config, self.p, self.g = config, p, g
+            self.config, self.p, self.g, self.step = config, p, g, step
             self.reference = ref
             self.reference_spec = dict(reference)
             self._ref_block = np.zeros((0, 4))
@@ -123,6 +123,7 @@ class ControllerNode:
         c = self.config
         for name, (fld, lo, hi) in PARAMS.items():
             value = laws.KIND_NAMES[c.kind] if fld == "kind" else getattr(c, fld)
+            lo, hi = layout.code_bounds() if fld == "kind" else (lo, hi)  # laws registered since the import
             t.add(name, value, lo, hi, mav_type=INT32 if name in INT32_PARAMS else REAL32)
         ref = self.reference_spec
         kind = REF_KINDS.index(ref.get("kind", "seed")) if ref.get("kind", "seed") in REF_KINDS else 0
@@ -226,14 +227,14 @@ class ControllerNode:
             for ev in self.schedule.due(n):
                 self.apply_event(ev)
         with self._lock:
-            p, g = self.p, self.g
+            p, g, step = self.p, self.g, self.step
             if isinstance(self.reference, Streamed):
                 self.reference.at(self.k)
                 ref = self.reference.block(np.array([(self.k - self.k0) * self.config.period]))[0]
             else:
                 ref = self._ref(self.k - self.k0)
         self.last_ref = float(ref[0])
-        u = self.kernels.step(self.state, p, g, y, ref, self.internals)
+        u = step(self.state, p, g, y, ref, self.internals)
         self.saturated = self.state[laws.S_SAT] > 0.0
         if abs(self.internals[0]) > self.config.soft_limit_m and self.armed:
             self.disarm(R_SOFT_LIMIT)
