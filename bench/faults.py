@@ -8,7 +8,7 @@ override any default criterion by declaring the same metric themselves.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
@@ -20,15 +20,30 @@ from protocols.telemetry import PLANT as PC
 
 if TYPE_CHECKING:
     from bench.events import RunEvent
-    from bench.plan import Plan
     from bench.telemetry_tables import Tables
+
+
+class Plan(Protocol):
+    """What judging a fault's reaction reads of a plan (bench.plan.Plan; the plan imports this module's
+    criteria, so the type is named by what it offers)."""
+
+    @property
+    def mode(self) -> str: ...
+
+    @property
+    def criteria(self) -> tuple[Criterion, ...]: ...
+
+    @property
+    def plant(self) -> Any: ...
+
+    def scheduled_events(self) -> list[Any]: ...
 
 SILENCING = (("controller", "fault", "silence"), ("controller", "kill", ""), ("bus", "fault", "silence"))
 LVDT_FAIL = ("plant", "fault", "lvdt_fail")
-# bus fault -> (receiver counter that must see it, gateway counter of what was injected)
-BUS_DETECTION = {"corrupt": ("bad_crc", "corrupted"), "duplicate": ("duplicate", "duplicated"),
-                 "reorder": ("reordered", "reordered"), "drop": ("lost", "dropped"),
-                 "freeze_stale": ("duplicate", "frozen")}
+# bus fault -> (receiver counter that must see it, gateway counter of what was injected): the classes' data
+BUS_DETECTION = {c.name: (c.detected_by, c.counter) for c in registry.bus_faults() if c.detected_by}
+COUNTED = {c.name: c for c in registry.bus_faults() if c.counted_by}  # junk faults: counted, never acted on
+REPORTED = {c.name: c for c in registry.bus_faults() if c.reports_count}  # a count of its own, bus_<counter>
 RECEIVER = {"to_controller": ("controller",), "to_plant": ("plant",), "both": ("controller", "plant")}
 SIDE = {"controller": "to_controller", "plant": "to_plant"}
 
@@ -44,14 +59,14 @@ for _name, (_rx, _gw) in BUS_DETECTION.items():
     declare(f"bus_{_name}_injected", "frames", f"frames the gateway {_gw}", needs=f"a bus {_name} fault")
     declare(f"bus_{_name}_detected", "detected / injected", f"{_rx} counts at the receiver over frames {_gw}",
             needs=f"a bus {_name} fault that injected a frame")
-declare("bus_flood_injected", "frames", "babbling-node frames sent", needs="a bus flood fault")
-declare("bus_flood_counted", "counted / sent", "flood frames the receivers counted and ignored",
-        needs="a bus flood fault that sent a frame")
-declare("bus_fuzz_injected", "frames", "random frames sent", needs="a bus fuzz fault")
-declare("bus_fuzz_counted", "counted / sent", "random frames rejected and counted by reason",
-        needs="a bus fuzz fault that sent a frame")
-declare("bus_fuzz_acted_on", "frames", "frames a node accepted beyond what its peer sent", needs="a bus fuzz fault")
-declare("bus_delayed", "frames", "frames the gateway delayed", needs="a bus delay fault")
+for _name, _cls in COUNTED.items():
+    declare(f"bus_{_name}_injected", "frames", _cls.junk_texts[0], needs=f"a bus {_name} fault")
+    declare(f"bus_{_name}_counted", "counted / sent", _cls.junk_texts[1], needs=f"a bus {_name} fault that sent a frame")
+    if _cls.checks_acted_on:
+        declare(f"bus_{_name}_acted_on", "frames", "frames a node accepted beyond what its peer sent",
+                needs=f"a bus {_name} fault")
+for _name, _cls in REPORTED.items():
+    declare(f"bus_{_cls.counter}", "frames", f"frames the gateway {_cls.counter}", needs=f"a bus {_name} fault")
 
 
 def may_stall_lockstep(e: Any) -> bool:
@@ -133,7 +148,7 @@ def _rivals(events: list[Any], e: Any, end: int) -> list[int]:
             continue
         same = (o.name in BUS_DETECTION and BUS_DETECTION[o.name][0] == rx_key
                 and (not o.frame or not e.frame or o.frame == e.frame))
-        junk = o.name in ("fuzz", "flood") and rx_key in JUNK_COUNTS
+        junk = o.name in COUNTED and rx_key in JUNK_COUNTS
         if same or junk:
             out.append(o.sample)
     return out
@@ -162,6 +177,34 @@ def counted_in_window(report: dict[str, Any], frame: str, key: str, first: int, 
     return end - before
 
 
+def _report_count(report: dict[str, Any], key: str) -> int:
+    """A receiver report's counter named "section.counter"; rx.rejected is received - accepted over its frames."""
+    section, _, counter = key.partition(".")
+    part = report.get(section, {})
+    if key == "rx.rejected":
+        return sum(st.get("received", 0) - st.get("accepted", 0) for st in part.get("frames", {}).values())
+    return part.get(counter, 0)
+
+
+def _junk_metrics(cls: Any, receivers: tuple[str, ...], sides: dict[str, Any],
+                  processes: dict[str, Any]) -> dict[str, Any]:
+    """A junk fault's frames sent, the share its receivers counted (its `counted_by`), and, where the
+    class asks, the frames a node acted on beyond what its peer sent."""
+    m: dict[str, Any] = {}
+    sent = sum(sides.get(SIDE[r], {}).get(cls.counter, 0) for r in receivers)
+    counted = sum(_report_count(processes.get(r, {}).get("report", {}), key) for r in receivers for key in cls.counted_by)
+    m[f"bus_{cls.name}_injected"] = sent
+    if sent:
+        m[f"bus_{cls.name}_counted"] = counted / sent
+    plant = processes.get("plant", {}).get("report", {})
+    ctrl = processes.get("controller", {}).get("report", {})
+    if cls.checks_acted_on and plant and ctrl:  # more accepted than the other side sent: something invalid was acted on
+        extra_cmds = plant.get("commands", {}).get("accepted", 0) - ctrl.get("commands_sent", 0)
+        lvdt = ctrl.get("rx", {}).get("frames", {}).get("EHA_LVDT", {}).get("accepted", 0)
+        m[f"bus_{cls.name}_acted_on"] = max(0, extra_cmds) + max(0, lvdt - plant.get("lvdt_published", 0))
+    return m
+
+
 def _bus_metrics(events: list[Any], processes: dict[str, Any]) -> dict[str, Any]:
     """Detected over injected, per bus fault type: every frame the gateway spoiled must be counted by
     its receiver within the fault's window, no more and no fewer."""
@@ -185,33 +228,22 @@ def _bus_metrics(events: list[Any], processes: dict[str, Any]) -> dict[str, Any]
             m[f"bus_{e.name}_injected"] = injected  # the gateway's total: every event of this fault's
             if injected:
                 m[f"bus_{e.name}_detected"] = seen[e.name] / injected
-        elif e.name == "flood":
-            flooded = sum(sides.get(SIDE[r], {}).get("flooded", 0) for r in receivers)
-            counted = sum(processes.get(r, {}).get("report", {}).get("rx_bus", {}).get("filtered", 0) for r in receivers)
-            m["bus_flood_injected"] = flooded
-            if flooded:
-                m["bus_flood_counted"] = counted / flooded
-        elif e.name == "fuzz":
-            m["bus_fuzz_injected"] = fuzzed = sum(sides.get(SIDE[r], {}).get("fuzzed", 0) for r in receivers)
-            counted = 0
-            for r in receivers:
-                rep = processes.get(r, {}).get("report", {})
-                rx = rep.get("rx", {})
-                counted += sum(st.get("received", 0) - st.get("accepted", 0) for st in rx.get("frames", {}).values())
-                counted += rx.get("unknown_id", 0) + rx.get("ignored", 0)
-                counted += sum(rep.get("rx_bus", {}).get(k, 0)
-                               for k in ("filtered", "extended", "error_frames", "own_id_foreign"))
-            if fuzzed:
-                m["bus_fuzz_counted"] = counted / fuzzed
-            plant = processes.get("plant", {}).get("report", {})
-            ctrl = processes.get("controller", {}).get("report", {})
-            if plant and ctrl:  # more accepted than the other side sent: something invalid was acted on
-                extra_cmds = plant.get("commands", {}).get("accepted", 0) - ctrl.get("commands_sent", 0)
-                lvdt = ctrl.get("rx", {}).get("frames", {}).get("EHA_LVDT", {}).get("accepted", 0)
-                m["bus_fuzz_acted_on"] = max(0, extra_cmds) + max(0, lvdt - plant.get("lvdt_published", 0))
-        elif e.name == "delay":
-            m["bus_delayed"] = sum(sides.get(SIDE[r], {}).get("delayed", 0) for r in receivers)
+        elif e.name in COUNTED:
+            m.update(_junk_metrics(COUNTED[e.name], receivers, sides, processes))
+        elif e.name in REPORTED:
+            counter = REPORTED[e.name].counter
+            m[f"bus_{counter}"] = sum(sides.get(SIDE[r], {}).get(counter, 0) for r in receivers)
     return m
+
+
+def _junk_criteria(cls: Any) -> list[Criterion]:
+    out = [Criterion(f"bus_{cls.name}_counted", min=0.9, units="counted / sent",
+                     description=f"every {cls.name} frame is counted by reason and never acted on (under 10% may "
+                                 "be lost in the socket buffers at full rate)")]
+    if cls.checks_acted_on:
+        out.append(Criterion(f"bus_{cls.name}_acted_on", max=0.0, units="frames",
+                             description="no node accepted more frames than its peer sent"))
+    return out
 
 
 def default_criteria(plan: Plan) -> tuple[Criterion, ...]:
@@ -231,8 +263,8 @@ def default_criteria(plan: Plan) -> tuple[Criterion, ...]:
                                                         "the period of the last valid command (marginal: one VM stall)"))
     for e in events:
         if e.target == "bus" and e.action == "fault" and e.name in BUS_DETECTION:
-            if e.name == "drop" and e.burst >= 16 and e.frame != "EHA_LVDT":
-                continue  # a 4-bit alive counter cannot size a gap of 16 or more
+            if not registry.lookup("bus", e.name).judged(e):
+                continue
             # in lockstep nothing else moves these counters inside the window: one count per spoiled
             # frame, so an over-count (which would hide a miss) is bounded too; in real time a stall's
             # unsent samples count as lost as well
@@ -240,16 +272,8 @@ def default_criteria(plan: Plan) -> tuple[Criterion, ...]:
                                  else None, units="detected / injected",
                                  description=f"every frame the gateway {e.name}s is caught by its receiver's E2E check"
                                              + (", and hardly more" if plan.mode == "lockstep" else "")))
-        elif e.target == "bus" and e.name == "fuzz":
-            out.append(Criterion("bus_fuzz_counted", min=0.9, units="counted / sent",
-                                 description="every random frame is rejected and counted by reason (under 10% may "
-                                             "be lost in the socket buffers at full rate)"))
-            out.append(Criterion("bus_fuzz_acted_on", max=0.0, units="frames",
-                                 description="no node accepted more frames than its peer sent"))
-        elif e.target == "bus" and e.name == "flood":
-            out.append(Criterion("bus_flood_counted", min=0.9, units="counted / sent",
-                                 description="the babbling node's frames are counted and ignored, never acted on "
-                                             "(under 10% may be lost in the socket buffers)"))
+        elif e.target == "bus" and e.action == "fault" and e.name in COUNTED:
+            out.extend(_junk_criteria(COUNTED[e.name]))
     if ("plant", "fault", "lvdt_fail") in keys:
         out.append(Criterion("sensor_fault_reaction_s", max=2 * period, units="s",
                              description="controller stops driving within a period of a failed LVDT"))

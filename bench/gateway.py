@@ -36,22 +36,21 @@ from protocols.schedule import Event, Schedule
 TO_CONTROLLER, TO_PLANT = "to_controller", "to_plant"
 
 
-@dataclass
 class DirectionStats:
-    forwarded: int = 0
-    dropped: int = 0
-    delayed: int = 0
-    duplicated: int = 0
-    reordered: int = 0
-    corrupted: int = 0
-    frozen: int = 0
-    flooded: int = 0
-    fuzzed: int = 0
-    silenced: int = 0
-    send_errors: int = 0
+    """One direction's counters: frames forwarded, send errors, and one per counter the registered
+    bus faults declare (protocols/faults.py `BusFault.counter`)."""
+
+    def __init__(self) -> None:
+        self.counts = dict.fromkeys(("forwarded", *faults.bus_counters(), "send_errors"), 0)
+
+    def add(self, counter: str, n: int = 1) -> None:
+        self.counts[counter] += n
+
+    def __getitem__(self, counter: str) -> int:
+        return self.counts[counter]
 
     def as_dict(self) -> dict[str, int]:
-        return dict(self.__dict__)
+        return dict(self.counts)
 
 
 def _byte_span(signal: Any) -> slice:
@@ -69,12 +68,23 @@ class _Side:
     src: can.BusABC
     dst: can.BusABC
     ids: frozenset[int]  # the frames this side forwards: those its source node sends
+    rng: np.random.Generator
+    refresh: Any  # Gateway.refresh
     stats: DirectionStats = field(default_factory=DirectionStats)
     delayed: list[tuple[float, int, can.Message]] = field(default_factory=list)  # heap
-    held: dict[int, can.Message] = field(default_factory=dict)  # reorder: frame waiting for the next
-    last: dict[int, can.Message] = field(default_factory=dict)  # freeze: last forwarded frame per ID
-    drop_left: dict[str, int] = field(default_factory=dict)  # drop bursts in progress, per fault
+    last_sent: dict[int, can.Message] = field(default_factory=dict)  # last forwarded frame per ID
+    states: dict[str, dict[Any, Any]] = field(default_factory=dict)  # each fault's own, by name
     seq: int = 0
+
+    # --- protocols.faults.Link ---
+    def count(self, counter: str, n: int = 1) -> None:
+        self.stats.add(counter, n)
+
+    def state(self, fault: str) -> dict[Any, Any]:
+        return self.states.setdefault(fault, {})
+
+    def last(self, frame_id: int) -> can.Message | None:
+        return self.last_sent.get(frame_id)
 
 
 class Gateway:
@@ -101,8 +111,10 @@ class Gateway:
         self._injected: dict[int, collections.Counter] = {id(plant_bus): collections.Counter(),
                                                            id(controller_bus): collections.Counter()}
         self.sides = {
-            TO_CONTROLLER: _Side(TO_CONTROLLER, plant_bus, controller_bus, self.codec.ids_sent_by("Plant")),
-            TO_PLANT: _Side(TO_PLANT, controller_bus, plant_bus, self.codec.ids_sent_by("Controller")),
+            TO_CONTROLLER: _Side(TO_CONTROLLER, plant_bus, controller_bus, self.codec.ids_sent_by("Plant"), self.rng,
+                                 self.refresh),
+            TO_PLANT: _Side(TO_PLANT, controller_bus, plant_bus, self.codec.ids_sent_by("Controller"), self.rng,
+                            self.refresh),
         }
         self.stop = StopFlag()
         self._threads = [threading.Thread(target=self._serve, args=(s,), name=f"gw-{s.name}", daemon=True)
@@ -126,17 +138,17 @@ class Gateway:
 
     def _faults(self, frame: str, direction: str) -> list[Event]:
         with self.lock:
-            return [a for a in self.active if not faults.FAULTS[("bus", a.name)].junk and a.matches(frame, direction)]
+            return [a for a in self.active if not faults.lookup("bus", a.name).junk and a.matches(frame, direction)]
 
     # --- forwarding ---
     def _send(self, side: _Side, msg: can.Message, forwarded: bool = True) -> bool:
         try:
             side.dst.send(msg)
         except (can.CanError, OSError):
-            side.stats.send_errors += 1
+            side.stats.add("send_errors")
             return False
         if forwarded:
-            side.stats.forwarded += 1
+            side.stats.add("forwarded")
         return True
 
     def _release_due(self, side: _Side, now: float) -> None:
@@ -170,16 +182,16 @@ class Gateway:
         for f in active:
             if not out:
                 break
-            out, extra = faults.lookup("bus", f.name).forward(self, side, f, out, msg)
+            out, extra = faults.lookup("bus", f.name).forward(side, f, out, msg)
             delay = max(delay, extra)
-        if not any(issubclass(faults.FAULTS[("bus", f.name)], faults.Freeze) for f in active):
-            side.last[fid] = msg
+        if not any(faults.lookup("bus", f.name).holds_last for f in active):
+            side.last_sent[fid] = msg
         if delay > 0:
             t = time.monotonic() + delay
             for m in out:
                 side.seq += 1
                 heapq.heappush(side.delayed, (t, side.seq, m))
-                side.stats.delayed += 1
+                side.stats.add(faults.Delay.counter)
             return
         for m in out:
             self._send(side, m)
@@ -208,18 +220,7 @@ class Gateway:
             self._handle(side, msg)
 
     def _junk(self, f: Event, rng: np.random.Generator) -> can.Message:
-        if f.name == "flood":
-            return can.Message(arbitration_id=f.frame_id, data=bytes(rng.integers(0, 256, 8, dtype=np.uint8)),
-                               is_extended_id=False)
-        extended = rng.random() < 0.05
-        if extended:
-            fid = int(rng.integers(0, 1 << 29))
-        elif rng.random() < 0.5:
-            fid = int(rng.choice(self._dbc_ids))
-        else:
-            fid = int(rng.integers(0, 0x800))
-        n = int(rng.integers(0, 9))
-        return can.Message(arbitration_id=fid, data=bytes(rng.integers(0, 256, n, dtype=np.uint8)), is_extended_id=extended)
+        return faults.lookup("bus", f.name).junk_frame(f, rng, self._dbc_ids)
 
     def _flood(self) -> None:
         """The babbling node and the fuzzer: junk frames at the set rate while such a fault is active.
@@ -229,7 +230,7 @@ class Gateway:
         next_t = time.monotonic()
         while not self.stop:
             with self.lock:
-                junk = [a for a in self.active if faults.FAULTS[("bus", a.name)].junk]
+                junk = [a for a in self.active if faults.lookup("bus", a.name).junk]
             if not junk:
                 time.sleep(0.01)
                 next_t = time.monotonic()
@@ -243,10 +244,7 @@ class Gateway:
                             self._injected[id(side.dst)][(junk_msg.arbitration_id, bytes(junk_msg.data))] += 1
                         if not self._send(side, junk_msg, forwarded=False):
                             continue
-                        if f.name == "flood":
-                            side.stats.flooded += 1
-                        else:
-                            side.stats.fuzzed += 1
+                        side.stats.add(faults.lookup("bus", f.name).counter)
             next_t += 1.0 / max(f.value for f in junk)
             time.sleep(max(0.0, next_t - time.monotonic()))
 

@@ -3,14 +3,19 @@ value means, the validation of its parameters, and how it applies.
 
 The python-can pattern: one base (`Fault`), a registry (`FAULTS`, by target and name), the
 base doing the generic work. A plant fault applies to the plant node (`apply`/`clear` on its
-override table); a bus fault to a frame in the gateway (`forward`); a controller fault is
-applied by the controller node. The bench's expected reactions (bench/faults.py) are looked up
-by the same names, and tests/test_fault_contract.py runs one contract over every class here.
+override table, under its `keys`); a bus fault to a frame in the gateway (`forward`, through
+the `Link` the gateway gives it), and names as data the counter it moves and the receiver
+counters that must see it; a controller fault is applied by the controller node. The bench
+derives its expected reactions (bench/faults.py), the gateway its counters and the plant its
+override keys from this registry; tests/test_fault_contract.py runs one contract over every class.
 """
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Protocol
+
+import can
+import numpy as np
 
 from protocols.errors import ProtocolError
 
@@ -140,12 +145,43 @@ class Silence(Fault):
         return True
 
 
-# --- bus: the gateway hands each frame of the fault's reach to `forward` ---
+# --- bus: the gateway hands each frame of the fault's reach to `forward`, through a Link ---
+class Link(Protocol):
+    """What a bus fault may use of the gateway direction it acts on: its generator, its counters,
+    a state of the fault's own and the last frame forwarded per ID. The gateway implements it."""
+
+    rng: np.random.Generator
+
+    def count(self, counter: str, n: int = 1) -> None: ...
+
+    def state(self, fault: str) -> dict[Any, Any]: ...
+
+    def last(self, frame_id: int) -> can.Message | None: ...
+
+    def refresh(self, msg: can.Message, counter: int) -> can.Message: ...
+
+
+def _frame(fid: int, data: bytes | bytearray) -> can.Message:
+    return can.Message(arbitration_id=fid, data=data, is_extended_id=False)
+
+
 class BusFault(Fault):
+    """A fault in the gateway. What the bench expects of it is data, read by bench/faults.py:
+    `counter` is the gateway's count of what it did; `detected_by` the receiver's E2E counter that
+    must count each spoiled frame; `counted_by` the receiver report's counters that must count each
+    junk frame; `reports_count` makes the count a metric of its own (bus_<counter>)."""
+
     target = "bus"
+    counter: ClassVar[str]
+    detected_by: ClassVar[str] = ""
+    counted_by: ClassVar[tuple[str, ...]] = ()
+    reports_count: ClassVar[bool] = False
+    checks_acted_on: ClassVar[bool] = False  # also: no node accepts more frames than its peer sent
+    junk_texts: ClassVar[tuple[str, str]] = ("", "")  # a junk fault's frames, as its two metrics describe them
     probability: ClassVar[bool] = False  # value is a probability in (0, 1]
     stalls_pacing: ClassVar[bool] = True  # losing pacing frames in lockstep ends the run
-    junk: ClassVar[bool] = False  # sends frames of its own instead of changing forwarded ones
+    junk: ClassVar[bool] = False  # sends frames of its own (`junk_frame`) instead of changing forwarded ones
+    holds_last: ClassVar[bool] = False  # while active, the frame it repeats is not replaced by new ones
 
     @classmethod
     def validate(cls, ev: Any, where: str) -> None:
@@ -157,9 +193,29 @@ class BusFault(Fault):
         return cls.stalls_pacing and ev.frame in ("", "EHA_LVDT", "EHA_MotorSpeedCmd")
 
     @classmethod
-    def forward(cls, gw: Any, side: Any, f: Any, out: list, msg: Any) -> tuple[list, float]:
+    def judged(cls, ev: Any) -> bool:
+        """Whether the receivers can see this event's every spoiled frame (its detection is judged)."""
+        return True
+
+    @classmethod
+    def forward(cls, link: Link, f: Any, out: list[can.Message], msg: can.Message) -> tuple[list[can.Message], float]:
         """The frames to send instead of `out` (the frame as received so far), and a delay in s."""
         return out, 0.0
+
+    @classmethod
+    def junk_frame(cls, f: Any, rng: np.random.Generator, dbc_ids: np.ndarray) -> can.Message:
+        """A junk fault's next frame of its own."""
+        raise NotImplementedError(cls.name)
+
+
+def bus_faults() -> list[type[BusFault]]:
+    """Every registered bus fault, in registration order."""
+    return [c for (t, _), c in FAULTS.items() if t == "bus" and issubclass(c, BusFault)]
+
+
+def bus_counters() -> tuple[str, ...]:
+    """The gateway's counters of what its faults did, one per counter name the bus faults declare."""
+    return tuple(dict.fromkeys(c.counter for c in bus_faults()))
 
 
 @register
@@ -167,13 +223,20 @@ class Drop(BusFault):
     name = "drop"
     description = "drop frames: value = probability (1 = all), burst = frames dropped per hit"
     probability = True
+    counter = "dropped"
+    detected_by = "lost"
 
     @classmethod
-    def forward(cls, gw: Any, side: Any, f: Any, out: list, msg: Any) -> tuple[list, float]:
+    def judged(cls, ev: Any) -> bool:
+        return ev.burst < 16 or ev.frame == "EHA_LVDT"  # a 4-bit alive counter cannot size a gap of 16 or more
+
+    @classmethod
+    def forward(cls, link: Link, f: Any, out: list[can.Message], msg: can.Message) -> tuple[list[can.Message], float]:
+        left = link.state(cls.name)
         key = f.tag()
-        if side.drop_left.get(key, 0) > 0 or gw.rng.random() < f.value:
-            side.drop_left[key] = (side.drop_left.get(key, 0) or max(f.burst, 1)) - 1
-            side.stats.dropped += len(out)
+        if left.get(key, 0) > 0 or link.rng.random() < f.value:
+            left[key] = (left.get(key, 0) or max(f.burst, 1)) - 1
+            link.count(cls.counter, len(out))
             return [], 0.0
         return out, 0.0
 
@@ -183,6 +246,8 @@ class Delay(BusFault):
     name = "delay"
     description = "delay frames by value s, plus uniform jitter_s"
     stalls_pacing = False
+    counter = "delayed"  # counted by the gateway as it queues each delayed frame
+    reports_count = True
 
     @classmethod
     def validate(cls, ev: Any, where: str) -> None:
@@ -190,8 +255,8 @@ class Delay(BusFault):
             raise FaultError(f"{where}.value: expected a delay in (0, 1] s, got {ev.value}")
 
     @classmethod
-    def forward(cls, gw: Any, side: Any, f: Any, out: list, msg: Any) -> tuple[list, float]:
-        return out, f.value + (gw.rng.random() * f.jitter_s if f.jitter_s > 0 else 0.0)
+    def forward(cls, link: Link, f: Any, out: list[can.Message], msg: can.Message) -> tuple[list[can.Message], float]:
+        return out, f.value + (link.rng.random() * f.jitter_s if f.jitter_s > 0 else 0.0)
 
 
 @register
@@ -200,11 +265,13 @@ class Duplicate(BusFault):
     description = "send frames twice: value = probability"
     probability = True
     stalls_pacing = False
+    counter = "duplicated"
+    detected_by = "duplicate"
 
     @classmethod
-    def forward(cls, gw: Any, side: Any, f: Any, out: list, msg: Any) -> tuple[list, float]:
-        if gw.rng.random() < f.value:
-            side.stats.duplicated += 1
+    def forward(cls, link: Link, f: Any, out: list[can.Message], msg: can.Message) -> tuple[list[can.Message], float]:
+        if link.rng.random() < f.value:
+            link.count(cls.counter)
             return [*out, out[0]], 0.0
         return out, 0.0
 
@@ -214,16 +281,19 @@ class Reorder(BusFault):
     name = "reorder"
     description = "swap each frame with the next one of its ID: value = probability"
     probability = True
+    counter = "reordered"
+    detected_by = "reordered"
 
     @classmethod
-    def forward(cls, gw: Any, side: Any, f: Any, out: list, msg: Any) -> tuple[list, float]:
+    def forward(cls, link: Link, f: Any, out: list[can.Message], msg: can.Message) -> tuple[list[can.Message], float]:
+        held = link.state(cls.name)
         fid = msg.arbitration_id
-        held = side.held.pop(fid, None)
-        if held is not None:
-            side.stats.reordered += 1
-            return [*out, held], 0.0  # the held one goes after its successor
-        if gw.rng.random() < f.value:
-            side.held[fid] = out[0]
+        waiting = held.pop(fid, None)
+        if waiting is not None:
+            link.count(cls.counter)
+            return [*out, waiting], 0.0  # the held one goes after its successor
+        if link.rng.random() < f.value:
+            held[fid] = out[0]
             return [], 0.0
         return out, 0.0
 
@@ -233,31 +303,35 @@ class Corrupt(BusFault):
     name = "corrupt"
     description = "flip `burst` random payload bits (default 1) after the CRC: value = probability"
     probability = True
+    counter = "corrupted"
+    detected_by = "bad_crc"
 
     @classmethod
-    def forward(cls, gw: Any, side: Any, f: Any, out: list, msg: Any) -> tuple[list, float]:
-        if not gw.rng.random() < f.value:
+    def forward(cls, link: Link, f: Any, out: list[can.Message], msg: can.Message) -> tuple[list[can.Message], float]:
+        if not link.rng.random() < f.value:
             return out, 0.0
         data = bytearray(out[0].data)
-        for bit in gw.rng.choice(8 * len(data), size=min(max(f.burst, 1), 8 * len(data)), replace=False):
+        for bit in link.rng.choice(8 * len(data), size=min(max(f.burst, 1), 8 * len(data)), replace=False):
             data[bit // 8] ^= 1 << (bit % 8)
-        side.stats.corrupted += 1
-        return [gw.frame(msg.arbitration_id, data)], 0.0
+        link.count(cls.counter)
+        return [_frame(msg.arbitration_id, data)], 0.0
 
 
 @register
 class Freeze(BusFault):
     name = "freeze"
     description = "repeat the last payload with a fresh alive counter and CRC"
+    counter = "frozen"
+    holds_last = True
     stale: ClassVar[bool] = False
 
     @classmethod
-    def forward(cls, gw: Any, side: Any, f: Any, out: list, msg: Any) -> tuple[list, float]:
-        last = side.last.get(msg.arbitration_id)
+    def forward(cls, link: Link, f: Any, out: list[can.Message], msg: can.Message) -> tuple[list[can.Message], float]:
+        last = link.last(msg.arbitration_id)
         if last is None:
             return out, 0.0
-        side.stats.frozen += 1
-        return [last if cls.stale else gw.refresh(last, msg.data[1] & 0x0F)], 0.0
+        link.count(cls.counter)
+        return [last if cls.stale else link.refresh(last, msg.data[1] & 0x0F)], 0.0
 
 
 @register
@@ -265,16 +339,18 @@ class FreezeStale(Freeze):
     name = "freeze_stale"
     description = "repeat the last frame as it was (stale counter)"
     stale = True
+    detected_by = "duplicate"
 
 
 @register
 class BusSilence(BusFault):
     name = "silence"
     description = "stop forwarding"
+    counter = "silenced"
 
     @classmethod
-    def forward(cls, gw: Any, side: Any, f: Any, out: list, msg: Any) -> tuple[list, float]:
-        side.stats.silenced += len(out)
+    def forward(cls, link: Link, f: Any, out: list[can.Message], msg: can.Message) -> tuple[list[can.Message], float]:
+        link.count(cls.counter, len(out))
         return [], 0.0
 
 
@@ -284,12 +360,19 @@ class Flood(BusFault):
     description = "a babbling node: value = frames per second at frame_id, on the side `direction` leads to"
     junk = True
     stalls_pacing = False
+    counter = "flooded"
+    counted_by = ("rx_bus.filtered",)
+    junk_texts = ("babbling-node frames sent", "flood frames the receivers counted and ignored")
 
     @classmethod
     def validate(cls, ev: Any, where: str) -> None:
         if ev.value <= 0 or not 0 <= ev.frame_id <= 0x7FF:
             raise FaultError(f"{where}: flood expected value > 0 frames/s and frame_id 0..0x7FF, got "
                              f"{ev.value}, {ev.frame_id}")
+
+    @classmethod
+    def junk_frame(cls, f: Any, rng: np.random.Generator, dbc_ids: np.ndarray) -> can.Message:
+        return _frame(f.frame_id, bytes(rng.integers(0, 256, 8, dtype=np.uint8)))
 
 
 @register
@@ -298,8 +381,25 @@ class Fuzz(BusFault):
     description = "random frames (half the DBC's IDs, half any; 5% extended; lengths 0-8; random bytes) at value/s"
     junk = True
     stalls_pacing = False
+    counter = "fuzzed"
+    counted_by = ("rx.rejected", "rx.unknown_id", "rx.ignored", "rx_bus.filtered", "rx_bus.extended",
+                  "rx_bus.error_frames", "rx_bus.own_id_foreign")
+    checks_acted_on = True
+    junk_texts = ("random frames sent", "random frames rejected and counted by reason")
 
     @classmethod
     def validate(cls, ev: Any, where: str) -> None:
         if ev.value <= 0:
             raise FaultError(f"{where}.value: expected fuzz frames per second > 0, got {ev.value}")
+
+    @classmethod
+    def junk_frame(cls, f: Any, rng: np.random.Generator, dbc_ids: np.ndarray) -> can.Message:
+        extended = rng.random() < 0.05
+        if extended:
+            fid = int(rng.integers(0, 1 << 29))
+        elif rng.random() < 0.5:
+            fid = int(rng.choice(dbc_ids))
+        else:
+            fid = int(rng.integers(0, 0x800))
+        n = int(rng.integers(0, 9))
+        return can.Message(arbitration_id=fid, data=bytes(rng.integers(0, 256, n, dtype=np.uint8)), is_extended_id=extended)

@@ -26,6 +26,8 @@ def _event(cls: type[faults.Fault], action: str = "fault", sample: int = 100) ->
 
 ALL = sorted(faults.FAULTS.values(), key=lambda c: (c.target, c.name))
 PLANT = [c for c in ALL if c.target == "plant"]
+STALLS_LOCKSTEP = {("controller", "silence"), ("bus", "drop"), ("bus", "reorder"), ("bus", "corrupt"), ("bus", "freeze"),
+                   ("bus", "freeze_stale"), ("bus", "silence")}
 BUS = [c for c in ALL if c.target == "bus"]
 
 
@@ -59,7 +61,11 @@ class TestEveryFault:
         assert all(c.metric in METRICS for c in crit), [c.metric for c in crit]
 
     def test_lockstep_stall_is_decided_by_the_class(self, cls):
-        assert isinstance(reactions.may_stall_lockstep(_event(cls)), bool)
+        """Losing a pacing frame (the LVDT or the command echoing it) ends a lockstep run; nothing else does."""
+        assert reactions.may_stall_lockstep(_event(cls)) is ((cls.target, cls.name) in STALLS_LOCKSTEP)
+        if cls.target == "bus":
+            off_pace = Event(100, "bus", "fault", cls.name, VALUES.get(cls.name, 1.0), frame="EHA_Pressures")
+            assert reactions.may_stall_lockstep(off_pace) is False
 
 
 def _frames_and_state(node: PlantNode, n: int) -> tuple[list[tuple[int, bytes]], np.ndarray]:
@@ -88,19 +94,6 @@ def test_every_plant_fault_acts_and_clears(cls):
     check_plant_fault(cls)
 
 
-class _Stats:
-    def __getattr__(self, name):
-        return 0
-
-    def __setattr__(self, name, value):
-        object.__setattr__(self, name, value)
-
-
-class _Side:
-    def __init__(self):
-        self.stats, self.held, self.last, self.drop_left = _Stats(), {}, {}, {}
-
-
 def check_bus_fault(cls: type[faults.Fault]) -> None:
     """Over 50 frames at value 1 (or its value), a forwarding bus fault changes, drops, adds, delays
     or counts frames; a junk fault is one the gateway's flood thread sends instead."""
@@ -111,17 +104,19 @@ def check_bus_fault(cls: type[faults.Fault]) -> None:
     a, b = (can.Bus(interface="virtual", channel=f"contract-{cls.name}-{i}") for i in range(2))
     try:
         gw = Gateway(a, b, Schedule([]), seed=3)
-        side, ev = _Side(), _event(cls)
+        side, ev = gw.sides["to_controller"], _event(cls)
         changed = False
         for k in range(50):
             msg = can.Message(arbitration_id=0x101, data=bytes([k % 256, k % 16, 1, 2, 3, 4, 5, 6]),
                               is_extended_id=False)
-            out, delay = cls.forward(gw, side, ev, [msg], msg)
+            out, delay = cls.forward(side, ev, [msg], msg)
             changed |= delay > 0 or [bytes(m.data) for m in out] != [bytes(msg.data)]
-            side.last[0x101] = msg
+            side.last_sent[0x101] = msg
         assert changed or cls.junk, f"{cls.name} changed no frame"
         if cls.junk:
-            assert gw._junk(ev, np.random.default_rng(0)) is not None
+            frames = [cls.junk_frame(ev, np.random.default_rng(k), gw._dbc_ids) for k in range(20)]
+            assert len({(m.arbitration_id, bytes(m.data)) for m in frames}) > 1, f"{cls.name}: no varied junk"
+        assert cls.counter in side.stats.as_dict(), f"{cls.name}: the gateway has no {cls.counter} counter"
     finally:
         a.shutdown()
         b.shutdown()
