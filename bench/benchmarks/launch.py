@@ -56,10 +56,12 @@ def _cli(runs_dir: Path, variant: str, duration_s: float) -> dict[str, Any]:
 def _in_process_child(runs_dir: Path, runs: int, duration_s: float) -> None:
     """In a process of its own: `runs` sessions back to back, one JSON line each."""
     from bench import plan as plan_mod
-    from bench.cli._transport import enter
     from bench.session import Session
+    from protocols import transport
+    from protocols.transport import netns
 
-    enter("auto")  # as `hil-bench run`: into a private namespace first where `auto` means isolated
+    if transport.resolve_auto(transport.parse("auto"))[0].kind == "isolated":  # as `hil-bench run` does
+        netns.reexec_in_private_namespace()  # into a private namespace first, before any thread
     from bench.session import forkserver
 
     forkserver.warm()  # as the suite and the SocketCAN lane do ("exec": nothing is started)

@@ -7,7 +7,6 @@ metric means exactly what the same metric of a HIL session means.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import traceback
 from typing import Any
@@ -17,7 +16,7 @@ import numpy as np
 from bench import metrics as metrics_mod
 from bench.campaign.sampling import RunSpec
 from bench.campaign.spec import Campaign
-from bench.campaign.variables import Variable
+from bench.campaign.variables import apply
 from bench.outcomes import CriterionOutcome, RunOutcome, run_outcome
 from bench.plan import Plan
 from bench.simulate import COL, SimResult, simulate
@@ -25,39 +24,6 @@ from controller_target.config import ControllerConfig
 from controller_target.node import TELEMETRY_COLUMNS as CTRL_COLUMNS
 from plant_emulator.node import TELEMETRY_COLUMNS as PLANT_COLUMNS
 from plant_emulator.params import PlantParams
-
-
-def apply(plan: Plan, values: dict[str, Any], variables: tuple[Variable, ...]) -> tuple[PlantParams, ControllerConfig,
-                                                                                      dict[str, Any]]:
-    """The plant, controller and reference of `plan` with `values` set (relative ones multiply the plan's)."""
-    rel = {v.name: v.relative for v in variables}
-    by = {s: {k.split(".", 1)[1]: x for k, x in values.items() if k.startswith(s + ".")}
-          for s in ("plant", "sensors", "perturbation", "controller", "reference")}
-    pert = {**plan.plant.perturbation, **by["perturbation"]}
-    plant = dataclasses.replace(plan.plant, perturbation=pert).params()
-
-    def resolved(section: str, base: Any) -> dict[str, Any]:
-        out = {}
-        for k, x in by[section].items():
-            old = getattr(base, k)
-            x = x * old if rel.get(f"{section}.{k}") else x
-            out[k] = int(round(x)) if isinstance(old, int) and not isinstance(old, bool) else float(x)
-        return out
-
-    sensors = dataclasses.replace(plant.sensors, **resolved("sensors", plant.sensors))
-    plant = dataclasses.replace(plant, **resolved("plant", plant), sensors=sensors)
-    cfg = plan.controller_config()
-    cfg = cfg.replace(**resolved("controller", cfg))
-    ref = dict(plan.reference)
-    kind = by["reference"].get("kind", ref.get("kind", "seed"))
-    if kind != ref.get("kind", "seed"):
-        ref = {"kind": kind, **{k: v for k, v in ref.items() if k == "amplitude_m"}}
-    for k, x in by["reference"].items():
-        if k != "kind":
-            old = ref.get(k)
-            ref[k] = x * old if rel.get(f"reference.{k}") and isinstance(old, int | float) else x
-    return plant, cfg, ref
-
 
 # each telemetry column's source column in the simulation; the counter k and the timing columns are
 # filled after the gather (one gather is twice as fast as copying column by column)

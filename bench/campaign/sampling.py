@@ -9,7 +9,6 @@ sees the same draws (common random numbers: differences between cases are not sa
 
 from __future__ import annotations
 
-import itertools
 import math
 from dataclasses import dataclass
 from statistics import NormalDist
@@ -35,20 +34,6 @@ class RunSpec:
         return dict(self.values)
 
 
-def grid_points(c: Campaign) -> list[dict[str, Any]]:
-    """Product: every combination. One at a time: the plan's point, then each value of each grid alone."""
-    grids = c.grids
-    if not grids:
-        return [{}]
-    if c.grid_mode == "one-at-a-time":
-        return [{}] + [{g.name: v} for g in grids for v in g.grid]
-    return [dict(zip([g.name for g in grids], combo)) for combo in itertools.product(*(g.grid for g in grids))]
-
-
-def n_points(c: Campaign) -> int:
-    return len(grid_points(c))
-
-
 def _sample(var: Variable, rng: np.random.Generator) -> float:
     u = float(rng.random())
     assert var.low is not None and var.high is not None
@@ -70,7 +55,7 @@ def draw(c: Campaign, index: int) -> tuple[dict[str, float], int]:
 
 
 def expand(c: Campaign) -> list[RunSpec]:
-    points = grid_points(c)
+    points = c.grid_points()
     draws = [draw(c, i) for i in range(c.runs)]
     out = []
     for ci in range(len(c.cases)):

@@ -8,6 +8,7 @@ alone and every row is reproducible from it.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 import tomllib
 from dataclasses import dataclass, field
@@ -95,6 +96,15 @@ class Campaign:
     @property
     def grids(self) -> tuple[Variable, ...]:
         return tuple(v for v in self.variables if v.dist == "grid")
+
+    def grid_points(self) -> list[dict[str, Any]]:
+        """Product: every combination. One at a time: the plan's point, then each value of each grid alone."""
+        grids = self.grids
+        if not grids:
+            return [{}]
+        if self.grid_mode == "one-at-a-time":
+            return [{}] + [{g.name: v} for g in grids for v in g.grid]
+        return [dict(zip([g.name for g in grids], combo)) for combo in itertools.product(*(g.grid for g in grids))]
 
     def case(self, name: str) -> Case:
         return next(x for x in self.cases if x.name == name)
@@ -204,7 +214,7 @@ def from_dict(data: dict[str, Any], source: str = "<campaign>", base: Path | Non
     if duration <= transient:  # the plans' own rule: each run and each worst-N.toml must be a valid plan
         raise CampaignError(f"duration_s: expected longer than the plans' transient_s ({transient:g} s), got {duration:g}")
     for case, plan in pairs:
-        check_values(case, plan, variables)
+        check_values(case.name, plan, variables)
     produced = set.intersection(*(_metrics_for(p, variables) for _, p in pairs))
     for case, _ in pairs:
         for c in case.criteria:
@@ -240,12 +250,11 @@ def from_dict(data: dict[str, Any], source: str = "<campaign>", base: Path | Non
     )  # fmt: skip
     if not 0 <= campaign.worst <= 100:
         raise CampaignError(f"worst: expected 0 to 100 worst runs to keep as plans, got {campaign.worst}")
-    from bench.campaign.sampling import n_points
-
     campaign.with_runs(runs)  # the bounds on runs
-    if len(campaign.cases) * n_points(campaign) * runs > MAX_RUNS:
+    points = len(campaign.grid_points())
+    if len(campaign.cases) * points * runs > MAX_RUNS:
         raise CampaignError(f"runs: expected at most {MAX_RUNS} runs in all, got "
-                            f"{len(campaign.cases)} cases x {n_points(campaign)} grid points x {runs} draws")
+                            f"{len(campaign.cases)} cases x {points} grid points x {runs} draws")
     return campaign
 
 

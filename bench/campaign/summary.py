@@ -11,7 +11,6 @@ from typing import Any
 
 import numpy as np
 
-from bench.campaign.sampling import grid_points
 from bench.campaign.spec import Campaign
 from bench.outcomes import CriterionOutcome, RunOutcome, run_outcome
 
@@ -34,7 +33,7 @@ def stats(values: list[Any]) -> dict[str, Any]:
 
 
 def point_label(c: Campaign, point: int) -> str:
-    p = grid_points(c)[point]
+    p = c.grid_points()[point]
     return ", ".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}" for k, v in p.items()) or "plan"
 
 

@@ -7,6 +7,7 @@ controller (gains, observer; not the rate, which the plan's plant.io_hz fixes), 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, fields
 from statistics import NormalDist
@@ -14,14 +15,13 @@ from typing import TYPE_CHECKING, Any
 
 from bench.campaign.errors import CampaignError
 from bench.errors import PlanError
-from controller_target.config import TUNABLE
+from controller_target.config import TUNABLE, ControllerConfig
 from controller_target.errors import ControllerError
 from controller_target.references import Reference, make_reference
 from plant_emulator.params import PlantParams, SensorParams
 
 if TYPE_CHECKING:
     from bench import plan as plan_mod
-    from bench.campaign.spec import Case
 
 DISTRIBUTIONS = ("uniform", "normal", "log-uniform")
 _PLANT_FIELDS = {f.name for f in fields(PlantParams)} - {"sensors"}
@@ -140,9 +140,9 @@ def parse_vary(vary: Any) -> tuple[Variable, ...]:
         raise CampaignError("vary: expected at least one parameter to vary")
     return tuple(out)
 
-def check_values(case: Case, plan: plan_mod.Plan, variables: tuple[Variable, ...]) -> None:
-    """Every bound or grid value must give a plant, a controller and a reference that can be built."""
-    from bench.campaign.runner import apply  # the same code the runs use
+def check_values(case_name: str, plan: plan_mod.Plan, variables: tuple[Variable, ...]) -> None:
+    """Every bound or grid value must give a plant, a controller and a reference that can be built
+    (by `apply`, the code the runs use)."""
 
     kinds = next((v.grid for v in variables if v.name == "reference.kind"), (plan.reference.get("kind", "seed"),))
     for kind in kinds:
@@ -152,7 +152,7 @@ def check_values(case: Case, plan: plan_mod.Plan, variables: tuple[Variable, ...
         for value in var.extremes():
             if var.name == "reference.kind":
                 continue
-            where = f"vary.{var.name} = {value!r} in case {case.name}"
+            where = f"vary.{var.name} = {value!r} in case {case_name}"
             if var.section in ("plant", "sensors", "perturbation"):
                 base = _plant_value(plan, var)
                 if isinstance(base, int) and not isinstance(base, bool) and (var.dist != "grid" or value != int(value)):
@@ -178,3 +178,34 @@ def _plant_value(plan: plan_mod.Plan, var: Variable) -> Any:
     params = plan.plant.params()
     return getattr(params.sensors if var.section == "sensors" else params, var.key)
 
+
+def apply(plan: plan_mod.Plan, values: dict[str, Any], variables: tuple[Variable, ...]) -> tuple[PlantParams, ControllerConfig,
+                                                                                      dict[str, Any]]:
+    """The plant, controller and reference of `plan` with `values` set (relative ones multiply the plan's)."""
+    rel = {v.name: v.relative for v in variables}
+    by = {s: {k.split(".", 1)[1]: x for k, x in values.items() if k.startswith(s + ".")}
+          for s in ("plant", "sensors", "perturbation", "controller", "reference")}
+    pert = {**plan.plant.perturbation, **by["perturbation"]}
+    plant = dataclasses.replace(plan.plant, perturbation=pert).params()
+
+    def resolved(section: str, base: Any) -> dict[str, Any]:
+        out = {}
+        for k, x in by[section].items():
+            old = getattr(base, k)
+            x = x * old if rel.get(f"{section}.{k}") else x
+            out[k] = int(round(x)) if isinstance(old, int) and not isinstance(old, bool) else float(x)
+        return out
+
+    sensors = dataclasses.replace(plant.sensors, **resolved("sensors", plant.sensors))
+    plant = dataclasses.replace(plant, **resolved("plant", plant), sensors=sensors)
+    cfg = plan.controller_config()
+    cfg = cfg.replace(**resolved("controller", cfg))
+    ref = dict(plan.reference)
+    kind = by["reference"].get("kind", ref.get("kind", "seed"))
+    if kind != ref.get("kind", "seed"):
+        ref = {"kind": kind, **{k: v for k, v in ref.items() if k == "amplitude_m"}}
+    for k, x in by["reference"].items():
+        if k != "kind":
+            old = ref.get(k)
+            ref[k] = x * old if rel.get(f"reference.{k}") and isinstance(old, int | float) else x
+    return plant, cfg, ref

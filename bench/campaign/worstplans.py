@@ -13,8 +13,8 @@ import re
 from pathlib import Path
 from typing import Any
 
-from bench.campaign.runner import apply
 from bench.campaign.spec import Campaign
+from bench.campaign.variables import apply
 
 _BARE = re.compile(r"^[A-Za-z0-9_-]+$")
 
