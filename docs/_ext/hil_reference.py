@@ -65,6 +65,13 @@ def _row(cells: Sequence[Cell]) -> nodes.row:
     return row
 
 
+def link(title: str) -> nodes.reference:
+    """A link to the section `section` makes of this title on the same page, shown as code."""
+    ref = nodes.reference("", "", internal=True, refid=nodes.make_id(title))
+    ref += literal(title)
+    return ref
+
+
 def section(directive: SphinxDirective, title: str, *content: nodes.Node, code: bool = False) -> nodes.section:
     """A section (a heading in the page's table of contents) whose anchor is made from its title."""
     ident = nodes.make_id(title)
@@ -275,7 +282,7 @@ class Commands(SphinxDirective):
         parser, helps = cli_parser()
         sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
         out: list[nodes.Node] = [table(("command", "what it does"),
-                                       [(literal(f"hil-bench {n}"), helps[n]) for n in sub.choices])]
+                                       [(para(link(f"hil-bench {n}")), helps[n]) for n in sub.choices])]
         for name, p in sub.choices.items():
             usage = p.format_usage().strip().removeprefix("usage: ")
             out.append(section(self, f"hil-bench {name}", para(helps[name]),
