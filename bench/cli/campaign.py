@@ -1,9 +1,17 @@
 """hil-bench campaign CAMPAIGN.toml: Monte Carlo draws and grids over a plan on the compiled in-process path.
 
 A local process pool by default (every core), a Dask cluster with --cluster ADDRESS. The folder
-<runs-dir>/<UTC>-campaign-<name>/ gets runs.csv (appended as runs finish), campaign.json, plots
-and worst-N.toml plans; --resume DIR finishes an interrupted campaign. Exit 0 when every
+<runs-dir>/<UTC>-campaign-<name>/ gets runs.csv (appended as runs finish), campaign.json,
+report.html, plots, and for each of the worst runs worst-N.toml (a plan `hil-bench run` repeats
+as a HIL session) with <name>-worst-N.plant.toml beside it where the run drew plant values
+(every parameter written out). --resume DIR finishes an interrupted campaign. Exit 0 when every
 campaign criterion holds, 1 when one fails, 3 when runs are missing or the bench failed.
+
+In the campaign file, a case's `plan` is a plan name (from plans/) or a .toml path; a relative
+path is looked up beside the campaign file first, then from the current folder. Under
+[vary.plant] and [vary.sensors], `relative = true` makes the drawn value a factor on the case
+plan's own value (the preset's value times the plan's perturbation factor); without it the drawn
+value replaces that value. A [vary.perturbation] value replaces the plan's factor for that name.
 """
 
 from __future__ import annotations
@@ -13,13 +21,14 @@ import json
 from pathlib import Path
 from typing import Any
 
-from bench.errors import PlanError
+from bench.errors import BenchError, PlanError
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("campaign", help="Monte Carlo and parameter sweeps of a plan on the in-process path",
-                       description=__doc__)
-    p.add_argument("campaign", nargs="?", help="plans/campaigns/NAME.toml, a .toml path, or NAME (from plans/campaigns/)")
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("campaign", nargs="?", help="plans/campaigns/NAME.toml, a .toml path, or NAME (from plans/campaigns/); "
+                   "the plan paths in it are relative to its own folder")
     p.add_argument("--runs", type=int, help="override the number of draws (per case and grid point)")
     p.add_argument("--runs-dir", type=Path, default=Path("runs"), help="where the campaign folder goes (default: runs/)")
     p.add_argument("--workers", type=int, default=0, help="local pool size (default: every core)")
@@ -78,7 +87,17 @@ def run(args: argparse.Namespace) -> int:
             print(f"worst-{e['rank']}: in-process {e['metric']} {e['inprocess']['value']!r} {e['inprocess']['verdict']}, "
                   f"bus {bus.get('value')!r} {bus.get('verdict')} -> {'agrees' if e['agrees'] else 'DIFFERS'}"
                   f"{' (' + e['error'] + ')' if e.get('error') else ''}")
-    print(f"saved {out}/runs.csv, campaign.json, plots, worst-N.toml")
+    from bench.report.campaign import render_campaign_report
+
+    try:
+        report = render_campaign_report(out).name
+    except BenchError as exc:  # no run finished: the campaign's own exit code says so
+        report = f"no report.html ({exc})"
+    plans = [Path(p).name for p in doc.get("worst_plans", [])]
+    worst = ", ".join(plans[:2]) + (", ..." if len(plans) > 2 else "")
+    print(f"saved {out}/: runs.csv, campaign.json, {report}, plots"
+          + (f", the worst runs' plans {worst} (with {c.name}-worst-N.plant.toml where a run drew plant values)"
+             if worst else ""))
     return int(exit_code(RunOutcome(doc["verdict"])))
 
 

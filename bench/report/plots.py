@@ -226,16 +226,30 @@ def timing_histograms(tables: Tables) -> Any:
     return fig
 
 
+def _few_ticks(axis: Any) -> None:
+    """At most five tick labels, in engineering notation with one shared exponent: long labels of
+    small values (1.0884e-07) do not run into each other."""
+    from matplotlib.ticker import MaxNLocator, ScalarFormatter
+
+    axis.set_major_locator(MaxNLocator(nbins=5))
+    fmt = ScalarFormatter(useMathText=True)
+    fmt.set_powerlimits((-3, 4))
+    axis.set_major_formatter(fmt)
+
+
 def histogram(values: np.ndarray, title: str, limit: float | None = None) -> Any:
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(5, 2.8))
+    fig, ax = plt.subplots(figsize=(5.5, 3.0))
     counts, edges = np.histogram(values[np.isfinite(values)], bins=40)
     ax.stairs(counts, edges, fill=True)
     if limit is not None:
         ax.axvline(limit, color="r", lw=1, label="limit")
         ax.legend(fontsize=7)
     ax.set_title(title, fontsize=9)
-    fig.subplots_adjust(left=0.12, right=0.97, bottom=0.12, top=0.88)
+    ax.set_ylabel("runs", fontsize=8)
+    _few_ticks(ax.xaxis)
+    ax.tick_params(labelsize=7)
+    fig.subplots_adjust(left=0.12, right=0.97, bottom=0.15, top=0.88)
     return fig
 
 
@@ -245,6 +259,9 @@ def scatter(x: np.ndarray, y: np.ndarray, xlabel: str, ylabel: str) -> Any:
     ax.plot(x, y, ".", ms=3)
     ax.set_xlabel(xlabel, fontsize=8)
     ax.set_ylabel(ylabel, fontsize=8)
+    _few_ticks(ax.xaxis)
+    _few_ticks(ax.yaxis)
+    ax.tick_params(labelsize=7)
     ax.grid(alpha=0.3)
-    fig.subplots_adjust(left=0.2, right=0.97, bottom=0.18, top=0.95)
+    fig.subplots_adjust(left=0.2, right=0.97, bottom=0.18, top=0.88)
     return fig
