@@ -3,8 +3,8 @@
 Demands run LEAD samples ahead: `prime` sends samples 0..LEAD-1 before the plant starts, and
 each LVDT frame k is answered with the demand for k + LEAD, stamped with that sample. The
 controller buffers them and uses the one for its sample, so it has it before it needs it in
-lockstep and in real time alike; it counts any that come late instead of guessing (measured
-with a lead of 1 on the in-process bus: 10% late, the streaming thread loses the race).
+lockstep and in real time alike; it counts any that come late instead of guessing (with a lead
+of one sample the streaming thread loses the race often: docs/measurements/).
 """
 
 from __future__ import annotations

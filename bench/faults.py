@@ -136,8 +136,8 @@ JUNK_COUNTS = ("bad_crc",)
 def _rivals(events: list[Any], e: Any, end: int) -> list[int]:
     """Where a later fault starts that its receiver counts under the same counter as `e`'s, for the same
     frame, or a junk fault (fuzz, flood) when that counter is the CRC's: a window settles into anything
-    else. Ending every window at the next event of any kind lost the last frozen frame, counted a
-    sample after the freeze, when a fuzz fault followed it at once (the SocketCAN lane)."""
+    else: a frozen frame may be counted a sample after its freeze ends, inside a fault of another kind
+    that follows at once."""
     rx_key = BUS_DETECTION[e.name][0]
     receivers = set(RECEIVER[e.direction])
     out = []

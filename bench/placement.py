@@ -3,11 +3,10 @@
 In lockstep the plant and the controller never compute at once: each waits for the other's
 frame. On one CPU every hand-over wakes the other process on the CPU that just went idle, with
 warm caches and no inter-processor interrupt; spread over two CPUs every step pays a cross-CPU
-wake-up, and a VM pays that dearly. `python -m bench.benchmarks.placement` measures it (figures in
-the README's "[cpus]"): on the 2-core VM, 10,000 steps took a median 0.83 of the unplaced time, and
-while the host stole a third of the CPU 5,000 steps took 5.5-7.7 s against 9.1-11.6 s. Under
-SCHED_FIFO pinning lost 12%, so only lockstep under normal scheduling (the test suite's, a user
-without privileges) is placed by default; real time is not placed unless the plan says so. Each
+wake-up, and a VM pays that dearly (`python -m bench.benchmarks.placement` measures it; the
+figures are in docs/measurements/). Under SCHED_FIFO pinning is slower, so only lockstep under
+normal scheduling (the test suite's, a user without privileges) is placed by default; real time
+is not placed unless the plan says so. Each
 node pins its loop thread once started up (`--cpus`), so the start-ups still run side by side and
 its other threads (MAVLink) stay free to run elsewhere. The supervisor (recorder threads, ground
 station) and its Rerun writer are left to the scheduler.
@@ -50,8 +49,8 @@ def resolve(table: Mapping[str, Any], mode: str, threads: bool = False, fifo: in
     """Each node's CPU list ("" = where the kernel puts it) and why: the plan's lists win; with
     `placement = "auto"` a lockstep run under normal scheduling puts the nodes on the last CPU when
     there are two or more. `threads`: the nodes are threads of the bench (the in-process bus), never
-    placed. `fifo`: the nodes' SCHED_FIFO priority; under it lockstep is not placed (measured 12%
-    slower pinned: 7.15-7.2 s against 6.28-6.42 s for 10,000 steps)."""
+    placed. `fifo`: the nodes' SCHED_FIFO priority; under it lockstep is not placed (pinned is slower
+    there: docs/measurements/)."""
     cpus = available() if cpus is None else cpus
     out: dict[str, Any] = {n: "" for n in NODES}
     if threads:

@@ -1,5 +1,5 @@
 """Where each process's time goes during a real session: py-spy sampling the plant, the controller
-and the supervisor (issue 16: profile first, then work from the biggest cost down).
+and the supervisor: where to work first, from the biggest cost down.
 
     python -m bench.benchmarks.profile [--plan soak] [--duration 60] [--out DIR]
 

@@ -79,7 +79,7 @@ def _with_echo(settings: Settings, seconds: float, fn: Callable[[str], dict[str,
     argv = _placed(settings, [sys.executable, "-m", "bench.benchmarks.bare", "echo", kw, repr(seconds), *echo_args])
     echo = subprocess.Popen(argv, stdout=subprocess.PIPE, text=True)
     try:
-        # its bus is open when it says so (a fixed wait was too short where imports take seconds)
+        # its bus is open when it says so (imports may take seconds: no fixed wait)
         if echo.stdout is None or echo.stdout.readline().strip() != "ready":
             raise RuntimeError("the bare echo process did not come up")
         result = fn(kw)
@@ -116,7 +116,7 @@ def _session_plan(mode: str, duration_s: float, rate_hz: float, spec: TransportS
     d = plan_mod.load("seed-sine").to_dict()
     d.pop("resolved")
     # the real-time session at the plan's rate is judged by its tracking criterion, outside the
-    # bench's own timing faults (a stall of the machine is not the controller's; issue 16)
+    # bench's own timing faults (a stall of the machine is not the controller's)
     tracking = [dict(c, metric=c["metric"] + OUTSIDE) for c in d["criteria"]
                 if c["metric"] == "tracking_rms_after_transient_m"] if mode == "realtime" and not extra else []
     d.update(name=f"bench-{mode}-{rate_hz / 1000:g}khz", mode=mode, duration_s=duration_s, transport=str(spec),

@@ -16,8 +16,9 @@ from typing import Any
 
 from bench import lifetime
 
-# Lockstep over the bus runs the same kernels; a 2.5 s realistic run measured 0.6% apart on the RMS
-# after the transient (0.5 s of it), so agreement is the same verdict and the metric within 1%.
+# Lockstep over the bus runs the same kernels with the bus's one-sample delay, so the RMS after the
+# transient differs by a fraction of a percent (docs/measurements/): agreement is the same verdict
+# and the metric within 1%.
 AGREE_REL = 0.01
 
 

@@ -1,8 +1,8 @@
 """SCHED_FIFO and mlockall for the plant and controller of a command's sessions: on where permitted.
 
-Measured on this VM (`hil-bench bench --quick`, back to back): plant lateness p99 642 -> 262 us
-and overruns 1.87% -> 0.22% with them. So `run`, `soak` and `bench` ask for them by default and
-fall back to normal scheduling, saying so, where the process may not take them. The test suite
+They cut the plant's lateness and overruns several times over (docs/measurements/). So `run`,
+`soak` and `bench` ask for them by default and fall back to normal scheduling, saying so, where
+the process may not take them. The test suite
 runs with HIL_BENCH_REALTIME=off (tests/conftest.py): two cores, root, and a test's own timing
 are no place for a real-time priority nobody asked for.
 """
