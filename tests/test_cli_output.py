@@ -13,3 +13,19 @@ def test_a_bus_the_session_makes_private_is_not_named_with_a_port_it_will_not_us
         assert said == f"{text} ({own} of its own for this run)" and str(DEFAULT_PORT) not in said
     assert shown(transport.parse("isolated:239.74.163.2:40000")) == "isolated:239.74.163.2:40000"  # given: used
     assert shown(transport.parse("socketcan:vcan0")) == "socketcan:vcan0"
+
+
+def test_a_report_says_what_its_margins_and_lockstep_timing_plots_mean():
+    from bench.report import plots
+    from bench.report.html import figure_img, table
+    from bench.report.run import criteria_table
+
+    html = criteria_table([{"metric": "tracking_rms_m", "value": 4.668e-3, "max": 1e-3, "units": "m", "outcome": "FAIL"}])
+    assert "-366.8%" in html  # 1 - value / max
+    assert "<b>margin / limit</b>: the margin as a share of that limit: for a max, 1 - value / max." in html
+    assert "<b>margin</b>: how far the value is from the nearest limit" in html
+    assert 'title="the margin as a share' in table(["margin / limit"], [["+4%"]])
+    fig = plots._plt().figure()
+    timing = figure_img(fig, "Timing")
+    assert "<figcaption>" in timing and "In lockstep there is no clock to be late against" in timing
+    assert "<figcaption>" not in figure_img(plots._plt().figure(), "Tracking")
