@@ -122,8 +122,8 @@ NUMBER = re.compile(r"[-+]?\d[\d.,:]*(?:e[-+]?\d+)?")
 def shown_commands() -> list[tuple[str, str, list[str]]]:
     """(page, command, the output lines the page shows under it) for every `$ ` line."""
     out = []
-    for name in PAGES_WITH_COMMANDS:
-        path = ROOT / "docs" / name
+    for path in [ROOT / "README.md", *(ROOT / "docs" / name for name in PAGES_WITH_COMMANDS)]:
+        name = path.name
         if not path.is_file():
             continue
         for block in CONSOLE.findall(path.read_text()):
@@ -185,9 +185,59 @@ RUNS = {  # the command as shown, with report plots off and its runs in the test
 @pytest.mark.timeout(600)
 @pytest.mark.parametrize("command", sorted(RUNS))
 def test_a_shown_command_prints_what_its_page_shows(command, tmp_path):
-    page, _, lines = next(s for s in shown_commands() if s[1] == command)
+    page, _, lines = next(s for s in shown_commands() if s[1] == command)  # the first page that shows it
     argv = [str(tmp_path) if a == "RUNS_DIR" else a for a in RUNS[command]]
     done = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, timeout=500)
     printed = done.stdout + done.stderr
     assert done.returncode == 0, f"{command} (shown on {page}): exit {done.returncode}\n{printed}"
     assert missing_lines(lines, printed) == [], f"{page} shows lines {command} no longer prints:\n{printed}"
+
+
+# --- the README: a manual of at most 250 lines, whose copies of the example files are true ---
+README = ROOT / "README.md"
+FENCE = re.compile(r"^```(\w+)\n(.*?)^```", re.S | re.M)
+
+
+def readme_blocks(language: str) -> list[str]:
+    return [body for lang, body in FENCE.findall(README.read_text()) if lang == language]
+
+
+def test_the_readme_is_a_manual_of_at_most_250_lines_without_dated_entries():
+    text = README.read_text()
+    assert len(text.splitlines()) <= 250
+    assert not re.search(r"\b20\d\d-\d\d-\d\d\b", text), "dated entries belong on docs/timing.md"
+
+
+def test_the_readme_links_only_to_files_of_the_repository():
+    links = re.findall(r"\]\(([^)]+)\)", README.read_text())
+    assert links
+    for link in links:
+        assert "://" not in link, link
+        assert (ROOT / link.split("#")[0]).is_file(), link
+
+
+def test_the_readme_command_table_names_every_subcommand():
+    from bench.cli import SUBCOMMANDS
+
+    table = [line for line in README.read_text().splitlines() if line.startswith("| `hil-bench ")]
+    named = {w.strip("`,") for line in table for w in line.split("|")[1].split()} - {"hil-bench"}
+    assert set(SUBCOMMANDS) <= named, f"add to the README's command table: {set(SUBCOMMANDS) - named}"
+
+
+def _without(data, key):
+    if isinstance(data, dict):
+        return {k: _without(v, key) for k, v in data.items() if k != key}
+    if isinstance(data, list):
+        return [_without(v, key) for v in data]
+    return data
+
+
+def test_the_readme_shows_the_example_plan_and_test_as_they_are():
+    import tomllib
+
+    (shown_plan,) = readme_blocks("toml")
+    example = tomllib.loads((ROOT / "docs" / "examples" / "my-square.toml").read_text())
+    assert tomllib.loads(shown_plan) == _without(example, "description")
+    (shown_test,) = readme_blocks("python")
+    test_file = (ROOT / "docs" / "examples" / "test_my_square.py").read_text()
+    assert all(line in test_file for line in shown_test.splitlines()), shown_test
