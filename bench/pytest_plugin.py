@@ -4,9 +4,11 @@
 option `hil_plans`); pyproject.toml, presets and campaigns are never collected. Each item runs
 `hil-bench run PLAN` in a subprocess (the isolated bus needs its own network namespace, which
 hil-bench enters by re-executing itself under unshare) and reports every criterion: PASS passes,
-MARGINAL passes with a HilMarginalWarning, FAIL fails with the value and limits, and a run the bench
-could not judge (INVALID, a criterion NOT_MEASURED, a bench error) is a pytest error, never a failure
-of the device. The mapping is bench/outcomes.py's (junit_kind).
+MARGINAL passes with a HilMarginalWarning, FAIL fails with the value, limits and unit of each failing
+criterion and the device's cause (the run's `error` when the verdict is FAIL: what the device did
+wrong), and a run the bench could not judge (INVALID, a criterion NOT_MEASURED in a run that did not
+FAIL) is a pytest error, never a failure of the device. The mapping is bench/outcomes.py's (junit_kind).
+A plan `hil-bench run` refuses (exit 2) is an error with the bench's own message and no traceback.
 
 A plan with the same options runs once per pytest session: items and `hil_session` share it.
 """
@@ -45,6 +47,10 @@ class HilFailure(AssertionError):
     """The device under test failed a criterion."""
 
 
+class HilPlanError(HilBenchError):
+    """`hil-bench run` refused the plan (exit 2): its message, without a traceback."""
+
+
 @dataclass(frozen=True)
 class HilRun:
     """A finished run read back from its folder: summary.json and record.json."""
@@ -58,12 +64,40 @@ class HilRun:
 
     @property
     def verdict(self) -> RunOutcome:
-        if self.summary.get("error") or any(c["outcome"] == CriterionOutcome.NOT_MEASURED.value for c in self.criteria):
-            return RunOutcome.INVALID
+        """The run's verdict; a criterion not measured makes a run that did not FAIL INVALID (the
+        `error` of a FAIL is the device's cause, not the bench's failure)."""
         try:
-            return RunOutcome(self.summary.get("verdict"))
+            said = RunOutcome(self.summary.get("verdict"))
         except ValueError:
             return RunOutcome.INVALID
+        if said is not RunOutcome.FAIL and any(c["outcome"] == CriterionOutcome.NOT_MEASURED.value
+                                               for c in self.criteria):
+            return RunOutcome.INVALID
+        return said
+
+    @property
+    def cause(self) -> str:
+        """Why the run FAILed or was INVALID, as the bench said it ("" when it did not say)."""
+        return str(self.summary.get("error") or "")
+
+    def failing(self) -> list[dict[str, Any]]:
+        """The criteria outside their limits (FAIL)."""
+        return [c for c in self.criteria if c["outcome"] == CriterionOutcome.FAIL.value]
+
+    def explain(self) -> str:
+        """One paragraph: the verdict, every failing criterion with value, limit and unit, the cause."""
+        parts = [f"FAIL {describe(c)}" for c in self.failing()] + ([self.cause] if self.cause else [])
+        return f"{self.verdict.value}" + (": " + "; ".join(parts) if parts else "")
+
+    def assert_passed(self) -> None:
+        """Raise HilFailure (or HilBenchError for a run the bench could not judge) with `explain()`."""
+        __tracebackhide__ = True
+        judge(self)
+
+    def __repr__(self) -> str:
+        # what pytest prints for `assert hil_session.passed` (cut at 240 characters): the verdict
+        # and the failing criteria first, the folder last
+        return f"HilRun({self.explain()}; run {self.run_dir})"
 
     @property
     def passed(self) -> bool:
@@ -91,13 +125,23 @@ def criterion_outcome(c: dict[str, Any]) -> str:
         return RunOutcome.INVALID.value
 
 
+def _units(c: dict[str, Any]) -> str:
+    """The criterion's units, else its metric's declared unit."""
+    if c.get("units"):
+        return str(c["units"])
+    from bench.metrics import METRICS
+
+    m = METRICS.get(str(c.get("metric")))
+    return m.units if m is not None else ""
+
+
 def describe(c: dict[str, Any]) -> str:
-    limits = " and ".join(p for p in (f">= {c['min']:g}" if c.get("min") is not None else "",
-                                      f"<= {c['max']:g}" if c.get("max") is not None else "") if p) or "no limits"
-    units = f" {c['units']}" if c.get("units") else ""
+    units = f" {_units(c)}" if _units(c) else ""
+    limits = " and ".join(p for p in (f">= {c['min']:g}{units}" if c.get("min") is not None else "",
+                                      f"<= {c['max']:g}{units}" if c.get("max") is not None else "") if p) or "no limits"
     value = "not measured" if c.get("value") is None else f"{c['value']:.6g}{units}"
     reason = f" ({c['reason']})" if c.get("reason") else ""
-    return f"{c.get('metric')} = {value}, limits {limits}{units}{reason}"
+    return f"{c.get('metric')} = {value}, limits {limits}{reason}"
 
 
 def run_plan(plan: str | Path, runs_dir: Path, transport: str | None = None, duration: float | None = None,
@@ -118,6 +162,9 @@ def run_plan(plan: str | Path, runs_dir: Path, transport: str | None = None, dur
         raise HilBenchError(f"hil-bench run {plan} took more than {timeout:.0f} s") from exc
     output = r.stdout + r.stderr
     made = sorted(set(runs_dir.iterdir()) - before)
+    if r.returncode == 2 and not made:  # a usage or plan error: the bench's own lines are the message
+        said = [ln for ln in output.splitlines() if ln.strip() and not ln.startswith(("Traceback", "  "))]
+        raise HilPlanError(f"hil-bench refused {plan}: " + "\n".join(said[-5:]))
     if len(made) != 1:
         raise HilBenchError(f"hil-bench run {plan} exited {r.returncode} without a run folder:\n{output[-3000:]}")
     run_dir = made[0]
@@ -130,11 +177,16 @@ def run_plan(plan: str | Path, runs_dir: Path, transport: str | None = None, dur
     return HilRun(run_dir, r.returncode, summary, record, output, criteria)
 
 
-def _timeout_for(plan: Path, duration: float | None) -> float:
+def _own_settings(plan: Path) -> dict[str, Any]:
+    """The plan file's top-level keys as written ({} when it cannot be read: `hil-bench run` says why)."""
     try:
-        data = tomllib.loads(plan.read_text())
+        return tomllib.loads(plan.read_text())
     except (OSError, tomllib.TOMLDecodeError):
-        data = {}
+        return {}
+
+
+def _timeout_for(plan: Path, duration: float | None) -> float:
+    data = _own_settings(plan)
     d = duration if duration is not None else float(data.get("duration_s", 60.0))
     factor = 1.5 if data.get("mode") == "realtime" else 40.0  # lockstep over a bus: up to 40x slower than real time
     return float(data.get("timeout_s") or d * factor) + SUBPROCESS_MARGIN_S
@@ -160,6 +212,9 @@ class _Runs:
         __tracebackhide__ = True
         transport = transport or self.config.getoption("hil_transport")
         duration = duration if duration is not None else self.config.getoption("hil_duration")
+        own = _own_settings(plan)  # the plan's own transport or duration, given again, is no other run
+        transport = None if transport == own.get("transport") else transport
+        duration = None if duration is not None and duration == own.get("duration_s") else duration
         key = (str(plan.resolve()), transport, duration)
         if key not in self._done:
             try:
@@ -182,18 +237,20 @@ def _kind(outcome: str) -> str | None:
 
 
 def judge(run: HilRun) -> None:
-    """Raise HilBenchError (pytest error) or HilFailure (pytest failure); warn on MARGINAL."""
+    """Raise HilBenchError (pytest error) or HilFailure (pytest failure); warn on MARGINAL. A FAIL
+    verdict is the device's failure whatever else the run shows (the bench found it at fault)."""
     __tracebackhide__ = True
+    if run.verdict is RunOutcome.FAIL:
+        raise HilFailure(f"{run.run_dir.name}: {run.explain()}")
     bad = [c for c in run.criteria if _kind(c["outcome"]) == "error"]
-    if run.summary.get("error") or bad or run.verdict is RunOutcome.INVALID:
-        why = run.summary.get("error") or "; ".join(f"{c['outcome']}: {describe(c)}" for c in bad) or "run INVALID"
+    if bad or run.verdict is RunOutcome.INVALID:
+        why = run.cause or "; ".join(f"{c['outcome']}: {describe(c)}" for c in bad) or "run INVALID"
         raise HilBenchError(f"{run.run_dir.name}: the bench could not judge the device: {why}")
-    failed = [c for c in run.criteria if _kind(c["outcome"]) == "failure"]
     for c in run.criteria:
         if c["outcome"] == CriterionOutcome.MARGINAL.value:
             warnings.warn(HilMarginalWarning(f"{run.run_dir.name}: MARGINAL {describe(c)}"), stacklevel=2)
-    if failed:
-        raise HilFailure(f"{run.run_dir.name}: " + "; ".join(f"FAIL {describe(c)}" for c in failed))
+    if run.failing():
+        raise HilFailure(f"{run.run_dir.name}: {run.explain()}")
 
 
 def criteria_table(run: HilRun) -> str:
@@ -255,12 +312,18 @@ class PlanItem(pytest.Item):
 
     def setup(self) -> None:
         __tracebackhide__ = True
+        try:
+            self._setup()
+        except HilBenchError as exc:  # a pytest error whose text is the bench's, without a traceback
+            pytest.fail(f"{exc}\n{criteria_table(self.run)}" if self.run is not None else str(exc), pytrace=False)
+
+    def _setup(self) -> None:
         self.run = self.config.stash[_RUNS].get(self.path)
         self.add_report_section("call", "hil-bench criteria", criteria_table(self.run))
         for c in self.run.criteria:
             self.user_properties.append((c.get("metric", "?"), f"{c['outcome']}: {describe(c)}"))
         self.user_properties.append(("run_dir", str(self.run.run_dir)))
-        if self.run.verdict is RunOutcome.INVALID or self.run.summary.get("error"):
+        if self.run.verdict is RunOutcome.INVALID:
             judge(self.run)  # raises HilBenchError here: a pytest error, not a failure of the device
 
     def runtest(self) -> None:
@@ -268,8 +331,8 @@ class PlanItem(pytest.Item):
         judge(self.run)
 
     def repr_failure(self, excinfo: pytest.ExceptionInfo[BaseException], style: Any = None) -> str:
-        if isinstance(excinfo.value, HilFailure | HilBenchError) and self.run is not None:
-            return f"{excinfo.value}\n{criteria_table(self.run)}"
+        if isinstance(excinfo.value, HilFailure | HilBenchError):
+            return f"{excinfo.value}\n{criteria_table(self.run)}" if self.run is not None else str(excinfo.value)
         return str(super().repr_failure(excinfo))
 
     def reportinfo(self) -> tuple[Path, int, str]:
@@ -310,7 +373,11 @@ def hil_session(request: pytest.FixtureRequest) -> HilRun:
         plan, kw = mark.args[0], dict(mark.kwargs)
     else:
         raise pytest.UsageError("hil_session: expected @pytest.mark.hil_plan(PLAN) or an indirect parameter naming a plan")
-    run = request.config.stash[_RUNS].get(_plan_path(plan), kw.get("transport"), kw.get("duration"))
-    if run.summary.get("error"):
-        raise HilBenchError(f"{run.run_dir.name}: bench error: {run.summary['error']}")
+    try:
+        run = request.config.stash[_RUNS].get(_plan_path(plan), kw.get("transport"), kw.get("duration"))
+    except HilBenchError as exc:  # the bench's message is the whole story: no traceback of the plugin
+        pytest.fail(str(exc), pytrace=False)
+    if run.verdict is RunOutcome.INVALID:
+        pytest.fail(f"{run.run_dir.name}: the bench could not judge the device: {run.cause or 'run INVALID'}",
+                    pytrace=False)
     return run

@@ -140,6 +140,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     plant, stop = Plant(args), stop_on_signals()
     bus = open_bus(args)
+    print("ready", flush=True)  # the bus is open: a bench may start
     end = time.monotonic() + args.duration_s if args.duration_s > 0 else math.inf
     try:
         if args.mode == "realtime":
