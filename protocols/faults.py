@@ -65,55 +65,67 @@ def names(target: str) -> dict[str, str]:
 
 # --- plant: the node keeps an override table its sensors and motor read every period ---
 class PlantFault(Fault):
+    """A plant fault sets its `keys` in the node's override table while active (the sensors and the
+    motor read them by these names); `values` says what it sets, `clear` removes the keys."""
+
     target = "plant"
     sensor: ClassVar[bool] = False  # sets SensorOK = 0 / the F_SENSOR flag
+    keys: ClassVar[tuple[str, ...]] = ()  # the override keys it sets; () = its name alone
+
+    @classmethod
+    def override_keys(cls) -> tuple[str, ...]:
+        return cls.keys or (cls.name,)
+
+    @classmethod
+    def values(cls, node: Any, ev: Any) -> dict[str, float]:
+        return {cls.name: ev.value}
 
     @classmethod
     def apply(cls, node: Any, ev: Any) -> None:
-        node.overrides[cls.name] = ev.value
+        node.overrides.update(cls.values(node, ev))
 
     @classmethod
     def clear(cls, node: Any, ev: Any) -> None:
-        node.overrides.pop(cls.name, None)
+        for key in cls.override_keys():
+            node.overrides.pop(key, None)
 
 
-def _plant(name: str, description: str, sensor: bool = False, flag_only: bool = False) -> type[PlantFault]:
+def plant_override_keys() -> frozenset[str]:
+    """Every key a registered plant fault may set in the plant node's override table."""
+    return frozenset(k for c in FAULTS.values() if issubclass(c, PlantFault) for k in c.override_keys())
+
+
+def _plant(name: str, description: str, sensor: bool = False, flag_only: bool = False,
+           values: Any = None) -> type[PlantFault]:
     attrs: dict[str, Any] = {"name": name, "description": description, "sensor": sensor}
     if flag_only:
-        attrs["apply"] = classmethod(lambda cls, node, ev: node.overrides.__setitem__(cls.name, 1.0))
+        attrs["values"] = classmethod(lambda cls, node, ev: {cls.name: 1.0})
+    if values is not None:
+        attrs["values"] = classmethod(values)
     return register(type(f"Plant_{name}", (PlantFault,), attrs))
 
 
-@register
-class LvdtStuck(PlantFault):
-    name = "lvdt_stuck"
-    description = "LVDT output frozen at its last reading"
-
-    @classmethod
-    def apply(cls, node: Any, ev: Any) -> None:
-        node.overrides[cls.name] = node.last_lvdt
+_plant("lvdt_stuck", "LVDT output frozen at its last reading", values=lambda cls, node, ev: {cls.name: node.last_lvdt})
 
 
 @register
 class LvdtDrift(PlantFault):
     name = "lvdt_drift"
     description = "LVDT drift, value in m/s from the event on"
+    keys = ("lvdt_drift", "lvdt_drift_t0")
 
     @classmethod
-    def apply(cls, node: Any, ev: Any) -> None:
-        node.overrides["lvdt_drift"] = ev.value
-        node.overrides["lvdt_drift_t0"] = node.t
-
-    @classmethod
-    def clear(cls, node: Any, ev: Any) -> None:
-        node.overrides.pop("lvdt_drift", None)
-        node.overrides.pop("lvdt_drift_t0", None)
+    def values(cls, node: Any, ev: Any) -> dict[str, float]:
+        return {"lvdt_drift": ev.value, "lvdt_drift_t0": node.t}
 
 
 @register
 class Force(PlantFault):
     name = "force"
     description = "external force step, value in N"
+    @classmethod
+    def override_keys(cls) -> tuple[str, ...]:
+        return ()  # not an override: the node's external force
 
     @classmethod
     def apply(cls, node: Any, ev: Any) -> None:

@@ -85,6 +85,7 @@ def check_plant_fault(cls: type[faults.Fault]) -> None:
     fa, sa = _frames_and_state(clean, 150)
     fb, sb = _frames_and_state(faulty, 150)
     assert fa != fb or not np.array_equal(sa, sb), f"{cls.name} changed nothing"
+    assert set(faulty.overrides) == set(cls.override_keys()), f"{cls.name} set other override keys than it declares"
     _frames_and_state(faulty, 60)
     assert faulty.overrides == {} and faulty.f_ex == 0.0 and not faulty.fault_flags & F_SENSOR, cls.name
 

@@ -20,7 +20,7 @@ from bench.campaign.engines import Engine
 from bench.campaign.errors import CampaignError
 from bench.campaign.progress import Progress
 from bench.campaign.sampling import expand
-from bench.campaign.spec import Campaign, from_record
+from bench.campaign.spec import Campaign, from_record, parsed
 
 RUNS_CSV = "runs.csv"
 CAMPAIGN_JSON = "campaign.json"
@@ -36,11 +36,7 @@ def load_folder(folder: Path) -> Campaign:
     path = folder / CAMPAIGN_JSON
     if not path.is_file():
         raise CampaignError(f"--resume: expected a campaign folder holding {CAMPAIGN_JSON}, got {str(folder)!r}")
-    try:
-        data = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise CampaignError(f"{path}: invalid JSON: {exc}") from exc
-    return from_record(data.get("campaign", {}))
+    return from_record(parsed(path, json.loads, json.JSONDecodeError, "JSON").get("campaign", {}))
 
 
 def _write_json(folder: Path, doc: dict[str, Any]) -> None:

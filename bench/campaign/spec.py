@@ -11,6 +11,7 @@ import dataclasses
 import itertools
 import math
 import tomllib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -265,11 +266,15 @@ def load(path: str | Path) -> Campaign:
         p = plan_mod.PLAN_DIR / "campaigns" / f"{path}.toml"
     if not p.is_file():
         raise CampaignError(f"campaign: expected a .toml file or a name in {plan_mod.PLAN_DIR / 'campaigns'}, got {str(path)!r}")
+    return from_dict(parsed(p, tomllib.loads, tomllib.TOMLDecodeError, "TOML"), source=str(p), base=p.parent)
+
+
+def parsed(path: Path, loads: Callable[[str], Any], decode_error: type[Exception], kind: str) -> Any:
+    """The document in `path`, or a CampaignError naming the file and what is wrong in it."""
     try:
-        data = tomllib.loads(p.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise CampaignError(f"{p}: invalid TOML: {exc}") from exc
-    return from_dict(data, source=str(p), base=p.parent)
+        return loads(path.read_text())
+    except decode_error as exc:
+        raise CampaignError(f"{path}: invalid {kind}: {exc}") from exc
 
 
 def from_record(data: dict[str, Any]) -> Campaign:
