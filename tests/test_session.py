@@ -384,19 +384,20 @@ def test_a_run_with_a_criterion_not_measured_is_invalid_exit_3_and_a_junit_error
     plan = tmp_path / "nm.toml"
     plan.write_text('name = "nm"\nduration_s = 1.5\ntransient_s = 0.5\ntransport = "virtual"\n'
                     '[[criteria]]\nmetric = "tracking_rms_m"\nmax = 1.0\n'
-                    '[[criteria]]\nmetric = "latency_p99_us"\nmax = 500.0\n')
+                    '[[criteria]]\nmetric = "demand_late"\nmax = 0\n')  # only a streamed demand produces it
     from bench.cli import main
 
     code = main(["run", str(plan), "--runs-dir", str(runs_dir), "--quiet"])  # in-process: the virtual bus
     out = capsys.readouterr().out
     assert code == 3, out
-    assert "realtime runs only; this run was lockstep" in out  # the table says why
+    assert "demand_late needs a streamed demand; this run had none" in out  # the table says why
     (run_dir,) = runs_dir.iterdir()
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["verdict"] == "INVALID" and summary["exit_code"] == 3
-    assert [c["outcome"] for c in summary["criteria"]] == ["PASS", "NOT_MEASURED"]
+    outcomes = {c["metric"]: c["outcome"] for c in summary["criteria"]}  # the plan's two, and the device checks
+    assert (outcomes["tracking_rms_m"], outcomes["demand_late"]) == ("PASS", "NOT_MEASURED")
     junit = (run_dir / "junit.xml").read_text()
-    assert 'failures="0" errors="1"' in junit and "<error message=\"latency_p99_us not measured" in junit
+    assert 'failures="0" errors="1"' in junit and "<error message=\"demand_late not measured" in junit
 
 
 def test_a_sessions_events_carry_the_nodes_codes_samples_and_fields(runs_dir):
