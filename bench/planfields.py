@@ -189,7 +189,7 @@ def controller_schema() -> dict[str, Any]:
                       f"{PLANT_PARAMETERS[f.name].meaning}"} for f in dataclasses.fields(NominalModel)}
     props["model"] = {"type": "object", "additionalProperties": False, "properties": model,
                       "description": "the nominal plant model the law is designed on (Table 1's values)"}
-    return {"type": "object", "additionalProperties": False, "properties": props,
+    return {"type": "object", "additionalProperties": False, "properties": props, "dependentRequired": {"preset": ["kind"]},
             "description": "the controller the bench starts (unless external = \"controller\")"}
 
 

@@ -30,6 +30,10 @@ class PlantTable(msgspec.Struct, forbid_unknown_fields=True, kw_only=True, froze
     pressure_hz: Annotated[float, Meta(ge=0.0, le=20000.0, description="EHA_Pressures frame rate, Hz; 0 = off")] = 100.0
     status_hz: Annotated[float, Meta(ge=0.0, le=1000.0, description="EHA_PlantStatus frame rate, Hz; 0 = off")] = 10.0
     watchdog_s: Annotated[float, Meta(ge=1e-3, le=10.0, description="command watchdog timeout, s")] = 0.05
+    lockstep_timeout_s: Annotated[float, Meta(gt=0.0, le=600.0, description="lockstep: no answer to a sample within "
+                                              "this, re-sends included, and the controller is silent, s")] = 2.0
+    lockstep_repeats: Annotated[int, Meta(ge=0, le=100, description="lockstep: re-sends of an unanswered sample "
+                                          "(EHA_LVDT.Repeat = 1), one every lockstep_timeout_s / (repeats + 1)")] = 3
 
 
 class EventTable(msgspec.Struct, forbid_unknown_fields=True, kw_only=True, omit_defaults=True):
@@ -172,6 +176,10 @@ def json_schema() -> dict[str, Any]:
     defs["PlantTable"]["properties"]["preset"] = {
         "anyOf": [{"enum": preset_names()}, {"type": "string", "pattern": "\\.toml$"}], "default": "seed-table1",
         "description": "the plant's parameter preset: a shipped name or a .toml file of parameters"}
+    from protocols.schedule import ACTIONS, TARGETS
+
+    defs["EventTable"]["properties"]["target"]["enum"] = list(TARGETS)
+    defs["EventTable"]["properties"]["action"]["enum"] = list(ACTIONS)
     judgeable = sorted(m["name"] for m in metrics.catalog() if m["judgeable"])
     defs["CriterionTable"]["properties"]["metric"]["enum"] = judgeable
     for table in defs.values():

@@ -71,6 +71,7 @@ def test_schema_types_every_open_table_from_the_registries(capsys):
         for key, prop in table.get("properties", {}).items():
             assert "description" in prop or "$ref" in prop, (name, key)
     assert top["duration_s"]["x-unit"] == "s" and defs["PlantTable"]["properties"]["io_hz"]["x-unit"] == "Hz"
+    assert defs["EventTable"]["properties"]["target"]["enum"] == ["plant", "controller", "bus"]
 
 
 def _rows(ref: np.ndarray, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
