@@ -135,7 +135,7 @@ def shown_commands() -> list[tuple[str, str, list[str]]]:
 
 def masked(line: str) -> str:
     """A line with its numbers (values, times, ports, run ids) and its spacing made neutral."""
-    line = re.sub(r"\d{8}T\d{6}\.\d+Z", "RUN", line)
+    line = re.sub(r"\S*\d{8}T\d{6}\.\d+Z-[\w.+-]+", "RUN", line)  # a run folder, wherever it is
     return " ".join(NUMBER.sub("#", line).split())
 
 
@@ -165,7 +165,7 @@ def test_the_commands_shown_are_the_ones_this_file_runs():
 
 def test_the_output_check_sees_a_changed_line():
     shown = ["  verdict: PASS   files in runs/20261224T145145.543989Z-seed-sine"]
-    assert missing_lines(shown, "  verdict: PASS files in runs/20270101T000000.1Z-seed-sine\n") == []
+    assert missing_lines(shown, "  verdict: PASS files in /tmp/x/20270101T000000.1Z-seed-sine\n") == []
     assert missing_lines(shown, "  verdict: FAIL   files in runs/20270101T000000.1Z-seed-sine\n") == shown
 
 
