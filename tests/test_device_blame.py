@@ -122,3 +122,36 @@ def test_no_plant_on_the_bus_ends_soon_as_the_plants_fail(runs_dir):
     assert rec.exit_code == ExitCode.FAIL, rec.error
     assert "the external plant was never heard on the bus" in rec.error
     assert "external plant: no new sample for" in rec.error and "timeout" not in rec.error  # not waited out
+
+
+def _nodes_of(run_dir: Path) -> list[str]:
+    out = subprocess.run(["pgrep", "-af", "python.*-m (plant_emulator|controller_target) run"], capture_output=True,
+                         text=True)
+    return [ln for ln in out.stdout.splitlines() if "pgrep" not in ln and str(run_dir) in ln]
+
+
+def test_a_bench_stopped_by_sigterm_stops_its_nodes_and_records_invalid_with_the_reason(runs_dir):
+    """The bench's own failure stays INVALID, named: here it was told to stop mid-run."""
+    import signal
+
+    from protocols.mavlink import free_udp_port
+
+    plan_file = runs_dir.parent / "long.toml"
+    plan_file.write_text((ROOT / "plans" / "seed-sine.toml").read_text()
+                         .replace('transport = "auto"', f'transport = "isolated:{GROUP}:{free_udp_port()}"'))
+    proc = subprocess.Popen([sys.executable, "-m", "bench", "run", str(plan_file), "--runs-dir", str(runs_dir),
+                             "--quiet", "--no-plots"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not any(
+            len(_nodes_of(d)) == 2 for d in runs_dir.iterdir()):
+        time.sleep(0.2)
+    run_dir = next(runs_dir.iterdir())
+    time.sleep(2.0)  # under way
+    proc.send_signal(signal.SIGTERM)
+    out, _ = proc.communicate(timeout=90)
+    assert proc.returncode == ExitCode.INVALID, out
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["verdict"] == "INVALID" and "stopped by SIGTERM" in summary["error"], summary["error"]
+    assert json.loads((run_dir / "record.json").read_text())["status"] == "finished"
+    assert _nodes_of(run_dir) == []

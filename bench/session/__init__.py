@@ -15,8 +15,8 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Callable
-from contextlib import ExitStack
+from collections.abc import Callable, Iterator
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -68,6 +68,8 @@ class Session:
         self.run_id = self.run_id or f"{stamp}-{names.check(self.plan.name, 'plan name')}"
         self.run_dir = names.child(self.runs_dir, self.run_id, "run id")
         self.events: list[RunEvent] = []
+        self.signalled = ""  # SIGINT or SIGTERM received while the session ran
+        self._monitor: Monitor | None = None
 
     def acquire(self, name: str, make: Callable[[], T]) -> T:
         """The one way a resource is acquired (a test overrides it to inject a failure by name)."""
@@ -83,9 +85,17 @@ class Session:
         # a SocketCAN channel is this session's alone while it runs (bench/busguard.py)
         claim = busguard.claim({top.plant_bus, top.controller_bus}, busguard.session_ids(self.plan.external))
         try:
-            return self._run(top)
+            with _signals_stop(self._on_signal):
+                return self._run(top)
         finally:
             claim.release()
+
+    def _on_signal(self, name: str) -> None:
+        """SIGINT or SIGTERM: the run ends as at Ctrl-C (nodes stopped, summary written, INVALID)."""
+        self.signalled = self.signalled or name
+        if self._monitor is not None:
+            self._monitor.interrupted = self.signalled
+        self.log(RunEvent(time.time(), "bench", "signal", f"{name} received: the session stops and records the run"))
 
     def _run(self, top: Topology) -> RunRecord:
         plan = self.plan
@@ -127,7 +137,8 @@ class Session:
                     stack.callback(children.stop_all, lambda: _ask_stop(gcs, children))
                     # first at the stop, nodes still up: Disarm after a normal end, EStop after an abort
                     stack.push(lambda kind, *_: stop_on_bus(commander, kind is not None or ending is not None, self.log))
-                    monitor = Monitor(plan, children, store, rrd, self.progress, self.log)
+                    monitor = self._monitor = Monitor(plan, children, store, rrd, self.progress, self.log)
+                    monitor.interrupted = self.signalled
                     ending = self._drive(top, port, gcs, children, monitor, streamer, commander)
             except Exception as exc:  # the bench failed: record it, judge what there is
                 ending = Ending.bench(f"bench error: {type(exc).__name__}: {exc}")
@@ -214,32 +225,22 @@ class Session:
                streamer: Any, commander: BenchCommander) -> Ending | None:
         plan = self.plan
         as_thread = top.plant_bus.in_process_only
-        # Ctrl-C ends the run cleanly; only the main thread may take a signal (a session run from
-        # another thread, as two at once in one process, leaves SIGINT as it is)
-        main = threading.current_thread() is threading.main_thread()
-        prev = signal.getsignal(signal.SIGINT) if main else None
-        if main:
-            signal.signal(signal.SIGINT, lambda *_: setattr(monitor, "interrupted", True))
-        try:
-            if top.gateway:
-                self.acquire("gateway", lambda: launch.start(
-                    launch.gateway(plan, top, self.run_dir, self.placement["gateway"]), children, as_thread))
-                self.log(RunEvent(time.time(), "bench", "gateway", f"gateway joins plant bus {top.plant_bus} and "
-                                  f"controller bus {top.controller_bus}"))
-            if plan.external != "controller":
-                self.acquire("controller", lambda: launch.start(
-                    launch.controller(plan, top, port, self.run_dir, self.placement["controller"]), children, as_thread))
-            if plan.external != "plant":
-                self.acquire("plant", lambda: launch.start(
-                    launch.plant(plan, top, port, self.run_dir, self.placement["plant"]), children, as_thread))
-            if plan.external:
-                self.log(RunEvent(time.time(), "bench", "external", f"{plan.external} is external hardware on "
-                                  f"{top.plant_bus}: not started, judged from the bus log"))
-            ending = bring_up(plan, gcs, children, self.log, streamer, commander)
-            return ending if ending is not None else monitor.run(round(plan.duration_s * plan.plant.io_hz))
-        finally:
-            if main:
-                signal.signal(signal.SIGINT, prev)
+        if top.gateway:
+            self.acquire("gateway", lambda: launch.start(
+                launch.gateway(plan, top, self.run_dir, self.placement["gateway"]), children, as_thread))
+            self.log(RunEvent(time.time(), "bench", "gateway", f"gateway joins plant bus {top.plant_bus} and "
+                              f"controller bus {top.controller_bus}"))
+        if plan.external != "controller":
+            self.acquire("controller", lambda: launch.start(
+                launch.controller(plan, top, port, self.run_dir, self.placement["controller"]), children, as_thread))
+        if plan.external != "plant":
+            self.acquire("plant", lambda: launch.start(
+                launch.plant(plan, top, port, self.run_dir, self.placement["plant"]), children, as_thread))
+        if plan.external:
+            self.log(RunEvent(time.time(), "bench", "external", f"{plan.external} is external hardware on "
+                              f"{top.plant_bus}: not started, judged from the bus log"))
+        ending = bring_up(plan, gcs, children, self.log, streamer, commander)
+        return ending if ending is not None else monitor.run(round(plan.duration_s * plan.plant.io_hz))
 
     def _record(self, ev: Evidence, ending: Ending | None, top: Topology, started: str, t_wall0: float) -> RunRecord:
         try:
@@ -253,6 +254,24 @@ class Session:
             judgements=judgements, metrics=metrics, processes=procs,
             events=tuple(sorted(self.events, key=lambda e: e.t)), error=error,
         )  # fmt: skip
+
+
+@contextmanager
+def _signals_stop(on_signal: Callable[[str], None]) -> Iterator[None]:
+    """SIGINT and SIGTERM end the run cleanly while the session runs; only the main thread may take
+    a signal (a session run from another thread, as two at once in one process, leaves them as they are)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    stops = (signal.SIGINT, signal.SIGTERM)
+    prev = {s: signal.getsignal(s) for s in stops}
+    for s in stops:
+        signal.signal(s, lambda signum, _: on_signal(signal.Signals(signum).name))
+    try:
+        yield
+    finally:
+        for s, handler in prev.items():
+            signal.signal(s, handler)
 
 
 def _ask_stop(gcs: GroundStation, children: Children) -> None:

@@ -41,7 +41,7 @@ class Monitor:
         self.store = store
         self.rrd = rrd
         self.progress = progress
-        self.interrupted = False  # set by the session's SIGINT handler
+        self.interrupted = ""  # the signal's name, set by the session's SIGINT/SIGTERM handler
         self.rss: dict[str, list[tuple[float, int]]] = {}  # process -> (s since start, resident KiB)
         self.log = log
         self.scanner = bf.LiveScanner(1.0 / plan.plant.io_hz, bf.Tolerance.from_dict(plan.bench_faults))
@@ -125,7 +125,8 @@ class Monitor:
             if "gateway" in ch and not ch.alive("gateway"):
                 return Ending.bench(f"gateway ended abnormally ({ch['gateway'].how_it_ended()}); see gateway.log")
             if self.interrupted:
-                return Ending.bench("interrupted (Ctrl-C)")
+                how = "interrupted (Ctrl-C)" if self.interrupted == "SIGINT" else f"stopped by {self.interrupted}"
+                return Ending.bench(f"{how}: the bench was stopped before the run's end; the nodes were stopped")
             if now - t0 > limit:
                 return Ending.stalled(f"timeout: the run took more than {limit:.0f} s of wall time")
 
