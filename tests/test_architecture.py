@@ -1,9 +1,12 @@
-"""The layers of docs/architecture.md, enforced: who may import whom (every import, also those
-inside functions), and that no module in bench/ outgrows 400 lines."""
+"""The layers of docs/architecture.md, enforced over every module: who may import whom (every import,
+also those inside functions and under TYPE_CHECKING), every bench module in a room, no circle of
+imports among bench modules, and no module in bench/ over 400 lines. The checks are functions of
+a source tree, so `test_the_checker_sees_a_violation` runs them on a broken one."""
 
 from __future__ import annotations
 
 import ast
+from collections.abc import Iterable
 from pathlib import Path
 
 import pytest
@@ -17,61 +20,206 @@ ALLOWED = {
     "controller_target": {"protocols"},
     "bench": {"protocols", "plant_emulator", "controller_target"},
 }
-# reading a run needs the shared contracts only: a real device shares no Python with the bench
-READERS = ("bench/recording.py", "bench/metrics.py", "bench/criteria.py", "bench/outcomes.py", "bench/cli/show.py",
-           "bench/cli/export.py", "bench/session/outputs.py", "bench/session/record.py")
-# inside bench: the parts below the supervisor never reach up into it or into the CLI
-BENCH_LOWER = ("bench/plan.py", "bench/planschema.py", "bench/criteria.py", "bench/metrics.py", "bench/faults.py",
-               "bench/outcomes.py", "bench/recording.py", "bench/gateway.py", "bench/demand.py", "bench/external.py")
+# The bench's rooms, lowest first: a module imports its own room and those below it, never one above.
+# A subpackage is a room's as a whole; each flat module is named. A module in no room fails the test.
+ROOMS: tuple[tuple[str, tuple[str, ...]], ...] = (
+    ("foundation", ("bench", "bench.errors", "bench.names", "bench.outcomes", "bench.events", "bench.percentiles",
+                    "bench.resources", "bench.lifetime", "bench.placement", "bench.benchfaults", "bench.benchcommand",
+                    "bench.demand", "bench.gateway", "bench.simulate", "bench.busguard", "bench.attach",
+                    "bench.telemetry_stream", "bench.planfields")),
+    ("run data", ("bench.telemetry_tables", "bench.recording", "bench.rrd.*")),
+    ("plan and judging", ("bench.metric_catalog", "bench.metrics", "bench.criteria", "bench.faults", "bench.plan_checks",
+                          "bench.planschema", "bench.plan", "bench.device_checks", "bench.external", "bench.replay")),
+    ("report", ("bench.report.*",)),
+    ("session", ("bench.session.*",)),
+    ("tools", ("bench.campaign.*", "bench.identify.*", "bench.conform.*", "bench.benchmarks.*",
+               "bench.pytest_plugin")),
+    ("cli", ("bench.cli.*", "bench.__main__")),
+)
+# rooms whose modules read a finished run through the shared contracts alone (a device shares no Python)
+READING_ROOMS = ("run data",)
+READERS = ("bench.metrics", "bench.criteria", "bench.outcomes", "bench.cli.show", "bench.cli.export",
+           "bench.session.outputs", "bench.session.record")
+# circles among others' modules when this test was written: each must go, and none may be added
+KNOWN_CIRCLES = (
+    frozenset({"bench.criteria", "bench.faults", "bench.metrics"}),  # metrics.catalog imports bench.faults
+)
 
 
-def imports(path: Path) -> set[str]:
-    """Top-level module names of every import in a file, relative imports resolved to the package."""
+def module_name(root: Path, path: Path) -> str:
+    parts = list(path.relative_to(root).with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def modules(root: Path, package: str) -> dict[str, Path]:
+    return {module_name(root, p): p for p in sorted((root / package).rglob("*.py"))}
+
+
+def imported(path: Path, name: str, known: Iterable[str]) -> set[str]:
+    """Every module `path` imports (relative imports resolved); `from pkg import sub` is the submodule
+    when `sub` is one of `known`, else the package itself."""
+    known = set(known)
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
     out: set[str] = set()
     for node in ast.walk(ast.parse(path.read_text())):
         if isinstance(node, ast.Import):
             out |= {a.name for a in node.names}
-        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            out.add(node.module)
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                up = package.split(".")[: len(package.split(".")) - (node.level - 1)]
+                base = ".".join([*up, *([node.module] if node.module else [])])
+            for a in node.names:
+                out.add(f"{base}.{a.name}" if f"{base}.{a.name}" in known else base)
     return out
 
 
-def sources(package: str) -> list[Path]:
-    return sorted((ROOT / package).rglob("*.py"))
+def graph(root: Path, package: str = "bench") -> dict[str, set[str]]:
+    """module -> the modules of `package` it imports (the longest known prefix of each import)."""
+    mods = modules(root, package)
+    out: dict[str, set[str]] = {}
+    for name, path in mods.items():
+        deps = set()
+        for imp in imported(path, name, mods):
+            parts = imp.split(".")
+            hit = next((".".join(parts[:k]) for k in range(len(parts), 0, -1) if ".".join(parts[:k]) in mods), None)
+            if hit is not None and hit != name:
+                deps.add(hit)
+        out[name] = deps
+    return out
 
 
-@pytest.mark.parametrize("package", PACKAGES)
-def test_each_package_imports_only_the_layers_below_it(package):
+def layer_violations(root: Path) -> list[str]:
     bad = []
-    for f in sources(package):
-        for mod in imports(f):
-            top = mod.split(".")[0]
-            if top in PACKAGES and top != package and top not in ALLOWED[package]:
-                bad.append(f"{f.relative_to(ROOT)} imports {mod}")
-    assert bad == []
+    for package in PACKAGES:
+        mods = modules(root, package)
+        for name, path in mods.items():
+            for mod in imported(path, name, mods):
+                top = mod.split(".")[0]
+                if top in PACKAGES and top != package and top not in ALLOWED[package]:
+                    bad.append(f"{name} imports {mod}")
+    return bad
+
+
+def room_of(name: str) -> int | None:
+    for i, (_, members) in enumerate(ROOMS):
+        for m in members:
+            if name == m or (m.endswith(".*") and (name == m[:-2] or name.startswith(m[:-1]))):
+                return i
+    return None
+
+
+def room_violations(root: Path) -> list[str]:
+    """A bench module in no room, or one importing a module of a room above its own."""
+    g = graph(root)
+    bad = [f"{m} is in no room of ROOMS (docs/architecture.md): add it to one" for m in g if room_of(m) is None]
+    for m, deps in g.items():
+        mine = room_of(m)
+        for d in deps:
+            theirs = room_of(d)
+            if mine is not None and theirs is not None and theirs > mine:
+                bad.append(f"{m} ({ROOMS[mine][0]}) imports {d} ({ROOMS[theirs][0]}), a room above")
+    return bad
+
+
+def circles(root: Path) -> list[frozenset[str]]:
+    """The strongly connected components of more than one module (Tarjan), each a circle of imports."""
+    g = graph(root)
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    out: list[frozenset[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        for w in sorted(g[v]):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = set()
+            while True:
+                w = stack.pop()
+                comp.add(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(frozenset(comp))
+
+    for v in sorted(g):
+        if v not in index:
+            visit(v)
+    return out
+
+
+def reader_violations(root: Path) -> list[str]:
+    g_mods = modules(root, "bench")
+    readers = [m for m in g_mods if m in READERS or (room_of(m) is not None and ROOMS[room_of(m)][0] in READING_ROOMS)]
+    return [f"{m} imports {i}" for m in readers for i in imported(g_mods[m], m, g_mods)
+            if i.split(".")[0] in ("plant_emulator", "controller_target")]
+
+
+def long_modules(root: Path) -> dict[str, int]:
+    return {name: n for name, p in modules(root, "bench").items() if (n := len(p.read_text().splitlines())) > 400}
+
+
+def test_each_package_imports_only_the_layers_below_it():
+    assert layer_violations(ROOT) == []
+
+
+def test_every_bench_module_is_in_a_room_and_imports_no_room_above_it():
+    assert room_violations(ROOT) == []
+
+
+def test_no_new_circle_of_imports_among_bench_modules():
+    found = circles(ROOT)
+    assert [sorted(c) for c in found if c not in KNOWN_CIRCLES] == []
+    assert [sorted(c) for c in KNOWN_CIRCLES if c not in found] == [], "a known circle is gone: drop it from the list"
 
 
 def test_reading_a_recording_needs_no_plant_or_controller_code():
-    bad = [f"{r} imports {m}" for r in READERS for m in imports(ROOT / r)
-           if m.split(".")[0] in ("plant_emulator", "controller_target")]
-    assert bad == []
-
-
-def test_the_bench_below_the_supervisor_does_not_import_it():
-    bad = [f"{r} imports {m}" for r in BENCH_LOWER for m in imports(ROOT / r)
-           if m.startswith(("bench.session", "bench.cli"))]
-    assert bad == []
-
-
-def test_the_checker_sees_a_violation():
-    """The checker above is not vacuous: an upward import in a sample file is found."""
-    sample = ROOT / "protocols" / "codec.py"
-    assert "cantools" in {m.split(".")[0] for m in imports(sample)}
-    tree = "def f():\n    from bench.session import Session\n"
-    found = {n.module for n in ast.walk(ast.parse(tree)) if isinstance(n, ast.ImportFrom)}
-    assert found == {"bench.session"}
+    assert reader_violations(ROOT) == []
 
 
 def test_no_module_in_bench_over_400_lines():
-    long = {str(f.relative_to(ROOT)): n for f in sources("bench") if (n := len(f.read_text().splitlines())) > 400}
-    assert long == {}
+    assert long_modules(ROOT) == {}
+
+
+def test_docs_name_every_room():
+    text = (ROOT / "docs" / "architecture.md").read_text()
+    assert [name for name, _ in ROOMS if f"**{name}**" not in text] == []
+
+
+def _write(root: Path, files: dict[str, str]) -> None:
+    for rel, text in files.items():
+        (root / rel).parent.mkdir(parents=True, exist_ok=True)
+        (root / rel).write_text(text)
+
+
+def test_the_checker_sees_a_violation(tmp_path: Path):
+    """Each check, run on a tree with one violation of its rule, reports exactly that violation."""
+    _write(tmp_path, {f"{p}/__init__.py": "" for p in PACKAGES})
+    _write(tmp_path, {"bench/errors.py": "", "bench/plan.py": "from bench import errors\n",
+                      "bench/recording.py": "", "bench/cli/__init__.py": "", "bench/cli/run.py": "import bench.plan\n"})
+    assert (layer_violations(tmp_path), room_violations(tmp_path), circles(tmp_path), reader_violations(tmp_path),
+            long_modules(tmp_path)) == ([], [], [], [], {})
+    _write(tmp_path, {"protocols/codec.py": "def f():\n    from bench.session import Session\n"})
+    assert layer_violations(tmp_path) == ["protocols.codec imports bench.session"]
+    _write(tmp_path, {"bench/errors.py": "from bench.cli import run\n"})
+    assert room_violations(tmp_path) == ["bench.errors (foundation) imports bench.cli.run (cli), a room above"]
+    assert circles(tmp_path) == [frozenset({"bench.errors", "bench.plan", "bench.cli.run"})]
+    _write(tmp_path, {"bench/errors.py": "", "bench/newthing.py": ""})
+    assert room_violations(tmp_path) == ["bench.newthing is in no room of ROOMS (docs/architecture.md): add it to one"]
+    _write(tmp_path, {"bench/newthing.py": "", "bench/recording.py": "from plant_emulator import model\n"})
+    assert reader_violations(tmp_path) == ["bench.recording imports plant_emulator"]
+    _write(tmp_path, {"bench/plan.py": "x = 1\n" * 401})
+    assert long_modules(tmp_path) == {"bench.plan": 401}
+
+
+@pytest.mark.parametrize("name, room", [("bench.session.verdict", "session"), ("bench.cli", "cli"),
+                                        ("bench.rrd", "run data"), ("bench.planschema", "plan and judging")])
+def test_rooms_take_subpackages_whole(name: str, room: str):
+    assert ROOMS[room_of(name)][0] == room
