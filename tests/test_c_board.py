@@ -11,15 +11,25 @@ import json
 import math
 import os
 import shutil
+import signal
 import subprocess
 import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import cantools
 import numpy as np
 import pytest
 
+from bench import plan as plan_mod
+from bench.session import Session
+from bench.telemetry_tables import Tables
+from controller_target.references import reference_table
+from protocols import transport
 from protocols.codec import DBC_PATH
+from protocols.telemetry import PLANT_COLUMNS
+from tests import test_socketcan_lane as lane
 
 p01 = pytest.importorskip("e2e.p01", reason="autosar-e2e is a dev dependency (pip install -e .[dev])")
 
@@ -33,6 +43,9 @@ CMD, LVDT, STATUS = (DB.get_message_by_name(n) for n in ("EHA_MotorSpeedCmd", "E
 DEMAND, BENCH = DB.get_message_by_name("EHA_PositionDemand"), DB.get_message_by_name("EHA_BenchCommand")
 ARM, DISARM, ESTOP = 1, 0, 2  # EHA_BenchCommand.Command's VAL_
 ALL, CONTROLLER, PLANT = 0, 1, 2  # EHA_BenchCommand.Target's VAL_
+GUEST_PLAN = ROOT / "plans" / "devices" / "guest-c-controller.toml"  # lockstep 1 kHz, 1 s: ~12 s of guest time
+on_vcan0 = pytest.mark.skipif(not os.path.exists("/sys/class/net/vcan0"),
+                              reason="no vcan0 here (scripts/socketcan-lane makes one in its guest; see README)")
 
 
 def make_board(build: Path | None = None) -> subprocess.CompletedProcess[str]:
@@ -270,3 +283,106 @@ def test_the_c_bsc_steps_as_the_projects_kernel(exe):
 def test_a_bad_command_line_names_what_was_expected_and_what_came(exe, args, expected):
     r = subprocess.run([str(exe), *args], capture_output=True, text=True, timeout=30)
     assert r.returncode == 2 and expected in r.stderr, r.stderr
+
+
+# --- the SocketCAN lane: the board on vcan0 against the plant emulator ---
+
+class BoardProcess:
+    """eha-controller on vcan0, up once its first EHA_ControllerStatus is on the bus; its counters
+    (the JSON line it prints at SIGTERM) in `report` after the block."""
+
+    def __init__(self) -> None:
+        self.report: dict = {}
+        self.stderr = ""
+
+
+@contextmanager
+def board_on_vcan0(*flags: str) -> Iterator[BoardProcess]:
+    made = make_board()  # nothing to do where scripts/socketcan-lane built it on the host
+    assert made.returncode == 0, made.stdout + made.stderr
+    board = BoardProcess()
+    dev = subprocess.Popen([str(BOARD_BIN), "--iface", "vcan0", "--rate-hz", "1000", *flags],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert lane._first_frame("vcan0", STATUS.frame_id, 60.0), "the board never sent its EHA_ControllerStatus"
+        yield board
+    finally:
+        dev.send_signal(signal.SIGTERM)
+        out, board.stderr = dev.communicate(timeout=60)
+        assert dev.returncode == 0, board.stderr
+        board.report = json.loads(out.splitlines()[-1])
+
+
+def demand_tracking(plan: plan_mod.Plan, run_dir: Path) -> tuple[float, float]:
+    """(RMS of the plant's true position minus the streamed demand after transient_s, the demand's span
+    there), from the plant's own telemetry: the bench's rebuilt reference for an external board is
+    not used."""
+    t = Tables(run_dir)
+    rows = t.read("plant", 0, t.rows("plant"))
+    k = rows[:, PLANT_COLUMNS.index("k")].astype(np.int64) - plan.first_sample
+    x = rows[:, PLANT_COLUMNS.index("x")]
+    demand = reference_table(plan.demand, int(k.max()) + 1, 1.0 / plan.plant.io_hz)[:, 0]
+    after = k >= round(plan.transient_s * plan.plant.io_hz)
+    return float(np.sqrt(np.mean((x[after] - demand[k[after]]) ** 2))), float(np.ptp(demand[k[after]]))
+
+
+@pytest.mark.socketcan
+@on_vcan0
+def test_the_c_board_on_vcan0_passes_the_guest_plan_armed_by_the_bench(runs_dir):
+    """The board starts disarmed: the bench's EHA_BenchCommand Arm before sample 0 arms it, its Disarm
+    at the end disarms it; it follows the sine the bench streams, every sample answered."""
+    plan = lane.plan_of(str(GUEST_PLAN))
+    with board_on_vcan0("--demand-tau-s", "0.002") as board:
+        rec = Session(plan, runs_dir, progress=False).run()
+    assert rec.error == "" and rec.verdict == "PASS", (rec.error, [j for j in rec.judgements if j["outcome"] != "PASS"])
+    assert rec.exit_code == 0 and set(rec.processes) == {"plant"} and rec.metrics["external"] == "controller"
+    rep = board.report
+    assert rep["samples"] >= round(plan.duration_s * plan.plant.io_hz) and rep["rejected"] == 0, rep
+    assert rep["rx"]["EHA_BenchCommand"]["accepted"] >= 6 and rep["armed"] is False, rep  # Arm x3, Disarm x3
+    # in lockstep (EHA_PlantStatus.Mode) it waits for a demand the bench's streamer is late with
+    assert rep["demand_late"] <= rep["samples"] // 20, rep
+    assert rep["rx"]["EHA_PlantStatus"]["accepted"] > 0, rep
+    rms, span = demand_tracking(plan, rec.run_dir)
+    assert span > 3e-3 and rms < 3e-4, (rms, span)  # moved 3 mm and more, within 0.3 mm of the demand
+
+
+# the fault switch, the criterion that must fail, and the words the verdict line names it with
+FAULTS = {"bad-crc": ("controller_bad_e2e", "failing the E2E check"),
+          "silent-after=0.3": ("controller_silent_s", "went silent"),
+          "wrong-echo": ("controller_wrong_echo", "echoing a sample the plant did not send")}
+
+
+@pytest.mark.socketcan
+@on_vcan0
+@pytest.mark.parametrize("fault", FAULTS)
+def test_a_faulty_c_board_fails_the_guest_plan_and_the_verdict_names_the_cause(runs_dir, fault):
+    """The same plan, a board with a fault switch: the device's FAIL (exit 1, never INVALID), the
+    cause in the verdict line and in a failing criterion."""
+    metric, cause = FAULTS[fault]
+    with board_on_vcan0("--demand-tau-s", "0.002", "--fault", fault):
+        rec = Session(lane.plan_of(str(GUEST_PLAN)), runs_dir, progress=False).run()
+    assert rec.verdict == "FAIL" and rec.exit_code == 1, (rec.verdict, rec.error)
+    assert cause in rec.error, rec.error
+    assert any(j["metric"] == metric and j["outcome"] == "FAIL" for j in rec.judgements), rec.judgements
+
+
+@pytest.mark.socketcan
+@on_vcan0
+def test_the_conformance_suite_passes_the_c_board_on_vcan0(tmp_path):
+    """`hil-bench conform --external controller` in this process (no second Python start in the guest);
+    its junit.xml read by junitparser."""
+    from junitparser import JUnitXml, Skipped, TestSuite
+
+    from bench import conform
+    from bench.conform import report
+
+    with board_on_vcan0():
+        result = conform.run("controller", transport.parse("socketcan:vcan0"), 60.0)
+    table = report.table(result.side, result.device, result.results)
+    assert result.passed, table
+    report.write(tmp_path, None, result.side, result.device, result.results, result.elapsed_s)
+    xml = JUnitXml.fromfile(str(tmp_path / "junit.xml"))
+    cases = [case for suite in ([xml] if isinstance(xml, TestSuite) else xml) for case in suite]
+    assert len(cases) == len(result.results) and cases, table
+    assert all(isinstance(r, Skipped) for case in cases for r in case.result), table  # no failure, no error
+    assert {case.name for case in cases} >= {"first_answer", "e2e_crc", "echo", "resend_same", "arm", "estop"}, table

@@ -16,6 +16,7 @@
 #define MAX_REPEATS 3u       /* re-sends of one sample answered; more are duplicates */
 
 enum { MODE_IDLE = 0, MODE_RUNNING = 1, MODE_FAULT = 3 };
+enum { PLANT_MODE_LOCKSTEP = 2 }; /* EHA_PlantStatus.Mode's VAL_ */
 enum { R_NONE = 0, R_LVDT_TIMEOUT = 1, R_SOFT_LIMIT = 2, R_ESTOP = 4, R_DISARMED = 5 };
 enum { CMD_DISARM = 0, CMD_ARM = 1, CMD_ESTOP = 2 };
 enum { TARGET_ALL = 0, TARGET_CONTROLLER = 1 };
@@ -250,6 +251,17 @@ static void on_bench_command(struct board *b, const uint8_t *data, uint8_t len)
     }
 }
 
+static void on_plant_status(struct board *b, const uint8_t *data, uint8_t len)
+{
+    if (!e2e_ok(&b->plant_status, EHA_EHA_PLANT_STATUS_FRAME_ID, data, len)
+        || check_alive(&b->plant_status, data[1] & 0x0Fu) == V_REJECT) {
+        return;
+    }
+    struct eha_eha_plant_status_t m;
+    eha_eha_plant_status_unpack(&m, data, len);
+    b->plant_lockstep = m.mode == PLANT_MODE_LOCKSTEP;
+}
+
 int board_rx(struct board *b, uint32_t id, const uint8_t *data, uint8_t len, double now, struct board_tx *out)
 {
     switch (id) {
@@ -260,6 +272,9 @@ int board_rx(struct board *b, uint32_t id, const uint8_t *data, uint8_t len, dou
         return 0;
     case EHA_EHA_BENCH_COMMAND_FRAME_ID:
         on_bench_command(b, data, len);
+        return 0;
+    case EHA_EHA_PLANT_STATUS_FRAME_ID:
+        on_plant_status(b, data, len);
         return 0;
     default:
         return 0;
@@ -279,7 +294,7 @@ static uint8_t reason(const struct board *b)
 
 uint32_t board_rejected(const struct board *b)
 {
-    const struct rx_stats *all[] = {&b->lvdt.st, &b->demand.st, &b->bench.st};
+    const struct rx_stats *all[] = {&b->lvdt.st, &b->demand.st, &b->bench.st, &b->plant_status.st};
     uint32_t n = 0;
     for (unsigned i = 0; i < sizeof all / sizeof all[0]; i++) {
         const struct rx_stats *s = all[i];
@@ -342,7 +357,8 @@ double board_next_deadline(const struct board *b)
 
 bool board_lvdt_waits_for_demand(const struct board *b, uint32_t id, const uint8_t *data, uint8_t len)
 {
-    if (id != EHA_EHA_LVDT_FRAME_ID || !b->streaming || len != 8 || !eha_p01_valid(data, 8, (uint16_t)id)) {
+    if (id != EHA_EHA_LVDT_FRAME_ID || !b->streaming || !b->plant_lockstep || len != 8
+        || !eha_p01_valid(data, 8, (uint16_t)id)) {
         return false;
     }
     struct eha_eha_lvdt_t m;

@@ -53,7 +53,8 @@ struct board {
     uint8_t disarm_reason;                   /* why not armed: Disarmed or SoftLimit */
     uint8_t mode;
     uint8_t cmd_counter, status_counter;
-    struct rx_seq lvdt, demand, bench;
+    struct rx_seq lvdt, demand, bench, plant_status;
+    bool plant_lockstep;                     /* EHA_PlantStatus.Mode says Lockstep: the plant waits for us */
     bool bench_seen;
     uint8_t bench_sequence;
     bool streaming;                          /* a demand has come: the reference is the stream */
@@ -86,8 +87,9 @@ int board_tick(struct board *b, double now, struct board_tx *out);
 /* When board_tick next has something to do (monotonic seconds). */
 double board_next_deadline(const struct board *b);
 
-/* True for a valid EHA_LVDT frame whose sample's streamed demand has not come yet: the caller may
- * wait a little for it (in lockstep the bench's streamer can lag a busy host). */
+/* True for a valid EHA_LVDT frame whose sample's streamed demand has not come yet while the plant
+ * runs in lockstep (EHA_PlantStatus.Mode): the caller waits a little for it, since the bench's
+ * streamer can lag a busy host there; in real time a late demand is held and counted instead. */
 bool board_lvdt_waits_for_demand(const struct board *b, uint32_t id, const uint8_t *data, uint8_t len);
 
 /* Frames rejected so far over every ID the board listens to (EHA_ControllerStatus.Rejected). */

@@ -22,7 +22,7 @@
 #include "report.h"
 #include "selftest.h"
 
-#define DEMAND_WAIT_S 0.1 /* for a streamed demand not yet come (well inside the plant's 0.5 s re-send) */
+#define DEMAND_WAIT_S 0.4 /* lockstep: for a streamed demand not yet come (inside the plant's 0.5 s re-send) */
 #define SEND_RETRIES 3
 
 static volatile sig_atomic_t stop_requested;
@@ -61,11 +61,12 @@ static int open_can(const char *iface)
         close(fd);
         return -1;
     }
-    /* only what the board listens to: the plant's LVDT, the bench's demand and commands */
+    /* only what the board listens to: the plant's LVDT and status, the bench's demand and commands */
     struct can_filter filters[] = {
         {EHA_EHA_LVDT_FRAME_ID, CAN_SFF_MASK | CAN_EFF_FLAG | CAN_RTR_FLAG},
         {EHA_EHA_POSITION_DEMAND_FRAME_ID, CAN_SFF_MASK | CAN_EFF_FLAG | CAN_RTR_FLAG},
         {EHA_EHA_BENCH_COMMAND_FRAME_ID, CAN_SFF_MASK | CAN_EFF_FLAG | CAN_RTR_FLAG},
+        {EHA_EHA_PLANT_STATUS_FRAME_ID, CAN_SFF_MASK | CAN_EFF_FLAG | CAN_RTR_FLAG},
     };
     if (setsockopt(fd, SOL_CAN_RAW, CAN_RAW_FILTER, filters, sizeof filters) < 0) {
         fprintf(stderr, "eha-controller: CAN_RAW_FILTER: %s\n", strerror(errno));

@@ -21,7 +21,8 @@ void board_report(FILE *out, const struct board *b, unsigned long tx_dropped)
             b->armed ? "true" : "false", b->estop ? "true" : "false", b->silent ? "true" : "false", tx_dropped);
     stats(out, "EHA_LVDT", &b->lvdt.st, ", ");
     stats(out, "EHA_PositionDemand", &b->demand.st, ", ");
-    stats(out, "EHA_BenchCommand", &b->bench.st, "");
+    stats(out, "EHA_BenchCommand", &b->bench.st, ", ");
+    stats(out, "EHA_PlantStatus", &b->plant_status.st, "");
     fprintf(out, "}}\n");
     fflush(out);
 }
