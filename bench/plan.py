@@ -48,6 +48,8 @@ class PlantSection:
     pressure_hz: float = 100.0
     status_hz: float = 10.0
     watchdog_s: float = 0.05
+    lockstep_timeout_s: float = 2.0
+    lockstep_repeats: int = 3
 
     def params(self) -> PlantParams:
         return load_preset(self.preset).perturbed(self.perturbation)

@@ -82,6 +82,7 @@ def plant(plan: Plan, top: Topology, port: int, run_dir: Path, cpus: str = "") -
     args = ["--transport", str(top.plant_bus), "--preset", ps.preset, "--mode", plan.mode, "--rate", repr(ps.io_hz),
             "--substeps", str(ps.substeps), "--speed-hz", repr(ps.speed_hz), "--pressure-hz", repr(ps.pressure_hz),
             "--status-hz", repr(ps.status_hz), "--watchdog", repr(ps.watchdog_s), "--seed", str(plan.seed),
+            "--lockstep-timeout", repr(ps.lockstep_timeout_s), "--lockstep-repeats", str(ps.lockstep_repeats),
             "--duration", repr(plan.duration_s), "--mavlink", f"127.0.0.1:{port}", "--sysid", str(PLANT_SYSID),
             "--wait-start", "--report", str(run_dir / "plant.report.json"), "--events", _events_json(plan),
             *_rt_flags(plan, top), *_supervisor_flags(plan), *_first_sample(plan), *_cpus(cpus)]
