@@ -91,3 +91,25 @@ def test_the_contract_page_states_every_clause_the_suite_checks():
     for key in ("lockstep_timeout_s", "lockstep_repeats", "heartbeat_timeout_s", "watchdog_s", "io_hz",
                 "samples_unaccounted", "EHA_BenchCommand", "msgpack", "can:udp_multicast"):
         assert key in text, key
+
+
+@pytest.mark.parametrize("position", [0.5, -(2**31) * 1e-8, 0.1000001])
+def test_the_projects_controller_answers_a_reading_beyond_the_dbc_range_without_motion(position):
+    from controller_target.config import from_dict
+    from controller_target.node import ControllerNode
+    from protocols.codec import Codec
+
+    node, codec = ControllerNode(from_dict({"kind": "rbsc", "preset": "tuned"}), {"kind": "seed"}), Codec()
+    assert node.command("arm", [1.0])[0] and node.command("start", [0.0])[0]
+
+    def answer(sample: int, y: float) -> dict[str, float]:
+        got = node.receiver.receive(codec.encode("EHA_LVDT", {"SensorOK": 1, "Sample": sample, "Position": y}))
+        out = node.on_lvdt(got[1], 0.001 * sample)  # type: ignore[index]
+        return codec.decode_raw(out.arbitration_id, out.data)
+
+    assert answer(0, -0.002)["Enable"] == 1
+    state = node.state.copy()
+    bad = answer(1, position)
+    assert (bad["Enable"], bad["SpeedCmd"], bad["EchoSample"]) == (0, 0.0, 1)  # echoed, no motion
+    assert (node.state == state).all()  # never fed to the law
+    assert answer(2, -0.002)["Enable"] == 1 and node.counters()["lvdt_out_of_range"] == 1
