@@ -23,10 +23,14 @@ from scipy.optimize import least_squares
 from bench.identify import kernel
 from bench.identify.errors import IdentifyError
 from bench.identify.logs import IdLog
-from plant_emulator.params import IDX, PlantParams
+from plant_emulator.params import PlantParams
 
 FITTABLE = ("fc", "fs", "vs", "mu", "sigma0", "sigma1", "beta", "leak", "motor_tau", "lvdt_offset")
-FREE_LVDT_ONLY = ("motor_tau", "lvdt_offset", "fc", "beta")  # fc/beta: the oil-compliance deflection only
+# without pressures, fc and mu stand in for the oil compliance's deflection (static and viscous friction over
+# the oil's stiffness: the viscous part looks exactly like a lag): fitted as proxies at the base bulk
+# modulus, so the lag and the offset are not biased by them, and never reported as identified
+FREE_LVDT_ONLY = ("motor_tau", "lvdt_offset", "fc", "mu")
+NEEDS_PRESSURES = ("fc", "fs", "vs", "mu", "sigma0", "sigma1", "beta", "leak")
 FREE_WITH_PRESSURES = ("fc", "fs", "vs", "mu", "sigma0", "sigma1", "beta", "leak", "motor_tau", "lvdt_offset")
 OFFSET_UNIT = 1e-5  # m per unit of the fitted offset
 BOUND = math.log(10.0)  # a positive parameter stays within 10x of its starting value
@@ -72,6 +76,15 @@ class Estimate:
     high: float
     identified: bool
     correlated_with: list[str] = field(default_factory=list)
+    proxy: bool = False  # fitted without the pressures it needs: a stand-in, not the plant's value
+    spread: float = 0.0  # standard deviation in the fit's units (ln factor; 10 um for the offset)
+
+    def interval(self, z: float) -> tuple[float, float]:
+        """The interval of z standard deviations (1.96: 95%)."""
+        if self.name == "lvdt_offset":
+            return self.value - z * self.spread * OFFSET_UNIT, self.value + z * self.spread * OFFSET_UNIT
+        f = math.exp(min(z * self.spread, 50.0))
+        return self.value / f, self.value * f
 
 
 @dataclass
@@ -134,6 +147,7 @@ class _Problem:
         self.size = len(free) + 2 * len(self.p0_at)
         self.delay = s.delay or 0
         self.sims = 0
+        self.blocks: list[int] = []  # rows per channel in the residual vector
 
     def values(self, theta: np.ndarray) -> dict[str, float]:
         return {n: (self.start[i] + th * OFFSET_UNIT if n == "lvdt_offset" else self.start[i] * math.exp(th))
@@ -155,7 +169,7 @@ class _Problem:
         out: dict[str, list[np.ndarray]] = {"y": [], "p": [], "w": []}
         for i, lg in enumerate(logs or self.logs):
             sim, off = self.run(theta, lg, i)
-            out["y"].append(lg.y - (sim[:, 0] + off))
+            out["y"].append(lg.y - self.reading(sim[:, 0] + off))
             if lg.pa is not None and lg.pb is not None:
                 m = ~np.isnan(lg.pa)
                 out["p"].append(np.concatenate([lg.pa[m] - sim[m, 1], lg.pb[m] - sim[m, 2]]))
@@ -164,9 +178,30 @@ class _Problem:
                 out["w"].append(lg.w[m] - sim[m, 3])
         return {c: np.concatenate(v) for c, v in out.items() if v}
 
+    def reading(self, x: np.ndarray) -> np.ndarray:
+        """What the LVDT reads on average at true reading x (its datasheet's noise and resolution)."""
+        return expected_reading(x, self.base.sensors.lvdt_noise_m, self.base.sensors.lvdt_resolution_m)
+
     def residuals(self, theta: np.ndarray) -> np.ndarray:
         ch = self.channels(theta)
+        self.blocks = [ch[c].size for c in ch]
         return np.concatenate([ch[c] * self.weights[c] for c in ch])
+
+
+def expected_reading(x: np.ndarray, noise: float, step: float) -> np.ndarray:
+    """E[Q(x + n)], n ~ N(0, noise^2), Q rounding to `step`: x less the quantiser's ripple that the
+    noise does not wash out, (step/pi) sum (-1)^(k+1) exp(-2 pi^2 k^2 noise^2/step^2) sin(2 pi k x/step)/k.
+    With the realistic LVDT (0.3 um on 1 um) the ripple is 0.05 um, the size of a 1% change of the
+    oil compliance's deflection: fitting the plain x would bias the bulk modulus by about that."""
+    if step <= 0.0:
+        return x
+    out = x.copy()
+    for k in range(1, 4):
+        a = math.exp(-2.0 * (math.pi * k * noise / step) ** 2)
+        if a < 1e-6:
+            break
+        out -= (-1) ** (k + 1) * step / (math.pi * k) * a * np.sin(2.0 * math.pi * k * x / step)
+    return out
 
 
 def _first(x: np.ndarray | None, default: float) -> float:
@@ -219,6 +254,10 @@ def fit(logs: list[IdLog], base: PlantParams, settings: FitSettings | None = Non
                         x_scale="jac", ftol=1e-6, xtol=1e-6)
     prob.sims += coarse.sims // 4
     estimates, corr = _intervals(prob, opt)
+    if not all(lg.has_pressures for lg in logs):
+        for e in estimates:
+            if e.name in NEEDS_PRESSURES:
+                e.identified, e.proxy = False, True
     plant = with_values(base, {e.name: e.value for e in estimates})
     validation = _validate(prob, opt.x, logs, heads, validate)
     traces = _traces(prob, opt.x, validate or logs, not validate)
@@ -256,27 +295,48 @@ def _reweight(prob: _Problem, theta: np.ndarray) -> dict[str, dict[str, float]]:
     return stats
 
 
+def hac_covariance(jac: np.ndarray, r: np.ndarray, blocks: list[int], lags: int) -> np.ndarray:
+    """Newey-West sandwich covariance of a least-squares estimate: (J'J)^-1 S (J'J)^-1, S the
+    Bartlett-weighted sum of each channel's score autocovariances g_i g_(i-l)' (g_i = J_i r_i) up to
+    `lags`. Unlike sd^2 (J'J)^-1, it holds when the residual is autocorrelated or a model error
+    correlates with the sensitivities (a stand-in that does not quite fit, a quantiser's pattern)."""
+    a_inv = np.linalg.pinv(jac.T @ jac)
+    s = np.zeros_like(a_inv)
+    start = 0
+    for n in blocks:
+        g = jac[start : start + n] * r[start : start + n, None]
+        start += n
+        s += g.T @ g
+        for lag in range(1, min(lags, n - 1) + 1):
+            c = g[lag:].T @ g[:-lag]
+            s += (1.0 - lag / (lags + 1.0)) * (c + c.T)
+    return a_inv @ s @ a_inv
+
+
+HAC_LAGS = 50  # samples: past the autocorrelation of a stand-in's error at 1 kHz (a few tens)
+
+
 def _intervals(prob: _Problem, opt: Any) -> tuple[list[Estimate], np.ndarray]:
-    jac = np.asarray(opt.jac)
-    m = jac.shape[0]
-    s2 = float(np.sum(opt.fun**2)) / max(m - jac.shape[1], 1)
+    jac, r = np.asarray(opt.jac), np.asarray(opt.fun)
+    prob.residuals(opt.x)  # the blocks of this solution
     k = len(prob.free)
-    cov = (np.linalg.pinv(jac.T @ jac) * s2)[:k, :k]
+    m = jac.shape[0]
+    s2 = float(np.sum(r**2)) / max(m - jac.shape[1], 1)
+    cov = np.maximum(hac_covariance(jac, r, prob.blocks, HAC_LAGS), np.linalg.pinv(jac.T @ jac) * s2)[:k, :k]
     sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = np.nan_to_num(cov / np.outer(sd, sd))
+    np.fill_diagonal(corr, 1.0)
     values = prob.values(opt.x)
     out = []
     for i, n in enumerate(prob.free):
         v = values[n]
-        if n == "lvdt_offset":
-            hw = Z95 * sd[i] * OFFSET_UNIT
-            lo, hi, ok = v - hw, v + hw, hw < IDENTIFIED_OFFSET_M
-        else:
-            f = math.exp(min(Z95 * sd[i], 50.0))
-            lo, hi, ok = v / f, v * f, f < IDENTIFIED_FACTOR
-        partners = [prob.free[j] for j in range(k) if j != i and abs(corr[i, j]) > STRONG_CORRELATION]
-        out.append(Estimate(n, float(prob.start[i]), v, lo, hi, ok and sd[i] > 0, partners))
+        e = Estimate(n, float(prob.start[i]), float(v), 0.0, 0.0, False, spread=float(sd[i]))
+        e.low, e.high = e.interval(Z95)
+        e.identified = bool(sd[i] > 0 and (e.high - e.low < 2 * IDENTIFIED_OFFSET_M if n == "lvdt_offset"
+                                           else e.high / e.value < IDENTIFIED_FACTOR))
+        e.correlated_with = [prob.free[j] for j in range(k) if j != i and abs(corr[i, j]) > STRONG_CORRELATION]
+        out.append(e)
     return out, corr
 
 
@@ -294,7 +354,7 @@ def _validate(prob: _Problem, theta: np.ndarray, logs: list[IdLog], heads: list[
     for i, (lg, head) in enumerate(zip(validate or logs, validate or heads, strict=True)):
         sim, off = prob.run(theta, lg, i if not validate else -1)
         a = 0 if validate else head.n
-        pct, rms = fit_figures(lg.y[a:], sim[a:, 0] + off)
+        pct, rms = fit_figures(lg.y[a:], prob.reading(sim[a:, 0] + off))
         out.append(Validation(lg.source, not validate, lg.n - a, pct, rms))
     return out
 
@@ -303,7 +363,7 @@ def _traces(prob: _Problem, theta: np.ndarray, logs: list[IdLog], held: bool) ->
     out = []
     for i, lg in enumerate(logs):
         sim, off = prob.run(theta, lg, i if held else -1)
-        out.append({"source": lg.source, "period": lg.period, "y": lg.y, "y_fit": sim[:, 0] + off,
+        out.append({"source": lg.source, "period": lg.period, "y": lg.y, "y_fit": prob.reading(sim[:, 0] + off),
                     "pa": lg.pa, "pb": lg.pb, "pa_fit": sim[:, 1], "pb_fit": sim[:, 2], "w": lg.w, "w_fit": sim[:, 3],
                     "held_out_from": prob.logs[i].n if held else 0})
     return out

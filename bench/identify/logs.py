@@ -109,7 +109,7 @@ def read_log(path: Path, signals: SignalMap | None = None, rate_hz: float = 1000
     for messages in _messages(path):
         try:
             msgs = list(messages())
-        except Exception as exc:  # noqa: BLE001 - an unclosed BLF, a torn line: the next format has it
+        except Exception as exc:  # an unclosed BLF, a torn line: the next format has it
             last = exc
             continue
         return _align(str(path), msgs, signals, 1.0 / rate_hz)
@@ -153,7 +153,7 @@ def _align(source: str, msgs: list[can.Message], signals: SignalMap, period: flo
             continue
         try:
             v = d[1](msg.data)
-        except Exception:  # noqa: BLE001, S112 - a frame the DBC cannot decode (wrong length): not this rig's
+        except Exception:  # noqa: S112 - a frame the DBC cannot decode (wrong length): not this rig's
             continue
         got = {role: v[s] * scale for role, s, scale in by_msg[d[0]] if s in v}
         if "position" in got and "position_sample" in got:

@@ -1,7 +1,8 @@
 """What an identification leaves: a plant preset the emulator runs, and report.html.
 
 The preset names its base (the datasheet's fixed parameters: area, displacement, volumes, limits)
-and sets every fitted value (the model the held-out figures were measured on); where it came from
+and sets every fitted value (the model the held-out figures were measured on) but the stand-ins an
+LVDT-only log fits for the oil compliance (those keep their base values); where it came from
 (logs, date, figures, which values the data did not identify) is in its comments, since a preset's
 keys are parameters.
 """
@@ -45,6 +46,8 @@ def preset_text(res: IdResult, base: str, written: dt.datetime | None = None) ->
     lines += [f'base = "{base}"']
     sensors = []
     for e in res.estimates:  # every fitted value: the model the held-out figures were measured on
+        if e.proxy:
+            continue  # fitted without pressures: a stand-in for the compliance, the base value stays
         note = "" if e.identified else "  # not identified by these logs"
         if e.name == "lvdt_offset":
             sensors.append(f"lvdt_offset_m = {float(e.value)!r}{note}")
@@ -70,6 +73,8 @@ def summary_lines(res: IdResult) -> list[str]:
     out = [f"{'parameter':12s} {'estimate':>12s} {'95% interval':>27s}  identified"]
     for e in res.estimates:
         note = "yes" if e.identified else f"no: needs {EXCITES[e.name]}"
+        if e.proxy:
+            note = "no: without pressures only a stand-in for the oil compliance's deflection (base value kept)"
         if e.correlated_with:
             note += f" (correlated with {', '.join(e.correlated_with)})"
         out.append(f"{e.name:12s} {e.value:12.5g} [{e.low:12.5g}, {e.high:12.5g}]  {note}")
