@@ -6,7 +6,7 @@ metrics page are generated from these declarations. Faults declare theirs with t
 
 Windows, as the `how` texts name them: "the whole run" is every sample both sides recorded;
 "after the transient" is the samples at t >= transient_s (the plan's key, t from the run's first
-sample); "settled" also skips transient_s after every reference edge (a reference that starts to
+sample); "settled" also skips EDGE_SETTLE_S after every reference edge (a reference that starts to
 move after resting more than PLATEAU_MIN samples).
 """
 
@@ -21,6 +21,8 @@ BOTH = ("lockstep", "realtime")
 NOT_MEASURED_KEY = "not_measured"  # metrics[NOT_MEASURED_KEY]: {metric: why the run did not produce it}
 PLATEAU_MIN = 20  # a plateau (a reference at rest) is a run of more than this many settled samples
 SETTLED = 1e-9  # |change of the reference| below this, m per sample: the reference is at rest
+EDGE_SETTLE_S = 0.5  # the *_settled metrics skip this long after every reference edge (the prefilter's step
+# reaches 99% in 0.5 s at its default tau of 0.05 s, the shipped controllers settle with it)
 Kind = Literal["number", "flag", "text", "dict"]
 
 
@@ -84,9 +86,9 @@ for _name, _units, _desc, _how in (
     ("tracking_max_after_transient_m", "m", "largest tracking error after the start's transient",
      "max |e| over the samples at t >= transient_s"),
     ("tracking_rms_settled_m", "m", "RMS tracking error with the response to every reference edge left out",
-     "sqrt(mean(e^2)) over the samples at t >= transient_s and at least transient_s after every reference edge "
-     "(a reference that starts to move after resting more than 20 samples: a square's or step's edge, a "
-     "trapezoid's ramp); for a sine or the seed reference it equals tracking_rms_after_transient_m"),
+     f"sqrt(mean(e^2)) over the samples at t >= transient_s that are at least {EDGE_SETTLE_S:g} s after the latest "
+     "reference edge (where a reference that rested more than 20 samples starts to move: a square's or step's "
+     "edge, a trapezoid's ramp); for a sine or the seed reference it equals tracking_rms_after_transient_m"),
     ("tracking_max_settled_m", "m", "largest tracking error with the response to every reference edge left out",
      "max |e| over the samples of tracking_rms_settled_m"),
     ("tracking_rms_lvdt_m", "m", "RMS of the LVDT reading minus the reference after the transient",

@@ -14,6 +14,7 @@ import numpy as np
 from bench.errors import BenchError
 from bench.metric_catalog import (
     BOTH,
+    EDGE_SETTLE_S,
     METRICS,
     NOT_MEASURED_KEY,
     PER_SAMPLE,
@@ -51,10 +52,11 @@ def joined(plant: np.ndarray, ctrl: np.ndarray) -> tuple[np.ndarray, np.ndarray,
 
 
 def compute(plant: np.ndarray, ctrl: np.ndarray, period: float, transient_s: float, mode: str,
-            omega_max: float, reference_kind: str, k_start: float | None = None) -> dict[str, Any]:
+            omega_max: float, reference_kind: str, k_start: float | None = None,
+            settle_s: float = EDGE_SETTLE_S) -> dict[str, Any]:
     """k_start: the run's first sample, where the rows given start later (windows excluded).
     One `Accumulator.add` of the whole run, percentiles exact whatever the size (the rows are in memory)."""
-    acc = Accumulator(period, transient_s, mode, omega_max, reference_kind, k_start, exact_values=None)
+    acc = Accumulator(period, transient_s, mode, omega_max, reference_kind, k_start, exact_values=None, settle_s=settle_s)
     acc.add(*joined(plant, ctrl))
     return acc.result(plant.shape[0], ctrl.shape[0])
 
@@ -172,13 +174,14 @@ class Accumulator:
     several chunks an RMS may differ in the last bits from one np.mean of the run (one chunk: the same floats)."""
 
     def __init__(self, period: float, transient_s: float, mode: str, omega_max: float, reference_kind: str,
-                 k_start: float | None = None, exact_values: int | None = EXACT_VALUES) -> None:
+                 k_start: float | None = None, exact_values: int | None = EXACT_VALUES,
+                 settle_s: float = EDGE_SETTLE_S) -> None:
         self.period, self.transient_s, self.mode, self.omega_max = period, transient_s, mode, omega_max
         self.n, self._n_after, self._saturated, self._overruns = 0, 0, 0, 0
         self._k0, self._k_first, self._k_last, self._t_last = k_start, None, None, None
         self._sq = dict.fromkeys(("e", "after", "settled", "lvdt", "u"), 0.0)  # sums of squares
         self._max: dict[str, Any] = {"e": None, "after": None, "settled": None, "u": None}
-        self._edges, self._n_settled = Edges(transient_s, period), 0
+        self._edges, self._n_settled = Edges(settle_s, period), 0  # settle_s after each reference edge
         self._plateaus = Plateaus() if reference_kind == "square" else None
         timed = ("plant_lateness", "controller_lateness", "latency") if mode == "realtime" else ()
         self._dist = {name: Distribution(exact_values) for name in (*timed, "plant_compute", "controller_compute")}
@@ -250,8 +253,8 @@ class Accumulator:
         else:
             m.setdefault(NOT_MEASURED_KEY, {}).update(dict.fromkeys(
                 ("tracking_rms_settled_m", "tracking_max_settled_m"),
-                f"no joined sample at least transient_s = {self.transient_s:g} s after the start and after the "
-                "latest reference edge"))
+                f"no joined sample after transient_s = {self.transient_s:g} s and {self._edges.window_s:g} s after "
+                "the latest reference edge"))
         m["control_effort_rms_rad_s"] = float(np.sqrt(self._sq["u"] / self.n))
         m["control_effort_max_rad_s"] = float(self._max["u"])
         m["saturation_time_s"] = float(self._saturated * self.period)

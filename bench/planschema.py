@@ -116,8 +116,8 @@ class PlanTable(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     transport: _text("the bus: auto, virtual, isolated, socketcan:IFACE, can:INTERFACE:CHANNEL, with ,KEY=VALUE "
                      "options") = "auto"
     seed: Annotated[int, Meta(description="seed of the sensors' noise")] = 0
-    transient_s: Annotated[float, Meta(ge=0.0, description="metrics *_after_transient skip this start, s; *_settled "
-                                       "skip it after every reference edge too")] = 2.0
+    transient_s: Annotated[float, Meta(ge=0.0, description="metrics *_after_transient and *_settled skip this "
+                                       "start, s (*_settled also 0.5 s after every reference edge)")] = 2.0
     timeout_s: Annotated[float, Meta(ge=0.0, description="wall-clock limit; 0 = from the duration")] = 0.0
     plant: PlantTable = msgspec.field(default_factory=PlantTable)
     controller: dict[str, Any] = {}  # checked by controller_target.config (its own field paths)

@@ -33,7 +33,7 @@ def test_metrics_json_lists_every_declared_metric_with_its_declaration(capsys):
     assert by_name["watchdog_detection_s"]["modes"] == ["realtime"]
     assert by_name["control_effort_max_rad_s"]["units"] == "rad/s"
     assert "last 25% of each plateau" in by_name["steady_state_rms_m"]["how"]
-    assert "after every reference edge" in by_name["tracking_rms_settled_m"]["how"]
+    assert "at least 0.5 s after the latest reference edge" in by_name["tracking_rms_settled_m"]["how"]
 
 
 def test_metrics_text_puts_tables_apart_from_numbers(capsys):
@@ -84,19 +84,22 @@ def _rows(ref: np.ndarray, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np
 
 
 def test_the_settled_metric_leaves_out_every_edge_of_a_square_wave():
-    """A square wave through its prefilter, followed 0.2 s late with a 1e-4 m offset: after the transient the
-    late edges dominate; settled, only the offset is left."""
+    """A square wave through its prefilter, tracked with a 1e-4 m offset and a 3 mm error for 0.4 s after every
+    edge: after the transient the edges dominate; settled (0.5 s after each edge on), only the offset is left."""
     period, n = 1e-3, 24_000
     ref = reference_table({"kind": "square", "amplitude_m": 0.005, "period_s": 4.0}, n, period)[:, 0]
-    x = np.concatenate([np.full(200, ref[0]), ref[:-200]]) + 1e-4
-    u = np.sin(np.arange(n) * 1e-3) * 150.0
+    k = np.arange(n)
+    x = ref + 1e-4 + np.where(((k - 1) % 2000 < 400) & (k > 2000), 3e-3, 0.0)  # the filtered edges, 2 s apart
+    u = np.sin(k * 1e-3) * 150.0
     u[5000] = -171.5
     m = compute(*_rows(ref, x, u), period, 1.0, "lockstep", 178.0, "square")
-    assert m["tracking_rms_after_transient_m"] > 20 * m["tracking_rms_settled_m"]
-    assert m["tracking_rms_settled_m"] == pytest.approx(1e-4, rel=2e-2)  # the late edge's tail, 0.8 s on
-    assert m["tracking_max_settled_m"] == pytest.approx(1e-4, rel=2e-2)
-    assert m["steady_state_rms_m"] == pytest.approx(1e-4, rel=1e-6)
+    assert m["tracking_rms_after_transient_m"] > 10 * m["tracking_rms_settled_m"]
+    assert m["tracking_rms_settled_m"] == pytest.approx(1e-4, rel=1e-9)
+    assert m["tracking_max_settled_m"] == pytest.approx(1e-4, rel=1e-9)
+    assert m["steady_state_rms_m"] == pytest.approx(1e-4, rel=1e-9)
     assert m["control_effort_max_rad_s"] == 171.5
+    wider = compute(*_rows(ref, x, u), period, 1.0, "lockstep", 178.0, "square", settle_s=0.3)
+    assert wider["tracking_max_settled_m"] == pytest.approx(3.1e-3)  # a window shorter than the error's 0.4 s
 
 
 def test_the_settled_metric_of_a_sine_is_the_after_transient_one():
@@ -108,10 +111,11 @@ def test_the_settled_metric_of_a_sine_is_the_after_transient_one():
 
 
 def test_a_run_ending_inside_the_window_after_an_edge_says_why_it_has_no_settled_metric():
-    period, n = 1e-3, 1500
-    ref = np.where(np.arange(n) < 1000, 0.0, 0.005)  # an edge at 1.0 s, the run ends 0.5 s later
+    period, n = 1e-3, 1400
+    ref = np.where(np.arange(n) < 1000, 0.0, 0.005)  # an edge at 1.0 s, the run ends 0.4 s later
     m = compute(*_rows(ref, ref, np.zeros(n)), period, 0.9, "lockstep", 178.0, "step")
     assert "tracking_rms_after_transient_m" in m and "tracking_rms_settled_m" in m  # 0.9 .. 1.0 s counts
-    m = compute(*_rows(ref, ref, np.zeros(n)), period, 1.2, "lockstep", 178.0, "step")
+    m = compute(*_rows(ref, ref, np.zeros(n)), period, 1.0, "lockstep", 178.0, "step")
     assert "tracking_rms_settled_m" not in m
-    assert "after the latest reference edge" in m["not_measured"]["tracking_rms_settled_m"]
+    assert m["not_measured"]["tracking_rms_settled_m"] == ("no joined sample after transient_s = 1 s and 0.5 s after "
+                                                           "the latest reference edge")

@@ -75,15 +75,14 @@ def _before(plant, ctrl, period, transient_s, mode, omega_max, reference_kind, k
         why = (f"no joined sample after transient_s = {transient_s:g} s (recorded {m['duration_recorded_s']:g} s)")
         m[NOT_MEASURED_KEY] = dict.fromkeys(("tracking_rms_after_transient_m", "tracking_max_after_transient_m",
                                              "tracking_rms_lvdt_m"), why)
-    settled = after & _settled_before(k, c[:, CC["x_ref"]], period, transient_s)
+    settled = after & _settled_before(k, c[:, CC["x_ref"]], period, 0.5)
     if settled.any():
         m["tracking_rms_settled_m"] = float(np.sqrt(np.mean(e[settled] ** 2)))
         m["tracking_max_settled_m"] = float(np.max(np.abs(e[settled])))
     else:
         m.setdefault(NOT_MEASURED_KEY, {}).update(dict.fromkeys(
             ("tracking_rms_settled_m", "tracking_max_settled_m"),
-            f"no joined sample at least transient_s = {transient_s:g} s after the start and after the latest "
-            "reference edge"))
+            f"no joined sample after transient_s = {transient_s:g} s and 0.5 s after the latest reference edge"))
     u = c[:, CC["motor_cmd"]]
     m["control_effort_rms_rad_s"] = float(np.sqrt(np.mean(u * u)))
     m["control_effort_max_rad_s"] = float(np.max(np.abs(u)))
