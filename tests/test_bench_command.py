@@ -13,6 +13,7 @@ from bench.session import Session
 from controller_target.config import from_dict
 from controller_target.node import R_DISARMED, R_ESTOP, ControllerNode
 from protocols.codec import Codec
+from tests.conftest import needs_isolated
 
 
 def _node() -> ControllerNode:
@@ -145,3 +146,57 @@ def test_a_bad_command_names_what_was_expected(command, target, message):
             sender.send(command, target)
     finally:
         sender.close()
+
+
+@needs_isolated
+@pytest.mark.isolated
+@pytest.mark.timeout(240)
+def test_an_external_controller_armed_only_by_the_bus_passes_the_shipped_device_plan(runs_dir):
+    """The project's controller as a board nobody arms by MAVLink or --arm: the bench's bus Arm
+    arms it before sample 0, it tracks the plan's reference on the plant's samples, and the bus
+    Disarm ends it."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    bus = "can:udp_multicast:239.74.163.59"
+    device = subprocess.Popen([sys.executable, "-m", "controller_target", "run", "--controller", "rbsc", "--preset",
+                               "tuned", "--lockstep",
+                               "--supervisor-timeout", "0", "--transport", bus, "--report", str(runs_dir / "board.json")],
+                              cwd=root, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        _wait_for_status(bus)  # powered up first, as the contract says
+        plan = plan_mod.load(root / "plans" / "devices" / "controller-lockstep.toml").with_overrides(
+            duration_s=3.0, transport_text=bus)
+        rec = Session(plan, runs_dir, progress=False).run()
+    finally:
+        device.terminate()
+        device.wait(10)
+    assert rec.verdict == "PASS", (rec.error, [j for j in rec.judgements if j["outcome"] != "PASS"])
+    frames = _bench_frames(rec.run_dir)
+    assert [int(v["Command"]) for _, v in frames] == [1, 1, 1, 0, 0, 0]
+    codec = Codec()
+    fid = codec.spec("EHA_MotorSpeedCmd").frame_id
+    first = next(m for m in can.ASCReader(str(rec.run_dir / "can.asc")) if m.arbitration_id == fid)
+    assert codec.decode_raw(fid, first.data)["Enable"] == 1  # sample 0 answered armed
+    board = json.loads((runs_dir / "board.json").read_text())
+    assert board["armed"] is False and board["reason"] == "disarmed"
+
+
+def _wait_for_status(bus: str, timeout_s: float = 60.0) -> None:
+    import time
+
+    from protocols import transport
+
+    codec = Codec()
+    fid = codec.spec("EHA_ControllerStatus").frame_id
+    rx = transport.open_node_bus(transport.parse(bus), frozenset(), frozenset({fid}))
+    try:
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            if rx.recv(0.5) is not None:
+                return
+        raise AssertionError(f"the board sent no EHA_ControllerStatus on {bus} within {timeout_s:g} s")
+    finally:
+        rx.shutdown()
