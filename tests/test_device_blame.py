@@ -96,7 +96,12 @@ def test_a_misbehaving_board_is_the_devices_fail_with_its_cause(runs_dir, side, 
     assert summary["verdict"] == "FAIL" and cause in summary["error"]
     failed = {c["metric"] for c in summary["criteria"] if c["outcome"] == "FAIL"}
     assert metric in failed, summary["criteria"]
-    assert html.escape(cause) in (rec.run_dir / "report.html").read_text()
+    report = (rec.run_dir / "report.html").read_text()
+    assert html.escape(cause) in report and f"External device: the {side}" in report
+    # what is known of the device is what the bus showed, not a configuration the bench never ran
+    record = json.loads((rec.run_dir / "record.json").read_text())
+    assert ("controller_config" if side == "controller" else "plant_params") not in record["plan"]["resolved"]
+    assert "external" in record["plan"][side] and summary["metrics"][f"{side}_frames_sent"]
 
 
 @pytest.mark.parametrize("side", ["controller", "plant"])

@@ -87,6 +87,31 @@ def _frames(metrics: dict[str, Any]) -> str:
     return "\n".join(parts) or "<p>no frame counters recorded</p>"
 
 
+def _external(metrics: dict[str, Any]) -> str:
+    """What is known of an external device: what the bus showed of it, as the device checks read it
+    (the plan's section for that side is a configuration the bench never ran)."""
+    side = metrics.get("external")
+    sent = metrics.get(f"{side}_frames_sent") or {}
+    checks = sorted((k, v) for k, v in metrics.items() if k.startswith(f"{side}_") and isinstance(v, int | float)
+                    and not isinstance(v, bool))
+    first = metrics.get(f"{side}_first_fault_at") or {}
+    parts = [f"<p>The {side} is a device on the bus, not run by the bench: what is known of it is the frames it "
+             "sent, as the bench received them.</p>",
+             table(["frame", "frames it sent (valid or not)"], sorted(sent.items())) if sent
+             else "<p>it sent no frame of its side</p>"]
+    if checks:
+        parts.append(table(["device check", "value"], checks))
+    if first:
+        parts.append(table(["first seen", "at sample (from the run's first)"], sorted(first.items())))
+    rx = metrics.get("device_receiver_counts") or {}
+    for name, counts in rx.items():
+        if counts:
+            parts.append(f"<p><b>{name}</b> (the bench's receiving node, the cross-check)</p>"
+                         + table(["counter", "value"], sorted((k, json.dumps(v) if isinstance(v, dict) else v)
+                                                              for k, v in counts.items())))
+    return "\n".join(parts)
+
+
 def _files(run_dir: Path) -> str:
     items = [f'<li><a href="{p.name}">{p.name}</a> ({p.stat().st_size:,} bytes)</li>'
              for p in sorted(run_dir.iterdir()) if p.is_file() and p.name != "report.html"]
@@ -144,6 +169,8 @@ def render_run_report(run_dir: Path, with_plots: bool = True) -> Path:
         body.append(section("Timing histograms", figure_img(plots.timing_histograms(tables), "timing")))
     body.append(section("Faults and events", table(["t [s]", "source", "event"], ev_rows) if ev_rows
                         else "<p>no events</p>"))
+    if metrics.get("external"):
+        body.append(section(f"External device: the {metrics['external']}", _external(metrics)))
     body.append(section("Frame counters", _frames(metrics)))
     scalars = sorted((k, v) for k, v in metrics.items() if isinstance(v, int | float) and not isinstance(v, bool))
     if scalars:

@@ -38,7 +38,7 @@ from bench.session.children import Children
 from bench.session.ending import Ending
 from bench.session.monitor import Monitor
 from bench.session.outputs import Writer
-from bench.session.record import RunRecord, atomic_write, machine, versions
+from bench.session.record import RunRecord, atomic_write, machine, recorded_plan, versions
 from bench.session.topology import Topology, plan_buses
 from bench.session.verdict import Evidence, judge
 from protocols import transport
@@ -107,7 +107,8 @@ class Session:
         started = datetime.now(UTC).isoformat()
         t_wall0, cpu0 = time.monotonic(), cpu_seconds()
         atomic_write(self.run_dir / "record.json", json.dumps(
-            {"run_id": self.run_id, "status": "running", "plan": plan.to_dict(), "transport": str(top.plant_bus),
+            {"run_id": self.run_id, "status": "running", "plan": recorded_plan(plan.to_dict()),
+             "transport": str(top.plant_bus),
              "transport_reason": top.why, "placement": self.placement, "started_utc": started,
              "versions": versions(), "machine": machine(),
              "command": sys.argv}, indent=2, default=str))
@@ -170,7 +171,8 @@ class Session:
                 record = self._record(evidence, ending, top, started, t_wall0)
             except Exception as exc:  # even gathering the evidence failed: the record still ends, INVALID
                 why = (ending.reason + "; " if ending else "") + f"bench error after the run: {type(exc).__name__}: {exc}"
-                record = RunRecord(self.run_id, self.run_dir, plan.to_dict(), str(top.plant_bus), top.why, started,
+                record = RunRecord(self.run_id, self.run_dir, recorded_plan(plan.to_dict()), str(top.plant_bus),
+                                   top.why, started,
                                    time.monotonic() - t_wall0, RunOutcome.INVALID, (), {}, {},
                                    tuple(self.events), why)
             for writer in output_writers.WRITERS if self.outputs is None else self.outputs:
@@ -249,7 +251,8 @@ class Session:
             outcome, judgements, metrics, procs = RunOutcome.INVALID, (), {}, {}
             error = (ending.reason + "; " if ending else "") + f"bench error while judging: {type(exc).__name__}: {exc}"
         return RunRecord(
-            run_id=self.run_id, run_dir=self.run_dir, plan=self.plan.to_dict(), transport=str(top.plant_bus),
+            run_id=self.run_id, run_dir=self.run_dir, plan=recorded_plan(self.plan.to_dict()),
+            transport=str(top.plant_bus),
             transport_reason=top.why, started_utc=started, wall_s=time.monotonic() - t_wall0, outcome=outcome,
             judgements=judgements, metrics=metrics, processes=procs,
             events=tuple(sorted(self.events, key=lambda e: e.t)), error=error,

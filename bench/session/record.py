@@ -38,6 +38,27 @@ class RunRecord:
         return exit_code(self.outcome)
 
 
+EXTERNAL_KEEP = {"plant": ("io_hz",), "controller": ()}  # what the plan says of a device that still binds it
+
+
+def recorded_plan(plan: dict[str, Any]) -> dict[str, Any]:
+    """The plan as a run's record keeps it: an external side's section and resolved model are a
+    configuration the bench never ran (the device runs its own law or physics), so they are left
+    out; what the bench knows of the device is what the bus showed (summary.json metrics
+    `<side>_frames_sent`, the device checks, `device_receiver_counts`)."""
+    side = plan.get("external")
+    if side not in EXTERNAL_KEEP:
+        return plan
+    out = dict(plan)
+    section = plan.get(side) or {}
+    out[side] = {**{k: section[k] for k in EXTERNAL_KEEP[side] if k in section},
+                 "external": f"a device on the bus; the bench ran no {side} of its own: what the device sent is "
+                             f"in summary.json metrics ({side}_frames_sent and the {side}_* device checks)"}
+    out["resolved"] = {k: v for k, v in (plan.get("resolved") or {}).items()
+                       if k != ("controller_config" if side == "controller" else "plant_params")}
+    return out
+
+
 def versions() -> dict[str, str]:
     from importlib.metadata import PackageNotFoundError, version
 
