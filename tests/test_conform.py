@@ -68,9 +68,10 @@ def test_the_projects_controller_as_an_external_device_passes_every_clause(tmp_p
 
 
 @pytest.mark.timeout(200)
-def test_the_projects_plant_as_an_external_device_passes_in_real_time(tmp_path):
-    bus = _group(1)
-    device = _device(["plant_emulator", "run", "--preset", "realistic", "--mode", "realtime", "--rate", str(PLANT_HZ),
+@pytest.mark.parametrize(("mode", "skipped"), [("realtime", {"resends"}), ("lockstep", {"lvdt_cycle", "watchdog"})])
+def test_the_projects_plant_as_an_external_device_passes_in_either_mode(tmp_path, mode, skipped):
+    bus = _group(1 if mode == "realtime" else 8)
+    device = _device(["plant_emulator", "run", "--preset", "realistic", "--mode", mode, "--rate", str(PLANT_HZ),
                       "--substeps", "20", "--supervisor-timeout", "0", "--transport", bus])
     try:
         run = _conform("plant", bus, tmp_path, "--io-hz", str(PLANT_HZ))
@@ -79,8 +80,8 @@ def test_the_projects_plant_as_an_external_device_passes_in_real_time(tmp_path):
         device.wait(10)
     assert run.returncode == 0, run.stdout + run.stderr
     got = _read_junit(tmp_path / "junit.xml")
-    assert got.pop("resends") == "SKIP"  # a lockstep clause
-    assert set(got.values()) == {"PASS"}, got
+    assert {k for k, v in got.items() if v == "SKIP"} == skipped  # the other mode's clauses
+    assert {v for k, v in got.items() if k not in skipped} == {"PASS"}, got
 
 
 class BrokenController:
