@@ -178,7 +178,8 @@ def from_dict(data: dict[str, Any], source: str = "<plan>") -> Plan:
             raise PlanError(f"events[{i}].at_s: expected within the run (< duration_s {t.duration_s:g} s), "
                             f"got sample {ev.sample}")
         events.append(given)
-    criteria = tuple(plan_checks.check_criterion(Criterion(**msgspec.structs.asdict(c)), f"criteria[{i}]", t.mode)
+    kind = (t.demand or t.reference).get("kind", "seed")
+    criteria = tuple(plan_checks.check_criterion(Criterion(**msgspec.structs.asdict(c)), f"criteria[{i}]", t.mode, kind)
                      for i, c in enumerate(t.criteria))
     names.check(t.name, "name")  # it becomes the run folder's name
     for node in placement.NODES:  # the lists' syntax here; whether this machine has the CPUs, at run time

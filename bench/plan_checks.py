@@ -112,8 +112,12 @@ def check_preset(controller: dict[str, Any]) -> None:
                         f"{preset!r} has gains for {', '.join(kinds)} only")
 
 
-def check_criterion(c: Criterion, where: str, mode: str) -> Criterion:
-    """The criterion with its metric's unit filled in; refused when it could never be judged as written."""
+SQUARE = "a square reference"  # the steady-state metrics' need (bench/metric_catalog.py)
+
+
+def check_criterion(c: Criterion, where: str, mode: str, reference_kind: str = "square") -> Criterion:
+    """The criterion with its metric's unit filled in; refused when it could never be judged as written
+    (reference_kind: the reference the controller follows, the demand's when it is streamed)."""
     m = METRICS.get(c.metric)
     if m is None:
         raise PlanError(f"{where}.metric: expected a declared metric (hil-bench metrics), got {c.metric!r}; "
@@ -124,6 +128,9 @@ def check_criterion(c: Criterion, where: str, mode: str) -> Criterion:
     if mode not in m.modes:
         raise PlanError(f"{where}.metric: expected a metric a {mode} run produces, got {c.metric!r}, which "
                         f"{' and '.join(m.modes)} runs produce only")
+    if m.needs == SQUARE and reference_kind != "square":
+        raise PlanError(f"{where}.metric: expected a metric a {reference_kind!r} reference produces, got {c.metric!r}, "
+                        f"which needs {SQUARE} (see tracking_rms_settled_m for any reference)")
     if c.units and c.units != m.units:
         raise PlanError(f"{where}.units: expected {m.units!r}, the unit {c.metric} is declared in (limits are "
                         f"compared in it, units are not converted), or none; got {c.units!r}")

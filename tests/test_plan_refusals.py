@@ -111,6 +111,14 @@ def test_a_metric_the_mode_never_produces_is_refused():
     plan_mod.from_dict({**BASE, "mode": "realtime", "criteria": [{"metric": "watchdog_detection_s", "max": 0.1}]})
 
 
+def test_a_steady_state_metric_needs_a_square_reference():
+    refused({"criteria": [{"metric": "steady_state_rms_m", "max": 1e-6}]},
+            r"criteria\[0\]\.metric: expected a metric a 'seed' reference produces, got 'steady_state_rms_m', which "
+            "needs a square reference")
+    plan_mod.from_dict({**BASE, "reference": {"kind": "stream"}, "demand": {"kind": "square"},
+                        "criteria": [{"metric": "steady_state_rms_m", "max": 1e-6}]})  # the streamed demand's kind
+
+
 def test_a_table_metric_cannot_be_a_criterion():
     refused({"criteria": [{"metric": "rss_kib", "max": 1e6}]}, r"expected a metric that is a number, got 'rss_kib', a dict")
 
