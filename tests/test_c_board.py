@@ -213,6 +213,24 @@ def test_frames_failing_e2e_or_the_dbc_range_are_not_acted_on_and_are_counted_in
 
 
 @needs_gcc
+def test_a_board_that_outlives_a_run_follows_the_next_one_from_its_sample_0(exe):
+    """A new session restarts every counter (sample 0, alive counter 0): after a bus idle for over
+    SESSION_GAP_S (3 s) each sequence begins anew, instead of rejecting the new run as reordered."""
+    first = [*bench(0.0, ARM, 7), *(demand(0.05, k, 0.002) for k in range(60)),
+             *(lvdt(0.1 + 0.001 * k, k) for k in range(60)), *bench(0.2, DISARM, 8, counter=3)]
+    second = [*bench(10.0, ARM, 200), *(demand(10.05, k, -0.002) for k in range(20)),
+              *(lvdt(10.1 + 0.001 * k, k) for k in range(5))]
+    sent, report = run_board(exe, first + second)
+    cmds = commands(sent)
+    assert [c["EchoSample"] for c in cmds[60:]] == list(range(5)), [c["EchoSample"] for c in cmds]
+    assert all(c["Enable"] == 1 and c["SpeedCmd"] > 0 for c in cmds[:60])
+    assert all(c["Enable"] == 1 and c["SpeedCmd"] < 0 for c in cmds[60:])  # the new run's demand, not the old
+    assert report["rejected"] == 0, report
+    assert {name: st["renewed"] for name, st in report["rx"].items()} == {
+        "EHA_LVDT": 1, "EHA_PositionDemand": 1, "EHA_BenchCommand": 1, "EHA_PlantStatus": 0}
+
+
+@needs_gcc
 @pytest.mark.parametrize(("law", "rate"), [("pid", "1000"), ("bsc", "10000")])
 def test_the_board_follows_the_streamed_demand_and_holds_zero_without_one(exe, law, rate):
     """Positive speed moves the piston positive (plant_emulator/MODEL.md): a demand above the piston

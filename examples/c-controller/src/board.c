@@ -37,17 +37,31 @@ void board_init(struct board *b, const struct board_config *cfg, double now)
 
 /* Sequence check on a sample counter (16 bit): the verdict of protocols/e2e.py's SequenceChecker
  * without its resync (a jump over SAMPLE_MAX_GAP is rejected). */
-static enum verdict check_sample(struct rx_seq *q, uint16_t sample, bool repeat)
+/* The first frame, or the first after SESSION_GAP_S without one: a sequence begins. */
+static bool begins(struct rx_seq *q, double now)
 {
-    if (!q->started) {
-        q->started = true;
+    q->renewed = q->started && now - q->last_time > SESSION_GAP_S;
+    if (q->started && !q->renewed) {
+        return false;
+    }
+    q->st.renewed += q->renewed;
+    q->started = true;
+    q->repeats = 0;
+    q->last_time = now;
+    q->st.accepted++;
+    return true;
+}
+
+static enum verdict check_sample(struct rx_seq *q, uint16_t sample, bool repeat, double now)
+{
+    if (begins(q, now)) {
         q->last = sample;
-        q->st.accepted++;
         return V_OK;
     }
     uint32_t delta = (uint32_t)(sample - q->last) % SAMPLE_MODULUS;
     if (delta == 0 && repeat && q->repeats < MAX_REPEATS) {
         q->repeats++;
+        q->last_time = now;
         q->st.repeated++;
         return V_REPEAT;
     }
@@ -61,18 +75,17 @@ static enum verdict check_sample(struct rx_seq *q, uint16_t sample, bool repeat)
     }
     q->last = sample;
     q->repeats = 0;
+    q->last_time = now;
     q->st.accepted++;
     q->st.lost += delta - 1 + (repeat ? 1 : 0); /* a re-send first: its original was lost */
     return V_OK;
 }
 
 /* Sequence check on the P01 alive counter (0..14). */
-static enum verdict check_alive(struct rx_seq *q, uint8_t alive)
+static enum verdict check_alive(struct rx_seq *q, uint8_t alive, double now)
 {
-    if (!q->started) {
-        q->started = true;
+    if (begins(q, now)) {
         q->last = alive;
-        q->st.accepted++;
         return V_OK;
     }
     unsigned delta = (alive + ALIVE_MODULUS - q->last) % ALIVE_MODULUS;
@@ -85,6 +98,7 @@ static enum verdict check_alive(struct rx_seq *q, uint8_t alive)
         return V_REJECT;
     }
     q->last = alive;
+    q->last_time = now;
     q->st.accepted++;
     q->st.lost += delta - 1;
     return V_OK;
@@ -150,9 +164,16 @@ static int on_lvdt(struct board *b, const uint8_t *data, uint8_t len, double now
     }
     uint8_t alive = data[1] & 0x0Fu;
     bool repeat = m.repeat && !(b->lvdt.started && alive == b->lvdt.last_alive);
-    enum verdict v = check_sample(&b->lvdt, m.sample, repeat);
+    enum verdict v = check_sample(&b->lvdt, m.sample, repeat, now);
     if (v == V_REJECT) {
         return 0;
+    }
+    if (b->lvdt.renewed) { /* a new session: its sample 0 is a new start for the law too */
+        law_reset(&b->law);
+        memset(&b->ref_filter, 0, sizeof b->ref_filter);
+        b->have_sample = false;
+        b->have_answer = false;
+        b->held_demand = 0.0;
     }
     b->lvdt.last_alive = alive;
     b->last_lvdt_time = now;
@@ -196,7 +217,7 @@ static int on_lvdt(struct board *b, const uint8_t *data, uint8_t len, double now
     return b->silent ? 0 : send_command(b, out);
 }
 
-static void on_demand(struct board *b, const uint8_t *data, uint8_t len)
+static void on_demand(struct board *b, const uint8_t *data, uint8_t len, double now)
 {
     if (!e2e_ok(&b->demand, EHA_EHA_POSITION_DEMAND_FRAME_ID, data, len)) {
         return;
@@ -207,8 +228,11 @@ static void on_demand(struct board *b, const uint8_t *data, uint8_t len)
         b->demand.st.out_of_range++;
         return;
     }
-    if (check_sample(&b->demand, m.sample, false) == V_REJECT) {
+    if (check_sample(&b->demand, m.sample, false, now) == V_REJECT) {
         return;
+    }
+    if (b->demand.renewed) { /* a new session's demands: the last one's are stale */
+        memset(b->demand_valid, 0, sizeof b->demand_valid);
     }
     unsigned i = m.sample % DEMAND_RING;
     b->demand_sample[i] = m.sample;
@@ -217,7 +241,7 @@ static void on_demand(struct board *b, const uint8_t *data, uint8_t len)
     b->streaming = true;
 }
 
-static void on_bench_command(struct board *b, const uint8_t *data, uint8_t len)
+static void on_bench_command(struct board *b, const uint8_t *data, uint8_t len, double now)
 {
     if (!e2e_ok(&b->bench, EHA_EHA_BENCH_COMMAND_FRAME_ID, data, len)) {
         return;
@@ -228,7 +252,7 @@ static void on_bench_command(struct board *b, const uint8_t *data, uint8_t len)
         b->bench.st.out_of_range++;
         return;
     }
-    if (check_alive(&b->bench, data[1] & 0x0Fu) == V_REJECT) {
+    if (check_alive(&b->bench, data[1] & 0x0Fu, now) == V_REJECT) {
         return;
     }
     if (b->bench_seen && m.sequence == b->bench_sequence) {
@@ -251,10 +275,10 @@ static void on_bench_command(struct board *b, const uint8_t *data, uint8_t len)
     }
 }
 
-static void on_plant_status(struct board *b, const uint8_t *data, uint8_t len)
+static void on_plant_status(struct board *b, const uint8_t *data, uint8_t len, double now)
 {
     if (!e2e_ok(&b->plant_status, EHA_EHA_PLANT_STATUS_FRAME_ID, data, len)
-        || check_alive(&b->plant_status, data[1] & 0x0Fu) == V_REJECT) {
+        || check_alive(&b->plant_status, data[1] & 0x0Fu, now) == V_REJECT) {
         return;
     }
     struct eha_eha_plant_status_t m;
@@ -268,13 +292,13 @@ int board_rx(struct board *b, uint32_t id, const uint8_t *data, uint8_t len, dou
     case EHA_EHA_LVDT_FRAME_ID:
         return on_lvdt(b, data, len, now, out);
     case EHA_EHA_POSITION_DEMAND_FRAME_ID:
-        on_demand(b, data, len);
+        on_demand(b, data, len, now);
         return 0;
     case EHA_EHA_BENCH_COMMAND_FRAME_ID:
-        on_bench_command(b, data, len);
+        on_bench_command(b, data, len, now);
         return 0;
     case EHA_EHA_PLANT_STATUS_FRAME_ID:
-        on_plant_status(b, data, len);
+        on_plant_status(b, data, len, now);
         return 0;
     default:
         return 0;

@@ -30,16 +30,23 @@ struct board_tx {
 
 /* Receive counters of one frame ID, by reason (the names of protocols/e2e.py's SequenceStats). */
 struct rx_stats {
-    uint32_t received, accepted, lost, duplicate, reordered, bad_crc, bad_length, out_of_range, repeated;
+    uint32_t received, accepted, lost, duplicate, reordered, bad_crc, bad_length, out_of_range, repeated, renewed;
 };
 
 struct rx_seq {
     bool started;
+    bool renewed;           /* the last frame accepted began a new sequence after an idle bus */
     uint16_t last;
     uint8_t last_alive;
     unsigned repeats;       /* re-sends of the last sample answered so far */
+    double last_time;       /* when a frame was last accepted */
     struct rx_stats st;
 };
+
+/* No frame of an ID accepted for this long: the next one starts its sequence anew (a new session's
+ * sample 0 and alive counter 0, for a board that outlives a run). Over the plant's lockstep give-up,
+ * 2 s: inside a run such a gap cannot happen. */
+#define SESSION_GAP_S 3.0
 
 #define DEMAND_RING 64      /* demands buffered by sample: the bench streams 20 ahead */
 

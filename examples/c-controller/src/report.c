@@ -7,9 +7,10 @@ static void stats(FILE *out, const char *name, const struct rx_stats *s, const c
     fprintf(out,
             "\"%s\": {\"received\": %" PRIu32 ", \"accepted\": %" PRIu32 ", \"lost\": %" PRIu32
             ", \"duplicate\": %" PRIu32 ", \"reordered\": %" PRIu32 ", \"bad_crc\": %" PRIu32
-            ", \"bad_length\": %" PRIu32 ", \"out_of_range\": %" PRIu32 ", \"repeated\": %" PRIu32 "}%s",
+            ", \"bad_length\": %" PRIu32 ", \"out_of_range\": %" PRIu32 ", \"repeated\": %" PRIu32
+            ", \"renewed\": %" PRIu32 "}%s",
             name, s->received, s->accepted, s->lost, s->duplicate, s->reordered, s->bad_crc, s->bad_length,
-            s->out_of_range, s->repeated, sep);
+            s->out_of_range, s->repeated, s->renewed, sep);
 }
 
 void board_report(FILE *out, const struct board *b, unsigned long tx_dropped)
