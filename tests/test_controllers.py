@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from bench.simulate import simulate
-from controller_target import laws
+from controller_target import laws, layout
 from controller_target.config import ControllerConfig, from_dict
 from controller_target.errors import ConfigError
 from plant_emulator.params import PlantParams, load_preset
@@ -60,17 +60,23 @@ def test_pid_anti_windup_stops_integrating_in_saturation():
     assert abs(st[laws.S_INT]) < 0.05 * 1e-3 * 5  # a few periods' worth, not a second's
 
 
-def test_compiled_and_python_laws_agree():
-    cfg = ControllerConfig(kind="absc")
+@pytest.mark.parametrize("kind", sorted(layout.LAWS))
+def test_each_law_s_kernel_agrees_with_its_python_twin_and_the_dispatching_step(kind: str):
+    """The node's kernel (chosen from the registry), its pure-Python twin and `laws.step` (the
+    in-process loop's, dispatching on the code) give the same commands and the same state."""
+    cfg = ControllerConfig(kind=kind)
     p, g = cfg.params_array(), cfg.gains_array()
-    s1, s2 = np.zeros(laws.N_STATE), np.zeros(laws.N_STATE)
-    o1, o2 = np.zeros(laws.N_INTERNALS), np.zeros(laws.N_INTERNALS)
+    kernel, twin = layout.law(kind).step_kernel(), getattr(laws.PY, f"step_{kind}")
+    s1, s2, s3 = (np.zeros(laws.N_STATE) for _ in range(3))
+    o1, o2, o3 = (np.zeros(laws.N_INTERNALS) for _ in range(3))
     for i in range(200):
         ref = np.array([1e-3 * np.sin(i * 1e-3), 1e-3 * np.cos(i * 1e-3), 0.0, 0.0])
         y = 1e-3 * np.sin((i - 3) * 1e-3)
-        u1 = laws.jit_kernels().step(s1, p, g, y, ref, o1)
-        u2 = laws.PY.step(s2, p, g, y, ref, o2)
+        u1 = kernel(s1, p, g, y, ref, o1)
+        u2 = twin(s2, p, g, y, ref, o2)
+        u3 = laws.jit_kernels().step(s3, p, g, y, ref, o3)
         assert u1 == pytest.approx(u2, rel=1e-9, abs=1e-12)
+        assert u1 == u3 and np.array_equal(s1, s3)
 
 
 def test_bad_config_names_the_field():
