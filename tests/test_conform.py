@@ -204,3 +204,13 @@ def test_every_clause_states_a_limit_and_a_unit_once():
         assert len(ids) == len(set(ids)), side
         for c in clauses:
             assert c.side == side and c.unit and c.bound in ("max", "min"), c
+
+
+@pytest.mark.timeout(120)
+def test_a_device_never_heard_from_fails_every_clause_it_could_not_show():
+    result = conform.run("controller", transport.parse(_group(9)), wait_s=1.0)
+    outcome = {r.clause.id: r for r in result.results}
+    assert {k for k, r in outcome.items() if r.outcome is not Outcome.FAIL} == set(), \
+        {k: r.evidence for k, r in outcome.items() if r.outcome is not Outcome.FAIL}
+    assert "nothing from the controller within 1 s" in outcome["heard"].evidence
+    assert "no valid EHA_MotorSpeedCmd at all" in outcome["range_refused"].evidence

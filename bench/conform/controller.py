@@ -11,7 +11,7 @@ import time
 from dataclasses import dataclass, field
 
 from bench.benchcommand import BenchCommander
-from bench.conform.clauses import ANSWER_TIMEOUT_S, RESENDS, Result, clause
+from bench.conform.clauses import ANSWER_TIMEOUT_S, RESENDS, Outcome, Result, clause
 from bench.conform.link import Heard, Link
 
 POSITION_M = -0.002  # the reading sent: off the reference, so an armed law commands motion
@@ -211,6 +211,10 @@ def probe(link: Link, commander: BenchCommander, wait_s: float) -> list[Result]:
     results += common(link, "controller", "EHA_ControllerStatus")
     results.append(c("echo").judge(len(p.wrong_echo), "; ".join(p.wrong_echo[:3]) or
                                    f"{len(link.of('EHA_MotorSpeedCmd'))} commands, each echoing the sample it answers"))
+    if not link.of("EHA_MotorSpeedCmd"):  # a board that never commanded passes no clause by saying nothing
+        return [r if r.clause.id in ("heard", "status_cycle") or r.outcome is Outcome.FAIL else
+                r.clause.judge(None, f"no valid EHA_MotorSpeedCmd at all: nothing to judge ({r.evidence})")
+                for r in results]
     return results
 
 
