@@ -19,6 +19,7 @@ import os
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -69,7 +70,7 @@ class _Side:
     dst: can.BusABC
     ids: frozenset[int]  # the frames this side forwards: those its source node sends
     rng: np.random.Generator
-    refresh: Any  # Gateway.refresh
+    refresh: Callable[[can.Message, int], can.Message]  # Gateway.refresh
     stats: DirectionStats = field(default_factory=DirectionStats)
     delayed: list[tuple[float, int, can.Message]] = field(default_factory=list)  # heap
     last_sent: dict[int, can.Message] = field(default_factory=dict)  # last forwarded frame per ID

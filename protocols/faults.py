@@ -12,7 +12,7 @@ override keys from this registry; tests/test_fault_contract.py runs one contract
 
 from __future__ import annotations
 
-from typing import Any, ClassVar, Protocol
+from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import can
 import numpy as np
@@ -158,6 +158,7 @@ class Silence(Fault):
 
 
 # --- bus: the gateway hands each frame of the fault's reach to `forward`, through a Link ---
+@runtime_checkable
 class Link(Protocol):
     """What a bus fault may use of the gateway direction it acts on: its generator, its counters,
     a state of the fault's own and the last frame forwarded per ID. The gateway implements it."""

@@ -106,6 +106,7 @@ def check_bus_fault(cls: type[faults.Fault]) -> None:
     try:
         gw = Gateway(a, b, Schedule([]), seed=3)
         side, ev = gw.sides["to_controller"], _event(cls)
+        assert isinstance(side, faults.Link)  # what a fault may use of the gateway, and nothing else
         changed = False
         for k in range(50):
             msg = can.Message(arbitration_id=0x101, data=bytes([k % 256, k % 16, 1, 2, 3, 4, 5, 6]),
