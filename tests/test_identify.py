@@ -210,3 +210,14 @@ def test_a_rig_with_its_own_dbc_is_read_through_a_signal_map(tmp_path, logs):
     got, want = read_log(rig_log, mapped), read_log(path)
     assert got.n > 5000 and got.w is None and got.pa is None
     assert np.allclose(got.y, want.y[: got.n], atol=2e-8) and np.allclose(got.u, want.u[: got.n], atol=2e-5)
+
+
+@pytest.mark.parametrize("path", sorted(Path("plans").glob("identify-*.toml")), ids=lambda p: p.stem)
+def test_each_shipped_excitation_stays_inside_its_soft_limit_and_speed_limit(path):
+    p = plan_mod.load(path)
+    cfg = p.controller_config()
+    res = sim.simulate(p.plant.params(), cfg, p.reference, p.duration_s, substeps=p.plant.substeps)
+    stroke = np.max(np.abs(res.col("x")))
+    assert stroke < cfg.soft_limit_m and stroke <= p.plant.params().stop_x - 0.03  # 30 mm inside the end stops
+    assert np.max(np.abs(res.col("v"))) < 0.040  # the speed the plans state
+    assert np.max(np.abs(res.col("motor_cmd"))) < p.plant.params().omega_max

@@ -1,0 +1,107 @@
+"""Identification: how often the 95% intervals hold the truth, and what an identification costs.
+
+Coverage: --draws plants drawn away from the realistic preset (bench/identify/truth.py), each
+logged through the DBC from the in-process path (LVDT-only and with pressures) and identified;
+per parameter, how often it is identified and how often its truth lies inside its 95% interval.
+Speed: one identification of a --speed-duration-s log at 1 kHz against one simulation of the same
+log with the plant's kernel (the ratio is the cost in simulations; the seconds are this machine's).
+"""
+
+from __future__ import annotations
+
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bench.benchmarks import parser, save_json
+from bench.identify import fit, kernel, truth
+from bench.identify.logs import read_log
+from plant_emulator.params import load_preset
+
+KINDS = ("lvdt", "pressures")
+
+
+def coverage(draws: int, duration_s: float, first_seed: int = 1000) -> dict[str, Any]:
+    base = load_preset("realistic")
+    tally: dict[str, dict[str, dict[str, int]]] = {k: {} for k in KINDS}
+    held: dict[str, list[float]] = {k: [] for k in KINDS}
+    with tempfile.TemporaryDirectory(prefix="identify-bench-") as tmp:
+        for i in range(draws):
+            seed = first_seed + i
+            plant = truth.draw(seed)
+            for kind in KINDS:
+                path = Path(tmp) / f"{seed}-{kind}.log"
+                truth.record(plant, path, duration_s, seed, pressures=kind == "pressures")
+                res = fit.fit([read_log(path)], base)
+                path.unlink()
+                held[kind].append(res.validation[0].rms_um)
+                for e in res.estimates:
+                    t = tally[kind].setdefault(e.name, {"fits": 0, "identified": 0, "inside": 0})
+                    t["fits"] += 1
+                    if e.identified:
+                        t["identified"] += 1
+                        t["inside"] += int(e.low <= fit._get(plant, e.name) <= e.high)
+            print(f"draw {i + 1}/{draws}", file=sys.stderr, flush=True)
+    out: dict[str, Any] = {"draws": draws, "duration_s": duration_s}
+    for kind in KINDS:
+        per = {n: {**t, "coverage": t["inside"] / t["identified"] if t["identified"] else None}
+               for n, t in tally[kind].items()}
+        ident = sum(t["identified"] for t in per.values())
+        out[kind] = {"parameters": per, "coverage_all": sum(t["inside"] for t in per.values()) / ident if ident else None,
+                     "held_out_rms_um_median": float(np.median(held[kind])),
+                     "held_out_rms_um_max": float(np.max(held[kind]))}
+    return out
+
+
+def speed(duration_s: float, seed: int = 7) -> dict[str, Any]:
+    base = load_preset("realistic")
+    plant = truth.draw(seed)
+    with tempfile.TemporaryDirectory(prefix="identify-bench-") as tmp:
+        path = Path(tmp) / "speed.log"
+        truth.record(plant, path, duration_s, seed, pressures=True)
+        t0 = time.perf_counter()
+        lg = read_log(path)
+        t_read = time.perf_counter() - t0
+    kernel.simulate(base.as_array(), lg.u[:100], lg.period, 10, 0, 0.0, base.p0, base.p0)  # compiled
+    sims = []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        kernel.simulate(base.as_array(), lg.u, lg.period, 10, 0, 0.0, base.p0, base.p0)
+        sims.append(time.perf_counter() - t0)
+    res = fit.fit([lg], base)
+    one = min(sims)
+    return {"duration_s": duration_s, "read_s": t_read, "one_simulation_s": one, "identification_s": res.seconds,
+            "ratio_to_one_simulation": res.seconds / one, "simulations_counted": res.simulations}
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = parser("bench.benchmarks.identify", __doc__)
+    p.add_argument("--draws", type=int, default=100, help="plants to draw for the coverage (default 100)")
+    p.add_argument("--duration-s", type=float, default=20.0, help="each coverage log's length (default 20 s)")
+    p.add_argument("--speed-duration-s", type=float, default=60.0, help="the speed log's length (default 60 s)")
+    p.add_argument("--skip-speed", action="store_true")
+    args = p.parse_args(argv)
+    figures: dict[str, Any] = {"coverage": coverage(args.draws, args.duration_s)}
+    if not args.skip_speed:
+        figures["speed"] = speed(args.speed_duration_s)
+    for kind in KINDS:
+        c = figures["coverage"][kind]
+        print(f"{kind}: 95% interval coverage over identified parameters {c['coverage_all']}, held-out RMS median "
+              f"{c['held_out_rms_um_median']:.3f} um (max {c['held_out_rms_um_max']:.3f})")
+        for n, t in c["parameters"].items():
+            print(f"  {n:12s} identified {t['identified']}/{t['fits']}, inside {t['inside']}, coverage {t['coverage']}")
+    if "speed" in figures:
+        s = figures["speed"]
+        print(f"identification of a {s['duration_s']:g} s log: {s['identification_s']:.1f} s = "
+              f"{s['ratio_to_one_simulation']:.0f} simulations of {s['one_simulation_s'] * 1e3:.0f} ms "
+              f"(log read {s['read_s']:.1f} s)")
+    save_json(args.json, figures)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
