@@ -153,3 +153,34 @@ def test_the_contract_fails_a_fault_that_does_nothing():
         faults.FAULTS[("plant", "lvdt_offset")] = real
     with pytest.raises(AssertionError, match="changed no frame"):
         check_bus_fault(InertBus)
+
+
+def _override_keys_read(source: str) -> set[str]:
+    """The string keys plant code reads from, or writes to, an override table (`overrides` or its alias `o`)."""
+    import ast
+
+    def table(node: ast.AST) -> bool:
+        return (isinstance(node, ast.Name) and node.id == "o") or (isinstance(node, ast.Attribute)
+                                                                    and node.attr == "overrides")
+
+    keys = set()
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and table(node.func.value) \
+                and node.args and isinstance(node.args[0], ast.Constant):
+            keys.add(node.args[0].value)
+        elif isinstance(node, ast.Subscript) and table(node.value) and isinstance(node.slice, ast.Constant):
+            keys.add(node.slice.value)
+        elif isinstance(node, ast.Compare) and isinstance(node.left, ast.Constant) and table(node.comparators[0]):
+            keys.add(node.left.value)
+    return keys
+
+
+def test_the_plant_reads_exactly_the_override_keys_its_faults_declare():
+    from pathlib import Path
+
+    import plant_emulator
+
+    root = Path(plant_emulator.__file__).parent
+    read = set().union(*(_override_keys_read(p.read_text()) for p in root.glob("*.py")))
+    assert read == faults.plant_override_keys()
+    assert _override_keys_read('y = o.get("lvdt_ofset", 0.0)\nif "stal" in self.overrides: pass\n') == {"lvdt_ofset", "stal"}
