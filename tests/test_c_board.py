@@ -41,6 +41,8 @@ needs_gcc = pytest.mark.skipif(shutil.which("gcc") is None or shutil.which("make
 DB = cantools.database.load_file(str(DBC_PATH))
 CMD, LVDT, STATUS = (DB.get_message_by_name(n) for n in ("EHA_MotorSpeedCmd", "EHA_LVDT", "EHA_ControllerStatus"))
 DEMAND, BENCH = DB.get_message_by_name("EHA_PositionDemand"), DB.get_message_by_name("EHA_BenchCommand")
+PLANT_STATUS = DB.get_message_by_name("EHA_PlantStatus")
+REALTIME, LOCKSTEP = 1, 2  # EHA_PlantStatus.Mode's VAL_
 ARM, DISARM, ESTOP = 1, 0, 2  # EHA_BenchCommand.Command's VAL_
 ALL, CONTROLLER, PLANT = 0, 1, 2  # EHA_BenchCommand.Target's VAL_
 GUEST_PLAN = ROOT / "plans" / "devices" / "guest-c-controller.toml"  # lockstep 1 kHz, 1 s: ~12 s of guest time
@@ -228,6 +230,29 @@ def test_a_board_that_outlives_a_run_follows_the_next_one_from_its_sample_0(exe)
     assert report["rejected"] == 0, report
     assert {name: st["renewed"] for name, st in report["rx"].items()} == {
         "EHA_LVDT": 1, "EHA_PositionDemand": 1, "EHA_BenchCommand": 1, "EHA_PlantStatus": 0}
+
+
+@needs_gcc
+@pytest.mark.parametrize("mode", [LOCKSTEP, REALTIME])
+def test_in_lockstep_an_lvdt_waits_for_its_late_demand_in_real_time_it_does_not(exe, mode):
+    """EHA_PlantStatus.Mode tells the board the plant waits for it: then an LVDT whose streamed demand
+    has not come is answered when the demand comes, or after 0.4 s with the last demand held."""
+    lines = [rx(0.0, PLANT_STATUS, frame(PLANT_STATUS, 0, Mode=mode)), demand(0.0, 0, 0.001), lvdt(0.001, 0),
+             lvdt(0.002, 1), "TICK 0.1", demand(0.15, 1, 0.002),  # sample 1's demand, late
+             lvdt(0.2, 2), "TICK 0.5", "TICK 0.61"]                # sample 2's never comes
+    sent, report = run_board(exe, lines, "--armed-at-start", "--lvdt-timeout-s", "0")
+    out = []  # (the line after which each command came, its echo)
+    for i in range(1, len(lines) + 1):
+        got, _ = run_board(exe, lines[:i], "--armed-at-start", "--lvdt-timeout-s", "0")
+        out += [(i - 1, c["EchoSample"]) for c in commands(got)[len(out):]]
+    if mode == LOCKSTEP:
+        assert out == [(2, 0), (5, 1), (8, 2)], out  # sample 1 at its demand, sample 2 when 0.4 s had passed
+        assert report["demand_late"] == 1
+        first, second, _ = commands(sent)
+        assert second["SpeedCmd"] > first["SpeedCmd"] > 0  # sample 1 computed with its own, higher demand
+    else:
+        assert out == [(2, 0), (3, 1), (6, 2)], out  # each at once, the demand held and counted late
+        assert report["demand_late"] == 2
 
 
 @needs_gcc

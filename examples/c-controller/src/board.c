@@ -275,6 +275,31 @@ static void on_bench_command(struct board *b, const uint8_t *data, uint8_t len, 
     }
 }
 
+/* A valid EHA_LVDT of a new sample whose streamed demand has not come while the plant runs in
+ * lockstep (EHA_PlantStatus.Mode): it waits for it, since the bench's streamer can lag a busy host
+ * there and the plant waits for the answer anyway; in real time a late demand is held and counted. */
+static bool waits_for_demand(const struct board *b, const uint8_t *data, uint8_t len)
+{
+    if (!b->streaming || !b->plant_lockstep || len != 8 || !eha_p01_valid(data, 8, EHA_EHA_LVDT_FRAME_ID)) {
+        return false;
+    }
+    struct eha_eha_lvdt_t m;
+    eha_eha_lvdt_unpack(&m, data, len);
+    unsigned i = m.sample % DEMAND_RING;
+    bool answered = b->have_sample && m.sample == b->last_sample_raw; /* a re-send: computed already */
+    return !answered && !(b->demand_valid[i] && b->demand_sample[i] == m.sample);
+}
+
+/* The held LVDT, now: its demand came, its wait ran out, or another LVDT arrived. */
+static int release(struct board *b, double now, struct board_tx *out)
+{
+    if (!b->pending) {
+        return 0;
+    }
+    b->pending = false;
+    return on_lvdt(b, b->pending_data, 8, now, out);
+}
+
 static void on_plant_status(struct board *b, const uint8_t *data, uint8_t len, double now)
 {
     if (!e2e_ok(&b->plant_status, EHA_EHA_PLANT_STATUS_FRAME_ID, data, len)
@@ -288,12 +313,20 @@ static void on_plant_status(struct board *b, const uint8_t *data, uint8_t len, d
 
 int board_rx(struct board *b, uint32_t id, const uint8_t *data, uint8_t len, double now, struct board_tx *out)
 {
+    int n;
     switch (id) {
     case EHA_EHA_LVDT_FRAME_ID:
-        return on_lvdt(b, data, len, now, out);
+        n = release(b, now, out);
+        if (waits_for_demand(b, data, len)) {
+            b->pending = true;
+            memcpy(b->pending_data, data, 8);
+            b->pending_until = now + DEMAND_WAIT_S;
+            return n;
+        }
+        return n + on_lvdt(b, data, len, now, out + n);
     case EHA_EHA_POSITION_DEMAND_FRAME_ID:
         on_demand(b, data, len, now);
-        return 0;
+        return b->pending && !waits_for_demand(b, b->pending_data, 8) ? release(b, now, out) : 0;
     case EHA_EHA_BENCH_COMMAND_FRAME_ID:
         on_bench_command(b, data, len, now);
         return 0;
@@ -334,9 +367,9 @@ static double status_period(const struct board *b)
 
 int board_tick(struct board *b, double now, struct board_tx *out)
 {
-    int n = 0;
+    int n = b->pending && now >= b->pending_until ? release(b, now, out) : 0;
     if (b->silent) {
-        return 0;
+        return n;
     }
     if (b->cfg.lvdt_timeout_s > 0 && b->armed && b->have_sample && !b->lvdt_timed_out
         && now - b->last_lvdt_time > b->cfg.lvdt_timeout_s) {
@@ -372,22 +405,9 @@ int board_tick(struct board *b, double now, struct board_tx *out)
 
 double board_next_deadline(const struct board *b)
 {
-    double t = b->next_status;
+    double t = b->pending ? fmin(b->next_status, b->pending_until) : b->next_status;
     if (b->cfg.lvdt_timeout_s > 0 && b->armed && b->have_sample && !b->lvdt_timed_out) {
         t = fmin(t, b->last_lvdt_time + b->cfg.lvdt_timeout_s);
     }
     return t;
-}
-
-bool board_lvdt_waits_for_demand(const struct board *b, uint32_t id, const uint8_t *data, uint8_t len)
-{
-    if (id != EHA_EHA_LVDT_FRAME_ID || !b->streaming || !b->plant_lockstep || len != 8
-        || !eha_p01_valid(data, 8, (uint16_t)id)) {
-        return false;
-    }
-    struct eha_eha_lvdt_t m;
-    eha_eha_lvdt_unpack(&m, data, len);
-    unsigned i = m.sample % DEMAND_RING;
-    bool answered = b->have_sample && m.sample == b->last_sample_raw; /* a re-send: computed already */
-    return !answered && !(b->demand_valid[i] && b->demand_sample[i] == m.sample);
 }

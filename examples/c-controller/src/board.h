@@ -26,7 +26,7 @@ struct board_tx {
     uint8_t data[8];
 };
 
-#define BOARD_TX_MAX 2
+#define BOARD_TX_MAX 4
 
 /* Receive counters of one frame ID, by reason (the names of protocols/e2e.py's SequenceStats). */
 struct rx_stats {
@@ -81,23 +81,24 @@ struct board {
     double last_lvdt_time, next_status;
     uint32_t commands_sent, answers_repeated, status_sent;
     bool silent;
+    bool pending;                            /* an EHA_LVDT held for its streamed demand (lockstep) */
+    uint8_t pending_data[8];
+    double pending_until;
 };
+
+#define DEMAND_WAIT_S 0.4 /* lockstep: how long an LVDT waits for its demand (the plant re-sends after 0.5 s) */
 
 void board_init(struct board *b, const struct board_config *cfg, double now);
 
 /* A received frame; returns how many frames to send into out (at most BOARD_TX_MAX). */
 int board_rx(struct board *b, uint32_t id, const uint8_t *data, uint8_t len, double now, struct board_tx *out);
 
-/* Timers: the status frame when due, the LVDT timeout's zero command. */
+/* Timers: the status frame when due, the LVDT timeout's zero command, an LVDT whose demand did not
+ * come within DEMAND_WAIT_S (answered with the demand held). */
 int board_tick(struct board *b, double now, struct board_tx *out);
 
 /* When board_tick next has something to do (monotonic seconds). */
 double board_next_deadline(const struct board *b);
-
-/* True for a valid EHA_LVDT frame whose sample's streamed demand has not come yet while the plant
- * runs in lockstep (EHA_PlantStatus.Mode): the caller waits a little for it, since the bench's
- * streamer can lag a busy host there; in real time a late demand is held and counted instead. */
-bool board_lvdt_waits_for_demand(const struct board *b, uint32_t id, const uint8_t *data, uint8_t len);
 
 /* Frames rejected so far over every ID the board listens to (EHA_ControllerStatus.Rejected). */
 uint32_t board_rejected(const struct board *b);

@@ -22,7 +22,6 @@
 #include "report.h"
 #include "selftest.h"
 
-#define DEMAND_WAIT_S 0.4 /* lockstep: for a streamed demand not yet come (inside the plant's 0.5 s re-send) */
 #define SEND_RETRIES 3
 
 static volatile sig_atomic_t stop_requested;
@@ -125,34 +124,6 @@ static void handle(int fd, struct board *b, const struct can_frame *f)
     send_all(fd, tx, board_rx(b, f->can_id & CAN_SFF_MASK, f->data, f->can_dlc, now_s(), tx));
 }
 
-/* The LVDT frame f needs its streamed demand: take the bench's frames until it comes (or the wait
- * ends); an LVDT frame meanwhile is kept and handled after f. */
-static void await_demand(int fd, struct board *b, const struct can_frame *f)
-{
-    double until = now_s() + DEMAND_WAIT_S;
-    struct can_frame next, held;
-    bool have_held = false;
-    while (!stop_requested && board_lvdt_waits_for_demand(b, f->can_id & CAN_SFF_MASK, f->data, f->can_dlc)) {
-        double left = until - now_s();
-        if (left <= 0) {
-            break;
-        }
-        if (!read_frame(fd, left, &next)) {
-            continue;
-        }
-        if ((next.can_id & CAN_SFF_MASK) == EHA_EHA_LVDT_FRAME_ID && !have_held) {
-            held = next;
-            have_held = true;
-        } else {
-            handle(fd, b, &next);
-        }
-    }
-    handle(fd, b, f);
-    if (have_held) {
-        handle(fd, b, &held);
-    }
-}
-
 int main(int argc, char **argv)
 {
     struct cli cli;
@@ -193,11 +164,7 @@ int main(int argc, char **argv)
         if (!read_frame(fd, deadline - now_s(), &f)) {
             continue;
         }
-        if (board_lvdt_waits_for_demand(&b, f.can_id & CAN_SFF_MASK, f.data, f.can_dlc)) {
-            await_demand(fd, &b, &f);
-        } else {
-            handle(fd, &b, &f);
-        }
+        handle(fd, &b, &f);
     }
     close(fd);
     board_report(stdout, &b, tx_dropped);
