@@ -122,12 +122,31 @@ def record(with_sessions: bool) -> dict[str, Any]:
     }
 
 
+def add_missing(golden: dict[str, Any], commit: str) -> dict[str, Any]:
+    """The golden file with every lockstep plan shipped since it was recorded added, in-process only
+    (the session path is covered by the plans recorded first), each with the commit it was recorded at."""
+    plans = dict(golden["plans"])
+    for path in plan_paths():
+        key = str(path.relative_to(ROOT))
+        if key not in plans:
+            plans[key] = {"inprocess": inprocess(path), "recorded_at_commit": commit}
+    return {**golden, "plans": plans}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--no-sessions", action="store_true", help="the in-process path only")
+    ap.add_argument("--add-missing", action="store_true",
+                    help="keep every recorded plan as it is; record the lockstep plans shipped since (in-process)")
     ap.add_argument("--out", type=Path, default=GOLDEN)
     args = ap.parse_args()
-    args.out.write_text(json.dumps(record(not args.no_sessions), indent=1, sort_keys=True) + "\n")
+    if args.add_missing:
+        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True,
+                                check=True).stdout.strip()
+        doc = add_missing(json.loads(args.out.read_text()), commit)
+    else:
+        doc = record(not args.no_sessions)
+    args.out.write_text(json.dumps(doc, indent=1, sort_keys=True) + "\n")
 
 
 if __name__ == "__main__":
