@@ -14,10 +14,13 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
+import can
 import cantools
 import numpy as np
 import pytest
@@ -28,8 +31,11 @@ from bench.telemetry_tables import Tables
 from controller_target.references import reference_table
 from protocols import transport
 from protocols.codec import DBC_PATH
+from protocols.mavlink import free_udp_port
 from protocols.telemetry import PLANT_COLUMNS
+from protocols.transport import DEFAULT_GROUP
 from tests import test_socketcan_lane as lane
+from tests.conftest import needs_isolated
 
 p01 = pytest.importorskip("e2e.p01", reason="autosar-e2e is a dev dependency (pip install -e .[dev])")
 
@@ -369,6 +375,78 @@ def demand_tracking(plan: plan_mod.Plan, run_dir: Path) -> tuple[float, float]:
     return float(np.sqrt(np.mean((x[after] - demand[k[after]]) ** 2))), float(np.ptp(demand[k[after]]))
 
 
+def passed_armed_on_the_bus(plan: plan_mod.Plan, rec: object, rep: dict) -> None:
+    """The run PASSed with the board as its external controller: every sample answered, nothing the
+    board received rejected, armed (Arm x3) and disarmed (Disarm x3) on the bus, the demand followed."""
+    assert rec.error == "" and rec.verdict == "PASS", (rec.error, [j for j in rec.judgements if j["outcome"] != "PASS"])
+    assert rec.exit_code == 0 and set(rec.processes) == {"plant"} and rec.metrics["external"] == "controller"
+    assert rep["samples"] >= round(plan.duration_s * plan.plant.io_hz) and rep["rejected"] == 0, rep
+    assert rep["rx"]["EHA_BenchCommand"]["accepted"] >= 6 and rep["armed"] is False, rep
+    # in lockstep (EHA_PlantStatus.Mode) it waits for a demand the bench's streamer is late with
+    assert rep["rx"]["EHA_PlantStatus"]["accepted"] > 0 and rep["demand_late"] == 0, rep
+    rms, span = demand_tracking(plan, rec.run_dir)
+    assert span > 3e-3 and rms < 3e-4, (rms, span)  # moved 3 mm and more, within 0.3 mm of the demand
+
+
+@contextmanager
+def board_logic_on(exe: Path, transport_text: str, *flags: str) -> Iterator[BoardProcess]:
+    """The board's logic (`--self-test frames`, a frame per line, a TICK every 5 ms) on a python-can
+    bus: the board without SocketCAN, for the suite (main.c's socket loop is the lane's to test)."""
+    bus = transport.open_bus(transport.parse(transport_text))
+    board, stop, spoke = BoardProcess(), threading.Event(), threading.Event()
+    listen = {LVDT.frame_id, DEMAND.frame_id, BENCH.frame_id, PLANT_STATUS.frame_id}
+    proc = subprocess.Popen([str(exe), "--self-test", "frames", "--rate-hz", "1000", *flags], stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, bufsize=1)
+    assert proc.stdin is not None and proc.stdout is not None
+
+    def to_board() -> None:
+        next_tick = 0.0
+        while not stop.is_set():
+            msg, now = bus.recv(0.002), time.monotonic()
+            if msg is not None and msg.arbitration_id in listen and not (msg.is_extended_id or msg.is_error_frame):
+                proc.stdin.write(f"RX {now!r} {msg.arbitration_id:03X} {bytes(msg.data).hex()}\n")
+            if now >= next_tick:
+                proc.stdin.write(f"TICK {now!r}\n")
+                next_tick = now + 0.005
+            proc.stdin.flush()
+
+    def from_board() -> None:
+        for line in proc.stdout:
+            if line.startswith("TX "):
+                _, fid, data = line.split()
+                bus.send(can.Message(arbitration_id=int(fid, 16), data=bytes.fromhex(data), is_extended_id=False))
+                spoke.set()
+            else:
+                board.report = json.loads(line)
+
+    threads = [threading.Thread(target=f, daemon=True) for f in (to_board, from_board)]
+    for th in threads:
+        th.start()
+    try:
+        assert spoke.wait(30), "the board's logic never sent a frame"  # up before the bench arms it
+        yield board
+    finally:
+        stop.set()
+        threads[0].join(10)
+        proc.stdin.close()
+        threads[1].join(30)
+        proc.wait(30)
+        bus.shutdown()
+        assert proc.returncode == 0 and board.report, proc.stderr.read() if proc.stderr else ""
+
+
+@needs_gcc
+@needs_isolated
+def test_the_boards_logic_passes_the_guest_plan_over_udp_multicast(exe, runs_dir):
+    """The guest plan's session on the suite's own bus (udp_multicast in its private namespace), the
+    board's logic on it through --self-test: what the lane runs on vcan0, where there is no vcan."""
+    text = f"can:udp_multicast:{DEFAULT_GROUP},port={free_udp_port()},hop_limit=1"
+    plan = lane.plan_of(str(GUEST_PLAN), None, text)
+    with board_logic_on(exe, text, "--demand-tau-s", "0.002") as board:
+        rec = Session(plan, runs_dir, progress=False).run()
+    passed_armed_on_the_bus(plan, rec, board.report)
+
+
 @pytest.mark.socketcan
 @on_vcan0
 def test_the_c_board_on_vcan0_passes_the_guest_plan_armed_by_the_bench(runs_dir):
@@ -377,16 +455,7 @@ def test_the_c_board_on_vcan0_passes_the_guest_plan_armed_by_the_bench(runs_dir)
     plan = lane.plan_of(str(GUEST_PLAN))
     with board_on_vcan0("--demand-tau-s", "0.002") as board:
         rec = Session(plan, runs_dir, progress=False).run()
-    assert rec.error == "" and rec.verdict == "PASS", (rec.error, [j for j in rec.judgements if j["outcome"] != "PASS"])
-    assert rec.exit_code == 0 and set(rec.processes) == {"plant"} and rec.metrics["external"] == "controller"
-    rep = board.report
-    assert rep["samples"] >= round(plan.duration_s * plan.plant.io_hz) and rep["rejected"] == 0, rep
-    assert rep["rx"]["EHA_BenchCommand"]["accepted"] >= 6 and rep["armed"] is False, rep  # Arm x3, Disarm x3
-    # in lockstep (EHA_PlantStatus.Mode) it waits for a demand the bench's streamer is late with
-    assert rep["demand_late"] <= rep["samples"] // 20, rep
-    assert rep["rx"]["EHA_PlantStatus"]["accepted"] > 0, rep
-    rms, span = demand_tracking(plan, rec.run_dir)
-    assert span > 3e-3 and rms < 3e-4, (rms, span)  # moved 3 mm and more, within 0.3 mm of the demand
+    passed_armed_on_the_bus(plan, rec, board.report)
 
 
 # the fault switch, the criterion that must fail, and the words the verdict line names it with
