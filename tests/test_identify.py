@@ -34,6 +34,7 @@ Z_TEST = 3.29  # 99.9%
 # compliance deflection is modelled only by stand-ins, which leave a few tenths of a um more
 HELD_OUT_RMS_UM = {"lvdt": 1.0, "pressures": 0.6}
 HELD_OUT_FIT_PCT = 99.9
+TRACKING_REL = 0.02  # the controller's tracking RMS on the fitted emulator within 2% of the true plant's
 FORMATS = (".blf", ".asc", ".log")
 pytestmark = pytest.mark.timeout(300)  # the module fixture fits six logs on a shared 2-core machine
 MUST_IDENTIFY = {"lvdt": {"motor_tau", "lvdt_offset"},
@@ -121,9 +122,12 @@ def test_the_written_preset_runs_from_a_plan_and_says_where_it_came_from(logs, t
                            source="test").plant.params()
     assert math.isclose(p.motor_tau, plant.motor_tau, rel_tol=1e-3)
     assert abs(p.sensors.lvdt_offset_m - plant.sensors.lvdt_offset_m) < 1e-6
-    assert p.area == load_preset("realistic").area  # the datasheet's, not fitted
-    res = sim.simulate(p, controller_from_dict(truth.CONTROLLER), {"kind": "seed"}, 1.0)
-    assert np.all(np.isfinite(res.data))
+    base = load_preset("realistic")
+    assert p.area == base.area  # the datasheet's, not fitted
+    # the controller's tracking on the fitted emulator against the true plant (the seed's reference)
+    ctrl = controller_from_dict(truth.CONTROLLER)
+    rms = [sim.simulate(q, ctrl, {"kind": "seed"}, 12.0, seed=3).tracking_rms(2.0) for q in (plant, p, base)]
+    assert abs(rms[1] / rms[0] - 1) < TRACKING_REL < abs(rms[2] / rms[0] - 1)
     assert "identified" in capsys.readouterr().out
 
 

@@ -1,8 +1,8 @@
 """What an identification leaves: a plant preset the emulator runs, and report.html.
 
 The preset names its base (the datasheet's fixed parameters: area, displacement, volumes, limits)
-and sets every fitted value (the model the held-out figures were measured on) but the stand-ins an
-LVDT-only log fits for the oil compliance (those keep their base values); where it came from
+and sets each fitted value that the data determine (`writes`); the stand-ins an LVDT-only log fits
+for the oil compliance and the values the data leave free keep their base values; where it came from
 (logs, date, figures, which values the data did not identify) is in its comments, since a preset's
 keys are parameters.
 """
@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.identify.fit import EXCITES, IdResult
+from bench.identify.fit import EXCITES, Estimate, IdResult
 from bench.report import html
 from bench.report.plots import _plt
 
@@ -46,8 +46,8 @@ def preset_text(res: IdResult, base: str, written: dt.datetime | None = None) ->
     lines += [f'base = "{base}"']
     sensors = []
     for e in res.estimates:  # every fitted value: the model the held-out figures were measured on
-        if e.proxy:
-            continue  # fitted without pressures: a stand-in for the compliance, the base value stays
+        if not writes(e):
+            continue  # a stand-in for the compliance, or a value the data leave free: the base value stays
         note = "" if e.identified else "  # not identified by these logs"
         if e.name == "lvdt_offset":
             sensors.append(f"lvdt_offset_m = {float(e.value)!r}{note}")
@@ -56,6 +56,16 @@ def preset_text(res: IdResult, base: str, written: dt.datetime | None = None) ->
     if sensors:
         lines += ["", "[sensors]", *sensors]
     return "\n".join(lines) + "\n"
+
+
+def writes(e: Estimate) -> bool:
+    """Whether the preset takes the fitted value: identified, or determined within a factor of
+    LOOSE_FACTOR as part of a correlated group (the curve fc + fs exp(-(v/vs)^2) is better
+    fitted than its three parameters); never a stand-in fitted without the signal it needs."""
+    return e.identified or (not e.proxy and e.high / e.value < LOOSE_FACTOR)
+
+
+LOOSE_FACTOR = 10.0
 
 
 def write_atomic(path: Path, text: str) -> None:
