@@ -10,7 +10,7 @@ from bench.errors import BenchError
 from bench.outcomes import ExitCode
 
 SUBCOMMANDS = ("run", "list", "show", "view", "replay", "compare", "export", "reproduce", "bench", "soak", "schema",
-               "attach", "campaign", "report", "metrics", "conform")
+               "attach", "campaign", "report", "metrics", "conform", "identify")
 
 
 def main(argv: list[str] | None = None) -> int:
