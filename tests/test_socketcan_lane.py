@@ -93,7 +93,7 @@ def warm_numba_cache(runs_dir: Path | None = None) -> None:
     assert rec.error == "", rec.error
 
 
-NODE_KERNELS = {"plant_emulator.model._rk4_substeps", "controller_target.laws.step"}  # what each node's loop calls
+NODE_KERNELS = {"plant_emulator.model._rk4_substeps", "controller_target.laws.step_rbsc"}  # what each node's loop calls
 
 
 def test_the_fork_server_loads_every_node_kernel_from_the_cache():

@@ -25,7 +25,7 @@ from plant_emulator import model
 from controller_target import laws
 PlantNode(load_preset("realistic"), PlantRates(1000, 10, 100, 100, 10))
 ControllerNode(from_dict({"kind": "rbsc", "preset": "tuned"}), {"kind": "seed"})
-k = [model.jit_kernels().rk4_substeps, laws.jit_kernels().step]
+k = [model.jit_kernels().rk4_substeps, laws.jit_kernels().step_rbsc]
 print(sum(sum(f.stats.cache_hits.values()) for f in k), sum(sum(f.stats.cache_misses.values()) for f in k))
 """
 
