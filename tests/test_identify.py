@@ -225,3 +225,14 @@ def test_each_shipped_excitation_stays_inside_its_soft_limit_and_speed_limit(pat
     assert stroke < cfg.soft_limit_m and stroke <= p.plant.params().stop_x - 0.03  # 30 mm inside the end stops
     assert np.max(np.abs(res.col("v"))) < 0.040  # the speed the plans state
     assert np.max(np.abs(res.col("motor_cmd"))) < p.plant.params().omega_max
+
+
+def test_validate_on_another_log_of_the_same_plant(logs, tmp_path):
+    path, plant = logs[(DRAWS[2], "lvdt")]
+    other = tmp_path / "other-run.blf"
+    truth.record(plant, other, 4.0, seed=99, pressures=False)  # another run: other noise, same plant
+    res = fit.fit([read_log(path)], load_preset("realistic"), validate=[read_log(other)])
+    (val,) = res.validation
+    assert not val.held_out and val.samples == 4000 and val.source == str(other)
+    assert val.rms_um < HELD_OUT_RMS_UM["lvdt"] and val.fit_pct > HELD_OUT_FIT_PCT
+    assert misses(res, plant) == []
