@@ -236,3 +236,13 @@ def test_validate_on_another_log_of_the_same_plant(logs, tmp_path):
     assert not val.held_out and val.samples == 4000 and val.source == str(other)
     assert val.rms_um < HELD_OUT_RMS_UM["lvdt"] and val.fit_pct > HELD_OUT_FIT_PCT
     assert misses(res, plant) == []
+
+
+def test_a_run_folder_is_read_from_its_best_log(logs, tmp_path):
+    path, _ = logs[(DRAWS[0], "pressures")]  # a BLF
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "can.blf").write_bytes(path.read_bytes()[:200])  # an unclosed BLF (a killed recorder's): skipped
+    _write(run / "can.log", _messages(path))
+    got, want = read_log(run), read_log(path)
+    assert got.n == want.n and np.array_equal(got.y, want.y) and np.array_equal(got.pa, want.pa, equal_nan=True)
