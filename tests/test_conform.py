@@ -44,6 +44,16 @@ def _read_junit(path: Path) -> dict[str, str]:
     return out
 
 
+def _stop(device: subprocess.Popen) -> None:
+    """SIGTERM; a lockstep plant inside its answer window is SIGKILLed after 10 s (it may wait 20)."""
+    device.terminate()
+    try:
+        device.wait(10)
+    except subprocess.TimeoutExpired:
+        device.kill()
+        device.wait(10)
+
+
 def _device(argv: list[str]) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", *argv], cwd=ROOT, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
@@ -57,8 +67,7 @@ def test_the_projects_controller_as_an_external_device_passes_every_clause(tmp_p
     try:
         run = _conform("controller", bus, tmp_path)
     finally:
-        device.terminate()
-        device.wait(10)
+        _stop(device)
     assert run.returncode == 0, run.stdout + run.stderr
     got = _read_junit(tmp_path / "junit.xml")
     assert set(got) == {c.id for c in BY_SIDE["controller"]}
@@ -71,13 +80,15 @@ def test_the_projects_controller_as_an_external_device_passes_every_clause(tmp_p
 @pytest.mark.parametrize(("mode", "skipped"), [("realtime", {"resends"}), ("lockstep", {"lvdt_cycle", "watchdog"})])
 def test_the_projects_plant_as_an_external_device_passes_in_either_mode(tmp_path, mode, skipped):
     bus = _group(1 if mode == "realtime" else 8)
+    # a lockstep plant gives up on a sample unanswered for its timeout: 20 s (a re-send every 0.5 s, as
+    # the default 2 s with 3) lets the suite's own start-up, seconds on a loaded VM, come first
+    patience = ["--lockstep-timeout", "20", "--lockstep-repeats", "39"] if mode == "lockstep" else []
     device = _device(["plant_emulator", "run", "--preset", "realistic", "--mode", mode, "--rate", str(PLANT_HZ),
-                      "--substeps", "20", "--supervisor-timeout", "0", "--transport", bus])
+                      "--substeps", "20", "--supervisor-timeout", "0", *patience, "--transport", bus])
     try:
         run = _conform("plant", bus, tmp_path, "--io-hz", str(PLANT_HZ))
     finally:
-        device.terminate()
-        device.wait(10)
+        _stop(device)
     assert run.returncode == 0, run.stdout + run.stderr
     got = _read_junit(tmp_path / "junit.xml")
     assert {k for k, v in got.items() if v == "SKIP"} == skipped  # the other mode's clauses

@@ -91,14 +91,18 @@ def probe(link: Link, wait_s: float, io_hz: float) -> list[Result]:
     if first is None:
         return results + [x.judge(None, "the plant was never heard") for x in PLANT if x.id != "heard"]
     p.lvdt.append(first)
-    seen = [first, *_sense(p)]
+    _answer(p, first)  # a lockstep plant's answer window runs from its sample: answered at once
+    t_hold = time.monotonic()
+    p.phase(0.5)
+    intervals = [b.t - a.t for a, b in zip(p.lvdt, p.lvdt[1:], strict=False) if b.t >= t_hold]
+    seen = _sense(p)  # a sample just published, so a lockstep plant is far from giving up on it
     samples = {int(h.values["Sample"]) for h in seen}  # type: ignore[index]
     realtime = len(samples) > 3
     repeats = sum(1 for h in seen if h.values["Repeat"])  # type: ignore[index]
     mode = "real time" if realtime else "lockstep"
-    t_hold = time.monotonic()
-    p.phase(0.5)
-    intervals = [b.t - a.t for a, b in zip(p.lvdt, p.lvdt[1:], strict=False) if b.t >= t_hold]
+    if seen:
+        _answer(p, seen[-1])
+    t_run = time.monotonic()
     plus = p.phase(0.3, speed=SPEED_RAD_S)
     minus = p.phase(0.3, speed=-SPEED_RAD_S)
     p.phase(0.3)  # settle
@@ -132,7 +136,13 @@ def probe(link: Link, wait_s: float, io_hz: float) -> list[Result]:
     bad = [(h.name, x) for h in link.heard for x in h.out_of_range]
     results.append(c("range").judge(len(bad), f"out of range: {bad[:4]}" if bad else
                                     f"{len(link.heard)} frames, every signal within its DBC range"))
-    return results + common(link, "plant", "EHA_PlantStatus", t_hold)  # lockstep: no status while unanswered
+    return results + common(link, "plant", "EHA_PlantStatus", t_run)  # lockstep: no status while unanswered
+
+
+def _answer(p: PlantProbe, h: Heard) -> None:
+    """The current command for one LVDT frame already taken from the bus."""
+    p.link.send("EHA_MotorSpeedCmd", {"EchoSample": int(h.values["Sample"]), "Enable": p.enable,  # type: ignore[index]
+                                      "SpeedCmd": p.speed})
 
 
 def _sense(p: PlantProbe) -> list[Heard]:
