@@ -26,11 +26,12 @@ from bench.recording import can_log_formats
 from protocols.codec import Codec
 from protocols.e2e import SampleClock
 
-CMD, LVDT, PLANT_STATUS = "EHA_MotorSpeedCmd", "EHA_LVDT", "EHA_PlantStatus"
+CMD, LVDT, PLANT_STATUS, CTRL_STATUS = "EHA_MotorSpeedCmd", "EHA_LVDT", "EHA_PlantStatus", "EHA_ControllerStatus"
 INT32_MIN = -(2**31)  # a C board's (int32_t)NAN on x86: a non-finite value sent as an integer
 ECHO_WINDOW = 100  # samples: an echo further behind the plant's latest sample, or ahead of it, is wrong
 MAX_REPEATS = 3  # lockstep re-sends of one sample (Repeat = 1) the contract allows
 SETTLE = 100  # samples after a planned fault's window whose frames are still left out
+LEAD = 10  # and before it: a bus fault starts on the gateway's clock, a sample or two either side
 
 
 @dataclass
@@ -43,6 +44,7 @@ class SideCounts:
     first_at: dict[str, int] = field(default_factory=dict)
     silent_s: float = 0.0
     silent_from: int | None = None
+    status_gap_s: float = 0.0  # longest time the LVDT frames flowed without this side's status frame
 
     def count(self, kind: str, k: int | None) -> None:
         self.wrong[kind] = self.wrong.get(kind, 0) + 1
@@ -56,9 +58,9 @@ class SideCounts:
 
 def planned_windows(plan: Plan) -> list[tuple[int, int]]:
     """Samples (relative to the first) whose frames the plan's own faults spoil: each scheduled
-    fault from its sample to its end (or the run's end) plus SETTLE."""
+    fault from LEAD samples before its sample to its end (or the run's end) plus SETTLE."""
     n = round(plan.duration_s * plan.plant.io_hz)
-    return [(e.sample, (e.sample + e.duration_samples if e.duration_samples else n) + SETTLE)
+    return [(e.sample - LEAD, (e.sample + e.duration_samples if e.duration_samples else n) + SETTLE)
             for e in plan.scheduled_events() if e.action in ("fault", "kill")]
 
 
@@ -82,6 +84,7 @@ class _Scan:
         self.t_plant_first: float | None = None  # the plant side's first frame, valid or not
         self.unanswered_from: int | None = None  # the first LVDT sample after the last valid command
         self.overruns: list[int] = []
+        self.t_status: float | None = None  # the controller's last valid status frame, or the window's start
 
     def rel(self, k: int | None) -> int | None:
         return None if k is None or self.k_first is None else k - self.k_first
@@ -97,9 +100,9 @@ class _Scan:
         self.t_first = t if self.t_first is None else self.t_first
         self.t_last = max(self.t_last, t)
         spec = self.codec.by_id.get(msg.arbitration_id)
-        if spec is None or spec.name not in (CMD, LVDT, PLANT_STATUS):
+        if spec is None or spec.name not in (CMD, LVDT, PLANT_STATUS, CTRL_STATUS):
             return
-        side = self.ctrl if spec.name == CMD else self.plant
+        side = self.ctrl if spec.name in (CMD, CTRL_STATUS) else self.plant
         if side is self.plant and self.t_plant_first is None:
             self.t_plant_first = t
         side.frames[spec.name] = side.frames.get(spec.name, 0) + 1
@@ -115,6 +118,8 @@ class _Scan:
             self._lvdt(t, values, alive)
         elif spec.name == CMD:
             self._command(t, values, alive)
+        elif spec.name == CTRL_STATUS:
+            self.t_status = t
         else:
             self.overruns.append(int(values["Overruns"]))
 
@@ -133,8 +138,10 @@ class _Scan:
             self.k_first = k
         self.k = k
         if self.spoiled(k):  # the gaps restart after a spoiled stretch
-            self.t_lvdt, self.t_answer, self.unanswered_from = t, None, None
+            self.t_lvdt, self.t_answer, self.unanswered_from, self.t_status = t, None, None, None
             return
+        self.t_status = t if self.t_status is None else self.t_status
+        self.ctrl.status_gap_s = max(self.ctrl.status_gap_s, t - self.t_status)
         r = self.rel(k)
         for kind, hit in (("sample_stuck", stuck), ("sample_jump", jump), ("counter_stuck", counter_stuck)):
             if hit:
@@ -201,6 +208,8 @@ def scan(run_dir: Path, plan: Plan, k_first: int | None, bench_windows: Iterable
             if name in DEVICE_LIMITS:
                 m[name] = side.wrong.get(kind, 0)
         m[f"{prefix}_silent_s"] = round(side.silent_s, 4)
+        if prefix == "controller":
+            m["controller_status_gap_s"] = round(side.status_gap_s, 4)
         m[f"{prefix}_frames_sent"] = dict(side.frames)
         m[f"{prefix}_first_fault_at"] = dict(side.first_at, **({"silent": side.silent_from}
                                                                 if side.silent_from is not None else {}))
@@ -215,6 +224,7 @@ CAUSES = {"bad_e2e": "frames failing the E2E check (CRC, counter 15, length)", "
           "sample_stuck": "LVDT frames repeating a sample (beyond 3 lockstep re-sends)",
           "sample_jump": "sample counter jumps with no gap in the E2E counter", "silent_s": "silent",
           "overruns_reported": "overruns its own status frames reported"}
+GAPS = {"silent_s": "went silent for", "status_gap_s": "sent no EHA_ControllerStatus for"}
 
 
 def judged_sides(plan: Plan) -> tuple[str, ...]:
@@ -233,10 +243,10 @@ def cause(m: dict[str, Any], failed: Iterable[str], plan: Plan) -> str:
         where = f" from sample {at}" if at is not None else ""
         if kind == "overrun_fraction":
             text = f"{who} reported overruns in {100 * m[name]:.3g}% of the run's samples"
-        elif kind == "silent_s":
+        elif kind in GAPS:
             heard = sum(m.get(f"{side}_frames_sent", {}).values())
             text = (f"{who} was never heard on the bus" if not heard and side == "plant" else
-                    f"{who} went silent for {m[name]:.3g} s{where}")
+                    f"{who} {GAPS[kind]} {m[name]:.3g} s{where}")
         else:
             text = f"{who} sent {m[name]} {CAUSES.get(kind, kind)}{where}"
         parts.append(text)

@@ -30,14 +30,15 @@ from protocols.telemetry import PLANT_COLUMNS
 
 SIDES = ("controller", "plant")
 BUS_CHUNK_ROWS = tt.CHUNK_ROWS
-BUS_FILES = {"lvdt": "bus_lvdt.npy", "command": "bus_command.npy"}  # (sample, value) each, sorted by sample
+# (sample, value) each, sorted by sample; the plant's measured motor speed as its EHA_MotorSpeed said
+BUS_FILES = {"lvdt": "bus_lvdt.npy", "command": "bus_command.npy", "speed": "bus_speed.npy"}
 
 
 def _write_bus_tables(messages: object, out: Path) -> None:
     """The LVDT positions by unwrapped sample, and each command by the sample it echoes (the first
     command for a sample kept), from the log's messages into out/BUS_FILES."""
     codec = Codec()
-    rx = Receiver(codec, accept=frozenset({"EHA_LVDT", "EHA_MotorSpeedCmd"}))
+    rx = Receiver(codec, accept=frozenset({"EHA_LVDT", "EHA_MotorSpeedCmd", "EHA_MotorSpeed"}))
     clock = SampleClock()
     writers = {name: tt.TableWriter(out / f, 2) for name, f in BUS_FILES.items()}
     pending: dict[str, list[tuple[int, float]]] = {name: [] for name in BUS_FILES}
@@ -49,6 +50,8 @@ def _write_bus_tables(messages: object, out: Path) -> None:
             name, v, _ = got
             if name == "EHA_LVDT":  # accepted frames only: samples strictly increase, none twice
                 pending["lvdt"].append((clock.update(int(v["Sample"])), float(v["Position"])))
+            elif name == "EHA_MotorSpeed":
+                pending["speed"].append((clock.nearest(int(v["Sample"])), float(v["Speed"])))
             else:  # a command answers a sample already seen, near the last one
                 pending["command"].append((clock.nearest(int(v["EchoSample"])), float(v["SpeedCmd"]) if v["Enable"] else 0.0))
             for key, rows in pending.items():
@@ -103,7 +106,8 @@ def rebuild(run_dir: Path, plan: Plan, side: str, keep: tuple[float, float] | No
         ref = _ReferenceCursor(plan, k0) if side == "controller" else None
         try:
             for lvdt in bus.chunks("lvdt", rows=BUS_CHUNK_ROWS):
-                rows = _side_rows(side, lvdt, bus.between("command", lvdt[0, 0], lvdt[-1, 0]), ref)
+                rows = _side_rows(side, lvdt, bus.between("command", lvdt[0, 0], lvdt[-1, 0]), ref,
+                                  bus.between("speed", lvdt[0, 0], lvdt[-1, 0]))
                 if keep is not None:
                     rows = rows[(rows[:, 0] >= keep[0]) & (rows[:, 0] < keep[1])]
                 out.add(rows)
@@ -112,12 +116,19 @@ def rebuild(run_dir: Path, plan: Plan, side: str, keep: tuple[float, float] | No
     return n
 
 
-def _side_rows(side: str, lvdt: np.ndarray, cmds: np.ndarray, ref: _ReferenceCursor | None) -> np.ndarray:
-    """The side's rows for a chunk of LVDT samples and the commands echoing samples in its range."""
+def _at(table: np.ndarray, ks: np.ndarray) -> np.ndarray:
+    """A (sample, value) table's value at each sample of ks, NaN where it has none."""
+    if not table.shape[0]:
+        return np.full(ks.size, np.nan)
+    i = np.minimum(np.searchsorted(table[:, 0], ks), table.shape[0] - 1)
+    return np.where(table[i, 0] == ks, table[i, 1], np.nan)
+
+
+def _side_rows(side: str, lvdt: np.ndarray, cmds: np.ndarray, ref: _ReferenceCursor | None,
+               speeds: np.ndarray | None = None) -> np.ndarray:
+    """The side's rows for a chunk of LVDT samples and the commands (and motor speeds) in its range."""
     ks, y = lvdt[:, 0].astype(np.int64), lvdt[:, 1]
-    i = np.minimum(np.searchsorted(cmds[:, 0], ks), max(cmds.shape[0] - 1, 0))
-    hit = (cmds[i, 0] == ks) if cmds.shape[0] else np.zeros(ks.size, dtype=bool)
-    cmd = np.where(hit, cmds[i, 1] if cmds.shape[0] else np.nan, np.nan)
+    cmd = _at(cmds, ks)
     if side == "controller":
         assert ref is not None
         t = np.full((ks.size, len(CTRL_COLUMNS)), np.nan)
@@ -127,6 +138,8 @@ def _side_rows(side: str, lvdt: np.ndarray, cmds: np.ndarray, ref: _ReferenceCur
     t = np.full((ks.size, len(PLANT_COLUMNS)), np.nan)
     p = {n: j for j, n in enumerate(PLANT_COLUMNS)}
     t[:, p["k"]], t[:, p["x"]], t[:, p["motor_cmd"]] = ks, y, cmd  # x: the LVDT, not the true position
+    if speeds is not None:
+        t[:, p["motor_speed"]] = _at(speeds, ks)
     t[:, p["latency_us"]] = -1.0
     return t
 

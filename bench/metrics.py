@@ -277,6 +277,7 @@ DEVICE_LIMITS: dict[str, tuple[float, str, str]] = {
     "controller_non_finite": (0, "frames", "commands with a non-finite SpeedCmd (the int32 indefinite on the bus)"),
     "controller_out_of_range": (0, "frames", "commands with SpeedCmd beyond the DBC's +-200 rad/s"),
     "controller_silent_s": (1.0, "s", "longest time the plant's LVDT frames went without a valid command"),
+    "controller_status_gap_s": (1.0, "s", "longest time the LVDT frames flowed without a valid EHA_ControllerStatus"),
     "plant_bad_e2e": (0, "frames", "plant frames (LVDT, status) failing the E2E check"),
     "plant_counter_stuck": (0, "frames", "LVDT frames repeating the previous frame's E2E alive counter"),
     "plant_sample_stuck": (0, "frames", "LVDT frames repeating a sample, beyond 3 lockstep re-sends with Repeat = 1"),
@@ -284,7 +285,8 @@ DEVICE_LIMITS: dict[str, tuple[float, str, str]] = {
     "plant_non_finite": (0, "frames", "LVDT positions that are non-finite (the int32 indefinite on the bus)"),
     "plant_out_of_range": (0, "frames", "LVDT positions beyond the DBC's +-0.1 m"),
     "plant_silent_s": (1.0, "s", "longest gap between valid LVDT frames, or from the last one to the run's end"),
-    "plant_overrun_fraction": (0.01, "", "overruns the plant's EHA_PlantStatus reported, per sample of the run"),
+    "plant_overrun_fraction": (0.05, "", "overruns the plant's EHA_PlantStatus reported, per sample of the run "
+                               "(judged against the plan's bench_faults.max_fraction)"),
 }
 for _name, (_max, _units, _desc) in DEVICE_LIMITS.items():
     declare(_name, _units, _desc, how="one pass over the plant-side CAN log; frames in the plan's fault windows "

@@ -11,11 +11,13 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from bench import plan as plan_mod
 from bench.outcomes import ExitCode
 from bench.session import Session
+from protocols.telemetry import PLANT_COLUMNS
 from tests.conftest import needs_isolated
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -75,6 +77,9 @@ ROWS = [
     ("controller", "realtime", "silent-after=1", "the external controller went silent", "controller_silent_s"),
     ("controller", "lockstep", "wrong-echo", "commands echoing a sample the plant did not send", "controller_wrong_echo"),
     ("controller", "realtime", "wrong-echo", "commands echoing a sample the plant did not send", "controller_wrong_echo"),
+    ("controller", "lockstep", "stuck-counter", "frames repeating their E2E alive counter", "controller_counter_stuck"),
+    ("controller", "lockstep", "out-of-range", "values beyond the DBC's range", "controller_out_of_range"),
+    ("controller", "lockstep", "nan", "non-finite values", "controller_non_finite"),
     ("plant", "lockstep", "bad-crc", "frames failing the E2E check", "plant_bad_e2e"),
     ("plant", "realtime", "bad-crc", "frames failing the E2E check", "plant_bad_e2e"),
     ("plant", "lockstep", "silent-after=1", "the external plant went silent", "plant_silent_s"),
@@ -109,6 +114,9 @@ def test_a_good_board_passes_in_lockstep(runs_dir, side):
     rec = run_beside(side, "lockstep", "none", runs_dir)
     assert rec.exit_code == ExitCode.OK, (rec.error, [j for j in rec.judgements if j["outcome"] != "PASS"])
     assert rec.metrics[f"{side}_silent_s"] < 1.0
+    if side == "plant":  # the rig's half, rebuilt from the bus: its motor speed as its EHA_MotorSpeed said
+        speed = np.load(rec.run_dir / "telemetry_plant.npy")[:, PLANT_COLUMNS.index("motor_speed")]
+        assert np.isfinite(speed).all() and np.abs(speed).max() > 0
 
 
 def test_a_rig_streaming_from_power_up_passes(runs_dir):

@@ -89,7 +89,7 @@ def test_a_failing_criterion_fails_the_item_and_hil_session_readably_from_one_ru
     assert props, "the plan item recorded no properties"
     assert not [v for v in props.values() if "None" in v], props
     assert props["samples_missing"].endswith("limits <= 0 samples"), props["samples_missing"]
-    assert props["controller_bad_e2e"] == "PASS: controller_bad_e2e = 0 frames, limits <= 0 frames"
+    assert re.fullmatch(r"FAIL: tracking_rms_m = [0-9.e-]+ m, limits <= 1e-12 m", props["tracking_rms_m"])
 
 
 def test_a_plan_error_is_an_error_with_the_benchs_message_and_no_plugin_traceback(pytester):

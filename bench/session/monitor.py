@@ -110,7 +110,7 @@ class Monitor:
             if progress_rows is not None and progress_rows.size:
                 t_moved = now
             if plan.external == "plant":  # the real rig never ends: the controller's samples tell the duration
-                if done_k >= n_total:
+                if done_k + 1 >= n_total:  # samples k_first .. k_first + n_total - 1: the run's all
                     if self.progress:
                         _progress(n_total, n_total, now - t0, end=True)
                     return None

@@ -18,7 +18,7 @@ from bench.criteria import Criterion, judge_all
 from bench.events import RunEvent
 from bench.outcomes import RunOutcome, run_outcome
 from bench.plan import Plan
-from bench.recording import TelemetryStore
+from bench.recording import TelemetryStore, can_log_formats
 from bench.session.ending import Ending
 from bench.session.monitor import may_end_early
 from bench.telemetry_tables import Tables
@@ -204,6 +204,8 @@ def device_metrics(ev: Evidence, tables: Tables, wins: list[bf.Window], events: 
     """bench/device_checks.py's counts over the bus log, the bench-fault windows left out; the
     receiving nodes' own counts beside them (the cross-check)."""
     plan = ev.plan
+    if not can_log_formats(ev.run_dir):  # no bus log (a run judged from telemetry alone): nothing to check
+        return {}
     paced = "controller" if plan.external == "plant" else "plant"
     k_first = int(tables.read(paced, 0, 1)[0, 0]) if tables.rows(paced) else None
     rel = [(w.first - k_first, w.last - k_first) for w in wins] if k_first is not None else []
@@ -216,6 +218,8 @@ def device_metrics(ev: Evidence, tables: Tables, wins: list[bf.Window], events: 
     if plan.external == "plant" and m.get("plant_frames_sent", {}).get("EHA_PlantStatus") and "plant_overruns_reported" in m:
         m["plant_overrun_fraction"] = m["plant_overruns_reported"] / max(1, round(plan.duration_s * plan.plant.io_hz))
         m["plant_overrun_cycles"] = m["plant_overruns_reported"]  # the rig's own count, as its status frames said
+    if plan.mode == "realtime" and m.get("plant_sample_jump"):  # periods a rig skipped and said so are its overruns
+        m["plant_sample_jump"] = max(0, m["plant_sample_jump"] - m.get("plant_overruns_reported", 0))
     return m
 
 
@@ -223,7 +227,9 @@ def device_criteria(plan: Plan, m: dict[str, Any]) -> list[Criterion]:
     """The default device criteria (bench/metrics.py DEVICE_LIMITS) of the judged sides, for the
     metrics this run produced."""
     sides = device_checks.judged_sides(plan)
-    return [Criterion(name, max=float(limit), units=units, description=f"device: {what}")
+    # a rig's overruns: the tolerance the bench grants its own plant's timing faults (bench_faults.max_fraction)
+    own = {"plant_overrun_fraction": bf.Tolerance.from_dict(plan.bench_faults).max_fraction}
+    return [Criterion(name, max=float(own.get(name, limit)), units=units, description=f"device: {what}")
             for name, (limit, units, what) in metrics_mod.DEVICE_LIMITS.items()
             if name.split("_")[0] in sides and name in m]
 
@@ -254,10 +260,12 @@ def judge(ev: Evidence, ending: Ending | None, events: list[RunEvent]) -> tuple[
     judgements = judge_all(plan.criteria + faults.default_criteria(plan) + tuple(dev), m, plan.mode)
     failed = [j.criterion.metric for j in judgements if j.outcome.value == "FAIL" and j.criterion in dev]
     blame = device_checks.cause(m, failed, plan)
+    # the device checks are listed among the criteria for an external device, else when they fail
+    shown = tuple(j.as_dict() for j in judgements if plan.external or j.criterion not in dev or j.outcome.value != "PASS")
     if blame and (ending is None or not ending.bench_failed or ending.explicable):
         # the device's own frames, outside every bench-fault window: conclusive whatever else happened
         why = "; ".join(x for x in (blame, ending.reason if ending else "") if x)
-        return RunOutcome.FAIL, tuple(j.as_dict() for j in judgements), m, procs, why
+        return RunOutcome.FAIL, shown, m, procs, why
     if blame and ending is not None:
         ending = Ending.bench(f"{ending.reason} (the bus also showed: {blame})")
     if ending is not None and not ending.bench_failed:
@@ -268,7 +276,7 @@ def judge(ev: Evidence, ending: Ending | None, events: list[RunEvent]) -> tuple[
     invalid = bf.invalid_reason(m["bench_fault_fraction"], wins, bf.Tolerance.from_dict(plan.bench_faults))
     if invalid:  # the bench, not the device, shaped this run: never a FAIL of the device
         outcome, error = RunOutcome.INVALID, "; ".join(x for x in (error, invalid) if x)
-    return outcome, tuple(j.as_dict() for j in judgements), m, procs, error
+    return outcome, shown, m, procs, error
 
 
 def receiver_counts(plan: Plan, procs: dict[str, Any]) -> dict[str, Any]:
