@@ -96,6 +96,8 @@ def _messages(path: Path) -> list[Callable[[], Iterator[can.Message]]]:
         if not found:
             raise MissingFrames(f"{path}: expected can.blf, can.log or can.asc in the run folder, found none")
         return found
+    if not path.exists():
+        raise MissingFrames(f"{path}: expected a run folder or a .blf, .asc or candump .log file, got no such path")
     reader = READERS.get(path.suffix.lower())
     if reader is None or not path.is_file():
         raise MissingFrames(f"{path}: expected a run folder or a .blf, .asc or candump .log file")

@@ -41,8 +41,12 @@ def preset_text(res: IdResult, base: str, written: dt.datetime | None = None) ->
     lines += [f"# command delay {res.delay} samples; fit-window LVDT residual RMS {res.fit_rms_um:.3f} um",
               "# parameter: estimate [95% interval] (identified or not)"]
     for e in res.estimates:
-        lines.append(f"#   {e.name} = {e.value:.6g} [{e.low:.6g}, {e.high:.6g}] "
-                     f"{'identified' if e.identified else 'NOT identified; would need ' + EXCITES[e.name]}")
+        state = "identified" if e.identified else "NOT identified; would need " + EXCITES[e.name]
+        if e.proxy:
+            state = "a stand-in for the oil compliance (no pressures in the logs): the base value stays"
+        elif not writes(e):
+            state += "; the base value stays"
+        lines.append(f"#   {e.name} = {e.value:.6g} [{e.low:.6g}, {e.high:.6g}] {state}")
     lines += [f'base = "{base}"']
     sensors = []
     for e in res.estimates:  # every fitted value: the model the held-out figures were measured on
