@@ -52,6 +52,7 @@ REALTIME, LOCKSTEP = 1, 2  # EHA_PlantStatus.Mode's VAL_
 ARM, DISARM, ESTOP = 1, 0, 2  # EHA_BenchCommand.Command's VAL_
 ALL, CONTROLLER, PLANT = 0, 1, 2  # EHA_BenchCommand.Target's VAL_
 GUEST_PLAN = ROOT / "plans" / "devices" / "guest-c-controller.toml"  # lockstep 1 kHz, 1 s: ~12 s of guest time
+GUEST_RT_PLAN = ROOT / "plans" / "devices" / "guest-c-controller-realtime.toml"  # real time 10 Hz, 5 s
 on_vcan0 = pytest.mark.skipif(not os.path.exists("/sys/class/net/vcan0"),
                               reason="no vcan0 here (scripts/socketcan-lane makes one in its guest; see README)")
 
@@ -376,16 +377,19 @@ def demand_tracking(plan: plan_mod.Plan, run_dir: Path) -> tuple[float, float]:
 
 
 def passed_armed_on_the_bus(plan: plan_mod.Plan, rec: object, rep: dict) -> None:
-    """The run PASSed with the board as its external controller: every sample answered, nothing the
-    board received rejected, armed (Arm x3) and disarmed (Disarm x3) on the bus, the demand followed."""
+    """The run PASSed with the board as its external controller: every sample the plant sent answered,
+    nothing the board received rejected, armed (Arm x3) and disarmed (Disarm x3) on the bus; in
+    lockstep, the demand followed (at 10 Hz in real time tracking is not judged)."""
     assert rec.error == "" and rec.verdict == "PASS", (rec.error, [j for j in rec.judgements if j["outcome"] != "PASS"])
     assert rec.exit_code == 0 and set(rec.processes) == {"plant"} and rec.metrics["external"] == "controller"
-    assert rep["samples"] >= round(plan.duration_s * plan.plant.io_hz) and rep["rejected"] == 0, rep
+    sent = round(plan.duration_s * plan.plant.io_hz) - rec.metrics.get("lvdt_never_sent", 0)  # a stall's periods
+    assert rep["samples"] >= sent and rep["rejected"] == 0, rep
     assert rep["rx"]["EHA_BenchCommand"]["accepted"] >= 6 and rep["armed"] is False, rep
     # in lockstep (EHA_PlantStatus.Mode) it waits for a demand the bench's streamer is late with
     assert rep["rx"]["EHA_PlantStatus"]["accepted"] > 0 and rep["demand_late"] == 0, rep
-    rms, span = demand_tracking(plan, rec.run_dir)
-    assert span > 3e-3 and rms < 3e-4, (rms, span)  # moved 3 mm and more, within 0.3 mm of the demand
+    if plan.mode == "lockstep":
+        rms, span = demand_tracking(plan, rec.run_dir)
+        assert span > 3e-3 and rms < 3e-4, (rms, span)  # moved 3 mm and more, within 0.3 mm of the demand
 
 
 @contextmanager
@@ -395,7 +399,7 @@ def board_logic_on(exe: Path, transport_text: str, *flags: str) -> Iterator[Boar
     bus = transport.open_bus(transport.parse(transport_text))
     board, stop, spoke = BoardProcess(), threading.Event(), threading.Event()
     listen = {LVDT.frame_id, DEMAND.frame_id, BENCH.frame_id, PLANT_STATUS.frame_id}
-    proc = subprocess.Popen([str(exe), "--self-test", "frames", "--rate-hz", "1000", *flags], stdin=subprocess.PIPE,
+    proc = subprocess.Popen([str(exe), "--self-test", "frames", *flags], stdin=subprocess.PIPE,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, bufsize=1)
     assert proc.stdin is not None and proc.stdout is not None
 
@@ -437,12 +441,16 @@ def board_logic_on(exe: Path, transport_text: str, *flags: str) -> Iterator[Boar
 
 @needs_gcc
 @needs_isolated
-def test_the_boards_logic_passes_the_guest_plan_over_udp_multicast(exe, runs_dir):
-    """The guest plan's session on the suite's own bus (udp_multicast in its private namespace), the
+@pytest.mark.parametrize(("plan_path", "flags"), [
+    (GUEST_PLAN, ("--rate-hz", "1000", "--demand-tau-s", "0.002")),
+    (GUEST_RT_PLAN, ("--rate-hz", "10", "--demand-tau-s", "0.1")),
+], ids=["lockstep-1khz", "realtime-10hz"])
+def test_the_boards_logic_passes_the_guest_plans_over_udp_multicast(exe, runs_dir, plan_path, flags):
+    """The guest plans' sessions on the suite's own bus (udp_multicast in its private namespace), the
     board's logic on it through --self-test: what the lane runs on vcan0, where there is no vcan."""
     text = f"can:udp_multicast:{DEFAULT_GROUP},port={free_udp_port()},hop_limit=1"
-    plan = lane.plan_of(str(GUEST_PLAN), None, text)
-    with board_logic_on(exe, text, "--demand-tau-s", "0.002") as board:
+    plan = lane.plan_of(str(plan_path), None, text)
+    with board_logic_on(exe, text, *flags) as board:
         rec = Session(plan, runs_dir, progress=False).run()
     passed_armed_on_the_bus(plan, rec, board.report)
 
