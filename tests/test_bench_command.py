@@ -160,7 +160,7 @@ def test_an_external_controller_armed_only_by_the_bus_passes_the_shipped_device_
     from pathlib import Path
 
     root = Path(__file__).resolve().parent.parent
-    bus = "can:udp_multicast:239.74.163.59"
+    bus = "can:udp_multicast:239.74.163.59,port=43159"
     device = subprocess.Popen([sys.executable, "-m", "controller_target", "run", "--controller", "rbsc", "--preset",
                                "tuned", "--lockstep",
                                "--supervisor-timeout", "0", "--transport", bus, "--report", str(runs_dir / "board.json")],

@@ -25,7 +25,9 @@ pytestmark = [needs_isolated, pytest.mark.isolated]
 
 
 def _group(n: int) -> str:
-    return f"can:udp_multicast:239.74.163.{60 + n}"
+    """A bus of its own: python-can's udp_multicast binds its port on every address, so buses on
+    two groups but one port hear each other (a device left over from one test in the next)."""
+    return f"can:udp_multicast:239.74.163.{60 + n},port={43160 + n}"
 
 
 def _conform(side: str, bus: str, out: Path, *extra: str) -> subprocess.CompletedProcess:
