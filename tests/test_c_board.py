@@ -243,22 +243,23 @@ def test_a_board_that_outlives_a_run_follows_the_next_one_from_its_sample_0(exe)
 @pytest.mark.parametrize("mode", [LOCKSTEP, REALTIME])
 def test_in_lockstep_an_lvdt_waits_for_its_late_demand_in_real_time_it_does_not(exe, mode):
     """EHA_PlantStatus.Mode tells the board the plant waits for it: then an LVDT whose streamed demand
-    has not come is answered when the demand comes, or after 0.4 s with the last demand held."""
+    has not come is answered when the demand comes, or after 1 s with the last demand held (the
+    plant's re-send of it meanwhile gets that one answer)."""
     lines = [rx(0.0, PLANT_STATUS, frame(PLANT_STATUS, 0, Mode=mode)), demand(0.0, 0, 0.001), lvdt(0.001, 0),
              lvdt(0.002, 1), "TICK 0.1", demand(0.15, 1, 0.002),  # sample 1's demand, late
-             lvdt(0.2, 2), "TICK 0.5", "TICK 0.61"]                # sample 2's never comes
+             lvdt(0.2, 2), "TICK 0.5", lvdt(0.7, 2, counter=3, repeat=1), "TICK 1.21"]  # sample 2's never comes
     sent, report = run_board(exe, lines, "--armed-at-start", "--lvdt-timeout-s", "0")
     out = []  # (the line after which each command came, its echo)
     for i in range(1, len(lines) + 1):
         got, _ = run_board(exe, lines[:i], "--armed-at-start", "--lvdt-timeout-s", "0")
         out += [(i - 1, c["EchoSample"]) for c in commands(got)[len(out):]]
     if mode == LOCKSTEP:
-        assert out == [(2, 0), (5, 1), (8, 2)], out  # sample 1 at its demand, sample 2 when 0.4 s had passed
+        assert out == [(2, 0), (5, 1), (9, 2)], out  # sample 1 at its demand, sample 2 when 1 s had passed
         assert report["demand_late"] == 1
         first, second, _ = commands(sent)
         assert second["SpeedCmd"] > first["SpeedCmd"] > 0  # sample 1 computed with its own, higher demand
     else:
-        assert out == [(2, 0), (3, 1), (6, 2)], out  # each at once, the demand held and counted late
+        assert out == [(2, 0), (3, 1), (6, 2), (8, 2)], out  # each at once, the demand held and counted late
         assert report["demand_late"] == 2
 
 

@@ -290,7 +290,19 @@ static bool waits_for_demand(const struct board *b, const uint8_t *data, uint8_t
     return !answered && !(b->demand_valid[i] && b->demand_sample[i] == m.sample);
 }
 
-/* The held LVDT, now: its demand came, its wait ran out, or another LVDT arrived. */
+/* A valid EHA_LVDT of the sample that waits for its demand: the plant's re-send of it. */
+static bool resends_pending(const struct board *b, const uint8_t *data, uint8_t len)
+{
+    if (!b->pending || len != 8 || !eha_p01_valid(data, 8, EHA_EHA_LVDT_FRAME_ID)) {
+        return false;
+    }
+    struct eha_eha_lvdt_t held, m;
+    eha_eha_lvdt_unpack(&held, b->pending_data, 8);
+    eha_eha_lvdt_unpack(&m, data, len);
+    return m.sample == held.sample;
+}
+
+/* The held LVDT, now: its demand came, its wait ran out, or another sample's LVDT arrived. */
 static int release(struct board *b, double now, struct board_tx *out)
 {
     if (!b->pending) {
@@ -316,6 +328,11 @@ int board_rx(struct board *b, uint32_t id, const uint8_t *data, uint8_t len, dou
     int n;
     switch (id) {
     case EHA_EHA_LVDT_FRAME_ID:
+        if (resends_pending(b, data, len)) {
+            b->lvdt.st.received++;
+            b->lvdt.st.repeated++; /* answered once, when its demand comes */
+            return 0;
+        }
         n = release(b, now, out);
         if (waits_for_demand(b, data, len)) {
             b->pending = true;

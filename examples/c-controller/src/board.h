@@ -86,7 +86,9 @@ struct board {
     double pending_until;
 };
 
-#define DEMAND_WAIT_S 0.4 /* lockstep: how long an LVDT waits for its demand (the plant re-sends after 0.5 s) */
+/* Lockstep: how long an LVDT waits for its demand (controller_target's wait too); under the plant's
+ * 2 s give-up; the plant's re-sends of that sample meanwhile are not answered separately. */
+#define DEMAND_WAIT_S 1.0
 
 void board_init(struct board *b, const struct board_config *cfg, double now);
 
