@@ -29,6 +29,7 @@ def coverage(draws: int, duration_s: float, first_seed: int = 1000) -> dict[str,
     base = load_preset("realistic")
     tally: dict[str, dict[str, dict[str, int]]] = {k: {} for k in KINDS}
     held: dict[str, list[float]] = {k: [] for k in KINDS}
+    rows: list[dict[str, Any]] = []  # per draw and kind: the held-out RMS, the identified truths outside
     with tempfile.TemporaryDirectory(prefix="identify-bench-") as tmp:
         for i in range(draws):
             seed = first_seed + i
@@ -39,6 +40,9 @@ def coverage(draws: int, duration_s: float, first_seed: int = 1000) -> dict[str,
                 res = fit.fit([read_log(path)], base)
                 path.unlink()
                 held[kind].append(res.validation[0].rms_um)
+                rows.append({"seed": seed, "kind": kind, "held_out_rms_um": res.validation[0].rms_um,
+                             "outside": [e.name for e in res.estimates
+                                         if e.identified and not e.low <= fit._get(plant, e.name) <= e.high]})
                 for e in res.estimates:
                     t = tally[kind].setdefault(e.name, {"fits": 0, "identified": 0, "inside": 0})
                     t["fits"] += 1
@@ -46,7 +50,7 @@ def coverage(draws: int, duration_s: float, first_seed: int = 1000) -> dict[str,
                         t["identified"] += 1
                         t["inside"] += int(e.low <= fit._get(plant, e.name) <= e.high)
             print(f"draw {i + 1}/{draws}", file=sys.stderr, flush=True)
-    out: dict[str, Any] = {"draws": draws, "duration_s": duration_s}
+    out: dict[str, Any] = {"draws": draws, "duration_s": duration_s, "rows": rows}
     for kind in KINDS:
         per = {n: {**t, "coverage": t["inside"] / t["identified"] if t["identified"] else None}
                for n, t in tally[kind].items()}
