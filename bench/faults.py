@@ -13,7 +13,6 @@ from typing import TYPE_CHECKING, Any, Protocol
 import numpy as np
 
 from bench.criteria import Criterion
-from bench.metrics import declare
 from protocols import faults as registry
 from protocols.exits import NodeExit
 from protocols.telemetry import PLANT as PC
@@ -24,8 +23,7 @@ if TYPE_CHECKING:
 
 
 class Plan(Protocol):
-    """What judging a fault's reaction reads of a plan (bench.plan.Plan; the plan imports this module's
-    criteria, so the type is named by what it offers)."""
+    """What judging a fault's reaction reads of a plan (bench.plan.Plan, named by what it offers)."""
 
     @property
     def mode(self) -> str: ...
@@ -46,27 +44,6 @@ COUNTED = {c.name: c for c in registry.bus_faults() if c.counted_by}  # junk fau
 REPORTED = {c.name: c for c in registry.bus_faults() if c.reports_count}  # a count of its own, bus_<counter>
 RECEIVER = {"to_controller": ("controller",), "to_plant": ("plant",), "both": ("controller", "plant")}
 SIDE = {"controller": "to_controller", "plant": "to_plant"}
-
-
-declare("events_planned", "events", "scheduled events in the plan", needs="scheduled events")
-declare("events_confirmed", "events", "scheduled events their target confirmed", needs="scheduled events")
-declare("silent_side_reported", "", "1 when the plant reported the controller silent in lockstep", ("lockstep",),
-        "a silencing fault")
-declare("watchdog_detection_s", "s", "from a silencing fault to the plant's zeroed motor", ("realtime",),
-        "a silencing fault and a watchdog trip")
-declare("sensor_fault_reaction_s", "s", "from a failed LVDT to the controller's zero command", needs="an lvdt_fail fault")
-for _name, (_rx, _gw) in BUS_DETECTION.items():
-    declare(f"bus_{_name}_injected", "frames", f"frames the gateway {_gw}", needs=f"a bus {_name} fault")
-    declare(f"bus_{_name}_detected", "detected / injected", f"{_rx} counts at the receiver over frames {_gw}",
-            needs=f"a bus {_name} fault that injected a frame")
-for _name, _cls in COUNTED.items():
-    declare(f"bus_{_name}_injected", "frames", _cls.junk_texts[0], needs=f"a bus {_name} fault")
-    declare(f"bus_{_name}_counted", "counted / sent", _cls.junk_texts[1], needs=f"a bus {_name} fault that sent a frame")
-    if _cls.checks_acted_on:
-        declare(f"bus_{_name}_acted_on", "frames", "frames a node accepted beyond what its peer sent",
-                needs=f"a bus {_name} fault")
-for _name, _cls in REPORTED.items():
-    declare(f"bus_{_cls.counter}", "frames", f"frames the gateway {_cls.counter}", needs=f"a bus {_name} fault")
 
 
 def may_stall_lockstep(e: Any) -> bool:

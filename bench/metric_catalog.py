@@ -1,8 +1,10 @@
 """The declared metrics: name, unit, what each measures, how it is computed, which runs produce it.
 
 A plan may judge only a declared number (checked at load); `hil-bench metrics` and the docs site's
-metrics page are generated from these declarations. Faults declare theirs with their class
-(bench/faults.py); the computing code is bench/metrics.py.
+metrics page are generated from these declarations. A bus fault's metrics are derived here from
+its class's data (`protocols/faults.py`: counter, detected_by, counted_by, reports_count), so every
+fault registered before this module is imported has its metrics; the computing code is
+bench/metrics.py, the reactions' bench/faults.py.
 
 Windows, as the `how` texts name them: "the whole run" is every sample both sides recorded;
 "after the transient" is the samples at t >= transient_s (the plan's key, t from the run's first
@@ -16,6 +18,7 @@ from dataclasses import asdict, dataclass
 from typing import Any, Literal
 
 from bench.benchfaults import OUTSIDE
+from protocols import faults as fault_registry
 
 BOTH = ("lockstep", "realtime")
 NOT_MEASURED_KEY = "not_measured"  # metrics[NOT_MEASURED_KEY]: {metric: why the run did not produce it}
@@ -160,6 +163,38 @@ declare("bench_fault_fraction", "", "share of the run's samples inside bench-fau
         how="samples in bench-fault windows / the run's samples")
 declare("bench_fault_windows", "windows", "bench-fault windows found (plant late, stalls, telemetry lost, "
         "supervisor behind)", how="count of the windows of bench_faults")
+
+declare("events_planned", "events", "scheduled events in the plan", needs="scheduled events")
+declare("events_confirmed", "events", "scheduled events their target confirmed", needs="scheduled events")
+declare("silent_side_reported", "", "1 when the plant reported the controller silent in lockstep", ("lockstep",),
+        "a silencing fault")
+declare("watchdog_detection_s", "s", "from a silencing fault to the plant's zeroed motor", ("realtime",),
+        "a silencing fault and a watchdog trip")
+declare("sensor_fault_reaction_s", "s", "from a failed LVDT to the controller's zero command", needs="an lvdt_fail fault")
+
+
+def declare_bus_fault(cls: type[fault_registry.BusFault]) -> None:
+    """A bus fault's metrics, from its class's data: detected over injected for a fault its receivers'
+    E2E check must see (`detected_by`), counted over sent for one sending junk frames (`counted_by`),
+    the gateway's count of its own for one that `reports_count`."""
+    name, counter = cls.name, cls.counter
+    if cls.detected_by:
+        declare(f"bus_{name}_injected", "frames", f"frames the gateway {counter}", needs=f"a bus {name} fault")
+        declare(f"bus_{name}_detected", "detected / injected", f"{cls.detected_by} counts at the receiver over "
+                f"frames {counter}", needs=f"a bus {name} fault that injected a frame")
+    if cls.counted_by:
+        declare(f"bus_{name}_injected", "frames", cls.junk_texts[0], needs=f"a bus {name} fault")
+        declare(f"bus_{name}_counted", "counted / sent", cls.junk_texts[1],
+                needs=f"a bus {name} fault that sent a frame")
+        if cls.checks_acted_on:
+            declare(f"bus_{name}_acted_on", "frames", "frames a node accepted beyond what its peer sent",
+                    needs=f"a bus {name} fault")
+    if cls.reports_count:
+        declare(f"bus_{counter}", "frames", f"frames the gateway {counter}", needs=f"a bus {name} fault")
+
+
+for _cls in fault_registry.bus_faults():
+    declare_bus_fault(_cls)
 
 # every metric bench.metrics.compute produces, judged again on the samples outside the bench-fault windows
 # (bench/benchfaults.py): a plan picks that form by the name, e.g. tracking_rms_m_outside_bench_faults

@@ -34,8 +34,6 @@ __all__ = ["BOTH", "CC", "METRICS", "NOT_MEASURED_KEY", "PC", "PER_SAMPLE", "Acc
 
 def catalog() -> list[dict[str, Any]]:
     """Every declared metric, the faults' too, sorted by name (`hil-bench metrics --json`, the docs site)."""
-    from bench import faults  # noqa: F401  (the faults declare their metrics with their classes)
-
     return [METRICS[name].as_dict() for name in sorted(METRICS)]
 
 

@@ -17,7 +17,6 @@ from typing import Any
 
 import msgspec
 
-from bench import faults as _faults  # noqa: F401  (registers the faults' metrics)
 from bench import names, placement, plan_checks, planschema, resources
 from bench.criteria import Criterion
 from bench.errors import PlanError

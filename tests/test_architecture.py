@@ -1,7 +1,8 @@
 """The layers of docs/architecture.md, enforced over every module: who may import whom (every import,
 also those inside functions and under TYPE_CHECKING), every bench module in a room, no circle of
-imports among bench modules, and no module in bench/ over 400 lines. The checks are functions of
-a source tree, so `test_the_checker_sees_a_violation` runs them on a broken one."""
+imports among bench modules, no import made for its side effects, and no module in bench/ over 400
+lines. The checks are functions of a source tree, so `test_the_checker_sees_a_violation` runs them
+on a broken one."""
 
 from __future__ import annotations
 
@@ -40,10 +41,6 @@ ROOMS: tuple[tuple[str, tuple[str, ...]], ...] = (
 READING_ROOMS = ("run data",)
 READERS = ("bench.metrics", "bench.criteria", "bench.outcomes", "bench.cli.show", "bench.cli.export",
            "bench.session.outputs", "bench.session.record")
-# circles among others' modules when this test was written: each must go, and none may be added
-KNOWN_CIRCLES = (
-    frozenset({"bench.criteria", "bench.faults", "bench.metrics"}),  # metrics.catalog imports bench.faults
-)
 
 
 def module_name(root: Path, path: Path) -> str:
@@ -162,6 +159,24 @@ def reader_violations(root: Path) -> list[str]:
             if i.split(".")[0] in ("plant_emulator", "controller_target")]
 
 
+def side_effect_imports(root: Path) -> list[str]:
+    """Imports of a project module kept only for what importing it does (an unused import hidden from
+    ruff by `noqa: F401`); a package's __init__.py may re-export names that way."""
+    bad = []
+    for package in PACKAGES:
+        for name, path in modules(root, package).items():
+            if path.name == "__init__.py":
+                continue
+            lines = path.read_text().splitlines()
+            for node in ast.walk(ast.parse("\n".join(lines))):
+                if isinstance(node, ast.Import | ast.ImportFrom) and "noqa: F401" in lines[node.lineno - 1]:
+                    mods = [a.name for a in node.names] if isinstance(node, ast.Import) else [node.module or ""]
+                    if any(m.split(".")[0] in PACKAGES for m in mods) or (isinstance(node, ast.ImportFrom)
+                                                                         and node.level):
+                        bad.append(f"{name}:{node.lineno} imports for a side effect")
+    return bad
+
+
 def long_modules(root: Path) -> dict[str, int]:
     return {name: n for name, p in modules(root, "bench").items() if (n := len(p.read_text().splitlines())) > 400}
 
@@ -174,10 +189,12 @@ def test_every_bench_module_is_in_a_room_and_imports_no_room_above_it():
     assert room_violations(ROOT) == []
 
 
-def test_no_new_circle_of_imports_among_bench_modules():
-    found = circles(ROOT)
-    assert [sorted(c) for c in found if c not in KNOWN_CIRCLES] == []
-    assert [sorted(c) for c in KNOWN_CIRCLES if c not in found] == [], "a known circle is gone: drop it from the list"
+def test_no_circle_of_imports_among_bench_modules():
+    assert [sorted(c) for c in circles(ROOT)] == []
+
+
+def test_no_import_is_made_for_its_side_effects():
+    assert side_effect_imports(ROOT) == []
 
 
 def test_reading_a_recording_needs_no_plant_or_controller_code():
@@ -205,7 +222,7 @@ def test_the_checker_sees_a_violation(tmp_path: Path):
     _write(tmp_path, {"bench/errors.py": "", "bench/plan.py": "from bench import errors\n",
                       "bench/recording.py": "", "bench/cli/__init__.py": "", "bench/cli/run.py": "import bench.plan\n"})
     assert (layer_violations(tmp_path), room_violations(tmp_path), circles(tmp_path), reader_violations(tmp_path),
-            long_modules(tmp_path)) == ([], [], [], [], {})
+            side_effect_imports(tmp_path), long_modules(tmp_path)) == ([], [], [], [], [], {})
     _write(tmp_path, {"protocols/codec.py": "def f():\n    from bench.session import Session\n"})
     assert layer_violations(tmp_path) == ["protocols.codec imports bench.session"]
     _write(tmp_path, {"bench/errors.py": "from bench.cli import run\n"})
@@ -215,6 +232,9 @@ def test_the_checker_sees_a_violation(tmp_path: Path):
     assert room_violations(tmp_path) == ["bench.newthing is in no room of ROOMS (docs/architecture.md): add it to one"]
     _write(tmp_path, {"bench/newthing.py": "", "bench/recording.py": "from plant_emulator import model\n"})
     assert reader_violations(tmp_path) == ["bench.recording imports plant_emulator"]
+    _write(tmp_path, {"bench/recording.py": "", "bench/plan.py": "from bench import errors  # noqa: F401\n",
+                      "bench/cli/__init__.py": "from bench.cli import run  # noqa: F401\n"})
+    assert side_effect_imports(tmp_path) == ["bench.plan:1 imports for a side effect"]
     _write(tmp_path, {"bench/plan.py": "x = 1\n" * 401})
     assert long_modules(tmp_path) == {"bench.plan": 401}
 

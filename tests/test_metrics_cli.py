@@ -10,7 +10,6 @@ import json
 import numpy as np
 import pytest
 
-from bench import faults  # noqa: F401  (the faults' metrics are declared with their classes)
 from bench.cli import main
 from bench.metrics import METRICS, compute
 from controller_target.config import GAIN_PRESETS, TUNABLE
