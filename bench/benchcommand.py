@@ -2,7 +2,9 @@
 
 An external board speaks CAN, not MAVLink, so the bus is where it is armed. Each new command
 goes out REPEATS times GAP_S apart with one Sequence (a receiver acts once per Sequence, so a
-lost copy costs nothing and a re-send is never a second command).
+lost copy costs nothing and a re-send is never a second command). The bus is opened for each
+command and closed after it: a sender that never reads would otherwise hold every frame of the
+run (python-can's virtual bus queues them without bound).
 """
 
 from __future__ import annotations
@@ -26,8 +28,8 @@ class BenchCommander:
 
     def __init__(self, spec: TransportSpec, allow_lan: bool = False) -> None:
         self.codec = Codec()
-        own = frozenset({self.codec.spec(FRAME).frame_id})
-        self.bus = transport.open_node_bus(spec, own, frozenset(), allow_lan)
+        self.spec, self.allow_lan = spec, allow_lan
+        self.own = frozenset({self.codec.spec(FRAME).frame_id})
         self.sequence = random.randrange(256)  # a board that outlives a session sees a new Sequence first
         self.sent: list[tuple[str, str, int]] = []  # (command, target, sequence), one per new command
 
@@ -39,12 +41,16 @@ class BenchCommander:
             raise ValueError(f"bench command target: expected one of {sorted(TARGETS)}, got {target!r}")
         self.sequence = (self.sequence + 1) % 256
         values = {"Command": COMMANDS[command], "Target": TARGETS[target], "Sequence": self.sequence}
-        for i in range(repeats):
-            if i:
-                time.sleep(gap_s)
-            self.bus.send(self.codec.encode(FRAME, values))
+        bus = transport.open_node_bus(self.spec, self.own, frozenset(), self.allow_lan)
+        try:
+            for i in range(repeats):
+                if i:
+                    time.sleep(gap_s)
+                bus.send(self.codec.encode(FRAME, values))
+        finally:
+            bus.shutdown()
         self.sent.append((command, target, self.sequence))
         return self.sequence
 
     def close(self) -> None:
-        self.bus.shutdown()
+        """Nothing stays open between commands; kept so a session closes it like its other resources."""
