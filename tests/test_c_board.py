@@ -224,19 +224,23 @@ def test_frames_failing_e2e_or_the_dbc_range_are_not_acted_on_and_are_counted_in
 @needs_gcc
 def test_a_board_that_outlives_a_run_follows_the_next_one_from_its_sample_0(exe):
     """A new session restarts every counter (sample 0, alive counter 0): after a bus idle for over
-    SESSION_GAP_S (3 s) each sequence begins anew, instead of rejecting the new run as reordered."""
+    SESSION_GAP_S (2.5 s) each sequence begins anew, instead of rejecting the new run as reordered."""
     first = [*bench(0.0, ARM, 7), *(demand(0.05, k, 0.002) for k in range(60)),
+             rx(0.09, PLANT_STATUS, frame(PLANT_STATUS, 0, Mode=LOCKSTEP)),
              *(lvdt(0.1 + 0.001 * k, k) for k in range(60)), *bench(0.2, DISARM, 8, counter=3)]
-    second = [*bench(10.0, ARM, 200), *(demand(10.05, k, -0.002) for k in range(20)),
-              *(lvdt(10.1 + 0.001 * k, k) for k in range(5))]
-    sent, report = run_board(exe, first + second)
+    # each new bench's first Sequence the old one's last: still a new command
+    second = [*bench(10.0, ARM, 8), *(demand(10.05, k, -0.002) for k in range(20)),
+              *(lvdt(10.1 + 0.001 * k, k) for k in range(5)), *bench(10.2, DISARM, 9, counter=3)]
+    third = [*bench(20.0, ARM, 9), *(lvdt(20.1 + 0.001 * k, k) for k in range(3))]  # conform: no demand, no plant
+    sent, report = run_board(exe, first + second + third)
     cmds = commands(sent)
-    assert [c["EchoSample"] for c in cmds[60:]] == list(range(5)), [c["EchoSample"] for c in cmds]
+    assert [c["EchoSample"] for c in cmds[60:]] == [0, 1, 2, 3, 4, 0, 1, 2], [c["EchoSample"] for c in cmds]
     assert all(c["Enable"] == 1 and c["SpeedCmd"] > 0 for c in cmds[:60])
-    assert all(c["Enable"] == 1 and c["SpeedCmd"] < 0 for c in cmds[60:])  # the new run's demand, not the old
-    assert report["rejected"] == 0, report
+    assert all(c["Enable"] == 1 and c["SpeedCmd"] < 0 for c in cmds[60:65])  # the new run's demand, not the old
+    assert all(c["Enable"] == 1 and c["SpeedCmd"] == 0 for c in cmds[65:])  # no stream: it holds 0, waits for none
+    assert report["rejected"] == 0 and report["demand_late"] == 0, report
     assert {name: st["renewed"] for name, st in report["rx"].items()} == {
-        "EHA_LVDT": 1, "EHA_PositionDemand": 1, "EHA_BenchCommand": 1, "EHA_PlantStatus": 0}
+        "EHA_LVDT": 2, "EHA_PositionDemand": 1, "EHA_BenchCommand": 2, "EHA_PlantStatus": 0}
 
 
 @needs_gcc

@@ -174,6 +174,9 @@ static int on_lvdt(struct board *b, const uint8_t *data, uint8_t len, double now
         b->have_sample = false;
         b->have_answer = false;
         b->held_demand = 0.0;
+        /* what the last session's bench and plant said holds only if they still say it */
+        b->streaming = b->streaming && now - b->demand.last_time <= SESSION_GAP_S;
+        b->plant_lockstep = b->plant_lockstep && now - b->plant_status.last_time <= SESSION_GAP_S;
     }
     b->lvdt.last_alive = alive;
     b->last_lvdt_time = now;
@@ -254,6 +257,9 @@ static void on_bench_command(struct board *b, const uint8_t *data, uint8_t len, 
     }
     if (check_alive(&b->bench, data[1] & 0x0Fu, now) == V_REJECT) {
         return;
+    }
+    if (b->bench.renewed) {
+        b->bench_seen = false; /* a new bench: its first Sequence is new whatever its value */
     }
     if (b->bench_seen && m.sequence == b->bench_sequence) {
         return; /* a re-send of a command already obeyed */

@@ -46,7 +46,7 @@ struct rx_seq {
 /* No frame of an ID accepted for this long: the next one starts its sequence anew (a new session's
  * sample 0 and alive counter 0, for a board that outlives a run). Over the plant's lockstep give-up,
  * 2 s: inside a run such a gap cannot happen. */
-#define SESSION_GAP_S 3.0
+#define SESSION_GAP_S 2.5
 
 #define DEMAND_RING 64      /* demands buffered by sample: the bench streams 20 ahead */
 
