@@ -340,6 +340,14 @@ def test_a_bad_command_line_names_what_was_expected_and_what_came(exe, args, exp
     assert r.returncode == 2 and expected in r.stderr, r.stderr
 
 
+@needs_gcc
+def test_a_missing_can_interface_ends_the_board_with_1_saying_why(exe):
+    """No vcan here (or no such interface on a kernel with CAN): exit 1, the reason on stderr."""
+    r = subprocess.run([str(exe), "--iface", "nosuchcan0"], capture_output=True, text=True, timeout=30)
+    assert r.returncode == 1 and r.stdout == "", r
+    assert r.stderr.startswith("eha-controller: ") and ("PF_CAN" in r.stderr or "nosuchcan0" in r.stderr), r.stderr
+
+
 # --- the SocketCAN lane: the board on vcan0 against the plant emulator ---
 
 class BoardProcess:
