@@ -157,6 +157,12 @@ def test_isolated_refuses_outside_a_private_namespace(monkeypatch):
         transport.open_bus(TransportSpec("isolated"))
 
 
+def test_python_cans_udp_multicast_named_directly_refuses_outside_a_private_namespace(monkeypatch):
+    monkeypatch.setattr(transport.netns, "in_private_namespace", lambda: False)
+    with pytest.raises(UnsafeNetwork, match="leave the machine"):
+        transport.open_bus(transport.parse("can:udp_multicast:239.74.163.9,port=47001"))
+
+
 @pytest.mark.parametrize(("vcan", "netns_ok", "kind", "word"), [
     (True, True, "socketcan", "vcan0 exists"), (False, True, "isolated", "namespace can be made"),
     (False, False, "virtual", "no network namespace")])

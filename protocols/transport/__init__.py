@@ -228,6 +228,15 @@ class AnyInterface(Backend):
         tail = f":{spec.bitrate}" if spec.bitrate else ""
         return f"can:{spec.interface}:{spec.channel}{tail}"
 
+    def check_safe(self, spec: TransportSpec, allow_lan: bool) -> None:
+        """python-can's udp_multicast named directly sends the same multicast as `isolated`: the same guard."""
+        if spec.interface == "udp_multicast" and not allow_lan and not netns.in_private_namespace():
+            raise UnsafeNetwork(
+                f"transport {self.format(spec)}: refusing to send multicast outside a loopback-only network "
+                "namespace (it would leave the machine). Run the bench and the device in one namespace of "
+                "your own (`unshare -rn`, lo up with a 224.0.0.0/4 route), or pass --allow-lan if you really mean the LAN."
+            )
+
     def bus_kwargs(self, spec: TransportSpec) -> dict[str, object]:
         return {"interface": spec.interface, "channel": spec.channel}
 
