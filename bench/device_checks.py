@@ -132,6 +132,7 @@ class _Scan:
             self.repeats, stuck = 0, False
         jump = self.lvdt_raw is not None and (raw - self.lvdt_raw) % 65536 > 1 and (alive - (self.lvdt_alive or 0)) % 15 == 1
         counter_stuck = self.lvdt_alive is not None and alive == self.lvdt_alive
+        before = self.rel(self.k)  # a jump is named by the last sample before it
         k = self.clock.update(raw) if raw != self.lvdt_raw else self.clock.k
         self.lvdt_raw, self.lvdt_alive = raw, alive
         if self.k_first is None:
@@ -145,7 +146,7 @@ class _Scan:
         r = self.rel(k)
         for kind, hit in (("sample_stuck", stuck), ("sample_jump", jump), ("counter_stuck", counter_stuck)):
             if hit:
-                self.plant.count(kind, r)
+                self.plant.count(kind, before if kind == "sample_jump" else r)
         pos = float(v["Position"])
         if round(pos / 1e-8) == INT32_MIN or not math.isfinite(pos):
             self.plant.count("non_finite", r)
