@@ -252,10 +252,12 @@ def test_in_lockstep_an_lvdt_waits_for_its_late_demand_in_real_time_it_does_not(
     lines = [rx(0.0, PLANT_STATUS, frame(PLANT_STATUS, 0, Mode=mode)), demand(0.0, 0, 0.001), lvdt(0.001, 0),
              lvdt(0.002, 1), "TICK 0.1", demand(0.15, 1, 0.002),  # sample 1's demand, late
              lvdt(0.2, 2), "TICK 0.5", lvdt(0.7, 2, counter=3, repeat=1), "TICK 1.21"]  # sample 2's never comes
-    sent, report = run_board(exe, lines, "--armed-at-start", "--lvdt-timeout-s", "0")
+    # lockstep: a held LVDT is no LVDT timeout; real time: the timeout's own zero commands left out here
+    flags = ("--armed-at-start",) if mode == LOCKSTEP else ("--armed-at-start", "--lvdt-timeout-s", "0")
+    sent, report = run_board(exe, lines, *flags)
     out = []  # (the line after which each command came, its echo)
     for i in range(1, len(lines) + 1):
-        got, _ = run_board(exe, lines[:i], "--armed-at-start", "--lvdt-timeout-s", "0")
+        got, _ = run_board(exe, lines[:i], *flags)
         out += [(i - 1, c["EchoSample"]) for c in commands(got)[len(out):]]
     if mode == LOCKSTEP:
         assert out == [(2, 0), (5, 1), (9, 2)], out  # sample 1 at its demand, sample 2 when 1 s had passed

@@ -394,8 +394,8 @@ int board_tick(struct board *b, double now, struct board_tx *out)
     if (b->silent) {
         return n;
     }
-    if (b->cfg.lvdt_timeout_s > 0 && b->armed && b->have_sample && !b->lvdt_timed_out
-        && now - b->last_lvdt_time > b->cfg.lvdt_timeout_s) {
+    if (b->cfg.lvdt_timeout_s > 0 && b->armed && b->have_sample && !b->lvdt_timed_out && !b->pending
+        && now - b->last_lvdt_time > b->cfg.lvdt_timeout_s) { /* (a held LVDT has come: not a timeout) */
         b->lvdt_timed_out = true; /* nothing fresh to act on: tell the motor to stop, once */
         b->answer_echo = b->last_sample_raw;
         b->answer_enable = 0;
@@ -429,7 +429,7 @@ int board_tick(struct board *b, double now, struct board_tx *out)
 double board_next_deadline(const struct board *b)
 {
     double t = b->pending ? fmin(b->next_status, b->pending_until) : b->next_status;
-    if (b->cfg.lvdt_timeout_s > 0 && b->armed && b->have_sample && !b->lvdt_timed_out) {
+    if (b->cfg.lvdt_timeout_s > 0 && b->armed && b->have_sample && !b->lvdt_timed_out && !b->pending) {
         t = fmin(t, b->last_lvdt_time + b->cfg.lvdt_timeout_s);
     }
     return t;
