@@ -285,17 +285,17 @@ def test_the_board_follows_the_streamed_demand_and_holds_zero_without_one(exe, l
 @needs_gcc
 @pytest.mark.parametrize("fault", ["bad-crc", "wrong-echo", "silent-after=0.005"])
 def test_each_fault_switch_breaks_exactly_its_clause(exe, fault):
-    lines = [lvdt(0.001 * k, k, 0.001) for k in range(10)] + ["TICK 0.5"]
-    sent, report = run_board(exe, lines, "--armed-at-start", "--fault", fault, "--lvdt-timeout-s", "0")
+    lines = [lvdt(0.001 * k, k, 0.001) for k in range(10)] + ["TICK 0.5"]  # 0.5 s on: the LVDT timeout's zero command
+    sent, report = run_board(exe, lines, "--armed-at-start", "--fault", fault)
     cmds = commands(sent, check_e2e=False)
     ok = [p01.e2e_p01_check(bytearray(d), f, length=8) for f, d in sent if f == CMD.frame_id]
     if fault == "bad-crc":
-        assert len(cmds) == 10 and not any(ok)  # every command, and only the commands
+        assert len(cmds) == 11 and not any(ok)  # every command, the zero command too, and only the commands
         assert statuses(sent)
-        assert [c["EchoSample"] for c in cmds] == list(range(10))
+        assert [c["EchoSample"] for c in cmds] == [*range(10), 9]
     elif fault == "wrong-echo":
-        assert all(ok) and len(cmds) == 10
-        assert all(c["EchoSample"] != k for k, c in enumerate(cmds))
+        assert all(ok) and len(cmds) == 11
+        assert [c["EchoSample"] for c in cmds] == [(k + 0x8000) & 0xFFFF for k in (*range(10), 9)]
     else:  # 5 ms at 1 kHz: five samples answered, then nothing at all, no status either
         assert all(ok) and [c["EchoSample"] for c in cmds] == list(range(5))
         assert not statuses(sent) and report["silent"] is True and report["samples"] == 10

@@ -123,14 +123,15 @@ static int send_command(struct board *b, struct board_tx *out)
 {
     struct eha_eha_motor_speed_cmd_t m;
     eha_eha_motor_speed_cmd_init(&m);
-    m.echo_sample = b->answer_echo;
+    /* the fault switches act on every command, the LVDT timeout's zero command too */
+    m.echo_sample = b->cfg.fault == FAULT_WRONG_ECHO ? (uint16_t)(b->answer_echo + 0x8000u) : b->answer_echo;
     m.enable = b->answer_enable;
     m.speed_cmd = b->answer_speed;
     out->id = EHA_EHA_MOTOR_SPEED_CMD_FRAME_ID;
     eha_eha_motor_speed_cmd_pack(out->data, &m, sizeof out->data);
     eha_p01_protect(out->data, 8, EHA_EHA_MOTOR_SPEED_CMD_FRAME_ID, &b->cmd_counter);
     if (b->cfg.fault == FAULT_BAD_CRC) {
-        out->data[0] ^= 0xFFu; /* the fault switch: a CRC no receiver accepts */
+        out->data[0] ^= 0xFFu; /* a CRC no receiver accepts */
     }
     b->commands_sent++;
     return 1;
@@ -213,7 +214,7 @@ static int on_lvdt(struct board *b, const uint8_t *data, uint8_t len, double now
     if (b->cfg.fault == FAULT_SILENT_AFTER && b->samples > b->cfg.silent_after_s * b->cfg.rate_hz) {
         b->silent = true;
     }
-    b->answer_echo = b->cfg.fault == FAULT_WRONG_ECHO ? (uint16_t)(m.sample + 0x8000u) : m.sample;
+    b->answer_echo = m.sample;
     b->answer_enable = drive ? 1u : 0u;
     b->answer_speed = eha_eha_motor_speed_cmd_speed_cmd_encode(cmd);
     b->have_answer = true;
