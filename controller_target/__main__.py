@@ -6,14 +6,13 @@ import argparse
 import json
 import sys
 import time
-from dataclasses import dataclass
 from typing import Any
 
 from controller_target import layout
 from controller_target.errors import ControllerError
 from protocols.exits import NodeExit
 from protocols.mavlink.link import CONTROLLER_SYSID
-from protocols.nodecli import exit_on_error, leave, node_flags
+from protocols.nodecli import Launched, exit_on_error, leave, node_flags, open_bus, run_standalone
 from protocols.nodecli import parse_run as _parse_run
 
 
@@ -21,7 +20,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m controller_target", description=__doc__)
     _add_run(parser.add_subparsers(dest="command", required=True))
     args = parser.parse_args(argv)
-    return exit_on_error("controller_target", ControllerError, lambda: _run(args))
+    return exit_on_error("controller_target", ControllerError, lambda: run_standalone("controller", args, launch, serve))
 
 
 def parse_run(argv: list[str]) -> argparse.Namespace:
@@ -50,17 +49,6 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
                    "demand is awaited for its sample, so the run does not depend on wall time")
 
 
-@dataclass
-class Launched:
-    """A controller wired to its bus and ground station, not yet running."""
-
-    node: Any
-    bus: Any
-    link: Any
-    runner: Any
-    args: argparse.Namespace
-
-
 def config_from_args(args: argparse.Namespace) -> Any:
     """What the board is flashed with: --config JSON, or the law, its --preset and each --set
     (model.FIELD=V for the nominal model); the bench sets the live fields by MAVLink afterwards."""
@@ -87,7 +75,6 @@ def launch(args: argparse.Namespace, stop: Any = None, in_process: bool = False)
     from controller_target.errors import ConfigError
     from controller_target.node import ControllerNode
     from controller_target.runner import ControllerRunner, RunOptions
-    from protocols import transport
     from protocols.errors import ProtocolError
     from protocols.mavlink import ComponentLink
     from protocols.realtime import StopFlag
@@ -104,14 +91,8 @@ def launch(args: argparse.Namespace, stop: Any = None, in_process: bool = False)
         raise ConfigError(str(exc)) from exc
     node = ControllerNode(config, reference, lvdt_timeout_s=args.lvdt_timeout, schedule=schedule,
                           first_sample=args.first_sample)
-    try:
-        spec, why = transport.resolve_auto(transport.parse(args.transport))
-        if spec.in_process_only and not in_process:
-            raise ConfigError("transport virtual is in-process only; use it through hil-bench")
-        bus = transport.open_node_bus(spec, node.own_ids, node.listen_ids, args.allow_lan)
-    except ProtocolError as exc:
-        raise ControllerError(str(exc)) from exc
-    print(f"controller: transport {spec} ({why}); {config.kind} at {config.rate_hz:g} Hz", file=sys.stderr, flush=True)
+    bus, said = open_bus(node, args, ControllerError, in_process)
+    print(f"controller: {said}; {config.kind} at {config.rate_hz:g} Hz", file=sys.stderr, flush=True)
     link = None
     if args.mavlink:
         link = ComponentLink(args.mavlink, args.sysid, node.params, command_handler=node.command,
@@ -138,17 +119,6 @@ def serve(c: Launched) -> NodeExit:
     c.bus.shutdown()
     print(f"controller: stopped ({reason})", file=sys.stderr)
     return NodeExit.OK
-
-
-def _run(args: argparse.Namespace) -> int:
-    from protocols.realtime import StopFlag, try_realtime
-
-    stop = StopFlag()
-    stop.install()
-    c = launch(args, stop)
-    for line in try_realtime(args.fifo, args.mlock, args.cpus):
-        print(f"controller: {line}", file=sys.stderr)
-    return int(serve(c))
 
 
 if __name__ == "__main__":

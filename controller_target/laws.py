@@ -15,14 +15,13 @@ gains = the estimator's discrete model and steady-state Kalman gain (see estimat
 from __future__ import annotations
 
 import math
-import types
 from types import SimpleNamespace
-from typing import Any
 
 import numpy as np
 from numba import njit
 
 from controller_target.layout import KIND_NAMES, PARAM_NAMES
+from protocols.kernels import twins
 
 # the shipped laws' codes, for `step`'s dispatch (numba's cache is keyed to this file; the registry
 # is layout.py, which the bench imports without numba)
@@ -216,17 +215,7 @@ KERNELS = {"estimate": estimate, "hydraulics": hydraulics, "observe": _observe, 
            "step_pid": step_pid, "step": step}
 
 
-def _pure_python(compiled: dict[str, Any]) -> SimpleNamespace:
-    """The kernels' `.py_func`s, rebound to call each other (not the compiled ones): the reference path."""
-    scope = dict(globals())
-    funcs = {fn.py_func.__name__: types.FunctionType(fn.py_func.__code__, scope, fn.py_func.__name__)
-             for fn in compiled.values()}
-    scope.update(funcs)
-    return SimpleNamespace(**{name: funcs[fn.py_func.__name__] for name, fn in compiled.items()})
-
-
-PY = _pure_python(KERNELS)
-_COMPILED = SimpleNamespace(**KERNELS)
+PY, _COMPILED = twins(KERNELS, globals())
 
 
 def jit_kernels() -> SimpleNamespace:

@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -13,7 +12,7 @@ from plant_emulator.errors import PlantError
 from protocols.e2e import MAX_REPEATS
 from protocols.exits import NodeExit
 from protocols.mavlink.link import PLANT_SYSID
-from protocols.nodecli import exit_on_error, leave, node_flags
+from protocols.nodecli import Launched, exit_on_error, leave, node_flags, open_bus, run_standalone
 from protocols.nodecli import parse_run as _parse_run
 
 
@@ -109,7 +108,7 @@ def _command(args: argparse.Namespace) -> int:
         n = replay(args.input, args.output, args.preset, args.step)
         print(f"replayed {n} rows -> {args.output}")
         return 0
-    return _run(args)
+    return run_standalone("plant", args, launch, serve)
 
 
 def parse_run(argv: list[str]) -> argparse.Namespace:
@@ -118,23 +117,11 @@ def parse_run(argv: list[str]) -> argparse.Namespace:
     return _parse_run("python -m plant_emulator", _add_run, argv)
 
 
-@dataclass
-class Launched:
-    """A plant wired to its bus and ground station, not yet running."""
-
-    node: Any
-    bus: Any
-    link: Any
-    runner: Any
-    args: argparse.Namespace
-
-
 def launch(args: argparse.Namespace, stop: Any = None, in_process: bool = False) -> Launched:
     """Build the node, open its bus, start its MAVLink link. `in_process`: a thread of the bench."""
     from plant_emulator.node import PlantNode, PlantRates, WatchdogConfig
     from plant_emulator.params import load_preset
     from plant_emulator.runner import PlantRunner, RunOptions
-    from protocols import transport
     from protocols.assignments import parse_numbers
     from protocols.errors import ProtocolError
     from protocols.mavlink import ComponentLink, ParamTable
@@ -153,14 +140,8 @@ def launch(args: argparse.Namespace, stop: Any = None, in_process: bool = False)
         raise PlantError(str(exc)) from exc
     node = PlantNode(params, rates, seed=args.seed, watchdog=WatchdogConfig(args.watchdog, args.watchdog_recovery),
                      schedule=schedule, first_sample=args.first_sample)
-    try:
-        spec, why = transport.resolve_auto(transport.parse(args.transport))
-        if spec.in_process_only and not in_process:
-            raise PlantError("transport virtual is in-process only; use it through hil-bench")
-        bus = transport.open_node_bus(spec, node.own_ids, node.listen_ids, args.allow_lan)
-    except ProtocolError as exc:
-        raise PlantError(str(exc)) from exc
-    print(f"plant: transport {spec} ({why}); preset {args.preset}; mode {args.mode}", file=sys.stderr, flush=True)
+    bus, said = open_bus(node, args, PlantError, in_process)
+    print(f"plant: {said}; preset {args.preset}; mode {args.mode}", file=sys.stderr, flush=True)
     link = None
     if args.mavlink:
         table = ParamTable()
@@ -188,17 +169,6 @@ def serve(p: Launched) -> NodeExit:
     p.bus.shutdown()
     print(f"plant: stopped ({reason}); {json.dumps(p.node.counters()['commands'])}", file=sys.stderr)
     return NodeExit.PEER_SILENT if runner.peer_silent else NodeExit.OK
-
-
-def _run(args: argparse.Namespace) -> int:
-    from protocols.realtime import StopFlag, try_realtime
-
-    stop = StopFlag()
-    stop.install()
-    p = launch(args, stop)
-    for line in try_realtime(args.fifo, args.mlock, args.cpus):
-        print(f"plant: {line}", file=sys.stderr)
-    return int(serve(p))
 
 
 if __name__ == "__main__":

@@ -13,12 +13,12 @@ rounding (tests check 1e-9 relative).
 from __future__ import annotations
 
 import math
-import types
 from types import SimpleNamespace
-from typing import Any
 
 import numpy as np
 from numba import njit
+
+from protocols.kernels import twins
 
 N_STATE = 6
 X, V, PA, PB, Z, W = range(N_STATE)
@@ -158,16 +158,7 @@ KERNELS = {"friction": _friction, "motor_speed": _motor_speed, "derivatives": _d
            "rk4_substeps": _rk4_substeps}
 
 
-def _pure_python(compiled: dict[str, Any]) -> SimpleNamespace:
-    """The kernels' `.py_func`s, rebound to call each other (not the compiled ones): the reference path."""
-    scope = dict(globals())
-    funcs = {fn.py_func.__name__: types.FunctionType(fn.py_func.__code__, scope, fn.py_func.__name__) for fn in compiled.values()}
-    scope.update(funcs)
-    return SimpleNamespace(**{name: funcs[fn.py_func.__name__] for name, fn in compiled.items()})
-
-
-PY = _pure_python(KERNELS)
-_COMPILED = SimpleNamespace(**KERNELS)
+PY, _COMPILED = twins(KERNELS, globals())
 
 
 def jit_kernels() -> SimpleNamespace:

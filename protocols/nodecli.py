@@ -8,7 +8,9 @@ import argparse
 import os
 import sys
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from protocols.exits import NodeExit
 from protocols.realtime import SPIN_MIN_CPUS, SPIN_US
@@ -49,6 +51,47 @@ def parse_run(prog: str, add_run: Callable[[argparse._SubParsersAction], None], 
     parser = argparse.ArgumentParser(prog=prog)
     add_run(parser.add_subparsers(dest="command", required=True))
     return parser.parse_args(["run", *argv])
+
+
+@dataclass
+class Launched:
+    """A node wired to its bus and ground station, not yet running (what a node's `launch` returns)."""
+
+    node: Any
+    bus: Any
+    link: Any
+    runner: Any
+    args: argparse.Namespace
+
+
+def open_bus(node: Any, args: argparse.Namespace, error: type[Exception], in_process: bool) -> tuple[Any, str]:
+    """The node's bus from --transport (auto resolved), filtered to the IDs the node sends and hears,
+    and the line that says which; a transport that cannot be opened is `error` with the reason."""
+    from protocols import transport
+    from protocols.errors import ProtocolError
+
+    try:
+        spec, why = transport.resolve_auto(transport.parse(args.transport))
+        if spec.in_process_only and not in_process:
+            raise error("transport virtual is in-process only; use it through hil-bench")
+        bus = transport.open_node_bus(spec, node.own_ids, node.listen_ids, args.allow_lan)
+    except ProtocolError as exc:
+        raise error(str(exc)) from exc
+    return bus, f"transport {spec} ({why})"
+
+
+def run_standalone(name: str, args: argparse.Namespace, launch: Callable[..., Launched],
+                   serve: Callable[[Launched], int]) -> int:
+    """`python -m NODE run`: stop on SIGINT/SIGTERM, launch, take the real-time settings asked for
+    (each line said on stderr), serve until stopped."""
+    from protocols.realtime import StopFlag, try_realtime
+
+    stop = StopFlag()
+    stop.install()
+    launched = launch(args, stop)
+    for line in try_realtime(args.fifo, args.mlock, args.cpus):
+        print(f"{name}: {line}", file=sys.stderr)
+    return int(serve(launched))
 
 
 def exit_on_error(name: str, error: type[Exception], body: Callable[[], int]) -> int:
