@@ -39,14 +39,13 @@ class RunOptions:
 
 class ControllerRunner(NodeRunner):
     name = "controller"
-    ring_name = "controller"
     columns = TELEMETRY_COLUMNS
+    node: ControllerNode
+    opt: RunOptions
 
     def __init__(self, node: ControllerNode, bus: NodeBus, options: RunOptions, link: ComponentLink | None = None,
                  stop: StopFlag | None = None) -> None:
         super().__init__(node, bus, options, link, stop)
-        self.node: ControllerNode = node
-        self.opt: RunOptions = options
         self._t_first: float | None = None
         self._k_first = 0
         self._next_status = 0.0

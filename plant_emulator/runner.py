@@ -42,14 +42,13 @@ class RunOptions:
 
 class PlantRunner(NodeRunner):
     name = "plant"
-    ring_name = "plant"
     columns = TELEMETRY_COLUMNS
+    node: PlantNode
+    opt: RunOptions
 
     def __init__(self, node: PlantNode, bus: NodeBus, options: RunOptions, link: ComponentLink | None = None,
                  stop: StopFlag | None = None) -> None:
         super().__init__(node, bus, options, link, stop)
-        self.node: PlantNode = node
-        self.opt: RunOptions = options
         self.period = 1.0 / node.rates.io_hz
         self._publish_time = np.zeros(1024)
         self.lateness: list[float] = []

@@ -30,8 +30,7 @@ LOOP_FLUSH_ROWS = 20  # telemetry rows the loop sends itself, after its frame: f
 
 
 class NodeRunner(ABC):
-    name: ClassVar[str]  # "plant" or "controller": in status texts
-    ring_name: ClassVar[str]  # the telemetry stream's name on the MAVLink plane
+    name: ClassVar[str]  # "plant" or "controller": in status texts, and its telemetry stream's name on MAVLink
     columns: ClassVar[tuple[str, ...]]
 
     def __init__(self, node: Any, bus: NodeBus, options: Any, link: ComponentLink | None = None,
@@ -41,7 +40,7 @@ class NodeRunner(ABC):
         self.opt = options
         self.link = link
         self.stop = stop if stop is not None else StopFlag()  # an unset StopFlag is falsy: never `stop or ...`
-        self.ring: TelemetryRing | None = link.ring(self.ring_name, len(self.columns)) if link else None
+        self.ring: TelemetryRing | None = link.ring(self.name, len(self.columns)) if link else None
         self.exit_reason = ""
         self.peer_silent = False  # the peer answered nothing through every lockstep re-send (exit PEER_SILENT)
         self.usage = LoopUsage()

@@ -8,6 +8,9 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Any
 
 import numpy as np
 import pytest
@@ -44,6 +47,16 @@ def _node() -> ControllerNode:
     return ControllerNode(from_dict({"kind": "rbsc", "preset": "tuned"}), {"kind": "seed"})
 
 
+@contextmanager
+def _closing(gcs: Any, link: ComponentLink) -> Iterator[None]:
+    """Stop the link and close the ground station however the test ends."""
+    try:
+        yield
+    finally:
+        link.stop()
+        gcs.close()
+
+
 def _pair(node: ControllerNode, **gcs_kw: object) -> tuple[GroundStation, ComponentLink]:
     port = free_udp_port()
     gcs = GroundStation(port, {CONTROLLER_SYSID}, **gcs_kw)
@@ -74,7 +87,7 @@ def test_telemetry_batches_carry_exact_uint64_samples_and_pymavlink_keeps_one_me
         r[1:] = np.arange(13) + 0.5 * i
         ring.commit()
     link.start()
-    try:
+    with _closing(gcs, link):
         assert gcs.wait_for(lambda: sum(len(r) for _, _, r in got) >= 10, 5.0)
         rows = np.concatenate([r for _, _, r in got])
         assert [int(k) for k in rows[:, 0]] == [k0 + i for i in range(10)]
@@ -82,9 +95,6 @@ def test_telemetry_batches_carry_exact_uint64_samples_and_pymavlink_keeps_one_me
         assert [seq for _, seq, _ in got] == [0, 1, 2] and {name for name, _, _ in got} == {"controller"}
         kept = [k for k in gcs.conn.messages if k.startswith("EHA_TELEMETRY")]
         assert kept == ["EHA_TELEMETRY"]  # no instance field: one entry, not one per batch
-    finally:
-        link.stop()
-        gcs.close()
 
 
 def test_heartbeat_follows_the_safety_state():
@@ -121,7 +131,7 @@ def test_a_common_xml_ground_station_sees_heartbeat_params_commands_and_statuste
     ring.commit()
     link.start()
     seen: dict[str, list[object]] = {}
-    try:
+    with _closing(gcs, link):
         deadline = time.monotonic() + 10
         asked = False
         while time.monotonic() < deadline and not {"HEARTBEAT", "PARAM_VALUE", "COMMAND_ACK", "STATUSTEXT"} <= set(seen):
@@ -144,9 +154,6 @@ def test_a_common_xml_ground_station_sees_heartbeat_params_commands_and_statuste
                 break
         else:
             pytest.fail("no HEARTBEAT with MAV_MODE_FLAG_SAFETY_ARMED after the arm command")
-    finally:
-        link.stop()
-        gcs.close()
 
 
 def test_enum_parameters_are_int32_and_refuse_fractions():
@@ -157,13 +164,10 @@ def test_enum_parameters_are_int32_and_refuse_fractions():
     assert t.type_of("CTRL_KR") == REAL32
     assert "whole number" in (t.set("CTRL_KIND", 1.5) or "")
     gcs, link = _pair(node)
-    try:
+    with _closing(gcs, link):
         assert gcs.set_param(CONTROLLER_SYSID, "CTRL_KIND", 1) == 1.0
         assert node.config.kind == "absc"
         assert gcs.components[CONTROLLER_SYSID].param_types["CTRL_KIND"] == INT32
-    finally:
-        link.stop()
-        gcs.close()
 
 
 def test_fetch_re_requests_the_indices_a_lossy_list_dropped():
@@ -179,37 +183,28 @@ def test_fetch_re_requests_the_indices_a_lossy_list_dropped():
         sent(name, index)
 
     link._param_value = lossy
-    try:
+    with _closing(gcs, link):
         listed = gcs.fetch_params(CONTROLLER_SYSID)
         assert dropped and set(listed) == set(node.params.names())
         assert listed["CTRL_KIND"] == 2.0
-    finally:
-        link.stop()
-        gcs.close()
 
 
 def test_fetch_raises_when_the_table_never_completes():
     node = _node()
     gcs, link = _pair(node)
     link._param_value = lambda name, index=None: None  # answers nothing
-    try:
+    with _closing(gcs, link):
         with pytest.raises(MavlinkError, match="params of system"):
             gcs.fetch_params(CONTROLLER_SYSID, timeout=0.8)
-    finally:
-        link.stop()
-        gcs.close()
 
 
 def test_the_control_plane_is_kept_as_a_tlog_that_mavutil_reads_back(tmp_path):
     path = tmp_path / "mavlink.tlog"
     node = _node()
     gcs, link = _pair(node, tlog=path)
-    try:
+    with _closing(gcs, link):
         gcs.set_param(CONTROLLER_SYSID, "CTRL_KR", 31.0)
         assert gcs.command(CONTROLLER_SYSID, "arm", 1.0)
-    finally:
-        link.stop()
-        gcs.close()
     log = mavutil().mavlink_connection(str(path))
     types, stamps = [], []
     while (msg := log.recv_match()) is not None:

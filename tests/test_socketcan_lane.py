@@ -15,6 +15,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import can
 import pytest
@@ -123,17 +124,24 @@ def _inject_error_frames(channel: str, stop: threading.Event, sent: list[int], c
         sent[0] += 1
 
 
-def test_realtime_10hz_with_error_frames_injected(runs_dir):
-    """The real-time runner and watchdog on SocketCAN at a rate the guest holds; error frames on the
-    bus throughout are counted by every node and never stop a loop."""
+def _session_with_error_frames(plan: str, runs_dir: Path, channel: str,
+                               can_id: str = "20000004") -> tuple[Any, int]:
+    """A session of `plan` with error frames sent on `channel` throughout: its record and the frames sent."""
     stop, sent = threading.Event(), [0]
-    inj = threading.Thread(target=_inject_error_frames, args=("vcan0", stop, sent), daemon=True)
+    inj = threading.Thread(target=_inject_error_frames, args=(channel, stop, sent, can_id), daemon=True)
     inj.start()
     try:
-        rec = Session(plan_mod.load("guest-realtime-10hz"), runs_dir, progress=False).run()
+        rec = Session(plan_mod.load(plan), runs_dir, progress=False).run()
     finally:
         stop.set()
         inj.join(30)
+    return rec, sent[0]
+
+
+def test_realtime_10hz_with_error_frames_injected(runs_dir):
+    """The real-time runner and watchdog on SocketCAN at a rate the guest holds; error frames on the
+    bus throughout are counted by every node and never stop a loop."""
+    rec, sent = _session_with_error_frames("guest-realtime-10hz", runs_dir, "vcan0")
     assert rec.transport == "socketcan:vcan0"
     # a function check, not a timing one: beside the suite in CI the emulated plant stalled over
     # 27% of the samples once (max_fraction 25%), and the bench rightly said INVALID, naming its own
@@ -141,7 +149,7 @@ def test_realtime_10hz_with_error_frames_injected(runs_dir):
     bench_only = rec.verdict == "INVALID" and rec.error.startswith("bench faults covered")
     assert rec.verdict == "PASS" or bench_only, (rec.error, rec.judgements)
     assert rec.judgements and all(j["outcome"] == "PASS" for j in rec.judgements), rec.judgements
-    assert sent[0] > 0
+    assert sent > 0
     for node in ("plant", "controller"):
         rep = rec.processes[node]["report"]
         assert rep["rx_bus"]["error_frames"] > 0, (node, rep["rx_bus"])
@@ -156,15 +164,8 @@ def test_realtime_10hz_with_error_frames_injected(runs_dir):
 def test_bus_fault_plan_through_the_gateway_on_vcan0_vcan1(runs_dir):
     """With error frames on the controller's bus whose class bits read as a motor command's ID
     (CAN_ERR_RESTARTED, 0x100): the controller counts them, the gateway never forwards them."""
-    stop, sent = threading.Event(), [0]
-    inj = threading.Thread(target=_inject_error_frames, args=("vcan1", stop, sent, "20000100"), daemon=True)
-    inj.start()
-    try:
-        rec = Session(plan_mod.load("guest-fault-bus"), runs_dir, progress=False).run()
-    finally:
-        stop.set()
-        inj.join(30)
-    assert sent[0] > 0
+    rec, sent = _session_with_error_frames("guest-fault-bus", runs_dir, "vcan1", "20000100")
+    assert sent > 0
     assert rec.processes["controller"]["report"]["rx_bus"]["error_frames"] > 0
     assert rec.processes["plant"]["report"]["rx_bus"]["error_frames"] == 0
     assert rec.transport == "socketcan:vcan0"

@@ -123,16 +123,23 @@ class Backend(ABC):
         return can.Bus(**bus_kwargs(spec))
 
 
-class SocketCan(Backend):
-    kind = "socketcan"
+class ChannelBackend(Backend):
+    """A backend named `kind[:CHANNEL]`, the channel `default_channel` when not given."""
+
+    default_channel: ClassVar[str]
 
     def parse(self, parts: list[str], text: str) -> TransportSpec:
         if len(parts) > 2:
-            raise TransportConfigError(f"transport: expected socketcan[:CHANNEL], got {text!r}")
-        return TransportSpec("socketcan", channel=parts[1] if len(parts) == 2 and parts[1] else "vcan0")
+            raise TransportConfigError(f"transport: expected {self.kind}[:CHANNEL], got {text!r}")
+        return TransportSpec(self.kind, channel=parts[1] if len(parts) == 2 and parts[1] else self.default_channel)
 
     def format(self, spec: TransportSpec) -> str:
-        return f"socketcan:{spec.channel}"
+        return f"{self.kind}:{spec.channel}"
+
+
+class SocketCan(ChannelBackend):
+    kind = "socketcan"
+    default_channel = "vcan0"
 
     def unavailable_reason(self, spec: TransportSpec) -> str | None:
         if not os.path.exists(f"/sys/class/net/{spec.channel}") and spec.channel not in netns.interfaces():
@@ -191,16 +198,9 @@ class Isolated(Backend):
         return {"interface": "udp_multicast", "channel": spec.group, "port": spec.port, "hop_limit": 1}
 
 
-class Virtual(Backend):
+class Virtual(ChannelBackend):
     kind = "virtual"
-
-    def parse(self, parts: list[str], text: str) -> TransportSpec:
-        if len(parts) > 2:
-            raise TransportConfigError(f"transport: expected virtual[:CHANNEL], got {text!r}")
-        return TransportSpec("virtual", channel=parts[1] if len(parts) == 2 and parts[1] else "eha")
-
-    def format(self, spec: TransportSpec) -> str:
-        return f"virtual:{spec.channel}"
+    default_channel = "eha"
 
     def bus_kwargs(self, spec: TransportSpec) -> dict[str, object]:
         return {"interface": "virtual", "channel": spec.channel, "receive_own_messages": False}
