@@ -35,6 +35,12 @@ class Reference(ABC):
         """Rows [x_d, x_d', x_d'', x_d'''] at the (increasing, contiguous) times t."""
 
 
+def _sinusoid(t: np.ndarray, a: float, w: float) -> np.ndarray:
+    """x = a sin(w t) and its first three derivatives, a row per time."""
+    s, c = np.sin(w * t), np.cos(w * t)
+    return np.column_stack([a * s, a * w * c, -a * w * w * s, -a * w**3 * c])
+
+
 @dataclass
 class Seed(Reference):
     """Eq. (44): x_d = sin(0.25 pi t) + sin(0.05 pi t) cm."""
@@ -43,14 +49,7 @@ class Seed(Reference):
     amplitude_m: float = 0.01
 
     def block(self, t: np.ndarray) -> np.ndarray:
-        out = np.zeros((t.size, 4))
-        for w in (0.25 * math.pi, 0.05 * math.pi):
-            s, c = np.sin(w * t), np.cos(w * t)
-            out[:, 0] += self.amplitude_m * s
-            out[:, 1] += self.amplitude_m * w * c
-            out[:, 2] -= self.amplitude_m * w * w * s
-            out[:, 3] -= self.amplitude_m * w**3 * c
-        return out
+        return _sinusoid(t, self.amplitude_m, 0.25 * math.pi) + _sinusoid(t, self.amplitude_m, 0.05 * math.pi)
 
 
 @dataclass
@@ -61,10 +60,9 @@ class Sine(Reference):
     offset_m: float = 0.0
 
     def block(self, t: np.ndarray) -> np.ndarray:
-        w = 2 * math.pi * self.frequency_hz
-        s, c = np.sin(w * t), np.cos(w * t)
-        a = self.amplitude_m
-        return np.column_stack([self.offset_m + a * s, a * w * c, -a * w * w * s, -a * w**3 * c])
+        out = _sinusoid(t, self.amplitude_m, 2 * math.pi * self.frequency_hz)
+        out[:, 0] += self.offset_m
+        return out
 
 
 @dataclass
