@@ -14,6 +14,7 @@ from controller_target.config import from_dict
 from controller_target.node import R_DISARMED, R_ESTOP, ControllerNode
 from protocols.codec import Codec
 from tests.conftest import needs_isolated
+from tests.test_controller_node import _status, _step
 
 
 def _node() -> ControllerNode:
@@ -32,15 +33,9 @@ def _feed(node: ControllerNode, msg: can.Message) -> None:
 
 
 def _answer(node: ControllerNode, codec: Codec, sample: int) -> dict[str, float]:
-    got = node.receiver.receive(codec.encode("EHA_LVDT", {"SensorOK": 1, "Sample": sample, "Position": -0.002}))
-    assert got is not None
-    out = node.on_lvdt(got[1], 0.001 * sample)
-    return Codec().decode_raw(out.arbitration_id, out.data)
-
-
-def _status(node: ControllerNode) -> dict[str, float]:
-    msg = node.status_frame()
-    return Codec().decode_raw(msg.arbitration_id, msg.data)
+    cmd = _step(node, codec.encode("EHA_LVDT", {"SensorOK": 1, "Sample": sample, "Position": -0.002}), 0.001 * sample)
+    assert cmd is not None
+    return cmd
 
 
 def test_an_unarmed_controller_answers_with_enable_0_and_the_bus_arms_and_disarms_it():
