@@ -11,7 +11,7 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from bench.metrics import not_measured_reason
+from bench.metrics import METRICS, not_measured_reason
 from bench.outcomes import CriterionOutcome
 
 
@@ -67,3 +67,22 @@ class Judgement:
 
 def judge_all(criteria: tuple[Criterion, ...], metrics: dict[str, Any], mode: str = "lockstep") -> list[Judgement]:
     return [c.judge(metrics, mode) for c in criteria]
+
+
+def units_of(j: dict[str, Any]) -> str:
+    """A recorded judgement's units: its criterion's, else its metric's declared unit."""
+    if j.get("units"):
+        return str(j["units"])
+    m = METRICS.get(str(j.get("metric")))
+    return m.units if m is not None else ""
+
+
+def describe(j: dict[str, Any]) -> str:
+    """One line for a recorded judgement (summary.json's criteria): value, limits and units, and why
+    it was not measured; what pytest, junit.xml and `hil-bench show` print."""
+    units = f" {units_of(j)}" if units_of(j) else ""
+    limits = " and ".join(p for p in (f">= {j['min']:g}{units}" if j.get("min") is not None else "",
+                                      f"<= {j['max']:g}{units}" if j.get("max") is not None else "") if p) or "no limits"
+    value = "not measured" if j.get("value") is None else f"{j['value']:.6g}{units}"
+    reason = f" ({j['reason']})" if j.get("reason") else ""
+    return f"{j.get('metric')} = {value}, limits {limits}{reason}"

@@ -28,6 +28,7 @@ from typing import Any
 
 import pytest
 
+from bench.criteria import describe
 from bench.outcomes import CriterionOutcome, RunOutcome, junit_kind
 
 NEVER_COLLECTED = {"pyproject.toml"}
@@ -123,25 +124,6 @@ def criterion_outcome(c: dict[str, Any]) -> str:
         return CriterionOutcome(str(c.get("outcome"))).value
     except ValueError:
         return RunOutcome.INVALID.value
-
-
-def _units(c: dict[str, Any]) -> str:
-    """The criterion's units, else its metric's declared unit."""
-    if c.get("units"):
-        return str(c["units"])
-    from bench.metrics import METRICS
-
-    m = METRICS.get(str(c.get("metric")))
-    return m.units if m is not None else ""
-
-
-def describe(c: dict[str, Any]) -> str:
-    units = f" {_units(c)}" if _units(c) else ""
-    limits = " and ".join(p for p in (f">= {c['min']:g}{units}" if c.get("min") is not None else "",
-                                      f"<= {c['max']:g}{units}" if c.get("max") is not None else "") if p) or "no limits"
-    value = "not measured" if c.get("value") is None else f"{c['value']:.6g}{units}"
-    reason = f" ({c['reason']})" if c.get("reason") else ""
-    return f"{c.get('metric')} = {value}, limits {limits}{reason}"
 
 
 def run_plan(plan: str | Path, runs_dir: Path, transport: str | None = None, duration: float | None = None,

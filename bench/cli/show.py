@@ -56,7 +56,8 @@ def print_summary(run_dir: Path) -> None:
     if bf and bf["windows"]:  # never excluded silently
         print(f"  bench faults: {len(bf['windows'])} windows, {bf['excluded_samples']} of {bf['samples']} samples "
               f"({100 * bf['fraction']:.2f}%, at most {100 * bf['max_fraction']:g}%) left out of *_outside_bench_faults")
-    print(f"  verdict: {s['verdict']}   files in {run_dir}")
+    cause = f"   ({s['error']})" if s.get("error") and s["verdict"] in ("FAIL", "INVALID") else ""
+    print(f"  verdict: {s['verdict']}{cause}   files in {run_dir}")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -7,6 +7,7 @@ import json
 from collections.abc import Callable
 from xml.sax.saxutils import quoteattr
 
+from bench.criteria import describe
 from bench.outcomes import CriterionOutcome, RunOutcome, junit_kind
 from bench.report.run import write_report
 from bench.session.record import RunRecord, atomic_write
@@ -48,7 +49,7 @@ def write_junit(rec: RunRecord) -> None:
         if outcome is CriterionOutcome.NOT_MEASURED:
             msg = f"{j['metric']} not measured: {j['reason']}"
         else:
-            msg = f"{j['metric']} = {j['value']}, limits min={j['min']} max={j['max']}"
+            msg = describe(j)
         out = f"MARGINAL: {j['value']}" if outcome is CriterionOutcome.MARGINAL else ""
         if kind:
             counts[kind] += 1
