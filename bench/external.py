@@ -22,7 +22,7 @@ from bench import telemetry_tables as tt
 from bench.errors import BenchError
 from bench.plan import Plan
 from bench.recording import can_log_formats
-from controller_target.references import make_reference
+from controller_target.references import Streamed, make_reference
 from protocols.codec import Codec, Receiver
 from protocols.e2e import SampleClock
 from protocols.telemetry import CONTROLLER_COLUMNS as CTRL_COLUMNS
@@ -84,6 +84,9 @@ class _ReferenceCursor:
     def __init__(self, plan: Plan, k0: int) -> None:
         self.ref, self.k0, self.next = make_reference(plan.reference), k0, 0
         self.period = 1.0 / plan.plant.io_hz
+        if isinstance(self.ref, Streamed):  # the demand the bench streamed, through the plan's prefilter
+            demand = make_reference(plan.demand)
+            self.ref.raw = lambda t: demand.block(t)[:, 0]  # type: ignore[method-assign]
 
     def at(self, ks: np.ndarray) -> np.ndarray:
         """x_d at the increasing samples ks (none before the last call's)."""

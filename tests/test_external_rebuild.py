@@ -116,3 +116,29 @@ def test_a_rigs_tables_are_kept_to_the_planned_window(tmp_path, small_chunks):
     window = (FIRST + 300, FIRST + 300 + 2000)
     np.testing.assert_array_equal(tables.load("plant"), whole[(whole[:, 0] >= window[0]) & (whole[:, 0] < window[1])])
     np.testing.assert_array_equal(tables.load("controller"), ctrl[ctrl[:, 0] < window[1]])
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(180)
+def test_a_streamed_reference_is_rebuilt_as_the_projects_controller_followed_it(runs_dir):
+    """An external controller's x_ref for reference.kind = "stream" is the demand the bench streamed
+    through the plan's prefilter (it was all zeros): rebuilt from the bus log of a run of the
+    project's own controller, it matches what that controller reported it tracked."""
+    from bench.session import Session
+
+    d = plan_mod.load("streamed-square").to_dict()
+    d.pop("resolved")
+    d.update({"duration_s": 2.0, "transient_s": 0.5, "criteria": [],
+              "demand": {**d["demand"], "period_s": 1.0}})  # two edges inside the run
+    plan = plan_mod.from_dict(d)
+    rec = Session(plan, runs_dir, progress=False).run()
+    assert rec.error == "", rec.error
+    own = tt.Tables(rec.run_dir, tt.FILES).read("controller", 0, 1 << 30)
+    external.rebuild(rec.run_dir, plan, "controller")
+    rebuilt = tt.Tables(rec.run_dir, tt.FILES).read("controller", 0, 1 << 30)
+    c = CONTROLLER_COLUMNS.index("x_ref")
+    k = CONTROLLER_COLUMNS.index("k")
+    common, i, j = np.intersect1d(own[:, k], rebuilt[:, k], return_indices=True)
+    assert common.size > 1500
+    assert np.ptp(own[i, c]) > 0.015  # the square's edges are in the run
+    np.testing.assert_allclose(rebuilt[j, c], own[i, c], atol=1e-6)
