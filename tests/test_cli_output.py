@@ -29,3 +29,11 @@ def test_a_report_says_what_its_margins_and_lockstep_timing_plots_mean():
     timing = figure_img(fig, "Timing")
     assert "<figcaption>" in timing and "In lockstep there is no clock to be late against" in timing
     assert "<figcaption>" not in figure_img(plots._plt().figure(), "Tracking")
+
+
+def test_the_progress_bar_shows_the_runs_own_time_beside_the_wall_time(capsys):
+    from bench.session.monitor import _progress
+
+    _progress(6300, 6300, 1.6, 1e-3, end=True)  # a 6.3 s lockstep run that took 1.6 s of wall time
+    err = capsys.readouterr().err
+    assert "t =    6.3 of 6.3 s" in err and "(1.6 s wall)" in err

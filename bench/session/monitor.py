@@ -80,6 +80,7 @@ class Monitor:
     def run(self, n_total: int) -> Ending | None:
         plan, ch = self.plan, self.children
         limit = wall_limit(plan)
+        period = 1.0 / plan.plant.io_hz
         t0 = time.monotonic()
         last_draw = next_rss = 0.0
         done_k = 0
@@ -101,7 +102,7 @@ class Monitor:
                 done_k = int(progress_rows[-1, 0]) - k_first
             now = time.monotonic()
             if self.progress and now - last_draw > (0.5 if sys.stderr.isatty() else 10.0):
-                _progress(done_k, n_total, now - t0)
+                _progress(done_k, n_total, now - t0, period)
                 last_draw = now
             while kills and done_k >= kills[0].sample:
                 ev = kills.pop(0)
@@ -112,7 +113,7 @@ class Monitor:
             if plan.external == "plant":  # the real rig never ends: the controller's samples tell the duration
                 if done_k + 1 >= n_total:  # samples k_first .. k_first + n_total - 1: the run's all
                     if self.progress:
-                        _progress(n_total, n_total, now - t0, end=True)
+                        _progress(n_total, n_total, now - t0, period, end=True)
                     return None
                 if now - t_moved > STALL_S:  # the rig stopped (or never came): the verdict reads the bus for why
                     return Ending.stalled(f"external plant: no new sample for {STALL_S:g} s " + (
@@ -135,7 +136,7 @@ class Monitor:
 
         c = self.children["plant"]
         if self.progress:
-            _progress(n_total if not c.exit_code else done_k, n_total, elapsed, end=True)
+            _progress(n_total if not c.exit_code else done_k, n_total, elapsed, 1.0 / self.plan.plant.io_hz, end=True)
         planned_end = c.exit_code == NodeExit.PEER_SILENT and may_end_early(self.plan)
         if c.exit_code not in (None, 0) and "plant" not in self.children.planned_kills and not planned_end:
             if c.exit_code == NodeExit.PEER_SILENT:  # lockstep: the device under test stopped answering
@@ -154,12 +155,13 @@ def _rss_kib(pid: int) -> int | None:
     return None
 
 
-def _progress(k: int, n: int, elapsed: float, end: bool = False) -> None:
+def _progress(k: int, n: int, elapsed: float, period: float, end: bool = False) -> None:
+    """The run's own time (its samples') beside the wall time: lockstep runs at its own speed."""
     frac = min(1.0, k / n) if n else 1.0
     bar = "#" * int(30 * frac)
     tty = sys.stderr.isatty()  # a log file gets a line every 10 s instead of carriage returns
-    sys.stderr.write(("\r" if tty else "") + f"  [{bar:<30}] {100 * frac:5.1f}%  sample {k}/{n}  {elapsed:6.1f} s"
-                     + ("\n" if end or not tty else ""))
+    sys.stderr.write(("\r" if tty else "") + f"  [{bar:<30}] {100 * frac:5.1f}%  t = {k * period:6.1f} of "
+                     f"{n * period:g} s  ({elapsed:.1f} s wall)" + ("\n" if end or not tty else ""))
     sys.stderr.flush()
 
 
