@@ -265,6 +265,19 @@ def _external_plan(side: str, transport: str) -> plan_mod.Plan:
     return plan_mod.from_dict(d)
 
 
+def _wait_until_on_the_bus(device: subprocess.Popen, within_s: float = 90.0) -> None:
+    """Until the node says which transport it opened (its stderr then drained in the background)."""
+    import threading
+
+    deadline = time.monotonic() + within_s
+    assert device.stderr is not None
+    for line in device.stderr:
+        if "transport" in line:
+            break
+        assert time.monotonic() < deadline and device.poll() is None, f"the device never opened its bus: {line}"
+    threading.Thread(target=device.stderr.read, daemon=True).start()
+
+
 @needs_isolated
 @pytest.mark.isolated
 @pytest.mark.parametrize("side", ["controller", "plant"])
@@ -281,8 +294,9 @@ def test_external_device_on_one_side_is_recorded_and_judged_from_the_bus(runs_di
         argv = ["plant_emulator", "run", "--preset", "realistic", "--mode", "realtime", "--rate", hz,
                 "--substeps", str(EXTERNAL_SUBSTEPS), "--speed-hz", hz, "--pressure-hz", hz]
     device = subprocess.Popen([sys.executable, "-m", *argv, "--transport", transport], cwd=ROOT,
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
+        _wait_until_on_the_bus(device)  # the contract: a device is up before the bench starts the run
         time.sleep(4.0 if side == "plant" else 0.0)  # a rig is already running when the bench connects
         rec = Session(_external_plan(side, transport), runs_dir, progress=False).run()
     finally:
