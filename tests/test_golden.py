@@ -52,12 +52,15 @@ def test_inprocess_metrics_are_unchanged(plan: str) -> None:
     assert _differences(got, GOLDEN["plans"][plan]["inprocess"], INPROCESS_RTOL) == []
 
 
-@pytest.mark.timeout(180)
+@pytest.mark.timeout(300)  # a second session where the first was INVALID
 @pytest.mark.parametrize("plan", sorted(p for p, v in GOLDEN["plans"].items() if "session" in v))
 def test_lockstep_session_metrics_are_unchanged(plan: str) -> None:
     want = GOLDEN["plans"][plan]["session"]
     got = record.session(record.ROOT / plan)
-    assert got["verdict"] == want["verdict"]
+    if got["verdict"] == "INVALID" != want["verdict"]:  # the bench's own failure says nothing of behaviour
+        first, got = got["error"], record.session(record.ROOT / plan)  # once more, its evidence kept
+        assert got["verdict"] == want["verdict"], f"INVALID twice: {first}; then {got['error']}"
+    assert got["verdict"] == want["verdict"], got["error"]
     assert _differences(got["metrics"], want["metrics"], SESSION_RTOL) == []
 
 

@@ -100,7 +100,7 @@ def session(path: Path) -> dict[str, Any]:
             raise RuntimeError(f"{path.name}: expected one run folder with summary.json, got {summaries}: "
                                f"{done.stderr[-500:]}")
         summary = json.loads(summaries[0].read_text())
-    return {"duration_s": duration, "verdict": summary["verdict"],
+    return {"duration_s": duration, "verdict": summary["verdict"], "error": summary.get("error", ""),
             "metrics": deterministic(summary["metrics"], SESSION_VARIABLE)}
 
 
