@@ -37,3 +37,13 @@ def test_the_progress_bar_shows_the_runs_own_time_beside_the_wall_time(capsys):
     _progress(6300, 6300, 1.6, 1e-3, end=True)  # a 6.3 s lockstep run that took 1.6 s of wall time
     err = capsys.readouterr().err
     assert "t =    6.3 of 6.3 s" in err and "(1.6 s wall)" in err
+
+
+def test_the_real_time_line_names_only_the_nodes_the_bench_runs(monkeypatch):
+    from bench.cli import _realtime
+
+    monkeypatch.setattr(_realtime, "realtime_permitted", lambda priority: (True, "root"))
+    _, ours = _realtime.choose("auto", {}, spin_us=0)
+    _, rig = _realtime.choose("auto", {}, spin_us=0, external="plant")
+    assert ours.startswith("real time: plant, controller and gateway under SCHED_FIFO")
+    assert rig.startswith("real time: controller and gateway under SCHED_FIFO") and "external plant" in rig

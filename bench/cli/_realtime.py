@@ -28,7 +28,7 @@ def add_argument(p: argparse.ArgumentParser) -> None:
 
 
 def choose(choice: str, plan_realtime: dict[str, Any], priority: int = DEFAULT_FIFO,
-           spin_us: int | None = None) -> tuple[dict[str, Any], str]:
+           spin_us: int | None = None, external: str = "") -> tuple[dict[str, Any], str]:
     """(the realtime table the session runs with, a line saying what and why). A plan's table that
     sets only the lockstep poll (`spin_us`) keeps the automatic choice and lays the poll on it: the
     poll alone, without SCHED_FIFO, would be refused by the nodes."""
@@ -39,11 +39,13 @@ def choose(choice: str, plan_realtime: dict[str, Any], priority: int = DEFAULT_F
     elif spin_us is None:
         spin_us = default_spin_us()
     if choice == "off":
-        return {}, "real time: off (--realtime off): plant and controller under normal scheduling"
+        return {}, "real time: off (--realtime off): the bench's nodes under normal scheduling"
     ok, why = realtime_permitted(priority)
     if not ok:
         return {}, f"real time: normal scheduling, SCHED_FIFO not permitted ({why})"
     poll = (f"in lockstep the plant and the controller poll the bus {spin_us} us before sleeping" if spin_us
             else f"no lockstep poll (asked for on {SPIN_MIN_CPUS} CPUs or more)")
-    said = f"real time: plant, controller and gateway under SCHED_FIFO {priority} + mlockall ({why}); {poll}"
+    ours = ", ".join(n for n in ("plant", "controller") if n != external)
+    theirs = f"; the external {external} runs as its own host schedules it" if external else ""
+    said = f"real time: {ours} and gateway under SCHED_FIFO {priority} + mlockall ({why}); {poll}{theirs}"
     return {"fifo": priority, "mlock": True, "spin_us": spin_us}, said

@@ -58,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
     plan = plan_mod.load(args.plan)
     # command line > plan > python-can's configuration; the result is frozen into the run's record
     resolved, sources = config.resolve(args.transport, config.cli_options(args), plan.transport)
-    table, said = _realtime.choose(args.realtime, plan.realtime)
+    table, said = _realtime.choose(args.realtime, plan.realtime, external=plan.external)
     plan = plan.with_overrides(args.duration, str(resolved), args.first_sample, realtime=table)
     spec, why = enter(plan.transport)
     if sources:
