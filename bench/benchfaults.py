@@ -103,6 +103,25 @@ def faults_in(k: np.ndarray, late_us: np.ndarray, period_s: float, late_periods:
     return out
 
 
+def telemetry_gaps(k: np.ndarray, k_before: int | None = None) -> list[Fault]:
+    """Rows missing from a side the bench records itself where no sample can be skipped (lockstep:
+    the plant waits for each command, so every sample has a row on both sides of the bench's own
+    nodes): each gap is telemetry the supervisor lost, the bench's, never the device's."""
+    if k.size == 0:
+        return []
+    k = k.astype(np.int64)
+    prev = np.concatenate([[k[0] - 1 if k_before is None else k_before], k[:-1]])
+    gap = k - prev - 1
+    return [Fault(int(prev[i]) + 1, int(k[i]), TELEMETRY_LOST, int(gap[i])) for i in np.flatnonzero(gap > 0)]
+
+
+def telemetry_lost(faults: list[Fault], k_first: int, k_last: int) -> int:
+    """Samples of [k_first, k_last] whose rows the bench lost (the gaps of its telemetry_lost
+    faults, each sample once however many sides lost it): missing, and not the device's."""
+    gaps = [Fault(f.first, f.first + f.swallowed - 1, f.kind) for f in faults if f.kind == TELEMETRY_LOST and f.swallowed]
+    return covered(k_first, k_last, windows(gaps, 0))
+
+
 def windows(faults: list[Fault], settle_samples: int, k_last: int | None = None) -> list[Window]:
     """Faults widened by a settling time and merged where they touch. A fault of n samples
     settles for SETTLE_PER_SAMPLE * n samples, at most `settle_samples` (the plan's settle_s): one

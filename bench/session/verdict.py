@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -14,7 +14,7 @@ import numpy as np
 from bench import benchfaults as bf
 from bench import device_checks, faults, telemetry_tables
 from bench import metrics as metrics_mod
-from bench.criteria import Criterion, judge_all
+from bench.criteria import Criterion, Judgement, judge_all
 from bench.events import RunEvent
 from bench.outcomes import RunOutcome, run_outcome
 from bench.plan import Plan
@@ -122,10 +122,23 @@ def wire_counts(procs: dict[str, Any]) -> dict[str, int]:
     return out
 
 
+def bench_sides(plan: Plan) -> tuple[str, ...]:
+    """The tables the bench's own nodes fill (an external side's is rebuilt from the bus log: the device's)."""
+    return tuple(name for name in ("plant", "controller") if plan.external != name)
+
+
 def bench_faults_found(ev: Evidence, tables: Tables) -> list[bf.Fault]:
-    """The bench's own faults: the monitor's, and in real time those in the plant's rows, chunk by chunk."""
+    """The bench's own faults: the monitor's; in real time those in the plant's rows, chunk by chunk;
+    in lockstep every gap in the rows of the bench's own nodes (no sample can be skipped there: a
+    gap is telemetry the supervisor lost)."""
     plan = ev.plan
     found = list(ev.supervisor_faults)
+    if plan.mode == "lockstep":
+        for name in bench_sides(plan):
+            before: int | None = None
+            for rows in tables.chunks(name):
+                found += bf.telemetry_gaps(rows[:, 0], before)
+                before = int(rows[-1, 0])
     if plan.mode == "realtime" and plan.external != "plant":  # a real rig's timing is its own
         tol = bf.Tolerance.from_dict(plan.bench_faults)
         k_before: int | None = None
@@ -171,6 +184,8 @@ def sample_metrics(ev: Evidence, tables: Tables) -> tuple[dict[str, Any], dict[s
                          "fraction": fraction, "max_fraction": tol.max_fraction,
                          "late_bound_us": tol.late_periods * period * 1e6, "settle_s": tol.settle_s},
         "bench_fault_fraction": fraction, "bench_fault_windows": len(wins)}
+    if joined_any:
+        out["bench_faults"]["telemetry_lost_samples"] = bf.telemetry_lost(found, k_first, k_last)
     mo = (outside or metrics_mod.Accumulator(*args)).result(0, 0)
     for name in metrics_mod.PER_SAMPLE:
         if name in mo:
@@ -257,7 +272,8 @@ def judge(ev: Evidence, ending: Ending | None, events: list[RunEvent]) -> tuple[
     if ending is None and m.get("joined_rows", 0) < expected * floor:
         ending = Ending.stalled(f"only {m.get('joined_rows', 0)} of {expected} samples recorded")
     dev = device_criteria(plan, m)
-    judgements = judge_all(plan.criteria + faults.default_criteria(plan) + tuple(dev), m, plan.mode)
+    judgements = [not_charged(j, m) for j in
+                  judge_all(plan.criteria + faults.default_criteria(plan) + tuple(dev), m, plan.mode)]
     failed = [j.criterion.metric for j in judgements if j.outcome.value == "FAIL" and j.criterion in dev]
     blame = device_checks.cause(m, failed, plan)
     # the device checks are listed among the criteria for an external device, else when they fail
@@ -277,6 +293,21 @@ def judge(ev: Evidence, ending: Ending | None, events: list[RunEvent]) -> tuple[
     if invalid:  # the bench, not the device, shaped this run: never a FAIL of the device
         outcome, error = RunOutcome.INVALID, "; ".join(x for x in (error, invalid) if x)
     return outcome, shown, m, procs, error
+
+
+def not_charged(j: Judgement, m: dict[str, Any]) -> Judgement:
+    """`samples_missing` judged without the samples whose rows the bench's telemetry lost (inside
+    bench-fault windows named telemetry_lost, judged by the `*_outside_bench_faults` metrics): a
+    row the supervisor lost is never the device's missing sample. Any other judgement as it is."""
+    lost = m.get("bench_faults", {}).get("telemetry_lost_samples", 0)
+    if j.criterion.metric != "samples_missing" or not lost or j.value is None:
+        return j
+    again = j.criterion.judge({"samples_missing": max(0, int(j.value) - lost)})
+    wins = [f"{w['first_sample']}-{w['last_sample']}" for w in m["bench_faults"]["windows"]
+            if bf.TELEMETRY_LOST in w["kinds"]]
+    return replace(again, reason=f"{int(j.value)} samples missing, {lost} of them rows the bench's telemetry lost "
+                                 f"(bench-fault windows {', '.join(wins[:5])}{' ...' if len(wins) > 5 else ''}): "
+                                 "not charged to the device")
 
 
 def receiver_counts(plan: Plan, procs: dict[str, Any]) -> dict[str, Any]:
