@@ -28,6 +28,7 @@ from protocols.transport.nodebus import NodeBus
 
 STALL_REPORT_S = 0.01  # a stall this long is reported as it happens (a STALL event); every one is counted
 LATE_READS = 64  # frames a late period still takes off the bus before it steps
+STOP_POLL_S = 0.1  # a lockstep wait looks at the stop flag this often
 
 
 @dataclass
@@ -201,9 +202,9 @@ class PlantRunner(NodeRunner):
         node, bus = self.node, self.bus
         while True:
             left = deadline - time.monotonic()
-            if left <= 0:
+            if left <= 0 or self.stop:  # a SIGTERM while waiting ends the wait, not the lockstep timeout
                 return -1.0
-            msg = bus.recv(left)
+            msg = bus.recv(min(left, STOP_POLL_S))
             if msg is None:
                 continue
             now = time.monotonic()
@@ -226,9 +227,11 @@ class PlantRunner(NodeRunner):
                 if attempt:
                     bus.send(node.repeat_lvdt())
                 latency = self._answer_to(k, time.monotonic() + wait)
-                if latency >= 0:
-                    node.recoveries += attempt > 0
+                if latency >= 0 or self.stop:
+                    node.recoveries += attempt > 0 and latency >= 0
                     break
+            if self.stop:  # stopped while waiting: the stop's own reason, not a silent controller
+                break
             if latency < 0:
                 self.peer_silent = True
                 self.stop.set(f"lockstep: controller silent, no command echoing sample {k} within {timeout} s "

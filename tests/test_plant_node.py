@@ -158,3 +158,24 @@ def test_realtime_runner_integrates_a_stall_instead_of_bursting():
     # after the stall, one LVDT frame per period again: frames sent < samples simulated
     assert len(samples) < node.sample - 25
     assert node.cmd_stats.accepted > 100 and node.wd_state == WD_OK
+
+
+def test_a_stop_while_lockstep_waits_for_an_answer_ends_the_wait_with_its_own_reason():
+    """SIGTERM (the stop flag) during a lockstep wait: the plant stops at once with the stop's reason,
+    not after its lockstep timeout as a 'controller silent' (exit PEER_SILENT)."""
+    from protocols.realtime import StopFlag
+
+    channel = f"plant-ls-{time.monotonic_ns()}"
+    node = PlantNode(load_preset("seed-table1"), PlantRates(), watchdog=WatchdogConfig(0.5))
+    bus = NodeBus(can.Bus(interface="virtual", channel=channel), node.own_ids, node.listen_ids)
+    stop = StopFlag()
+    runner = PlantRunner(node, bus, RunOptions(mode="lockstep", lockstep_timeout_s=60.0, supervisor_timeout_s=0),
+                         stop=stop)
+    t = threading.Thread(target=runner.run, daemon=True)
+    t.start()
+    time.sleep(0.3)
+    stop.set("SIGTERM")
+    t.join(20)  # far below the 60 s lockstep timeout the old wait sat out
+    bus.shutdown()
+    assert not t.is_alive()
+    assert runner.exit_reason == "SIGTERM" and not runner.peer_silent
