@@ -74,7 +74,7 @@ def fits(logs) -> dict[tuple[int, str], fit.IdResult]:
 def failures(res: fit.IdResult, true_plant, kind: str) -> list[str]:
     """What makes an identification wrong: a truth outside its interval, a parameter the log should
     identify that it does not, a held-out tail the fitted model does not reproduce."""
-    out = misses(res, true_plant)
+    out = misses(res, true_plant) + res.warnings
     identified = {e.name for e in res.estimates if e.identified}
     out += [f"{n} not identified" for n in sorted(MUST_IDENTIFY[kind] - identified)]
     for v in res.validation:
@@ -105,7 +105,7 @@ def test_the_check_fails_when_an_identifiable_parameter_is_fixed_at_nominal(logs
     path, plant = logs[(DRAWS[0], kind)]
     base = load_preset("realistic")
     free = tuple(n for n in fit.default_free([read_log(path)]) if n != "motor_tau")  # kept at the base's 4 ms
-    res = fit.fit([read_log(path)], base, fit.FitSettings(free=free))
+    res = fit.fit([read_log(path)], base, fit.FitSettings(free=free, restarts=False))  # none would find the lag
     assert abs(plant.motor_tau / base.motor_tau - 1) > 0.05  # the draw moved it
     assert failures(res, plant, kind) != []
 

@@ -41,21 +41,30 @@ def coverage(draws: int, duration_s: float, first_seed: int = 1000) -> dict[str,
                 path.unlink()
                 held[kind].append(res.validation[0].rms_um)
                 rows.append({"seed": seed, "kind": kind, "held_out_rms_um": res.validation[0].rms_um,
+                             "warnings": res.warnings,
                              "outside": [e.name for e in res.estimates
                                          if e.identified and not e.low <= fit._get(plant, e.name) <= e.high]})
                 for e in res.estimates:
-                    t = tally[kind].setdefault(e.name, {"fits": 0, "identified": 0, "inside": 0})
+                    t = tally[kind].setdefault(e.name, {"fits": 0, "identified": 0, "inside": 0,
+                                                        "identified_unwarned": 0, "inside_unwarned": 0})
                     t["fits"] += 1
                     if e.identified:
+                        inside = int(e.low <= fit._get(plant, e.name) <= e.high)
                         t["identified"] += 1
-                        t["inside"] += int(e.low <= fit._get(plant, e.name) <= e.high)
+                        t["inside"] += inside
+                        if not res.warnings:  # what a user would trust: the fit reached its noise floor
+                            t["identified_unwarned"] += 1
+                            t["inside_unwarned"] += inside
             print(f"draw {i + 1}/{draws}", file=sys.stderr, flush=True)
     out: dict[str, Any] = {"draws": draws, "duration_s": duration_s, "rows": rows}
     for kind in KINDS:
         per = {n: {**t, "coverage": t["inside"] / t["identified"] if t["identified"] else None}
                for n, t in tally[kind].items()}
         ident = sum(t["identified"] for t in per.values())
+        clean = sum(t["identified_unwarned"] for t in per.values())
         out[kind] = {"parameters": per, "coverage_all": sum(t["inside"] for t in per.values()) / ident if ident else None,
+                     "coverage_unwarned": sum(t["inside_unwarned"] for t in per.values()) / clean if clean else None,
+                     "fits_warned": sum(1 for r in rows if r["kind"] == kind and r["warnings"]),
                      "held_out_rms_um_median": float(np.median(held[kind])),
                      "held_out_rms_um_max": float(np.max(held[kind]))}
     return out
@@ -94,7 +103,8 @@ def main(argv: list[str] | None = None) -> int:
         figures["speed"] = speed(args.speed_duration_s)
     for kind in KINDS:
         c = figures["coverage"][kind]
-        print(f"{kind}: 95% interval coverage over identified parameters {c['coverage_all']}, held-out RMS median "
+        print(f"{kind}: 95% interval coverage over identified parameters {c['coverage_all']} "
+              f"({c['coverage_unwarned']} without the {c['fits_warned']} warned fits), held-out RMS median "
               f"{c['held_out_rms_um_median']:.3f} um (max {c['held_out_rms_um_max']:.3f})")
         for n, t in c["parameters"].items():
             print(f"  {n:12s} identified {t['identified']}/{t['fits']}, inside {t['inside']}, coverage {t['coverage']}")

@@ -61,7 +61,8 @@ class FitSettings:
     substeps: int = 10
     start_position_m: float = 0.0
     use_speed: bool = True
-    max_nfev: int = 60
+    max_nfev: int = 60  # iterations of each stage
+    restarts: bool = True  # start again elsewhere when the residual stays above its floor (RESTARTS)
 
 
 MAX_DELAY = 2
@@ -109,6 +110,7 @@ class IdResult:
     seconds: float
     sources: list[str]
     traces: list[dict[str, Any]]  # per log: measured and simulated series, for the report
+    warnings: list[str] = field(default_factory=list)  # why the estimates may not be trusted
 
     def by_name(self) -> dict[str, Estimate]:
         return {e.name: e for e in self.estimates}
@@ -147,6 +149,7 @@ class _Problem:
         self.size = len(free) + 2 * len(self.p0_at)
         self.delay = s.delay or 0
         self.sims = 0
+        self.converged = True
         self.blocks: list[int] = []  # rows per channel in the residual vector
 
     def values(self, theta: np.ndarray) -> dict[str, float]:
@@ -246,13 +249,24 @@ def fit(logs: list[IdLog], base: PlantParams, settings: FitSettings | None = Non
     coarse = _Problem([lg.window(0, max(lg.n // 4, min(lg.n, 2000))) for lg in heads], base, free, s)
     coarse.delay = s.delay if s.delay is not None else _best_delay(coarse)
     lo = np.array([-1e3 if n == "lvdt_offset" else -BOUND for n in free] + [-1e3] * (prob.size - len(free)))
-    opt = least_squares(coarse.residuals, np.zeros(prob.size), bounds=(lo, -lo), diff_step=1e-4, max_nfev=s.max_nfev,
-                        x_scale="jac", ftol=1e-6, xtol=1e-6)
     prob.delay = coarse.delay
-    stats = _reweight(prob, opt.x)
-    opt = least_squares(prob.residuals, opt.x, bounds=(lo, -lo), diff_step=1e-4, max_nfev=s.max_nfev,
-                        x_scale="jac", ftol=1e-6, xtol=1e-6)
-    prob.sims += coarse.sims // 4
+    opt, stats = _two_stage(prob, coarse, np.zeros(prob.size), lo, s)
+    best = (_misfit(prob, opt.x), opt, stats, dict(prob.weights))
+    for name, step in RESTARTS:  # the Stribeck curve has local minima: start again elsewhere if the fit failed
+        if not s.restarts or not all(lg.has_pressures for lg in heads) or not _floor_warnings(prob, best[1].x):
+            break
+        if name not in free:
+            continue
+        theta = np.zeros(prob.size)
+        theta[free.index(name)] = step
+        prob.weights = {c: 1.0 / v for c, v in SIGMA0.items()}
+        other, other_stats = _two_stage(prob, coarse, theta, lo, s)
+        if _misfit(prob, other.x) < best[0]:
+            best = (_misfit(prob, other.x), other, other_stats, dict(prob.weights))
+    _, opt, stats, prob.weights = best
+    prob.sims += round(coarse.sims * sum(lg.n for lg in coarse.logs) / sum(lg.n for lg in heads))
+    warnings = [] if opt.status > 0 else [f"the fit stopped at its iteration limit ({s.max_nfev}) before converging"]
+    warnings += _floor_warnings(prob, opt.x)
     estimates, corr = _intervals(prob, opt)
     if not all(lg.has_pressures for lg in logs):
         for e in estimates:
@@ -263,7 +277,24 @@ def fit(logs: list[IdLog], base: PlantParams, settings: FitSettings | None = Non
     traces = _traces(prob, opt.x, validate or logs, not validate)
     y_fit = prob.channels(opt.x)["y"]
     return IdResult(estimates, corr, prob.delay, plant, validation, float(np.sqrt(np.mean(y_fit**2)) * 1e6), stats,
-                    prob.sims, time.perf_counter() - t0, [lg.source for lg in logs], traces)
+                    prob.sims, time.perf_counter() - t0, [lg.source for lg in logs], traces, warnings)
+
+
+RESTARTS = (("vs", math.log(2.0)), ("vs", -math.log(2.0)), ("mu", -math.log(2.0)))
+
+
+def _two_stage(prob: _Problem, coarse: _Problem, theta: np.ndarray, lo: np.ndarray, s: FitSettings) -> tuple[Any, Any]:
+    """The coarse fit from theta, then the full windows reweighted by its residuals."""
+    coarse.weights = dict(prob.weights)
+    opt = _solve(coarse, theta, lo, s)
+    stats = _reweight(prob, opt.x)
+    opt = _solve(prob, opt.x, lo, s)
+    return opt, stats
+
+
+def _solve(prob: _Problem, theta: np.ndarray, lo: np.ndarray, s: FitSettings) -> Any:
+    return least_squares(prob.residuals, theta, bounds=(lo, -lo), diff_step=1e-4, max_nfev=s.max_nfev, x_scale="jac",
+                         ftol=1e-6, xtol=1e-6)
 
 
 def _best_delay(prob: _Problem) -> int:
@@ -282,6 +313,42 @@ def _best_delay(prob: _Problem) -> int:
             costs.append(float(np.sum(sub.residuals(np.zeros(sub.size)) ** 2)))
         prob.sims += sub.sims
     return int(np.argmin(costs))
+
+
+FLOOR_FACTOR = 1.5
+FLOOR_FACTOR_LVDT_ONLY = 2.5
+
+
+def _floors(prob: _Problem) -> dict[str, float]:
+    """Each channel's residual floor: its sensor's noise and quantisation (the base preset's datasheet)."""
+    sp = prob.base.sensors
+    return {"y": math.hypot(sp.lvdt_noise_m, sp.lvdt_resolution_m / math.sqrt(12)),
+            "p": math.hypot(sp.pressure_noise_pa, sp.pressure_resolution_pa / math.sqrt(12))}
+
+
+def _misfit(prob: _Problem, theta: np.ndarray) -> float:
+    """Residual variance over the floor's, summed over the LVDT and the pressures: comparable across
+    fits whatever weights each ended with."""
+    floors = _floors(prob)
+    return sum(float(np.var(r)) / floors[c] ** 2 for c, r in prob.channels(theta).items() if floors.get(c, 0.0) > 0)
+
+
+def _floor_warnings(prob: _Problem, theta: np.ndarray) -> list[str]:
+    """A channel whose residual stays well above its floor was not fitted: a local minimum, or a
+    plant the model does not describe."""
+    floors = _floors(prob)
+    # without pressures the friction's compliance deflection has only stand-ins, which leave up to about
+    # twice the floor (known-truth draws: 1.0-1.8x) without biasing the lag or the offset
+    factor = FLOOR_FACTOR if all(lg.has_pressures for lg in prob.logs) else FLOOR_FACTOR_LVDT_ONLY
+    out = []
+    for c, r in prob.channels(theta).items():
+        floor = floors.get(c, 0.0)
+        sd = float(np.std(r))
+        if floor > 0 and sd > factor * floor:
+            out.append(f"the {'LVDT' if c == 'y' else 'pressure'} residual ({sd:.3g}) is {sd / floor:.1f}x its sensor's "
+                       f"noise and quantisation ({floor:.3g}): a local minimum or a plant the model does not "
+                       f"describe; the intervals assume neither")
+    return out
 
 
 def _reweight(prob: _Problem, theta: np.ndarray) -> dict[str, dict[str, float]]:

@@ -38,6 +38,7 @@ def preset_text(res: IdResult, base: str, written: dt.datetime | None = None) ->
     lines += [f"# source log: {s}" for s in res.sources]
     lines += [f"# held-out fit: {v.source}: {v.fit_pct:.3f} % NRMS fit, residual RMS {v.rms_um:.3f} um "
               f"over {v.samples} samples" for v in res.validation]
+    lines += [f"# WARNING: {w}" for w in res.warnings]
     lines += [f"# command delay {res.delay} samples; fit-window LVDT residual RMS {res.fit_rms_um:.3f} um",
               "# parameter: estimate [95% interval] (identified or not)"]
     for e in res.estimates:
@@ -95,6 +96,7 @@ def summary_lines(res: IdResult) -> list[str]:
     out += [f"held-out {v.source}: fit {v.fit_pct:.3f} %, residual RMS {v.rms_um:.3f} um ({v.samples} samples)"
             for v in res.validation]
     out += [f"command delay {res.delay} samples, {res.simulations} simulations, {res.seconds:.1f} s", PHYSICS]
+    out += [f"WARNING: {w}" for w in res.warnings]
     return out
 
 
@@ -139,7 +141,7 @@ def report_html(res: IdResult) -> str:
     chans = [(c, d["sd"], d["tau"]) for c, d in res.channels.items()]
     figs = [html.figure_img(_figure(tr), f"measured and fitted: {tr['source']}") for tr in res.traces]
     return html.page("Plant identification", [
-        "<h1>Plant identification</h1>", html.pre(PHYSICS),
+        "<h1>Plant identification</h1>", html.pre(PHYSICS), *(html.pre(f"WARNING: {w}") for w in res.warnings),
         html.section("Estimates", html.table(
             ("parameter", "start", "estimate", "95% low", "95% high", "identified", "correlated (|r| > 0.95)",
              "excitation that would identify it"), rows)),
