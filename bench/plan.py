@@ -161,6 +161,8 @@ def from_dict(data: dict[str, Any], source: str = "<plan>") -> Plan:
             f"plant.io_hz: expected the controller's rate {config.rate_hz:g} Hz (the controller steps on each "
             f"LVDT frame), got {plant.io_hz:g}"
         )
+    if t.external != "plant":
+        plan_checks.check_integration_step(params, plant.io_hz, plant.substeps)
     _check_references(t.reference, t.demand)
     for where, spec in (("reference", t.reference), ("demand", t.demand)):
         if spec:

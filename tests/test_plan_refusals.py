@@ -140,3 +140,12 @@ def test_hil_bench_run_exits_2_and_runs_nothing(tmp_path):
     assert out.returncode == ExitCode.USAGE == 2, out.stderr
     assert "reference: expected a reference within +-0.06 m" in out.stderr and "got a peak |x_d| of 5 m" in out.stderr
     assert not runs.exists() or not any(runs.iterdir())
+
+
+def test_a_plant_step_beyond_rk4s_stability_is_refused():
+    """500 Hz with 2 substeps (a 1 ms RK4 step) diverged silently, its LVDT stuck at -77 mm."""
+    msg = refused({"plant": {"preset": "realistic", "io_hz": 500.0, "substeps": 2},
+                   "controller": {"kind": "rbsc", "preset": "tuned", "rate_hz": 500.0}}, "plant.substeps")
+    assert "expected at least 6" in msg and "hydraulic mode" in msg and "got 2" in msg
+    fastest, _ = plan_checks.fastest_mode_rad_s(PlantParams())
+    assert 7000 < fastest < 8000  # Table 1's oil mode near 1.2 kHz, as the model's own linearisation finds
