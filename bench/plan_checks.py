@@ -145,28 +145,7 @@ def check_criterion(c: Criterion, where: str, mode: str, reference_kind: str = "
     return Criterion(c.metric, c.min, c.max, c.marginal, m.units, c.description)
 
 
-RK4_STABLE = 2.78  # |lambda| h within which RK4 is stable on the real and imaginary axes (2.785, 2.828)
-
-
-def fastest_mode_rad_s(params: PlantParams) -> tuple[float, str]:
-    """(the plant's fastest mode in rad/s, what it is): the oil's hydraulic mode with the piston
-    centred, the bristles' and end stops' stiffness, or the friction's damping on the mass."""
-    m = params.mass
-    modes = [(math.sqrt(params.beta * params.area**2 * (1 / params.v0a + 1 / params.v0b) / m),
-              "the hydraulic mode sqrt(beta A^2 (1/v0a + 1/v0b) / mass)"),
-             (math.sqrt((params.sigma0 + (params.stop_k if params.stop_x > 0 else 0.0)) / m),
-              "the bristles' (and end stops') stiffness sqrt(k / mass)"),
-             ((params.sigma1 + params.mu) / m, "the friction's damping (sigma1 + mu) / mass")]
-    return max(modes)
-
 
 def check_integration_step(params: PlantParams, io_hz: float, substeps: int) -> None:
-    """A plant whose RK4 step is beyond the stability bound of its fastest mode diverges with every
-    frame still passing its checks: refused rather than run."""
-    fastest, what = fastest_mode_rad_s(params)
-    h = 1.0 / (io_hz * substeps)
-    if fastest * h >= RK4_STABLE:
-        need = math.ceil(fastest / (RK4_STABLE * io_hz))
-        raise PlanError(f"plant.substeps: expected at least {need} at io_hz {io_hz:g} (an RK4 step of at most "
-                        f"{1e6 * RK4_STABLE / fastest:.0f} us for {what}, {fastest:.0f} rad/s), got {substeps} "
-                        f"({1e6 * h:.0f} us: the plant would diverge)")
+    if why := params.unstable_step(io_hz, substeps):
+        raise PlanError(f"plant.substeps: {why}")

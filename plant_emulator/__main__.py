@@ -134,6 +134,8 @@ def launch(args: argparse.Namespace, stop: Any = None, in_process: bool = False)
         raise PlantError(str(exc)) from None
     params = load_preset(args.preset).perturbed(factors)
     rates = PlantRates(args.rate, args.substeps, args.speed_hz, args.pressure_hz, args.status_hz)
+    if why := params.unstable_step(args.rate, args.substeps):
+        raise PlantError(f"--substeps: {why}")
     try:
         schedule = Schedule.from_json(args.events, "plant")
     except ProtocolError as exc:

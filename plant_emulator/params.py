@@ -7,6 +7,7 @@ is the only place that knows the layout (indices in `IDX`).
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -90,6 +91,32 @@ class PlantParams:
     def stroke_limit(self) -> float:
         """Where a chamber volume would reach zero."""
         return min(self.v0a, self.v0b) / self.area
+
+    def fastest_mode(self) -> tuple[float, str]:
+        """(the fastest mode in rad/s, what it is), the bound on the integrator's step: the oil's
+        hydraulic mode with the piston centred, the bristles' and end stops' stiffness, or the
+        friction's damping on the mass."""
+        m = self.mass
+        return max((math.sqrt(self.beta * self.area**2 * (1 / self.v0a + 1 / self.v0b) / m),
+                    "the hydraulic mode sqrt(beta A^2 (1/v0a + 1/v0b) / mass)"),
+                   (math.sqrt((self.sigma0 + (self.stop_k if self.stop_x > 0 else 0.0)) / m),
+                    "the bristles' (and end stops') stiffness sqrt(k / mass)"),
+                   ((self.sigma1 + self.mu) / m, "the friction's damping (sigma1 + mu) / mass"))
+
+    def unstable_step(self, io_hz: float, substeps: int) -> str:
+        """Why an RK4 step of 1/(io_hz substeps) diverges on this plant (every frame would still pass
+        its checks), or "" when it is within RK4's stability bound."""
+        fastest, what = self.fastest_mode()
+        h = 1.0 / (io_hz * substeps)
+        if fastest * h < RK4_STABLE:
+            return ""
+        need = math.ceil(fastest / (RK4_STABLE * io_hz))
+        return (f"expected at least {need} substeps at {io_hz:g} Hz (an RK4 step of at most "
+                f"{1e6 * RK4_STABLE / fastest:.0f} us for {what}, {fastest:.0f} rad/s), got {substeps} "
+                f"({1e6 * h:.0f} us: the plant would diverge)")
+
+
+RK4_STABLE = 2.78  # |lambda| h within which RK4 is stable on the real and imaginary axes (2.785, 2.828)
 
 
 KERNEL_FIELDS = (

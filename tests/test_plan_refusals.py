@@ -146,6 +146,12 @@ def test_a_plant_step_beyond_rk4s_stability_is_refused():
     """500 Hz with 2 substeps (a 1 ms RK4 step) diverged silently, its LVDT stuck at -77 mm."""
     msg = refused({"plant": {"preset": "realistic", "io_hz": 500.0, "substeps": 2},
                    "controller": {"kind": "rbsc", "preset": "tuned", "rate_hz": 500.0}}, "plant.substeps")
-    assert "expected at least 6" in msg and "hydraulic mode" in msg and "got 2" in msg
-    fastest, _ = plan_checks.fastest_mode_rad_s(PlantParams())
+    assert "expected at least 6 substeps" in msg and "hydraulic mode" in msg and "got 2" in msg
+    fastest, _ = PlantParams().fastest_mode()
     assert 7000 < fastest < 8000  # Table 1's oil mode near 1.2 kHz, as the model's own linearisation finds
+
+
+def test_the_plant_node_alone_refuses_the_same_step():
+    r = subprocess.run([sys.executable, "-m", "plant_emulator", "run", "--rate", "500", "--substeps", "2",
+                        "--transport", "virtual"], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "--substeps: expected at least 6 substeps" in r.stderr, r.stderr
