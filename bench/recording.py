@@ -1,8 +1,9 @@
 """What a session records while it runs: telemetry, every CAN frame, the Rerun stream.
 
 All of it happens in the supervisor, off the plant's and controller's loops. The candump .log
-is flushed every few ms, the ASC every second, and the .rrd is streamed in batches, so a killed
-supervisor leaves them readable up to about the kill.
+is flushed every few ms, the ASC every second and the telemetry stream at every batch, so a killed
+supervisor leaves them readable up to about the kill; the .rrd is built from the run's tables after
+it (streamed during it only for a live viewer).
 """
 
 from __future__ import annotations
@@ -286,4 +287,5 @@ def read_can_log(run_dir: Path, stem: str = "can") -> list[can.Message]:
 
 
 # the Rerun stream lives in bench/rrd/ (its layout, writer and the headless viewer); kept importable here
+from bench.rrd.writer import Arrivals as Arrivals  # noqa: E402
 from bench.rrd.writer import RerunWriter as RerunWriter  # noqa: E402

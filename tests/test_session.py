@@ -326,7 +326,7 @@ def test_streamed_position_demand_is_tracked_and_never_late(runs_dir):
 @pytest.mark.isolated
 @pytest.mark.slow
 def test_sigkill_of_the_supervisor_leaves_readable_logs_and_no_process_behind(runs_dir):
-    """The supervisor dies mid-run: ASC and .rrd stay readable up to about the kill; the plant, the
+    """The supervisor dies mid-run: ASC and telemetry stay readable up to about the kill; the plant, the
     controller and the gateway stop by themselves (heartbeat lost, parent gone)."""
     plan_file = runs_dir.parent / "kill-me.toml"
     plan_file.write_text("gateway = true\n" + (ROOT / "plans" / "seed-sine.toml").read_text()
@@ -350,10 +350,12 @@ def test_sigkill_of_the_supervisor_leaves_readable_logs_and_no_process_behind(ru
             codec.decode_raw(msg.arbitration_id, msg.data)
             n += 1
     assert n > 2000
-    from rerun.chunk import RrdReader
+    # the recording is built from the tables after the run (unless --live): what a killed run keeps
+    # is its telemetry stream, every block the kernel took (hil-bench export reads it)
+    from bench import telemetry_stream
 
-    chunks = sum(1 for _ in RrdReader(str(run_dir / "recording.rrd")).stream())
-    assert chunks > 5
+    rows = telemetry_stream.read(run_dir / telemetry_stream.FILE_NAME)[0]
+    assert rows["plant"].shape[0] > 2000 and rows["controller"].shape[0] > 2000
     record = json.loads((run_dir / "record.json").read_text())
     assert record["status"] == "running" and not (run_dir / "summary.json").exists()  # not mistaken for complete
 

@@ -139,3 +139,35 @@ def test_a_lockstep_session_that_loses_telemetry_passes_with_the_window(runs_dir
     assert kinds == [["telemetry_lost"], ["telemetry_lost"]], m["bench_faults"]
     assert summary["verdict"] == "PASS", (summary["verdict"], rec.error)
     assert any(e.code == "bench_fault_window" and "telemetry_lost" in e.text for e in rec.events)
+    # the recording is built from the stored tables after the run: the rows kept, the windows marked
+    built = [e for e in rec.events if e.code == "recording_built"]
+    assert len(built) == 1 and built[0].fields["parts"] == 1 and built[0].fields["seconds"] > 0
+    plant = np.load(rec.run_dir / "telemetry_plant.npy")
+    got = _rrd_samples(rec.run_dir / "recording.rrd", "plant")
+    assert got == plant[:, 0].astype(int).tolist()  # every row the table kept, none of the lost
+    assert set(_rrd_samples(rec.run_dir / "recording.rrd", "bench_faults")) >= {
+        w["first_sample"] for w in m["bench_faults"]["windows"]}
+
+
+def _rrd_samples(path, entity: str) -> list[int]:
+    from rerun.chunk import RrdReader
+
+    out: list[int] = []
+    for chunk in RrdReader(str(path)).stream():
+        b = chunk.to_record_batch()
+        if str(chunk.entity_path).strip("/") == entity and "Scalars:scalars" in b.schema.names:
+            out += b.column("sample").to_pylist()
+    return sorted(out)
+
+
+def test_without_a_live_viewer_the_monitor_pushes_nothing_and_keeps_the_faults_for_later():
+    from bench.session.monitor import Monitor
+
+    d = plan_mod.load("smoke-realtime").to_dict()
+    d.pop("resolved")
+    mon = Monitor(plan_mod.from_dict(d), None, None, None, False)  # type: ignore[arg-type]
+    rows = np.zeros((400, len(PLANT_COLUMNS)))
+    rows[:, 0] = np.arange(400)
+    mon.bench_faults(rows[:200], 0.01, None)
+    mon.bench_faults(rows[200:], 2 * bf.SUPERVISOR_BEHIND_S, mon.scanner.k_last)
+    assert mon.marks == [(200, "bench fault at sample 200: supervisor fell behind")]

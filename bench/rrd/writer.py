@@ -1,5 +1,6 @@
-"""Streams a session's telemetry to recording.rrd in batches (send_columns), never per sample,
-and at the end logs the run itself: events and faults at their sample, the verdict, the run's
+"""Writes a session's telemetry to recording.rrd in batches (send_columns), never per sample:
+from the finished run's stored tables (`push_tables`), or as it arrives for a live viewer; at the
+end it logs the run itself: events and faults at their sample, the verdict, the run's
 properties and the bus statistics.
 
 The recording is written in parts (bench/rrd/parts.py), each by a process of its own
@@ -48,14 +49,43 @@ def spawn_viewer(port: int = 9876) -> None:
     time.sleep(2.0)  # let it listen before the first chunk
 
 
+class Arrivals:
+    """(wall time, newest sample seen) each time the supervisor took telemetry over: places events
+    that carry only a wall time on the sample axis, for a recording written during the run or
+    after it (16 bytes a hand-over: 0.3 MB per hour at 5 a second)."""
+
+    def __init__(self) -> None:
+        self._walls, self._samples = array("d"), array("q")
+
+    def note(self, *rows: np.ndarray | None) -> None:
+        newest = max((int(r[-1, 0]) for r in rows if r is not None and r.size), default=-1)
+        if newest >= 0 and (not self._samples or newest > self._samples[-1]):
+            self._walls.append(time.time())
+            self._samples.append(newest)
+
+    def last(self) -> int:
+        return self._samples[-1] if self._samples else 0
+
+    def sample_at(self, wall: float) -> int:
+        """The sample that was newest when telemetry arrived at `wall` (epoch seconds); before the
+        first row the first sample, after the last the last one. Precise to the telemetry's delivery
+        (batches of 4 rows, taken over every 0.2 s)."""
+        i = bisect.bisect_right(self._walls, wall)
+        return self._samples[i - 1] if i else 0
+
+
 class RerunWriter:
     """One recording per run, in parts of PART_ROWS plant rows: three vector entities on the
     `sample` and `t` timelines (layout.py), every part under the run's recording id."""
 
-    def __init__(self, path: Path, run_id: str, period: float, live: str = "", part_rows: int = PART_ROWS) -> None:
+    def __init__(self, path: Path, run_id: str, period: float, live: str = "", part_rows: int = PART_ROWS,
+                 arrivals: Arrivals | None = None) -> None:
         """live: "" = file only; "spawn" = start a viewer and stream to it too; else a viewer's
-        gRPC URL (rerun+http://127.0.0.1:9876/proxy). The file is written either way."""
+        gRPC URL (rerun+http://127.0.0.1:9876/proxy). The file is written either way.
+        arrivals: when telemetry came (kept by whoever took it over; else noted at each push)."""
         self.path, self.run_id, self.period, self.part_rows = Path(path), run_id, period, part_rows
+        self.arrivals = arrivals if arrivals is not None else Arrivals()
+        self._noting = arrivals is None
         self.url = "" if not live else LIVE_URL if live == "spawn" else live
         if live == "spawn":
             spawn_viewer()
@@ -67,9 +97,7 @@ class RerunWriter:
         self._col = {src: {c: i for i, c in enumerate(layout.COLUMNS[src])} for src in (PLANT, CTRL)}
         self._buf: dict[str, list[np.ndarray]] = {PLANT: [], CTRL: []}
         self._pending = {src: np.zeros((0, len(layout.COLUMNS[src]))) for src in (PLANT, CTRL)}
-        # (wall time, newest sample seen) at each hand-over: places events that carry only a wall time
-        # on the sample axis (16 bytes a hand-over: 0.3 MB per hour at 5 a second)
-        self._walls, self._samples = array("d"), array("q")
+        self._newest = -1  # the newest sample pushed
 
     def _rotate(self) -> None:
         """End the current part (its process finishes the file on its own) and start the next."""
@@ -90,14 +118,12 @@ class RerunWriter:
     def push(self, plant_rows: np.ndarray | None, ctrl_rows: np.ndarray | None) -> None:
         """Buffer rows; send in chunks of about BATCH_ROWS (Rerun's per-chunk overhead, measured:
         200-row chunks make the file 13% larger than 1000-row ones)."""
-        newest = -1
         for src, rows in ((PLANT, plant_rows), (CTRL, ctrl_rows)):
             if rows is not None and rows.size:
                 self._buf[src].append(rows.astype(np.float64))
-                newest = max(newest, int(rows[-1, 0]))
-        if newest >= 0 and (not self._samples or newest > self._samples[-1]):
-            self._walls.append(time.time())
-            self._samples.append(newest)
+                self._newest = max(self._newest, int(rows[-1, 0]))
+        if self._noting:
+            self.arrivals.note(plant_rows, ctrl_rows)
         if sum(len(b) for b in self._buf[PLANT]) >= BATCH_ROWS or sum(len(b) for b in self._buf[CTRL]) >= BATCH_ROWS:
             self.flush()
 
@@ -129,12 +155,21 @@ class RerunWriter:
         self._pending[PLANT] = p[p[:, 0] > last]
         self._pending[CTRL] = c[c[:, 0] > last]
 
+    def push_tables(self, tables: Any) -> None:
+        """A finished run's stored tables (bench.telemetry_tables.Tables: sorted, de-duplicated), in
+        sample order, each chunk of plant rows with the controller's rows up to its last sample:
+        the recording of rows the run kept, built after it in bounded memory."""
+        ic = 0
+        for p in tables.chunks("plant"):
+            jc = tables.index("controller", float(p[-1, 0]), "right")
+            self.push(p, tables.read("controller", ic, jc) if jc > ic else None)
+            ic = jc
+        for c in tables.chunks("controller", first=ic):  # after the plant's last row (or without a plant)
+            self.push(None, c)
+        self.flush()
+
     def sample_at(self, wall: float) -> int:
-        """The sample that was newest when telemetry arrived at `wall` (epoch seconds); before the
-        first row the first sample, after the last the last one. Precise to the telemetry's delivery
-        (batches of 4 rows, read every 0.2 s)."""
-        i = bisect.bisect_right(self._walls, wall)
-        return self._samples[i - 1] if i else 0
+        return self.arrivals.sample_at(wall)
 
     def event(self, sample: int, text: str, level: str = "INFO") -> None:
         self._part.call("event", int(sample), text, level)
@@ -149,7 +184,7 @@ class RerunWriter:
                 continue
             sample = ev.sample if ev.sample is not None else self.sample_at(ev.t)
             self.event(sample, f"[{ev.source}] {ev.text}", level=ev.log_level)
-        end = max(n_total, self._samples[-1] if self._samples else 0)
+        end = max(n_total, self.arrivals.last(), self._newest)
         self.event(end, f"verdict {record.verdict}" + (f": {record.error}" if record.error else ""),
                    level="INFO" if record.verdict in ("PASS", "MARGINAL") else "ERROR")
         for j in record.judgements:

@@ -30,7 +30,7 @@ from bench.benchcommand import BenchCommander
 from bench.events import RunEvent
 from bench.outcomes import RunOutcome
 from bench.plan import Plan
-from bench.recording import STOP_DRAIN_S, CanRecorder, RerunWriter, TelemetryStore
+from bench.recording import STOP_DRAIN_S, Arrivals, CanRecorder, RerunWriter, TelemetryStore
 from bench.session import forkserver, launch
 from bench.session import outputs as output_writers
 from bench.session.bringup import bring_up, stop_on_bus
@@ -113,6 +113,7 @@ class Session:
              "versions": versions(), "machine": machine(),
              "command": sys.argv}, indent=2, default=str))
         store = TelemetryStore(plan.first_sample, self.run_dir / telemetry_stream.FILE_NAME)
+        arrivals = Arrivals()  # when telemetry came: events on the sample axis, live or built after the run
         children = Children(self.run_dir, self.log, self.plan.stop_grace_s)
         monitor: Monitor | None = None
         gcs: GroundStation | None = None
@@ -122,7 +123,8 @@ class Session:
             rrd: RerunWriter | None = None
             try:
                 rrd = self.acquire("recording.rrd", lambda: RerunWriter(
-                    self.run_dir / "recording.rrd", self.run_id, 1.0 / plan.plant.io_hz, live=self.live))
+                    self.run_dir / "recording.rrd", self.run_id, 1.0 / plan.plant.io_hz, live=self.live,
+                    arrivals=arrivals))
                 outer.callback(rrd.close)
                 with ExitStack() as stack:  # unwound in reverse: children first, the ground station last
                     port = free_udp_port()
@@ -138,7 +140,9 @@ class Session:
                     stack.callback(children.stop_all, lambda: _ask_stop(gcs, children))
                     # first at the stop, nodes still up: Disarm after a normal end, EStop after an abort
                     stack.push(lambda kind, *_: stop_on_bus(commander, kind is not None or ending is not None, self.log))
-                    monitor = self._monitor = Monitor(plan, children, store, rrd, self.progress, self.log)
+                    # the recording is filled during the run only for a live viewer, else from the tables after it
+                    monitor = self._monitor = Monitor(plan, children, store, rrd if self.live else None,
+                                                      self.progress, self.log, arrivals)
                     monitor.interrupted = self.signalled
                     ending = self._drive(top, port, gcs, children, monitor, streamer, commander)
             except Exception as exc:  # the bench failed: record it, judge what there is
@@ -157,8 +161,10 @@ class Session:
                                       fields={"read_errors": r.read_errors}))
             try:
                 store.close()  # the ground station is closed: no batch comes after this
-                if rrd is not None:
-                    rrd.push(store.new_rows("plant"), store.new_rows("controller"))
+                if rrd is not None and self.live:
+                    last = store.new_rows("plant"), store.new_rows("controller")
+                    arrivals.note(*last)
+                    rrd.push(*last)
                     rrd.flush()
                 if gcs is not None:
                     self._node_events(gcs)
@@ -175,9 +181,12 @@ class Session:
                                    top.why, started,
                                    time.monotonic() - t_wall0, RunOutcome.INVALID, (), {}, {},
                                    tuple(self.events), why)
+            if rrd is not None and not self.live:
+                record = output_writers.recording_after_run(rrd, record, plan.scheduled_events(), round(
+                    plan.duration_s * plan.plant.io_hz), monitor.marks if monitor else ())
             for writer in output_writers.WRITERS if self.outputs is None else self.outputs:
                 writer(record)
-            if rrd is not None:
+            if rrd is not None and self.live:
                 _rrd_events(rrd, plan, record)
         return record
 

@@ -13,7 +13,7 @@ from bench import benchfaults as bf
 from bench import faults
 from bench.events import RunEvent
 from bench.plan import Plan
-from bench.recording import RerunWriter, TelemetryStore
+from bench.recording import Arrivals, RerunWriter, TelemetryStore
 from bench.session.children import Children
 from bench.session.ending import Ending
 from protocols.telemetry import PLANT as PC
@@ -34,12 +34,17 @@ def may_end_early(plan: Plan) -> bool:
 
 
 class Monitor:
-    def __init__(self, plan: Plan, children: Children, store: TelemetryStore, rrd: RerunWriter,
-                 progress: bool, log: Callable[[RunEvent], None] | None = None) -> None:
+    def __init__(self, plan: Plan, children: Children, store: TelemetryStore, rrd: RerunWriter | None,
+                 progress: bool, log: Callable[[RunEvent], None] | None = None,
+                 arrivals: Arrivals | None = None) -> None:
+        """rrd: the recording written live (--live), else None: it is built from the tables after
+        the run, with `marks` (the faults seen as they happened) and `arrivals`."""
         self.plan = plan
         self.children = children
         self.store = store
         self.rrd = rrd
+        self.arrivals = arrivals if arrivals is not None else Arrivals()
+        self.marks: list[tuple[int, str]] = []  # (sample, text) of each significant fault, for a recording built later
         self.progress = progress
         self.interrupted = ""  # the signal's name, set by the session's SIGINT/SIGTERM handler
         self.rss: dict[str, list[tuple[float, int]]] = {}  # process -> (s since start, resident KiB)
@@ -58,7 +63,10 @@ class Monitor:
             self.supervisor_faults.append(f)
             found.append(f)
         for f in (f for f in found if f.significant(self.scanner.tol.late_periods)):
-            self.rrd.event(f.first, f.describe(), level="WARN")  # every one, on disk
+            if self.rrd is not None:
+                self.rrd.event(f.first, f.describe(), level="WARN")  # every one, on disk
+            else:
+                self.marks.append((f.first, f.describe()))  # every one, in the recording built after the run
             self.live_faults += 1
             if self.log is None or self.live_faults > LIVE_FAULT_EVENTS + 1:
                 continue
@@ -94,7 +102,9 @@ class Monitor:
                 self.sample_rss(time.monotonic() - t0)
                 next_rss = time.monotonic() + RSS_EVERY_S
             plant_rows, ctrl_rows = self.store.new_rows("plant"), self.store.new_rows("controller")
-            self.rrd.push(plant_rows, ctrl_rows)
+            self.arrivals.note(plant_rows, ctrl_rows)
+            if self.rrd is not None:
+                self.rrd.push(plant_rows, ctrl_rows)
             self.bench_faults(plant_rows, time.monotonic() - t_tick, self.scanner.k_last)
             progress_rows = ctrl_rows if plan.external == "plant" else plant_rows
             if progress_rows is not None and progress_rows.size:

@@ -4,13 +4,21 @@ writes one file; `WRITERS` is the list a session calls by default, in order."""
 from __future__ import annotations
 
 import json
-from collections.abc import Callable
+import os
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import replace
+from typing import Any
 from xml.sax.saxutils import quoteattr
 
 from bench.criteria import describe
+from bench.events import RunEvent
 from bench.outcomes import CriterionOutcome, RunOutcome, junit_kind
+from bench.recording import RerunWriter
 from bench.report.run import write_report
 from bench.session.record import RunRecord, atomic_write
+from bench.telemetry_tables import Tables
+from protocols.realtime import cpu_seconds
 
 
 def write_record(rec: RunRecord) -> None:
@@ -70,6 +78,38 @@ def write_junit(rec: RunRecord) -> None:
 def write_report_without_plots(rec: RunRecord) -> None:
     """report.html with every table and no signal plots (`hil-bench run --no-plots`, the test suite)."""
     write_report(rec, with_plots=False)
+
+
+def recording_after_run(rrd: RerunWriter, rec: RunRecord, scheduled: Iterable[Any], n_total: int,
+                        marks: Iterable[tuple[int, str]]) -> RunRecord:
+    """recording.rrd built from the finished run's stored tables (what it kept, sorted), its
+    bench faults at their samples and the run itself, off the run's time: the supervisor pushes
+    nothing to Rerun while the nodes run (unless --live). The record gains a `recording_built`
+    event with the seconds this took, the supervisor's CPU seconds and the writer processes'."""
+    t0, cpu0, kids0 = time.monotonic(), cpu_seconds(), _children_cpu()
+    try:
+        rrd.push_tables(Tables(rec.run_dir))
+        for sample, text in marks:
+            rrd.event(sample, text, level="WARN")
+        rrd.log_run(rec, scheduled, n_total)
+        rrd.close()
+    except Exception as exc:  # the verdict stands; the recording is said to be incomplete
+        ev = RunEvent(time.time(), "bench", "recording_failed",
+                      f"recording.rrd could not be built after the run: {type(exc).__name__}: {exc}")
+        return replace(rec, events=(*rec.events, ev))
+    fields = {"seconds": round(time.monotonic() - t0, 3), "supervisor_cpu_s": round(cpu_seconds() - cpu0, 3),
+              "writer_cpu_s": round(_children_cpu() - kids0, 3), "parts": rrd.parts}
+    ev = RunEvent(time.time(), "bench", "recording_built",
+                  f"recording.rrd built from the run's tables after the run in {fields['seconds']:.2f} s "
+                  f"(supervisor {fields['supervisor_cpu_s']:.2f} CPU s, its writer processes "
+                  f"{fields['writer_cpu_s']:.2f} CPU s over their lifetime)", fields=fields)
+    return replace(rec, events=(*rec.events, ev))
+
+
+def _children_cpu() -> float:
+    """CPU seconds of the waited-for children (the writer processes, once closed)."""
+    t = os.times()
+    return t.children_user + t.children_system
 
 
 Writer = Callable[[RunRecord], None]
