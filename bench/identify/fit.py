@@ -5,8 +5,9 @@ compiled call per log). Positive parameters are fitted as ln(value / starting va
 interval is a factor either side; the LVDT offset in units of 10 um. The channels (LVDT, chamber
 pressures, motor speed) are weighted by their residual standard deviation times the square root
 of the residual's integrated autocorrelation time: an autocorrelated residual carries fewer
-independent samples than it has, and the intervals widen by that factor. Intervals come from the
-Jacobian at the solution times the residual variance (Gauss-Newton covariance, 95%: 1.96 sd).
+independent samples than it has. Intervals (95%: 1.96 sd) come from the Newey-West sandwich
+covariance at the solution (stats.py), which also holds when a model error correlates with the
+sensitivities, and never narrower than the white-residual Gauss-Newton one.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from scipy.optimize import least_squares
 from bench.identify import kernel
 from bench.identify.errors import IdentifyError
 from bench.identify.logs import IdLog
+from bench.identify.stats import HAC_LAGS, autocorrelation_time, expected_reading, hac_covariance
 from plant_emulator.params import PlantParams
 
 FITTABLE = ("fc", "fs", "vs", "mu", "sigma0", "sigma1", "beta", "leak", "motor_tau", "lvdt_offset")
@@ -191,42 +193,10 @@ class _Problem:
         return np.concatenate([ch[c] * self.weights[c] for c in ch])
 
 
-def expected_reading(x: np.ndarray, noise: float, step: float) -> np.ndarray:
-    """E[Q(x + n)], n ~ N(0, noise^2), Q rounding to `step`: x less the quantiser's ripple that the
-    noise does not wash out, (step/pi) sum (-1)^(k+1) exp(-2 pi^2 k^2 noise^2/step^2) sin(2 pi k x/step)/k.
-    With the realistic LVDT (0.3 um on 1 um) the ripple is 0.05 um, the size of a 1% change of the
-    oil compliance's deflection: fitting the plain x would bias the bulk modulus by about that."""
-    if step <= 0.0:
-        return x
-    out = x.copy()
-    for k in range(1, 4):
-        a = math.exp(-2.0 * (math.pi * k * noise / step) ** 2)
-        if a < 1e-6:
-            break
-        out -= (-1) ** (k + 1) * step / (math.pi * k) * a * np.sin(2.0 * math.pi * k * x / step)
-    return out
-
-
 def _first(x: np.ndarray | None, default: float) -> float:
     if x is None or not np.any(~np.isnan(x)):
         return default
     return float(x[np.flatnonzero(~np.isnan(x))[0]])
-
-
-def autocorrelation_time(r: np.ndarray, max_lag: int = 200) -> float:
-    """1 + 2 sum of the residual's autocorrelation up to its first non-positive lag (Geyer's
-    initial positive sequence): the factor by which the samples overstate the information."""
-    r = r - r.mean()
-    var = float(np.dot(r, r))
-    if var <= 0.0 or r.size < 10:
-        return 1.0
-    tau = 1.0
-    for lag in range(1, min(max_lag, r.size // 4)):
-        rho = float(np.dot(r[:-lag], r[lag:])) / var
-        if rho <= 0.0:
-            break
-        tau += 2.0 * rho
-    return tau
 
 
 def fit(logs: list[IdLog], base: PlantParams, settings: FitSettings | None = None,
@@ -362,37 +332,18 @@ def _reweight(prob: _Problem, theta: np.ndarray) -> dict[str, dict[str, float]]:
     return stats
 
 
-def hac_covariance(jac: np.ndarray, r: np.ndarray, blocks: list[int], lags: int) -> np.ndarray:
-    """Newey-West sandwich covariance of a least-squares estimate: (J'J)^-1 S (J'J)^-1, S the
-    Bartlett-weighted sum of each channel's score autocovariances g_i g_(i-l)' (g_i = J_i r_i) up to
-    `lags`. Unlike sd^2 (J'J)^-1, it holds when the residual is autocorrelated or a model error
-    correlates with the sensitivities (a stand-in that does not quite fit, a quantiser's pattern)."""
-    a_inv = np.linalg.pinv(jac.T @ jac)
-    s = np.zeros_like(a_inv)
-    start = 0
-    for n in blocks:
-        g = jac[start : start + n] * r[start : start + n, None]
-        start += n
-        s += g.T @ g
-        for lag in range(1, min(lags, n - 1) + 1):
-            c = g[lag:].T @ g[:-lag]
-            s += (1.0 - lag / (lags + 1.0)) * (c + c.T)
-    return a_inv @ s @ a_inv
-
-
-HAC_LAGS = 50  # samples: past the autocorrelation of a stand-in's error at 1 kHz (a few tens)
-
-
 def _intervals(prob: _Problem, opt: Any) -> tuple[list[Estimate], np.ndarray]:
     jac, r = np.asarray(opt.jac), np.asarray(opt.fun)
     prob.residuals(opt.x)  # the blocks of this solution
     k = len(prob.free)
     m = jac.shape[0]
     s2 = float(np.sum(r**2)) / max(m - jac.shape[1], 1)
-    cov = np.maximum(hac_covariance(jac, r, prob.blocks, HAC_LAGS), np.linalg.pinv(jac.T @ jac) * s2)[:k, :k]
-    sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    cov = hac_covariance(jac, r, prob.blocks, HAC_LAGS)[:k, :k]
+    hac_sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    # never narrower than the white-residual interval (a short log's lag sums can come out small)
+    sd = np.maximum(hac_sd, np.sqrt(np.maximum(np.diag(np.linalg.pinv(jac.T @ jac) * s2)[:k], 0.0)))
     with np.errstate(invalid="ignore", divide="ignore"):
-        corr = np.nan_to_num(cov / np.outer(sd, sd))
+        corr = np.clip(np.nan_to_num(cov / np.outer(hac_sd, hac_sd)), -1.0, 1.0)
     np.fill_diagonal(corr, 1.0)
     values = prob.values(opt.x)
     out = []
