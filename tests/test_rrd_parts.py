@@ -123,3 +123,20 @@ def test_the_viewer_loads_the_parts_as_one_recording_with_every_sample(recording
     assert check_rrd == recording and check.parts == parts(recording)
     assert check.timelines["sample"] == (0, ROWS), check.timelines  # 0..19,999 and the verdict at 20,000
     assert check.ok, check.summary() + "\n" + "\n".join(map(str, check.views))
+
+
+def test_a_file_only_recording_starts_its_process_at_its_first_call_and_is_a_file_either_way(tmp_path):
+    """Built after the run, the writer's process (rerun-sdk's import and start) costs nothing while
+    the run goes; a recording never written to still closes into a file Rerun reads."""
+    from rerun.chunk import RrdReader
+
+    w = RerunWriter(tmp_path / "late.rrd", "late", 1e-3)
+    assert w.rss_kib() == 0 and not (tmp_path / "late.rrd").exists()
+    w.event(0, "first call")
+    assert w.rss_kib() > 0
+    w.close()
+    empty = RerunWriter(tmp_path / "empty.rrd", "empty", 1e-3)
+    empty.close()
+    empty.close()  # twice, as a session's cleanup may
+    for name in ("late.rrd", "empty.rrd"):
+        list(RrdReader(str(tmp_path / name)).stream())  # a valid file (raises on a bad one)

@@ -90,7 +90,9 @@ class RerunWriter:
         if live == "spawn":
             spawn_viewer()
         self.parts = 1
-        self._part = PartProcess(self.path, run_id, period, self.url)
+        # a file-only recording starts its process at the first call (after the run: rerun-sdk's import
+        # and start, most of a CPU second, stay off the run's time); a live one at once, to connect
+        self._part: PartProcess | None = PartProcess(self.path, run_id, period, self.url) if self.url else None
         self._ended: list[PartProcess] = []  # earlier parts: their processes finish their files on their own
         self._part_rows = 0
         self._pick = {src: [layout.COLUMNS[src].index(c) for c in layout.SERIES[src]] for src in (PLANT, CTRL)}
@@ -99,21 +101,26 @@ class RerunWriter:
         self._pending = {src: np.zeros((0, len(layout.COLUMNS[src]))) for src in (PLANT, CTRL)}
         self._newest = -1  # the newest sample pushed
 
+    def _current(self) -> PartProcess:
+        if self._part is None:
+            self._part = PartProcess(part_path(self.path, self.parts - 1), self.run_id, self.period, self.url)
+        return self._part
+
     def _rotate(self) -> None:
         """End the current part (its process finishes the file on its own) and start the next."""
-        self._part.end()
-        self._ended.append(self._part)  # waited for, and its exit code checked, at close()
+        self._current().end()
+        self._ended.append(self._current())  # waited for, and its exit code checked, at close()
         self._part = PartProcess(part_path(self.path, self.parts), self.run_id, self.period, self.url)
         self.parts += 1
         self._part_rows = 0
 
     def rss_kib(self) -> int:
         """Resident memory of the processes writing parts now (the current one, any still finishing)."""
-        return sum(p.rss_kib() for p in [self._part, *self._ended])
+        return sum(p.rss_kib() for p in [*([self._part] if self._part else []), *self._ended])
 
     def _send(self, entity: str, k: np.ndarray, values: np.ndarray) -> None:
         if k.size:
-            self._part.call("columns", entity, k.astype(np.int64), np.ascontiguousarray(values, dtype=np.float64))
+            self._current().call("columns", entity, k.astype(np.int64), np.ascontiguousarray(values, dtype=np.float64))
 
     def push(self, plant_rows: np.ndarray | None, ctrl_rows: np.ndarray | None) -> None:
         """Buffer rows; send in chunks of about BATCH_ROWS (Rerun's per-chunk overhead, measured:
@@ -172,7 +179,7 @@ class RerunWriter:
         return self.arrivals.sample_at(wall)
 
     def event(self, sample: int, text: str, level: str = "INFO") -> None:
-        self._part.call("event", int(sample), text, level)
+        self._current().call("event", int(sample), text, level)
 
     def log_run(self, record: Any, scheduled: Iterable[Any], n_total: int) -> None:
         """Everything the run knows at its end, on the same timelines as the samples: in the last part."""
@@ -207,7 +214,7 @@ class RerunWriter:
             k += [a - 1, a, b, b + 1]
             v += [0.0, 1.0, 1.0, 0.0]
             self.event(b, f"bench fault window ends at sample {b} ({w['samples']} samples excluded)", level="WARN")
-        self._part.call("series_names", BENCH_FAULTS, ["inside a bench-fault window"])
+        self._current().call("series_names", BENCH_FAULTS, ["inside a bench-fault window"])
         self._send(BENCH_FAULTS, np.array(k), np.array(v)[:, None])
 
     def _log_properties(self, record: Any) -> None:
@@ -217,7 +224,7 @@ class RerunWriter:
                  "transport": record.transport, "mode": plan.get("mode", ""), "duration_s": plan.get("duration_s", 0.0),
                  "seed": plan.get("seed", 0), "run_id": record.run_id, "started_utc": record.started_utc}
         name = f"{props['plan']} · {record.verdict} · {record.run_id}"
-        self._part.call("properties", {k: str(v) for k, v in props.items()}, name)
+        self._current().call("properties", {k: str(v) for k, v in props.items()}, name)
         rows = "\n".join(f"| {k} | {v} |" for k, v in props.items())
         crit = "\n".join(f"| {j.get('metric')} | {j.get('value')} | {_limits(j)} | {j.get('outcome')} |"
                          for j in record.judgements)
@@ -225,13 +232,13 @@ class RerunWriter:
                f"{rows}\n\n| criterion | value | limits | outcome |\n|---|---|---|---|\n{crit}\n")
         if record.error:
             doc += f"\n**error:** {record.error}\n"
-        self._part.call("document", RUN, doc)
+        self._current().call("document", RUN, doc)
 
     def _log_bus(self, metrics: dict[str, Any]) -> None:
         counts = metrics.get("can_frames_recorded") or {}
         names = sorted(counts)
         if names:
-            self._part.call("bar_chart", f"{BUS}/frames", [counts[n] for n in names])
+            self._current().call("bar_chart", f"{BUS}/frames", [counts[n] for n in names])
         lines = ["| frame type (bar) | frames recorded |", "|---|---|"]
         lines += [f"| {i}: {n} | {counts[n]} |" for i, n in enumerate(names)]
         for side, table in (("received", metrics.get("frames") or {}), ("sent", metrics.get("frames_sent") or {})):
@@ -243,7 +250,7 @@ class RerunWriter:
                     "supervisor_cpu_share"):
             if key in metrics:
                 lines.append(f"\n{key}: {metrics[key]}")
-        self._part.call("document", f"{BUS}/statistics", "\n".join(lines))
+        self._current().call("document", f"{BUS}/statistics", "\n".join(lines))
 
     def close(self) -> None:
         """Write what is buffered and wait until every part's process has finished its file."""
@@ -251,9 +258,9 @@ class RerunWriter:
             self.flush()
         finally:
             try:
-                self._part.end()
+                self._current().end()  # a recording never written to is still a file: an empty one
             finally:
-                for p in [*self._ended, self._part]:
+                for p in [*self._ended, self._current()]:
                     if not p.done() and p.proc.stdin is not None and not p.proc.stdin.closed:
                         p.proc.kill()  # never ended: nothing more will come to it
                     p.wait()
