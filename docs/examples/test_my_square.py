@@ -11,5 +11,5 @@ PLAN = Path(__file__).with_name("my-square.toml")
 
 @pytest.mark.hil_plan(PLAN)
 def test_my_square(hil_session: HilRun) -> None:
-    assert hil_session.passed
+    hil_session.assert_passed()  # a failure names each failing criterion: value, limit, unit
     assert hil_session.criterion("steady_state_rms_m")["value"] < 1e-6
