@@ -145,26 +145,26 @@ def refs_of(prop: dict[str, Any]) -> list[str]:
 
 
 def table_paths(schema: dict[str, Any]) -> list[tuple[str, str]]:
-    """(definition, the path a plan writer sees) for every table, in the order a plan meets them;
-    a union (`oneOf`) is followed by its arms."""
+    """(definition, the path a plan writer sees) for every table, each followed by the tables it
+    holds (a union's arms first), in the order of the keys."""
     defs = schema["$defs"]
-    order = [(ref_name(schema["$ref"]), "")]
-    seen = {order[0][0]}
-    i = 0
-    while i < len(order):
-        name, path = order[i]
+    order: list[tuple[str, str]] = []
+    seen: set[str] = set()
+
+    def visit(name: str, path: str) -> None:
+        seen.add(name)
+        order.append((name, path))
         d = defs[name]
         for arm in refs_of({"oneOf": d.get("oneOf", [])}):
             if arm not in seen:
-                seen.add(arm)
-                order.append((arm, path))
+                visit(arm, path)
         for key, prop in d.get("properties", {}).items():
             for ref in refs_of(prop):
                 if ref not in seen:
-                    seen.add(ref)
                     inner = f"{path.strip('[]')}.{key}" if path else key
-                    order.append((ref, f"[[{inner}]]" if prop.get("type") == "array" else f"[{inner}]"))
-        i += 1
+                    visit(ref, f"[[{inner}]]" if prop.get("type") == "array" else f"[{inner}]")
+
+    visit(ref_name(schema["$ref"]), "")
     return order
 
 
