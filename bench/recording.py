@@ -8,6 +8,7 @@ it (streamed during it only for a live viewer).
 
 from __future__ import annotations
 
+import os
 import struct
 import threading
 import time
@@ -137,6 +138,27 @@ PASS_FRAMES = 4096  # frames one drain takes before it looks at the stop again
 MAX_BAD_READS = 16  # unreadable reads in a row that end a drain (a closed socket, not a bad datagram)
 
 
+def socket_drops(bus: can.BusABC) -> int | None:
+    """Datagrams the kernel dropped on the bus's UDP socket for want of room in its receive buffer
+    (the `drops` column of /proc/net/udp and udp6, found by the socket's inode); None when the bus
+    has no UDP socket (python-can's virtual bus, SocketCAN)."""
+    try:
+        fd = bus.fileno()
+        inode = os.fstat(fd).st_ino if fd is not None and fd >= 0 else None
+    except (NotImplementedError, AttributeError, OSError):
+        return None
+    for table in ("udp", "udp6"):
+        try:
+            lines = Path(f"/proc/self/net/{table}").read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            f = line.split()
+            if len(f) > 12 and f[9] == str(inode):
+                return int(f[12])
+    return None
+
+
 class CanRecorder:
     """Listens to the whole bus and writes it through python-can's Logger family: the candump
     `.log` flushed after every drain (crash-safe to within a few ms), the ASC each second, the
@@ -160,6 +182,7 @@ class CanRecorder:
         self._abandon = threading.Event()  # the last drain took longer than STOP_DRAIN_S: stop at the next frame
         self.abandoned = False
         self.read_errors = 0
+        self.kernel_drops: int | None = None  # frames the socket had no room for, read at the stop
         self._thread = threading.Thread(target=self._serve, name="can-recorder", daemon=True)
 
     def start(self) -> None:
@@ -227,6 +250,7 @@ class CanRecorder:
             self._thread.join(timeout=STOP_DRAIN_S)  # it stops at its next frame, unless a write hangs
         for writer in self.writers.values():
             writer.stop()
+        self.kernel_drops = socket_drops(self.bus)  # the recorder fell behind: frames not in the logs
         self.bus.shutdown()
 
     def counts_by_name(self) -> dict[str, int]:

@@ -40,7 +40,7 @@ from bench.session.monitor import Monitor
 from bench.session.outputs import Writer
 from bench.session.record import RunRecord, atomic_write, machine, recorded_plan, versions
 from bench.session.topology import Topology, plan_buses
-from bench.session.verdict import Evidence, judge
+from bench.session.verdict import CAN_LOG_LOST, Evidence, judge
 from protocols import transport
 from protocols.mavlink import CONTROLLER_SYSID, PLANT_SYSID, GroundStation, free_udp_port
 from protocols.mavlink.ground import STOP_DRAIN_S as GCS_STOP_DRAIN_S
@@ -159,6 +159,10 @@ class Session:
                     self.log(RunEvent(time.time(), "bench", "can_log_unreadable", f"CAN recorder (channel {r.channel}): "
                                       f"{r.read_errors} datagrams or reads python-can could not decode",
                                       fields={"read_errors": r.read_errors}))
+                if r.kernel_drops:  # judged in bench/session/verdict.py: the bus log is incomplete
+                    self.log(RunEvent(time.time(), "bench", CAN_LOG_LOST, f"CAN recorder (channel {r.channel}): "
+                                      f"its socket overflowed, {r.kernel_drops} frames are not in the bus log "
+                                      f"({r.frames} are)", fields={"frames": r.kernel_drops, "channel": r.channel}))
             try:
                 store.close()  # the ground station is closed: no batch comes after this
                 if rrd is not None and self.live:

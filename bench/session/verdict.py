@@ -29,6 +29,7 @@ LATENESS = PLANT["lateness_us"]
 # timing percentiles exact up to this many samples (4.4 min at 1 kHz; 2 MB a quantity), then to 0.05 us
 # (bench/metrics.py Distribution): two accumulators of five quantities each stay under 50 MB
 EXACT_PERCENTILES = 2**18
+CAN_LOG_LOST = "can_log_lost"  # the session's event: frames the recorder's socket had no room for
 
 
 @dataclass(frozen=True)
@@ -276,6 +277,13 @@ def judge(ev: Evidence, ending: Ending | None, events: list[RunEvent]) -> tuple[
                   judge_all(plan.criteria + faults.default_criteria(plan) + tuple(dev), m, plan.mode)]
     failed = [j.criterion.metric for j in judgements if j.outcome.value == "FAIL" and j.criterion in dev]
     blame = device_checks.cause(m, failed, plan)
+    lost = sum(int(e.fields.get("frames", 0)) for e in events if e.code == CAN_LOG_LOST)
+    if lost and failed:  # the bus log lacks frames the bench lost: its checks cannot blame the device
+        why = (f"the CAN recorder lost {lost} frames (its socket overflowed): the bus log is incomplete, so its "
+               f"device checks ({', '.join(failed)}) are not conclusive")
+        blame = ""  # judgements shown as they came out; the run is INVALID unless the device ended it
+        if ending is None or ending.bench_failed:
+            ending = Ending.bench(f"{ending.reason}; {why}" if ending else why)
     # the device checks are listed among the criteria for an external device, else when they fail
     shown = tuple(j.as_dict() for j in judgements if plan.external or j.criterion not in dev or j.outcome.value != "PASS")
     if blame and (ending is None or not ending.bench_failed or ending.explicable):
