@@ -228,7 +228,7 @@ class PlantRunner(NodeRunner):
                     bus.send(node.repeat_lvdt())
                 latency = self._answer_to(k, time.monotonic() + wait)
                 if latency >= 0 or self.stop:
-                    node.recoveries += attempt > 0 and latency >= 0
+                    node.recoveries += int(attempt > 0 and latency >= 0)  # latency is numpy: keep the count an int
                     break
             if self.stop:  # stopped while waiting: the stop's own reason, not a silent controller
                 break
