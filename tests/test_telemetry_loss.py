@@ -105,14 +105,17 @@ def test_lost_batches_are_a_named_window_pass_or_invalid_never_fail(tmp_path, ma
 
 def test_an_external_sides_gap_is_the_devices(tmp_path):
     """With an external controller its rows come from the bus log: a gap there is a command the
-    device did not send, no bench fault; the plant's rows are the bench's own."""
+    device did not send, no bench fault; the plant's rows are the bench's own. With an external
+    plant the bench's controller lacks the samples the plant skipped: not the bench's loss."""
     k = np.arange(100, dtype=float)
     plant, ctrl = np.zeros((100, len(PLANT_COLUMNS))), np.zeros((100, len(CONTROLLER_COLUMNS)))
     plant[:, 0] = ctrl[:, 0] = k
     tmp_path.joinpath("run").mkdir()
-    telemetry_tables.write(tmp_path / "run", {"plant": plant[k != 10], "controller": ctrl[k != 50]})
+    telemetry_tables.write(tmp_path / "run", {"plant": plant[k != 10], "controller": ctrl[(k != 10) & (k != 50)]})
     tables = Tables(tmp_path / "run")
-    for external, gaps in (("controller", [10]), ("", [10, 50])):
+    # the controller answers what the plant sent: its gap at 10 is the plant's (an external plant's
+    # skip is the device's doing), its gap at 50 the bench's own loss
+    for external, gaps in (("controller", [10]), ("", [10, 50]), ("plant", [50])):
         ev = Evidence(_plan(external=external), tmp_path / "run", TelemetryStore(), {}, {}, {}, 0, 0.0)
         assert [f.first for f in bench_faults_found(ev, tables)] == gaps
     # the device's missing sample is still charged: 2 missing, 1 of them the bench's

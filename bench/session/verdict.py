@@ -138,7 +138,8 @@ def bench_faults_found(ev: Evidence, tables: Tables) -> list[bf.Fault]:
         for name in bench_sides(plan):
             before: int | None = None
             for rows in tables.chunks(name):
-                found += bf.telemetry_gaps(rows[:, 0], before)
+                gaps = bf.telemetry_gaps(rows[:, 0], before)
+                found += gaps if name == "plant" else [g for f in gaps for g in sent_in(tables, f)]
                 before = int(rows[-1, 0])
     if plan.mode == "realtime" and plan.external != "plant":  # a real rig's timing is its own
         tol = bf.Tolerance.from_dict(plan.bench_faults)
@@ -147,6 +148,17 @@ def bench_faults_found(ev: Evidence, tables: Tables) -> list[bf.Fault]:
             found += bf.faults_in(rows[:, 0], rows[:, LATENESS], 1.0 / plan.plant.io_hz, tol.late_periods, k_before)
             k_before = int(rows[-1, 0])
     return found
+
+
+def sent_in(tables: Tables, gap: bf.Fault) -> list[bf.Fault]:
+    """The part of a gap in the controller's rows that the plant's rows have: the controller answers
+    only the samples the plant sent (an external plant may skip some, the device's doing), so only
+    those are rows the bench lost."""
+    k = tables.between("plant", gap.first, gap.first + gap.swallowed - 1)[:, 0].astype(np.int64)
+    if k.size == 0:
+        return []
+    cut = np.flatnonzero(np.diff(k) != 1) + 1
+    return [bf.Fault(int(run[0]), int(run[-1]) + 1, bf.TELEMETRY_LOST, int(run.size)) for run in np.split(k, cut)]
 
 
 def sample_metrics(ev: Evidence, tables: Tables) -> tuple[dict[str, Any], dict[str, Any], list[bf.Window]]:
