@@ -222,15 +222,15 @@ def judge(run: HilRun) -> None:
     """Raise HilBenchError (pytest error) or HilFailure (pytest failure); warn on MARGINAL. A FAIL
     verdict is the device's failure whatever else the run shows (the bench found it at fault)."""
     __tracebackhide__ = True
+    for c in run.criteria:  # a marginal criterion is said whatever the verdict
+        if c["outcome"] == CriterionOutcome.MARGINAL.value:
+            warnings.warn(HilMarginalWarning(f"{run.run_dir.name}: MARGINAL {describe(c)}"), stacklevel=2)
     if run.verdict is RunOutcome.FAIL:
         raise HilFailure(f"{run.run_dir.name}: {run.explain()}")
     bad = [c for c in run.criteria if _kind(c["outcome"]) == "error"]
     if bad or run.verdict is RunOutcome.INVALID:
         why = run.cause or "; ".join(f"{c['outcome']}: {describe(c)}" for c in bad) or "run INVALID"
         raise HilBenchError(f"{run.run_dir.name}: the bench could not judge the device: {why}")
-    for c in run.criteria:
-        if c["outcome"] == CriterionOutcome.MARGINAL.value:
-            warnings.warn(HilMarginalWarning(f"{run.run_dir.name}: MARGINAL {describe(c)}"), stacklevel=2)
     if run.failing():
         raise HilFailure(f"{run.run_dir.name}: {run.explain()}")
 
@@ -296,8 +296,10 @@ class PlanItem(pytest.Item):
         __tracebackhide__ = True
         try:
             self._setup()
+            return
         except HilBenchError as exc:  # a pytest error whose text is the bench's, without a traceback
-            pytest.fail(f"{exc}\n{criteria_table(self.run)}" if self.run is not None else str(exc), pytrace=False)
+            message = f"{exc}\n{criteria_table(self.run)}" if self.run is not None else str(exc)
+        pytest.fail(message, pytrace=False)  # outside the except: no "during handling" chain
 
     def _setup(self) -> None:
         self.run = self.config.stash[_RUNS].get(self.path)

@@ -146,3 +146,4 @@ def test_pytest_collects_plans_and_reports_each_criterion(tmp_path):
     assert "HilMarginalWarning" in out and "MARGINAL tracking_rms_after_transient_m" in out, out
     error = cases["unmeasured"].find("error")
     assert error is not None and "demand_late" in (error.get("message", "") + (error.text or "")), out
+    assert "During handling of the above exception" not in out, out  # the bench's words, no plugin traceback
