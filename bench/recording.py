@@ -1,9 +1,10 @@
 """What a session records while it runs: telemetry, every CAN frame, the Rerun stream.
 
 All of it happens in the supervisor, off the plant's and controller's loops. The candump .log
-is flushed every few ms, the ASC every second and the telemetry stream at every batch, so a killed
-supervisor leaves them readable up to about the kill; the .rrd is built from the run's tables after
-it (streamed during it only for a live viewer).
+is flushed every few ms and the telemetry stream at every batch, so a killed supervisor leaves them
+readable up to about the kill; the ASC is written from the closed BLF when the recorder stops and
+the .rrd from the run's tables after it (each streamed during the run only when it must be: an ASC
+without a BLF, the .rrd for a live viewer).
 """
 
 from __future__ import annotations
@@ -161,8 +162,10 @@ def socket_drops(bus: can.BusABC) -> int | None:
 
 class CanRecorder:
     """Listens to the whole bus and writes it through python-can's Logger family: the candump
-    `.log` flushed after every drain (crash-safe to within a few ms), the ASC each second, the
-    BLF (whole once closed); every log rotates at `rotate_bytes` (0: never), for long soaks."""
+    `.log` flushed after every drain (crash-safe to within a few ms) and the BLF (whole once
+    closed) while the run goes; the ASC from the BLF at the stop, part for part (its writer, the
+    costliest per frame, off the run; live, flushed each second, only without a BLF). Every log
+    rotates at `rotate_bytes` (0: never), for long soaks."""
 
     def __init__(self, bus: can.BusABC, run_dir: Path, write_blf: bool = True, stem: str = "can",
                  channel: int = 1, rotate_bytes: int = ROTATE_BYTES, formats: tuple[str, ...] = LOG_FORMATS) -> None:
@@ -172,7 +175,10 @@ class CanRecorder:
         self.channel = channel  # the log's channel number as tools show it (1 plant side, 2 controller side)
         self.write_errors = 0
         wanted = [f for f in formats if f != "blf" or write_blf]
-        self.writers = {f: _writer(run_dir / f"{stem}.{f}", rotate_bytes) for f in wanted}
+        self.run_dir, self.stem, self.rotate_bytes = run_dir, stem, rotate_bytes
+        self.asc_after = "asc" in wanted and "blf" in wanted  # written from the BLF at the stop
+        self.writers = {f: _writer(run_dir / f"{stem}.{f}", rotate_bytes) for f in wanted
+                        if not (f == "asc" and self.asc_after)}
         self._crash_safe = [w for f, w in self.writers.items() if f == "log"]
         self._per_second = [w for f, w in self.writers.items() if f == "asc"]
         self.codec = Codec()
@@ -252,6 +258,21 @@ class CanRecorder:
             writer.stop()
         self.kernel_drops = socket_drops(self.bus)  # the recorder fell behind: frames not in the logs
         self.bus.shutdown()
+        if self.asc_after:
+            self._asc_from_blf()
+
+    def _asc_from_blf(self) -> None:
+        """Every BLF part's frames, in order, into the ASC (rotating as it did live), through
+        python-can's own reader and writer: the channel and timestamps as the BLF holds them."""
+        asc = _writer(self.run_dir / f"{self.stem}.asc", self.rotate_bytes)
+        try:
+            for blf in log_parts(self.run_dir, self.stem, "blf"):
+                for msg in can.BLFReader(str(blf)):
+                    asc.on_message_received(msg)
+        except (ValueError, OverflowError, struct.error, OSError, can.CanError):
+            self.write_errors += 1  # the ASC ends there; the BLF and the .log stand
+        finally:
+            asc.stop()
 
     def counts_by_name(self) -> dict[str, int]:
         out = {}

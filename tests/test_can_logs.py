@@ -113,6 +113,26 @@ def test_the_logs_show_the_channel_they_were_given(tmp_path, channel):
     assert {line.split()[1] for line in (tmp_path / "can.log").read_text().splitlines()} == {f"can{channel - 1}"}
 
 
+def test_the_asc_is_written_from_the_blf_at_the_stop_frame_for_frame(tmp_path):
+    """No ASC writer per frame while the run goes: at the stop, python-can's BLF reader gives the
+    frames to its ASC writer; both logs then hold the same frames, at the same times."""
+    sent = _frames(Codec(), 50)
+    rec = _record(tmp_path, sent)
+    assert not (tmp_path / "can.asc").exists() and "asc" not in rec.writers
+    rec.stop()
+    blf, asc = list(can.BLFReader(str(tmp_path / "can.blf"))), list(can.ASCReader(str(tmp_path / "can.asc")))
+    assert len(asc) == len(blf) == len(sent) and rec.write_errors == 0
+    for a, b in zip(asc, blf):
+        assert (a.arbitration_id, bytes(a.data), a.channel) == (b.arbitration_id, bytes(b.data), b.channel)
+        assert abs(a.timestamp - (b.timestamp - blf[0].timestamp)) < 2e-6  # ASCReader: times from the first, to the us
+    without_blf = tmp_path / "without_blf"
+    without_blf.mkdir()
+    live = _record(without_blf, sent, write_blf=False)
+    assert "asc" in live.writers  # without a BLF to make it from, the ASC is written as frames come
+    live.stop()
+    assert len(list(can.ASCReader(str(without_blf / "can.asc")))) == len(sent)
+
+
 def test_rotated_logs_are_each_readable_and_together_complete(logs):
     rotated = logs["rotated"]
     for suffix in ("log", "asc", "blf"):

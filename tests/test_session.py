@@ -326,13 +326,13 @@ def test_streamed_position_demand_is_tracked_and_never_late(runs_dir):
 @pytest.mark.isolated
 @pytest.mark.slow
 def test_sigkill_of_the_supervisor_leaves_readable_logs_and_no_process_behind(runs_dir):
-    """The supervisor dies mid-run: ASC and telemetry stay readable up to about the kill; the plant, the
+    """The supervisor dies mid-run: candump log and telemetry stay readable up to about the kill; the plant, the
     controller and the gateway stop by themselves (heartbeat lost, parent gone)."""
     plan_file = runs_dir.parent / "kill-me.toml"
     plan_file.write_text("gateway = true\n" + (ROOT / "plans" / "seed-sine.toml").read_text()
                          .replace('mode = "lockstep"', 'mode = "realtime"'))
     proc = _background_run(runs_dir, str(plan_file), 60)
-    run_dir = _wait_run_dir(runs_dir, lambda d: (d / "can.asc").is_file() and (d / "can.asc").stat().st_size > 200_000)
+    run_dir = _wait_run_dir(runs_dir, lambda d: (d / "can.log").is_file() and (d / "can.log").stat().st_size > 200_000)
     assert run_dir is not None, "the run never started"
     time.sleep(2.0)
     os.kill(proc.pid, signal.SIGKILL)
@@ -345,7 +345,7 @@ def test_sigkill_of_the_supervisor_leaves_readable_logs_and_no_process_behind(ru
     assert left == [], left
     codec = Codec()
     n = 0
-    for msg in can.ASCReader(str(run_dir / "can.asc")):
+    for msg in can.CanutilsLogReader(str(run_dir / "can.log")):  # the crash-safe log (the ASC is made at the stop)
         if msg.arbitration_id in codec.by_id and len(msg.data) == codec.by_id[msg.arbitration_id].length:
             codec.decode_raw(msg.arbitration_id, msg.data)
             n += 1

@@ -82,7 +82,7 @@ def test_the_failure_test_can_fail_a_session_that_leaks_a_recorder(runs_dir, mon
     session.fail_at = "demand_streamer"
     rec = session.run()
     try:
-        assert any(p.endswith("can.asc") for p in _open_files_under(rec.run_dir))
+        assert any(p.endswith("can.log") for p in _open_files_under(rec.run_dir))  # the ASC is made at the stop
     finally:
         for r in leaked:
             real_stop(r)
