@@ -189,6 +189,7 @@ class CanRecorder:
         self.abandoned = False
         self.read_errors = 0
         self.kernel_drops: int | None = None  # frames the socket had no room for, read at the stop
+        self.asc_after_s: tuple[float, float] | None = None  # (seconds, CPU seconds) the ASC took at the stop
         self._thread = threading.Thread(target=self._serve, name="can-recorder", daemon=True)
 
     def start(self) -> None:
@@ -264,6 +265,7 @@ class CanRecorder:
     def _asc_from_blf(self) -> None:
         """Every BLF part's frames, in order, into the ASC (rotating as it did live), through
         python-can's own reader and writer: the channel and timestamps as the BLF holds them."""
+        t0, cpu0 = time.monotonic(), time.thread_time()
         asc = _writer(self.run_dir / f"{self.stem}.asc", self.rotate_bytes)
         try:
             for blf in log_parts(self.run_dir, self.stem, "blf"):
@@ -273,6 +275,7 @@ class CanRecorder:
             self.write_errors += 1  # the ASC ends there; the BLF and the .log stand
         finally:
             asc.stop()
+            self.asc_after_s = (time.monotonic() - t0, time.thread_time() - cpu0)
 
     def counts_by_name(self) -> dict[str, int]:
         out = {}
@@ -322,7 +325,7 @@ def _blf_closed(path: Path) -> bool:
 
 def read_can_log(run_dir: Path, stem: str = "can") -> list[can.Message]:
     """A run's CAN log: the BLF, or the candump .log or ASC when the BLF is missing or incomplete
-    (it is only whole once closed; the .log is flushed every few ms, the ASC every second)."""
+    (it is only whole once closed, and the ASC made from it then; the .log is flushed every few ms)."""
     for messages in can_log_formats(run_dir, stem):
         try:
             return list(messages())

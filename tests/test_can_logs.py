@@ -122,6 +122,7 @@ def test_the_asc_is_written_from_the_blf_at_the_stop_frame_for_frame(tmp_path):
     rec.stop()
     blf, asc = list(can.BLFReader(str(tmp_path / "can.blf"))), list(can.ASCReader(str(tmp_path / "can.asc")))
     assert len(asc) == len(blf) == len(sent) and rec.write_errors == 0
+    assert rec.asc_after_s is not None and min(rec.asc_after_s) >= 0  # what the session reports apart
     for a, b in zip(asc, blf):
         assert (a.arbitration_id, bytes(a.data), a.channel) == (b.arbitration_id, bytes(b.data), b.channel)
         assert abs(a.timestamp - (b.timestamp - blf[0].timestamp)) < 2e-6  # ASCReader: times from the first, to the us
