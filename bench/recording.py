@@ -134,7 +134,7 @@ def _flush(writer: can.Listener) -> None:
 
 
 RECORDER_RCVBUF = 256 << 20  # bytes, taken only as frames queue: what a 10x-real-time lockstep run queues
-STOP_DRAIN_S = 10.0  # a stop waits this long for the last drain (a full 16 MiB buffer of a flood: ~20,000 frames, ~1 s)
+STOP_DRAIN_S = 30.0  # a stop waits this long for the last drain (a full 256 MiB buffer: ~230,000 frames, seconds)
 PASS_FRAMES = 4096  # frames one drain takes before it looks at the stop again
 MAX_BAD_READS = 16  # unreadable reads in a row that end a drain (a closed socket, not a bad datagram)
 
