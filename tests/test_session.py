@@ -228,7 +228,7 @@ def _our_children() -> list[str]:
 @needs_isolated
 @pytest.mark.isolated
 def test_killed_controller_fails_the_run_by_name_and_leaves_no_orphans(runs_dir):
-    proc = _background_run(runs_dir, "seed-sine", 20)
+    proc = _background_run(runs_dir, "seed-sine", 300)  # lockstep runs ~10x real time: still going at the kill
 
     def controller_up(d: Path) -> bool:
         log = d / "plant.log"  # the plant is up, so is the controller
