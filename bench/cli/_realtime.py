@@ -39,7 +39,7 @@ def choose(choice: str, plan_realtime: dict[str, Any], priority: int = DEFAULT_F
     elif spin_us is None:
         spin_us = default_spin_us()
     if choice == "off":
-        return {}, "real time: off (--realtime off): the bench's nodes under normal scheduling"
+        return {}, "real time: off (--realtime off): plant and controller under normal scheduling"
     ok, why = realtime_permitted(priority)
     if not ok:
         return {}, f"real time: normal scheduling, SCHED_FIFO not permitted ({why})"
