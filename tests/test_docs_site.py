@@ -170,8 +170,7 @@ def test_the_output_check_sees_a_changed_line():
 
 
 RUNS = {  # the command as shown, with report plots off and its runs in the test's own folder (RUNS_DIR)
-    "./scripts/session --realtime off": ["./scripts/session", "--realtime", "off", "--no-plots", "--runs-dir",
-                                         "RUNS_DIR"],
+    "./scripts/session": ["./scripts/session", "--no-plots", "--runs-dir", "RUNS_DIR"],
     ".venv/bin/hil-bench run docs/examples/my-square.toml": [".venv/bin/hil-bench", "run", "docs/examples/my-square.toml",
                                                               "--no-plots", "--runs-dir", "RUNS_DIR"],
     ".venv/bin/python -m pytest -q docs/examples/test_my_square.py": [
