@@ -46,7 +46,7 @@ def set_gil_switch_interval(seconds: float = GIL_SWITCH_S) -> float:
 
 
 DEFAULT_FIFO = 50  # below the kernel's threaded IRQs (50 too, created first) and far below watchdogs (99)
-SPIN_US = 300  # lockstep under SCHED_FIFO: poll this long before sleeping (README, Timing, "Lockstep polls")
+SPIN_US = 300  # lockstep under SCHED_FIFO: poll this long before sleeping (docs/timing.md, "Lockstep polls")
 SPIN_MIN_CPUS = 4  # asked for by default only here: two polling nodes, the supervisor and room to spare
 CAP_SYS_NICE = 23
 

@@ -54,7 +54,7 @@ ALL, CONTROLLER, PLANT = 0, 1, 2  # EHA_BenchCommand.Target's VAL_
 GUEST_PLAN = ROOT / "plans" / "devices" / "guest-c-controller.toml"  # lockstep 1 kHz, 1 s: ~12 s of guest time
 GUEST_RT_PLAN = ROOT / "plans" / "devices" / "guest-c-controller-realtime.toml"  # real time 10 Hz, 5 s
 on_vcan0 = pytest.mark.skipif(not os.path.exists("/sys/class/net/vcan0"),
-                              reason="no vcan0 here (scripts/socketcan-lane makes one in its guest; see README)")
+                              reason="no vcan0 here (scripts/socketcan-lane makes one in its guest; see docs/transports.md)")
 
 
 def make_board(build: Path | None = None) -> subprocess.CompletedProcess[str]:

@@ -33,7 +33,7 @@ ROOT = Path(__file__).resolve().parent.parent
 pytestmark = [
     pytest.mark.socketcan,
     pytest.mark.skipif(not (os.path.exists("/sys/class/net/vcan0") and os.path.exists("/sys/class/net/vcan1")),
-                       reason="no vcan0/vcan1 here (run scripts/vcan-guest, or make them: see README)"),
+                       reason="no vcan0/vcan1 here (run scripts/vcan-guest, or make them: see docs/transports.md)"),
 ]
 # upper bounds, never reached on a native vcan: under TCG imports take a minute, reports seconds, and
 # beside the suite in CI (the host shared) a bring-up step in one process took over 60 s
