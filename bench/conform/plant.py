@@ -23,6 +23,7 @@ SENSE_S = 0.8  # how long the plant is left unanswered to see its mode: over the
 @dataclass
 class PlantProbe:
     link: Link
+    io_hz: float = 1000.0  # the plant's sample rate: a phase lasts its seconds in samples
     lvdt: list[Heard] = field(default_factory=list)  # every accepted LVDT, in order
     enable: int = 1
     speed: float = 0.0
@@ -30,8 +31,13 @@ class PlantProbe:
     corrupt_first: bool = False  # send a broken-CRC copy of each command (carrying `speed`) before a zero one
 
     def step(self, seconds: float) -> list[Heard]:
-        """Answer every new LVDT sample as configured for this long; the samples seen."""
-        out, end = [], time.monotonic() + seconds
+        """Answer every new LVDT sample as configured for `seconds` of the plant's own time (its
+        samples: a lockstep plant runs as fast as it is answered), or three times that of wall time
+        when samples stop coming; unanswered (a silence), `seconds` of wall time. The samples seen."""
+        out: list[Heard] = []
+        n = round(seconds * self.io_hz) if self.answer else None
+        end = time.monotonic() + (3 * seconds + 1.0 if self.answer else seconds)
+        first: int | None = None
         while (left := end - time.monotonic()) > 0:
             h = self.link.poll(left)
             if h is None or h.values is None or h.name != "EHA_LVDT":
@@ -41,11 +47,14 @@ class PlantProbe:
             if not self.answer:
                 continue
             echo = int(h.values["Sample"])
+            first = echo if first is None else first
             if self.corrupt_first:
                 self.link.send("EHA_MotorSpeedCmd", {"EchoSample": echo, "Enable": 1, "SpeedCmd": self.speed}, True)
                 self.link.send("EHA_MotorSpeedCmd", {"EchoSample": echo, "Enable": 1, "SpeedCmd": 0.0})
             else:
                 self.link.send("EHA_MotorSpeedCmd", {"EchoSample": echo, "Enable": self.enable, "SpeedCmd": self.speed})
+            if n is not None and (echo - first) % 65536 >= n:
+                break
         return out
 
     def phase(self, seconds: float, enable: int = 1, speed: float = 0.0, answer: bool = True,
@@ -78,7 +87,7 @@ def _sample_anomalies(lvdt: list[Heard], overruns: int) -> tuple[int, str]:
 
 def probe(link: Link, wait_s: float, io_hz: float) -> list[Result]:
     c = lambda cid: clause("plant", cid)  # noqa: E731 - a short name for the table below
-    p = PlantProbe(link)
+    p = PlantProbe(link, io_hz)
     results: list[Result] = []
     first = None
     end = time.monotonic() + wait_s
