@@ -12,6 +12,8 @@ from __future__ import annotations
 import sys
 import tempfile
 import time
+from concurrent.futures import ProcessPoolExecutor
+from contextlib import nullcontext
 from pathlib import Path
 from typing import Any
 
@@ -25,34 +27,45 @@ from plant_emulator.params import load_preset
 KINDS = ("lvdt", "pressures")
 
 
-def coverage(draws: int, duration_s: float, first_seed: int = 1000) -> dict[str, Any]:
+def _one_draw(seed: int, duration_s: float) -> list[tuple[str, dict[str, Any], list[tuple[str, bool, int]]]]:
+    """One drawn plant, logged and identified each way: (kind, its row, (parameter, identified,
+    truth inside its interval) per estimate)."""
     base = load_preset("realistic")
+    plant = truth.draw(seed)
+    out = []
+    with tempfile.TemporaryDirectory(prefix="identify-bench-") as tmp:
+        for kind in KINDS:
+            path = Path(tmp) / f"{seed}-{kind}.log"
+            truth.record(plant, path, duration_s, seed, pressures=kind == "pressures")
+            res = fit.fit([read_log(path)], base)
+            row = {"seed": seed, "kind": kind, "held_out_rms_um": res.validation[0].rms_um, "warnings": res.warnings,
+                   "outside": [e.name for e in res.estimates
+                               if e.identified and not e.low <= fit._get(plant, e.name) <= e.high]}
+            out.append((kind, row, [(e.name, e.identified, int(e.low <= fit._get(plant, e.name) <= e.high))
+                                    for e in res.estimates]))
+    return out
+
+
+def coverage(draws: int, duration_s: float, first_seed: int = 1000, workers: int = 1) -> dict[str, Any]:
     tally: dict[str, dict[str, dict[str, int]]] = {k: {} for k in KINDS}
     held: dict[str, list[float]] = {k: [] for k in KINDS}
     rows: list[dict[str, Any]] = []  # per draw and kind: the held-out RMS, the identified truths outside
-    with tempfile.TemporaryDirectory(prefix="identify-bench-") as tmp:
-        for i in range(draws):
-            seed = first_seed + i
-            plant = truth.draw(seed)
-            for kind in KINDS:
-                path = Path(tmp) / f"{seed}-{kind}.log"
-                truth.record(plant, path, duration_s, seed, pressures=kind == "pressures")
-                res = fit.fit([read_log(path)], base)
-                path.unlink()
-                held[kind].append(res.validation[0].rms_um)
-                rows.append({"seed": seed, "kind": kind, "held_out_rms_um": res.validation[0].rms_um,
-                             "warnings": res.warnings,
-                             "outside": [e.name for e in res.estimates
-                                         if e.identified and not e.low <= fit._get(plant, e.name) <= e.high]})
-                for e in res.estimates:
-                    t = tally[kind].setdefault(e.name, {"fits": 0, "identified": 0, "inside": 0,
-                                                        "identified_unwarned": 0, "inside_unwarned": 0})
+    seeds = range(first_seed, first_seed + draws)
+    with ProcessPoolExecutor(workers) if workers > 1 else nullcontext() as pool:
+        results = (pool.map(_one_draw, seeds, [duration_s] * draws) if pool is not None
+                   else (_one_draw(seed, duration_s) for seed in seeds))
+        for i, per_kind in enumerate(results):
+            for kind, row, estimates in per_kind:
+                held[kind].append(row["held_out_rms_um"])
+                rows.append(row)
+                for name, identified, inside in estimates:
+                    t = tally[kind].setdefault(name, {"fits": 0, "identified": 0, "inside": 0,
+                                                      "identified_unwarned": 0, "inside_unwarned": 0})
                     t["fits"] += 1
-                    if e.identified:
-                        inside = int(e.low <= fit._get(plant, e.name) <= e.high)
+                    if identified:
                         t["identified"] += 1
                         t["inside"] += inside
-                        if not res.warnings:  # what a user would trust: the fit reached its noise floor
+                        if not row["warnings"]:  # what a user would trust: the fit reached its noise floor
                             t["identified_unwarned"] += 1
                             t["inside_unwarned"] += inside
             print(f"draw {i + 1}/{draws}", file=sys.stderr, flush=True)
@@ -97,8 +110,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--duration-s", type=float, default=20.0, help="each coverage log's length (default 20 s)")
     p.add_argument("--speed-duration-s", type=float, default=60.0, help="the speed log's length (default 60 s)")
     p.add_argument("--skip-speed", action="store_true")
+    p.add_argument("--workers", type=int, default=1, help="draws identified side by side (default 1)")
     args = p.parse_args(argv)
-    figures: dict[str, Any] = {"coverage": coverage(args.draws, args.duration_s)}
+    figures: dict[str, Any] = {"coverage": coverage(args.draws, args.duration_s, workers=args.workers)}
     if not args.skip_speed:
         figures["speed"] = speed(args.speed_duration_s)
     for kind in KINDS:
