@@ -4,7 +4,7 @@ The DBC (protocols/eha.dbc) is the only definition of every frame. cantools read
 path runs encoders and decoders generated from cantools' signal definitions when a Codec is made
 (protocols/fastcodec.py: cantools' bytes and values exactly, checked frame by frame in
 tests/test_fastcodec.py), because cantools' own encode and decode cost a large part of a lockstep
-step (issue 16; `hil-bench bench` and `python -m bench.benchmarks.codec` print both).
+step (`hil-bench bench` and `python -m bench.benchmarks.codec` print both).
 """
 
 from __future__ import annotations

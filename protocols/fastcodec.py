@@ -1,7 +1,7 @@
 """Per-message encoders and decoders generated from the DBC's own signal definitions.
 
 cantools costs about 12 us to encode and 8 us to decode one 8-byte frame, a large part of a
-lockstep step (issue 16). This module reads cantools' definition of each message (start bit,
+lockstep step. This module reads cantools' definition of each message (start bit,
 length, byte order, signedness, scale, offset, float-ness, choices) and writes straight-line
 Python for it: one precomputed struct format per frame (a signal on whole bytes is a field of its
 own, the others are shifted and masked out of the bytes between), the rounding cantools'

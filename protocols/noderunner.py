@@ -59,7 +59,7 @@ class NodeRunner(ABC):
 
     def _send_telemetry(self) -> None:
         """Call where the loop has just sent its frame and would wait: a datagram's worth of rows goes
-        out from here, so the link thread rarely packs any (issue 16: while it did, the loop's sends
+        out from here, so the link thread rarely packs any (while it did, the loop's sends
         waited for the GIL, steps 10-30 at a time)."""
         ring = self.ring
         if ring is not None and ring.written - ring.read >= LOOP_FLUSH_ROWS and self.link is not None:

@@ -81,7 +81,7 @@ def test_python_can_logger_attached_from_outside_reads_the_sessions_frames(tmp_p
     # what the tool read is what the session itself recorded (which frames flow depends on the load)
     recorded = {(m.arbitration_id, bytes(m.data)) for m in can.CanutilsLogReader(str(run_dir / "can.log"))}
     assert {(m.arbitration_id, bytes(m.data)) for m in frames} <= recorded
-    # every frame of a real run's log passes the independent AUTOSAR E2E P01 check (it was 0% before issue 13)
+    # every frame of a real run's log passes the independent AUTOSAR E2E P01 check
     p01 = pytest.importorskip("e2e.p01")
     codec, logged = Codec(), list(can.CanutilsLogReader(str(run_dir / "can.log")))
     failed = [m for m in logged if not p01.e2e_p01_check(bytearray(m.data), codec.by_id[m.arbitration_id].data_id,

@@ -225,7 +225,7 @@ def _datagrams(sock: object) -> list[bytes]:
 
 
 def test_telemetry_goes_several_messages_to_a_datagram_and_pymavlink_parses_every_one():
-    """Issue 16: 250 EHA_TELEMETRY messages a second per node went out as 250 datagrams; packed
+    """250 EHA_TELEMETRY messages a second per node went out as 250 datagrams; packed
     back to back, pymavlink's own parser (the generated dialect's parse_buffer) reads them all,
     in order, with consecutive MAVLink sequence numbers."""
     import socket
@@ -260,7 +260,7 @@ def test_telemetry_goes_several_messages_to_a_datagram_and_pymavlink_parses_ever
 
 
 def test_the_loop_sends_its_own_telemetry_and_the_link_thread_only_what_piles_up_or_waits():
-    """Issue 16: while the link thread packed rows it took the GIL from the loop at each of the
+    """While the link thread packed rows it took the GIL from the loop at each of the
     loop's sends, and a lockstep trace showed bursts of 10-30 slow steps (controller send p90
     300-400 us, 54-77 us once the loop sent the rows itself)."""
     import socket

@@ -131,7 +131,7 @@ def test_lockstep_over_virtual_in_one_process(runs_dir):
     assert summary["verdict"] == "PASS"
     # the recording holds exactly the recorded telemetry values
     plant = np.load(rec.run_dir / "telemetry_plant.npy")
-    rrd = _rrd_scalars(rec.run_dir / "recording.rrd", "/plant")  # issue 18: one vector entity per source
+    rrd = _rrd_scalars(rec.run_dir / "recording.rrd", "/plant")  # one vector entity per source
     assert rrd.shape[0] == plant.shape[0]
     assert np.array_equal(rrd[:, 1:], plant[:, 1:])
 

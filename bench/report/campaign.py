@@ -1,4 +1,4 @@
-"""report.html of a campaign (bench/campaign/ writes campaign.json and runs.csv, issue 17):
+"""report.html of a campaign (bench/campaign/ writes campaign.json and runs.csv):
 yield, the distribution of every metric, each metric against each varied parameter, the worst
 runs with their parameters. Read tolerantly: only n_runs, metrics and runs.csv are required."""
 

@@ -63,7 +63,7 @@ class Datagrams:
     A MAVLink receiver parses a datagram as a byte stream (pymavlink's parse_char, MAVProxy,
     QGroundControl), so the messages, their order and their sequence numbers are unchanged; what
     drops is the node's syscalls and the supervisor's wake-ups (250 EHA_TELEMETRY messages a
-    second per node at 1 kHz: 50 datagrams instead of 250, issue 16)."""
+    second per node at 1 kHz: 50 datagrams instead of 250)."""
 
     def __init__(self, mav: Any, limit: int = DATAGRAM_BYTES) -> None:
         self.mav = mav

@@ -1,7 +1,7 @@
 """EHA_TELEMETRY messages for a whole ring's worth of rows at once, as pymavlink would pack them.
 
 pymavlink packs one message at a time through Python: 11 us of CPU per telemetry row here,
-on the node's link thread, while the real-time loop waits for the same GIL (issue 16). This
+on the node's link thread, while the real-time loop waits for the same GIL. This
 packer fills one numpy array shaped like the message's payload for all the rows, then adds
 each message's header and CRC: 4.2-4.9 us a row (`python -m bench.benchmarks.wire`).
 
