@@ -53,7 +53,10 @@ def test_inprocess_metrics_are_unchanged(plan: str) -> None:
 
 
 @pytest.mark.timeout(300)  # a second session where the first was INVALID
-@pytest.mark.parametrize("plan", sorted(p for p, v in GOLDEN["plans"].items() if "session" in v))
+# a guest-* plan is timed for the emulated guest (12 ms a lockstep step): natively, at ~10x real time, its
+# 0.1 s fault windows may pass without a frame to inject, and the run is INVALID (NOT_MEASURED), not changed
+@pytest.mark.parametrize("plan", sorted(p for p, v in GOLDEN["plans"].items()
+                                        if "session" in v and not Path(p).name.startswith("guest-")))
 def test_lockstep_session_metrics_are_unchanged(plan: str) -> None:
     want = GOLDEN["plans"][plan]["session"]
     got = record.session(record.ROOT / plan)
