@@ -28,6 +28,7 @@ class Heard:
     fault: str = ""  # "bad_length", "bad_crc" or ""
     counter_jump: int = 1  # alive counter step from the last frame of this ID (1 = as it should)
     out_of_range: tuple[str, ...] = ()  # signals outside their DBC minimum/maximum
+    wire_t: float = 0.0  # when the bus received it (the kernel's stamp on SocketCAN and udp_multicast), 0: unknown
 
 
 @dataclass
@@ -80,9 +81,9 @@ class Link:
         spec = self.codec.by_id[msg.arbitration_id]
         data = bytes(msg.data)
         if len(data) != spec.length:
-            h = Heard(now, spec.name, None, "bad_length")
+            h = Heard(now, spec.name, None, "bad_length", wire_t=msg.timestamp)
         elif not spec.p01.valid(data):
-            h = Heard(now, spec.name, None, "bad_crc")
+            h = Heard(now, spec.name, None, "bad_crc", wire_t=msg.timestamp)
         else:
             values = spec.fast.decode(data)
             alive = data[1] & 0x0F
@@ -91,7 +92,7 @@ class Link:
             jump = 1 if last is None else (alive - last) % COUNTER_MODULUS
             bad = tuple(n for n, lo, hi in self._ranges[spec.frame_id]
                         if not (lo is None or values[n] >= lo) or not (hi is None or values[n] <= hi))
-            h = Heard(now, spec.name, values, "", jump, bad)
+            h = Heard(now, spec.name, values, "", jump, bad, msg.timestamp)
         self.heard.append(h)
         return h
 
@@ -115,7 +116,10 @@ class Link:
 
     def max_gap(self, name: str, since: float = 0.0) -> tuple[float | None, int]:
         """(largest interval between two frames of `name` from `since`, how many there were); None under two."""
-        times = [h.t for h in self.heard if h.name == name and h.values is not None and h.t >= since]
+        kept = [h for h in self.heard if h.name == name and h.values is not None and h.t >= since]
+        # the bus's own stamps where it gives them: a gap of this process's (a stall of the probe, the
+        # guest's emulator) is then not taken for the device's
+        times = [h.wire_t for h in kept] if kept and all(h.wire_t for h in kept) else [h.t for h in kept]
         if len(times) < 2:
             return None, len(times)
         return max(b - a for a, b in zip(times, times[1:], strict=False)), len(times)
