@@ -11,9 +11,9 @@ from typing import Any
 from controller_target import layout
 from controller_target.errors import ControllerError
 from protocols.exits import NodeExit
-from protocols.mavlink.link import CONTROLLER_SYSID
-from protocols.nodecli import Launched, exit_on_error, leave, node_flags, open_bus, run_standalone
-from protocols.nodecli import parse_run as _parse_run
+from protocols.runtime.mavlink.link import CONTROLLER_SYSID
+from protocols.runtime.nodecli import Launched, exit_on_error, leave, node_flags, open_bus, run_standalone
+from protocols.runtime.nodecli import parse_run as _parse_run
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -54,7 +54,7 @@ def config_from_args(args: argparse.Namespace) -> Any:
     (model.FIELD=V for the nominal model); the bench sets the live fields by MAVLink afterwards."""
     from controller_target.config import from_dict
     from controller_target.errors import ConfigError
-    from protocols.assignments import parse_numbers
+    from protocols.runtime.assignments import parse_numbers
 
     data: dict = json.loads(args.config) if args.config else {"kind": args.controller}
     if args.preset:
@@ -76,8 +76,8 @@ def launch(args: argparse.Namespace, stop: Any = None, in_process: bool = False)
     from controller_target.node import ControllerNode
     from controller_target.runner import ControllerRunner, RunOptions
     from protocols.errors import ProtocolError
-    from protocols.mavlink import ComponentLink
-    from protocols.realtime import StopFlag
+    from protocols.runtime.mavlink import ComponentLink
+    from protocols.runtime.realtime import StopFlag
     from protocols.schedule import Schedule
 
     try:

@@ -146,7 +146,7 @@ GAIN_PRESETS: dict[str, dict[str, dict[str, float]]] = {
     # hydraulic mode (1.2 kHz) resolved, so the loop runs at 10 kHz (DESIGN.md).
     "seed-table2": {"bsc": _SEED_TABLE2, "absc": _SEED_TABLE2},
     # The realistic 1 kHz bench (LVDT 1 um / 0.3 um noise, 4 ms motor lag): pump as a
-    # velocity source plus integral action; scanned with bench.simulate (DESIGN.md).
+    # velocity source plus integral action; scanned with bench.nodes.inprocess (DESIGN.md).
     "tuned": {
         "rbsc": {"kr": 40.0, "kri": 1600.0, "est_q_a": 1e6, "est_q_d": 0.0,
                  "sensor_resolution_m": 1e-6, "sensor_noise_m": 3e-7},

@@ -21,7 +21,7 @@ import numpy as np
 from numba import njit
 
 from controller_target.layout import KIND_NAMES, PARAM_NAMES
-from protocols.kernels import twins
+from protocols.runtime.kernels import twins
 
 # the shipped laws' codes, for `step`'s dispatch (numba's cache is keyed to this file; the registry
 # is layout.py, which the bench imports without numba)
@@ -198,7 +198,7 @@ def step_pid(st: np.ndarray, p: np.ndarray, g: np.ndarray, y: float, ref: np.nda
 
 @njit(cache=True)
 def step(st: np.ndarray, p: np.ndarray, g: np.ndarray, y: float, ref: np.ndarray, out: np.ndarray) -> float:
-    """Any shipped law by params[kind], for the bench's compiled in-process loop (bench/simulate.py),
+    """Any shipped law by params[kind], for the bench's compiled in-process loop (bench/nodes/inprocess.py),
     which takes the law as data; a node calls its own law's step, chosen once (`Law.step_kernel`)."""
     kind = p[P_KIND]
     if kind == BSC:

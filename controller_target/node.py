@@ -19,8 +19,8 @@ from controller_target.config import ControllerConfig
 from controller_target.references import Streamed, make_reference
 from protocols.codec import Codec, Receiver
 from protocols.e2e import SampleClock
-from protocols.mavlink import INT32, REAL32, ParamTable, Safety
 from protocols.nodeevents import EventCode, NodeEvent, scheduled
+from protocols.runtime.mavlink import INT32, REAL32, ParamTable, Safety
 from protocols.schedule import Event, Schedule
 from protocols.telemetry import CONTROLLER_COLUMNS
 

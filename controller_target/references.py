@@ -228,7 +228,7 @@ class Streamed(_Prefiltered):
             self._pending[sample] = demand
 
     def has(self, sample: int) -> bool:
-        """The demand for `sample` has come (lockstep waits for it: bench/demand.py)."""
+        """The demand for `sample` has come (lockstep waits for it: bench/nodes/demand.py)."""
         return sample in self._pending
 
     def at(self, sample: int) -> float:

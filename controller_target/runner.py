@@ -17,10 +17,10 @@ from controller_target.node import (
 )
 from controller_target.references import Streamed
 from protocols.e2e import Verdict
-from protocols.mavlink import ComponentLink
-from protocols.noderunner import NodeRunner
-from protocols.realtime import StopFlag
-from protocols.transport.nodebus import NodeBus
+from protocols.runtime.mavlink import ComponentLink
+from protocols.runtime.realtime import StopFlag
+from protocols.runtime.runner import NodeRunner
+from protocols.runtime.transport.nodebus import NodeBus
 
 HOUSEKEEPING_S = 0.01
 STATUS_S = 0.1

@@ -11,9 +11,9 @@ from typing import Any
 from plant_emulator.errors import PlantError
 from protocols.e2e import MAX_REPEATS
 from protocols.exits import NodeExit
-from protocols.mavlink.link import PLANT_SYSID
-from protocols.nodecli import Launched, exit_on_error, leave, node_flags, open_bus, run_standalone
-from protocols.nodecli import parse_run as _parse_run
+from protocols.runtime.mavlink.link import PLANT_SYSID
+from protocols.runtime.nodecli import Launched, exit_on_error, leave, node_flags, open_bus, run_standalone
+from protocols.runtime.nodecli import parse_run as _parse_run
 
 
 def _add_run(sub: argparse._SubParsersAction) -> None:
@@ -122,10 +122,10 @@ def launch(args: argparse.Namespace, stop: Any = None, in_process: bool = False)
     from plant_emulator.node import PlantNode, PlantRates, WatchdogConfig
     from plant_emulator.params import load_preset
     from plant_emulator.runner import PlantRunner, RunOptions
-    from protocols.assignments import parse_numbers
     from protocols.errors import ProtocolError
-    from protocols.mavlink import ComponentLink, ParamTable
-    from protocols.realtime import StopFlag
+    from protocols.runtime.assignments import parse_numbers
+    from protocols.runtime.mavlink import ComponentLink, ParamTable
+    from protocols.runtime.realtime import StopFlag
     from protocols.schedule import Schedule
 
     try:

@@ -18,7 +18,7 @@ from types import SimpleNamespace
 import numpy as np
 from numba import njit
 
-from protocols.kernels import twins
+from protocols.runtime.kernels import twins
 
 N_STATE = 6
 X, V, PA, PB, Z, W = range(N_STATE)

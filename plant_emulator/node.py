@@ -17,8 +17,8 @@ from plant_emulator.errors import PlantError
 from plant_emulator.params import PlantParams
 from protocols import faults
 from protocols.codec import Codec, Receiver
-from protocols.mavlink.component import Safety
 from protocols.nodeevents import EventCode, NodeEvent, scheduled
+from protocols.runtime.mavlink.component import Safety
 from protocols.schedule import Event, Schedule
 from protocols.telemetry import PLANT_COLUMNS
 

@@ -20,11 +20,11 @@ import numpy as np
 
 from plant_emulator.node import MODE_LOCKSTEP, MODE_REALTIME, TELEMETRY_COLUMNS, PlantNode
 from protocols.e2e import MAX_REPEATS
-from protocols.mavlink import ComponentLink
 from protocols.nodeevents import EventCode, NodeEvent
-from protocols.noderunner import NodeRunner
-from protocols.realtime import StopFlag
-from protocols.transport.nodebus import NodeBus
+from protocols.runtime.mavlink import ComponentLink
+from protocols.runtime.realtime import StopFlag
+from protocols.runtime.runner import NodeRunner
+from protocols.runtime.transport.nodebus import NodeBus
 
 STALL_REPORT_S = 0.01  # a stall this long is reported as it happens (a STALL event); every one is counted
 LATE_READS = 64  # frames a late period still takes off the bus before it steps

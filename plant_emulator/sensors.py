@@ -22,7 +22,7 @@ def quantise(value: float, step: float) -> float:
 
 
 # the flat layout the kernels index by name (sensor_array builds it, nothing else does); numba freezes
-# these into bench/simulate.py's cached kernel: a change here needs its cache cleared (touch that file)
+# these into bench/nodes/inprocess.py's cached kernel: a change here needs its cache cleared (touch that file)
 S_NOISE, S_RESOLUTION, S_OFFSET, S_RANGE = range(4)
 
 

@@ -2,9 +2,9 @@
 
 The DBC (protocols/eha.dbc) is the only definition of every frame. cantools reads it; the hot
 path runs encoders and decoders generated from cantools' signal definitions when a Codec is made
-(protocols/fastcodec.py: cantools' bytes and values exactly, checked frame by frame in
+(protocols/codegen.py: cantools' bytes and values exactly, checked frame by frame in
 tests/test_fastcodec.py), because cantools' own encode and decode cost a large part of a lockstep
-step (`hil-bench bench` and `python -m bench.benchmarks.codec` print both).
+step (`hil-bench bench` and `python -m bench.tools.measure.codec` print both).
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from typing import Any
 import can
 import cantools
 
-from protocols import fastcodec
+from protocols import codegen as fastcodec
 from protocols.e2e import ACCEPTED, COUNTER_MODULUS, DataIdMode, FrameCrc, PlainFrameCrc, SequenceChecker, SequenceStats, Verdict
 from protocols.errors import FrameError
 

@@ -6,7 +6,7 @@ base doing the generic work. A plant fault applies to the plant node (`apply`/`c
 override table, under its `keys`); a bus fault to a frame in the gateway (`forward`, through
 the `Link` the gateway gives it), and names as data the counter it moves and the receiver
 counters that must see it; a controller fault is applied by the controller node. The bench
-derives its expected reactions (bench/faults.py), the gateway its counters and the plant its
+derives its expected reactions (bench/judging/reactions.py), the gateway its counters and the plant its
 override keys from this registry; tests/test_fault_contract.py runs one contract over every class.
 """
 
@@ -179,7 +179,7 @@ def _frame(fid: int, data: bytes | bytearray) -> can.Message:
 
 
 class BusFault(Fault):
-    """A fault in the gateway. What the bench expects of it is data, read by bench/faults.py:
+    """A fault in the gateway. What the bench expects of it is data, read by bench/judging/reactions.py:
     `counter` is the gateway's count of what it did; `detected_by` the receiver's E2E counter that
     must count each spoiled frame; `counted_by` the receiver report's counters that must count each
     junk frame; `reports_count` makes the count a metric of its own (bus_<counter>)."""

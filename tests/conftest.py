@@ -6,7 +6,7 @@ import os
 
 import pytest
 
-from protocols.transport import netns
+from protocols.runtime.transport import netns
 
 
 def isolated_available() -> bool:

@@ -1,4 +1,4 @@
-"""Acceptance: the shipped plans through the bench's own pytest plugin (bench/pytest_plugin.py):
+"""Acceptance: the shipped plans through the bench's own pytest plugin (bench/tools/pytest_plugin.py):
 `hil-bench run` in a subprocess, separate processes, lockstep, isolated bus.
 
 Tables 2 and 3's plans run 10 kHz jerk-level loops, one bus round trip per step: over the bus
@@ -69,11 +69,11 @@ def _cut(folder: Path, name: str, duration_s: float, transient_s: float) -> Path
 
 
 def _inprocess(plan_path: Path) -> dict:
-    """The same plan through bench.simulate: the same kernels and DBC quantisation, no bus."""
-    from bench import metrics as metrics_mod
-    from bench import plan as plan_mod
+    """The same plan through bench.nodes.inprocess: the same kernels and DBC quantisation, no bus."""
     from bench.campaign.runner import telemetry
-    from bench.simulate import simulate
+    from bench.judging import metrics as metrics_mod
+    from bench.nodes.inprocess import simulate
+    from bench.plans import plan as plan_mod
 
     plan = plan_mod.load(str(plan_path))
     cfg = plan.controller_config()

@@ -24,22 +24,21 @@ ALLOWED = {
 # The bench's rooms, lowest first: a module imports its own room and those below it, never one above.
 # A subpackage is a room's as a whole; each flat module is named. A module in no room fails the test.
 ROOMS: tuple[tuple[str, tuple[str, ...]], ...] = (
-    ("foundation", ("bench", "bench.errors", "bench.names", "bench.outcomes", "bench.events", "bench.percentiles",
-                    "bench.resources", "bench.lifetime", "bench.placement", "bench.benchfaults", "bench.benchcommand",
-                    "bench.demand", "bench.gateway", "bench.simulate", "bench.busguard", "bench.attach",
-                    "bench.telemetry_stream", "bench.planfields")),
-    ("run data", ("bench.telemetry_tables", "bench.recording", "bench.rrd.*")),
-    ("plan and judging", ("bench.metric_catalog", "bench.metrics", "bench.criteria", "bench.faults", "bench.plan_checks",
-                          "bench.planschema", "bench.plan", "bench.device_checks", "bench.external", "bench.replay")),
+    ("foundation", ("bench", "bench.errors", "bench.core.*")),
+    ("nodes", ("bench.nodes.*",)),
+    ("run data", ("bench.rundata.*",)),
+    ("judging", ("bench.judging.*",)),
+    ("plans", ("bench.plans.*",)),
     ("report", ("bench.report.*",)),
     ("session", ("bench.session.*",)),
-    ("tools", ("bench.campaign.*", "bench.identify.*", "bench.conform.*", "bench.benchmarks.*",
-               "bench.pytest_plugin")),
+    ("tools", ("bench.campaign.*", "bench.tools.*")),
     ("cli", ("bench.cli.*", "bench.__main__")),
 )
 # rooms whose modules read a finished run through the shared contracts alone (a device shares no Python)
 READING_ROOMS = ("run data",)
-READERS = ("bench.metrics", "bench.criteria", "bench.outcomes", "bench.cli.show", "bench.cli.export",
+# a reader that builds run data for an external device from the plan's reference definition
+BUILDERS = ("bench.rundata.external",)
+READERS = ("bench.judging.metrics", "bench.judging.criteria", "bench.core.outcomes", "bench.cli.show", "bench.cli.export",
            "bench.session.outputs", "bench.session.record")
 
 
@@ -154,7 +153,8 @@ def circles(root: Path) -> list[frozenset[str]]:
 
 def reader_violations(root: Path) -> list[str]:
     g_mods = modules(root, "bench")
-    readers = [m for m in g_mods if m in READERS or (room_of(m) is not None and ROOMS[room_of(m)][0] in READING_ROOMS)]
+    readers = [m for m in g_mods if m not in BUILDERS
+               and (m in READERS or (room_of(m) is not None and ROOMS[room_of(m)][0] in READING_ROOMS))]
     return [f"{m} imports {i}" for m in readers for i in imported(g_mods[m], m, g_mods)
             if i.split(".")[0] in ("plant_emulator", "controller_target")]
 
@@ -175,6 +175,24 @@ def side_effect_imports(root: Path) -> list[str]:
                                                                          and node.level):
                         bad.append(f"{name}:{node.lineno} imports for a side effect")
     return bad
+
+
+# the wire contract holds no thread, no clock, no process and no socket: those are the node runtime's
+RUNTIME_ONLY = frozenset({"threading", "time", "asyncio", "multiprocessing", "socket", "select", "signal",
+                          "subprocess", "concurrent", "selectors"})
+
+
+GENERATED = frozenset({"protocols.dialect.eha"})  # pymavlink's mavgen output, regenerated, never edited
+
+
+def wire_violations(root: Path) -> list[str]:
+    """A module of the wire contract (protocols outside protocols.runtime) importing the node runtime
+    or a thread, clock, process or socket module."""
+    mods = modules(root, "protocols")
+    return [f"{name} imports {mod}" for name, path in mods.items()
+            if not name.startswith("protocols.runtime") and name not in GENERATED
+            for mod in sorted(imported(path, name, mods))
+            if mod.startswith("protocols.runtime") or mod.split(".")[0] in RUNTIME_ONLY]
 
 
 def long_modules(root: Path) -> dict[str, int]:
@@ -201,6 +219,10 @@ def test_reading_a_recording_needs_no_plant_or_controller_code():
     assert reader_violations(ROOT) == []
 
 
+def test_the_wire_contract_holds_no_runtime():
+    assert wire_violations(ROOT) == []
+
+
 def test_no_module_in_bench_over_400_lines():
     assert long_modules(ROOT) == {}
 
@@ -219,27 +241,34 @@ def _write(root: Path, files: dict[str, str]) -> None:
 def test_the_checker_sees_a_violation(tmp_path: Path):
     """Each check, run on a tree with one violation of its rule, reports exactly that violation."""
     _write(tmp_path, {f"{p}/__init__.py": "" for p in PACKAGES})
-    _write(tmp_path, {"bench/errors.py": "", "bench/plan.py": "from bench import errors\n",
-                      "bench/recording.py": "", "bench/cli/__init__.py": "", "bench/cli/run.py": "import bench.plan\n"})
+    _write(tmp_path, {"bench/errors.py": "", "bench/plans/plan.py": "from bench import errors\n",
+                      "bench/rundata/recording.py": "", "bench/cli/__init__.py": "",
+                      "bench/cli/run.py": "import bench.plans.plan\n"})
     assert (layer_violations(tmp_path), room_violations(tmp_path), circles(tmp_path), reader_violations(tmp_path),
-            side_effect_imports(tmp_path), long_modules(tmp_path)) == ([], [], [], [], [], {})
+            side_effect_imports(tmp_path), long_modules(tmp_path), wire_violations(tmp_path)) == ([], [], [], [], [], {}, [])
+    _write(tmp_path, {"protocols/codec.py": "import threading\n", "protocols/runtime/__init__.py": "",
+                      "protocols/runtime/realtime.py": "import time\n"})
+    assert wire_violations(tmp_path) == ["protocols.codec imports threading"]
+    _write(tmp_path, {"protocols/codec.py": "from protocols.runtime import realtime\n"})
+    assert wire_violations(tmp_path) == ["protocols.codec imports protocols.runtime.realtime"]
     _write(tmp_path, {"protocols/codec.py": "def f():\n    from bench.session import Session\n"})
     assert layer_violations(tmp_path) == ["protocols.codec imports bench.session"]
     _write(tmp_path, {"bench/errors.py": "from bench.cli import run\n"})
     assert room_violations(tmp_path) == ["bench.errors (foundation) imports bench.cli.run (cli), a room above"]
-    assert circles(tmp_path) == [frozenset({"bench.errors", "bench.plan", "bench.cli.run"})]
+    assert circles(tmp_path) == [frozenset({"bench.errors", "bench.plans.plan", "bench.cli.run"})]
     _write(tmp_path, {"bench/errors.py": "", "bench/newthing.py": ""})
     assert room_violations(tmp_path) == ["bench.newthing is in no room of ROOMS (docs/architecture.md): add it to one"]
-    _write(tmp_path, {"bench/newthing.py": "", "bench/recording.py": "from plant_emulator import model\n"})
-    assert reader_violations(tmp_path) == ["bench.recording imports plant_emulator"]
-    _write(tmp_path, {"bench/recording.py": "", "bench/plan.py": "from bench import errors  # noqa: F401\n",
+    _write(tmp_path, {"bench/newthing.py": "", "bench/rundata/recording.py": "from plant_emulator import model\n"})
+    assert reader_violations(tmp_path) == ["bench.rundata.recording imports plant_emulator"]
+    _write(tmp_path, {"bench/rundata/recording.py": "", "bench/plans/plan.py": "from bench import errors  # noqa: F401\n",
                       "bench/cli/__init__.py": "from bench.cli import run  # noqa: F401\n"})
-    assert side_effect_imports(tmp_path) == ["bench.plan:1 imports for a side effect"]
-    _write(tmp_path, {"bench/plan.py": "x = 1\n" * 401})
-    assert long_modules(tmp_path) == {"bench.plan": 401}
+    assert side_effect_imports(tmp_path) == ["bench.plans.plan:1 imports for a side effect"]
+    _write(tmp_path, {"bench/plans/plan.py": "x = 1\n" * 401})
+    assert long_modules(tmp_path) == {"bench.plans.plan": 401}
 
 
 @pytest.mark.parametrize("name, room", [("bench.session.verdict", "session"), ("bench.cli", "cli"),
-                                        ("bench.rrd", "run data"), ("bench.planschema", "plan and judging")])
+                                        ("bench.rundata.rrd", "run data"), ("bench.plans.schema", "plans"),
+                                        ("bench.judging.stalls", "judging")])
 def test_rooms_take_subpackages_whole(name: str, room: str):
     assert ROOMS[room_of(name)][0] == room

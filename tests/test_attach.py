@@ -15,9 +15,9 @@ from pathlib import Path
 import can
 import pytest
 
-from bench.attach import BUS_FILE, record_bus
+from bench.session.attach import BUS_FILE, record_bus
 from protocols.codec import Codec
-from protocols.transport import netns, parse
+from protocols.runtime.transport import netns, parse
 
 ROOT = Path(__file__).resolve().parent.parent
 

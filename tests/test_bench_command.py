@@ -8,7 +8,7 @@ import json
 import can
 import pytest
 
-from bench import plan as plan_mod
+from bench.plans import plan as plan_mod
 from bench.session import Session
 from controller_target.config import from_dict
 from controller_target.node import R_DISARMED, R_ESTOP, ControllerNode
@@ -132,9 +132,8 @@ def test_an_abort_estops_the_controller_on_the_bus(runs_dir):
     ("arm", "gateway", "expected one of ['all', 'controller', 'plant'], got 'gateway'"),
 ])
 def test_a_bad_command_names_what_was_expected(command, target, message):
-    from bench.benchcommand import BenchCommander
-    from protocols import transport
-
+    from bench.nodes.arming import BenchCommander
+    from protocols.runtime import transport
     sender = BenchCommander(transport.parse("virtual"))
     try:
         with pytest.raises(ValueError, match=message.replace("[", r"\[").replace("]", r"\]")):
@@ -182,8 +181,7 @@ def test_an_external_controller_armed_only_by_the_bus_passes_the_shipped_device_
 def _wait_for_status(bus: str, timeout_s: float = 60.0) -> None:
     import time
 
-    from protocols import transport
-
+    from protocols.runtime import transport
     codec = Codec()
     fid = codec.spec("EHA_ControllerStatus").frame_id
     rx = transport.open_node_bus(transport.parse(bus), frozenset(), frozenset({fid}))

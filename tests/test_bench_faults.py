@@ -16,12 +16,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench import benchfaults as bf
-from bench import plan as plan_mod
+from bench.core.outcomes import RunOutcome
 from bench.errors import PlanError
-from bench.metrics import METRICS
-from bench.outcomes import RunOutcome
-from bench.recording import TelemetryStore
+from bench.judging import stalls as bf
+from bench.judging.metrics import METRICS
+from bench.plans import plan as plan_mod
+from bench.rundata.recording import TelemetryStore
 from bench.session.verdict import Evidence, judge
 from protocols.telemetry import CONTROLLER, CONTROLLER_COLUMNS, PLANT, PLANT_COLUMNS
 from tests.conftest import needs_isolated

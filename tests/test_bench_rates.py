@@ -1,10 +1,10 @@
-"""The sustained-rate rule of `hil-bench bench` (bench/benchmarks/rates.py), on made-up figures."""
+"""The sustained-rate rule of `hil-bench bench` (bench/tools/measure/rates.py), on made-up figures."""
 
 from __future__ import annotations
 
 import pytest
 
-from bench.benchmarks.rates import sustained
+from bench.tools.measure.rates import sustained
 
 
 @pytest.mark.parametrize(("bench", "bare", "cycles", "error", "expected", "why"), [

@@ -46,7 +46,7 @@ def test_bench_writes_baselines_ratios_and_costs(tmp_path):
 @pytest.mark.isolated
 def test_the_wire_benchmark_measures_both_paths_and_saves_its_figures(tmp_path):
     out = tmp_path / "wire.json"
-    r = subprocess.run([sys.executable, "-m", "bench.benchmarks.wire", "--frames", "20", "--rows", "8", "--rounds", "3",
+    r = subprocess.run([sys.executable, "-m", "bench.tools.measure.wire", "--frames", "20", "--rows", "8", "--rounds", "3",
                         "--json", str(out)], capture_output=True, text=True, timeout=60, cwd=ROOT)
     assert r.returncode == 0, r.stdout + r.stderr
     d = json.loads(out.read_text())
@@ -60,8 +60,8 @@ def test_the_wire_benchmark_measures_both_paths_and_saves_its_figures(tmp_path):
 @pytest.mark.isolated
 def test_the_polled_round_trip_baseline_polls_on_both_sides(tmp_path):
     """Lockstep's nodes poll under SCHED_FIFO; its baseline is python-can's recv(0) on both sides."""
-    from bench.benchmarks import suite
-    from protocols.transport import TransportSpec
+    from bench.tools.measure import suite
+    from protocols.runtime.transport import TransportSpec
 
     settings = suite.Settings(spec=TransportSpec("isolated"), round_trips=200)
     r = suite.bare_pingpong(settings, poll_us=150)

@@ -9,9 +9,9 @@ import json
 import can
 import pytest
 
-from protocols import transport
 from protocols.errors import TransportConfigError
-from protocols.transport import config
+from protocols.runtime import transport
+from protocols.runtime.transport import config
 
 
 def _cli(*argv: str) -> dict[str, object]:

@@ -1,14 +1,14 @@
-"""The per-channel lock of bench/busguard.py, which needs no CAN kernel (the listening half runs
+"""The per-channel lock of bench/session/busguard.py, which needs no CAN kernel (the listening half runs
 in the SocketCAN lane: tests/test_socketcan_lane.py)."""
 
 from __future__ import annotations
 
 import pytest
 
-from bench import busguard
 from bench.errors import BusInUse
+from bench.session import busguard
 from protocols.codec import Codec
-from protocols.transport import TransportSpec
+from protocols.runtime.transport import TransportSpec
 
 
 def test_a_second_claim_on_one_channel_is_refused_until_the_first_is_released(monkeypatch, tmp_path):

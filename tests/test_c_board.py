@@ -25,15 +25,15 @@ import cantools
 import numpy as np
 import pytest
 
-from bench import plan as plan_mod
+from bench.plans import plan as plan_mod
+from bench.rundata.tables import Tables
 from bench.session import Session
-from bench.telemetry_tables import Tables
 from controller_target.references import reference_table
-from protocols import transport
 from protocols.codec import DBC_PATH
-from protocols.mavlink import free_udp_port
+from protocols.runtime import transport
+from protocols.runtime.mavlink import free_udp_port
+from protocols.runtime.transport import DEFAULT_GROUP
 from protocols.telemetry import PLANT_COLUMNS
-from protocols.transport import DEFAULT_GROUP
 from tests import test_socketcan_lane as lane
 from tests.conftest import needs_isolated
 
@@ -508,8 +508,8 @@ def test_the_conformance_suite_passes_the_c_board_on_vcan0(tmp_path):
     its junit.xml read by junitparser."""
     from junitparser import JUnitXml, Skipped, TestSuite
 
-    from bench import conform
-    from bench.conform import report
+    from bench.tools import conform
+    from bench.tools.conform import report
 
     def conform_a_fresh_board() -> conform.Conformance:  # a fresh process: the suite's EStop latches
         with board_on_vcan0():

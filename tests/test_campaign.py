@@ -10,13 +10,13 @@ from pathlib import Path
 
 import pytest
 
-from bench import plan as plan_mod
 from bench.campaign import folder, sampling, spec, worstplans
 from bench.campaign.engines import get_engine
 from bench.campaign.engines.local import LocalPool
 from bench.campaign.errors import CampaignError
 from bench.campaign.runner import apply
 from bench.cli import main
+from bench.plans import plan as plan_mod
 
 BASE = """
 name = "small"
@@ -197,7 +197,7 @@ def test_the_default_path_imports_no_cluster_engine():
     import sys
 
     code = ("import sys; from bench.cli import main; import bench.cli.campaign, bench.campaign.folder, "
-            "bench.campaign.benchmark; from bench.campaign.engines import get_engine; get_engine('local'); "
+            "bench.campaign.timing; from bench.campaign.engines import get_engine; get_engine('local'); "
             "print(sorted(m for m in sys.modules if m.split('.')[0] in ('dask', 'distributed', 'ray')))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
@@ -221,7 +221,7 @@ def test_values_reach_every_section_of_the_plan():
 
 
 def test_the_benchmark_scenario_is_a_valid_campaign():
-    from bench.campaign.benchmark import SCENARIO
+    from bench.campaign.timing import SCENARIO
 
     c = spec.from_dict(SCENARIO, source="benchmark")
     assert c.runs == 1000 and c.duration_s == 40.0 and c.cases[0].load_plan().plant.preset == "realistic"
@@ -231,7 +231,7 @@ def test_a_runs_telemetry_is_the_simulation_in_the_nodes_columns():
     import numpy as np
 
     from bench.campaign.runner import telemetry
-    from bench.simulate import COLUMNS, SimResult
+    from bench.nodes.inprocess import COLUMNS, SimResult
     from protocols.telemetry import CONTROLLER_COLUMNS, PLANT_COLUMNS
 
     res = SimResult(np.random.default_rng(3).normal(size=(50, len(COLUMNS))), 1e-3)

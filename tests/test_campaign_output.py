@@ -10,7 +10,7 @@ import sys
 import tomllib
 from pathlib import Path
 
-from bench.plan import load
+from bench.plans.plan import load
 from tests.browser import needs_chromium, render
 
 ROOT = Path(__file__).resolve().parent.parent

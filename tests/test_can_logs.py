@@ -15,7 +15,7 @@ from pathlib import Path
 import can
 import pytest
 
-from bench.recording import CanRecorder, log_parts, read_can_log
+from bench.rundata.recording import CanRecorder, log_parts, read_can_log
 from protocols.codec import DBC_PATH, Codec
 from tests.conftest import needs_isolated
 
@@ -168,7 +168,7 @@ def test_a_stop_under_a_backlog_records_all_of_it_before_the_writers_close(tmp_p
 
 
 def test_a_last_drain_that_runs_out_of_time_stops_and_says_so(tmp_path, monkeypatch):
-    import bench.recording as recording
+    import bench.rundata.recording as recording
 
     monkeypatch.setattr(recording, "STOP_DRAIN_S", 0.3)
     tx, rec = _queued(tmp_path, 2_000)
@@ -189,9 +189,9 @@ def test_a_last_drain_that_runs_out_of_time_stops_and_says_so(tmp_path, monkeypa
 def test_an_unreadable_datagram_is_counted_and_the_drain_reads_what_follows(tmp_path):
     import socket
 
-    from protocols import transport
-    from protocols.mavlink import free_udp_port
-    from protocols.transport import TransportSpec
+    from protocols.runtime import transport
+    from protocols.runtime.mavlink import free_udp_port
+    from protocols.runtime.transport import TransportSpec
 
     spec = TransportSpec("isolated", port=free_udp_port())
     rx, tx = transport.open_bus(spec), transport.open_bus(spec)

@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 from bench.cli.run import shown
-from protocols import transport
-from protocols.transport import DEFAULT_PORT
+from protocols.runtime import transport
+from protocols.runtime.transport import DEFAULT_PORT
 
 
 def test_a_bus_the_session_makes_private_is_not_named_with_a_port_it_will_not_use():

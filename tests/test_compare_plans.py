@@ -5,9 +5,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from bench import plan as plan_mod
 from bench.cli import main
 from bench.cli.compare import plan_differences
+from bench.plans import plan as plan_mod
 
 
 def _run(folder: Path, plan: plan_mod.Plan, rms: float) -> Path:

@@ -11,10 +11,10 @@ from pathlib import Path
 
 import pytest
 
-from bench import conform
-from bench.conform.clauses import BY_SIDE, Outcome
-from protocols import transport
+from bench.tools import conform
+from bench.tools.conform.clauses import BY_SIDE, Outcome
 from protocols.codec import Codec
+from protocols.runtime import transport
 from tests.conftest import needs_isolated
 
 junitparser = pytest.importorskip("junitparser", reason="junitparser is a dev dependency (pip install -e .[dev])")
@@ -145,7 +145,7 @@ class BrokenController:
     ("no_range_check", {"range_refused", "sensor_fault_refused"}, "out-of-range readings"),
 ])
 def test_a_broken_controller_fails_the_clause_it_breaks_with_evidence(tmp_path, fault, failing, evidence):
-    from bench.conform import report
+    from bench.tools.conform import report
 
     bus = _group(2 + list(("bad_crc", "wrong_echo", "always_armed", "no_range_check")).index(fault))
     device = BrokenController(bus, fault)

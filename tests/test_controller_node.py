@@ -20,9 +20,9 @@ from controller_target.node import (
 )
 from controller_target.runner import ControllerRunner, RunOptions
 from protocols.codec import Codec
-from protocols.mavlink import CONTROLLER_SYSID, ComponentLink, GroundStation, free_udp_port, mavutil
 from protocols.nodeevents import EventCode, NodeEvent
-from protocols.transport.nodebus import NodeBus
+from protocols.runtime.mavlink import CONTROLLER_SYSID, ComponentLink, GroundStation, free_udp_port, mavutil
+from protocols.runtime.transport.nodebus import NodeBus
 
 
 def _armed_node(**cfg: object) -> ControllerNode:

@@ -1,11 +1,11 @@
-"""Each law in-process against the plant model (bench.simulate, no bus)."""
+"""Each law in-process against the plant model (bench.nodes.inprocess, no bus)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from bench.simulate import simulate
+from bench.nodes.inprocess import simulate
 from controller_target import laws, layout
 from controller_target.config import ControllerConfig, from_dict
 from controller_target.errors import ConfigError

@@ -6,14 +6,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bench import plan as plan_mod
-from bench import telemetry_stream
+from bench.plans import plan as plan_mod
+from bench.rundata import stream as telemetry_stream
 from bench.session import Session
 from plant_emulator.node import PlantNode, PlantRates
 from plant_emulator.params import load_preset
 from protocols.codec import Codec, Receiver
 from protocols.e2e import COUNTER_MODULUS, SampleClock, SequenceChecker, Verdict
-from protocols.mavlink import TelemetryRing, dialect, stream
+from protocols.runtime.mavlink import TelemetryRing, dialect, stream
 
 WRAPS = [2**16 - 40, 2**24 - 40, 2**32 - 40, 2**40 + 5, 2**48 - 2**17]
 

@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench import plan as plan_mod
-from bench.outcomes import ExitCode
+from bench.core.outcomes import ExitCode
+from bench.plans import plan as plan_mod
 from bench.session import Session
 from protocols.telemetry import PLANT_COLUMNS
 from tests.conftest import needs_isolated
@@ -58,7 +58,7 @@ class Board:
 
 def run_beside(side: str, mode: str, fault: str, runs_dir: Path, early_s: float = 0.0,
                criteria: list[dict] | None = None):
-    from protocols.mavlink import free_udp_port
+    from protocols.runtime.mavlink import free_udp_port
 
     port = free_udp_port()
     board = Board(side, mode, fault, port)
@@ -129,7 +129,7 @@ def test_a_rig_streaming_from_power_up_passes(runs_dir):
 
 def test_no_plant_on_the_bus_ends_soon_as_the_plants_fail(runs_dir):
     """No device at all: the run ends by itself (not after the plan's timeout), the plant never heard."""
-    from protocols.mavlink import free_udp_port
+    from protocols.runtime.mavlink import free_udp_port
 
     rec = Session(_plan("plant", "realtime", f"isolated:{GROUP}:{free_udp_port()}"), runs_dir, progress=False).run()
     assert rec.exit_code == ExitCode.FAIL, rec.error
@@ -147,7 +147,7 @@ def test_a_bench_stopped_by_sigterm_stops_its_nodes_and_records_invalid_with_the
     """The bench's own failure stays INVALID, named: here it was told to stop mid-run."""
     import signal
 
-    from protocols.mavlink import free_udp_port
+    from protocols.runtime.mavlink import free_udp_port
 
     plan_file = runs_dir.parent / "long.toml"
     plan_file.write_text((ROOT / "plans" / "seed-sine.toml").read_text()

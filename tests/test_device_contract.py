@@ -10,11 +10,11 @@ from pathlib import Path
 
 import pytest
 
-from bench import plan as plan_mod
-from bench.conform.clauses import BY_SIDE
+from bench.plans import plan as plan_mod
 from bench.session import launch
 from bench.session.topology import Topology, join_line, plan_buses
-from protocols import transport
+from bench.tools.conform.clauses import BY_SIDE
+from protocols.runtime import transport
 
 ROOT = Path(__file__).resolve().parent.parent
 DEVICES = ROOT / "plans" / "devices"

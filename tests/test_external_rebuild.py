@@ -9,9 +9,9 @@ import can
 import numpy as np
 import pytest
 
-from bench import external
-from bench import plan as plan_mod
-from bench import telemetry_tables as tt
+from bench.plans import plan as plan_mod
+from bench.rundata import external
+from bench.rundata import tables as tt
 from controller_target.references import reference_table
 from protocols.codec import Codec, Receiver
 from protocols.e2e import SampleClock
@@ -46,7 +46,7 @@ def _at(msg: can.Message, t: float) -> can.Message:
 
 def _whole_log(run_dir: Path, plan: plan_mod.Plan, side: str) -> np.ndarray:
     """The rebuild as it was: the whole log in two dicts, the reference for the whole span at once."""
-    from bench.recording import read_can_log
+    from bench.rundata.recording import read_can_log
 
     rx, clock = Receiver(Codec(), accept=frozenset({"EHA_LVDT", "EHA_MotorSpeedCmd"})), SampleClock()
     lvdt, cmds = {}, {}

@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 from cantools.database.namedsignalvalue import NamedSignalValue
 
-from protocols import fastcodec
+from protocols import codegen as fastcodec
 from protocols.codec import DBC_PATH, Codec, Receiver
 from protocols.e2e import COUNTER_MODULUS, DataIdMode, FrameCrc, PlainFrameCrc, frame_crc, p01_valid
 from protocols.errors import FrameError

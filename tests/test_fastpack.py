@@ -7,9 +7,9 @@ import os
 import numpy as np
 import pytest
 
-from protocols.mavlink import stream
-from protocols.mavlink.fastpack import TelemetryPacker
-from protocols.mavlink.link import dialect
+from protocols.runtime.mavlink import stream
+from protocols.runtime.mavlink.fastpack import TelemetryPacker
+from protocols.runtime.mavlink.link import dialect
 
 os.environ.setdefault("MAVLINK20", "1")
 

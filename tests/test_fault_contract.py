@@ -7,9 +7,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bench import faults as reactions
-from bench import plan as plan_mod
-from bench.metrics import METRICS
+from bench.judging import reactions as reactions
+from bench.judging.metrics import METRICS
+from bench.plans import plan as plan_mod
 from plant_emulator.node import F_SENSOR, PlantNode, PlantRates
 from plant_emulator.params import load_preset
 from protocols import faults
@@ -100,7 +100,7 @@ def check_bus_fault(cls: type[faults.Fault]) -> None:
     or counts frames; a junk fault is one the gateway's flood thread sends instead."""
     import can
 
-    from bench.gateway import Gateway
+    from bench.nodes.gateway import Gateway
 
     a, b = (can.Bus(interface="virtual", channel=f"contract-{cls.name}-{i}") for i in range(2))
     try:

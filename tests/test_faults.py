@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from bench import plan as plan_mod
 from bench.errors import PlanError
+from bench.plans import plan as plan_mod
 from bench.session import Session
 from plant_emulator.node import F_SENSOR, PlantNode, PlantRates
 from plant_emulator.params import load_preset
@@ -242,7 +242,7 @@ def test_a_window_settles_past_a_following_fault_that_counts_elsewhere_but_never
     is the fuzzer's (its random frames fail the CRC), never the corruption's."""
     from types import SimpleNamespace
 
-    from bench.faults import _bus_metrics
+    from bench.judging.reactions import _bus_metrics
 
     def ev(name: str, sample: int, frame: str = "EHA_ControllerStatus") -> SimpleNamespace:
         return SimpleNamespace(target="bus", action="fault", name=name, sample=sample, duration_samples=200,

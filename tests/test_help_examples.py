@@ -66,29 +66,28 @@ def _controller_reference(example: str) -> None:
 
 def _plant_perturb(example: str) -> None:
     from plant_emulator.params import load_preset
-    from protocols.assignments import parse_numbers
+    from protocols.runtime.assignments import parse_numbers
 
     base = load_preset("seed-table1")
     assert base.perturbed(parse_numbers([example], "--perturb")) != base
 
 
 def _cpus(example: str) -> None:
-    from protocols.realtime import parse_cpus
+    from protocols.runtime.realtime import parse_cpus
 
     assert parse_cpus(example)
 
 
 def _replay_set(example: str) -> None:
     from controller_target.config import from_dict
-    from protocols.assignments import parse_numbers
+    from protocols.runtime.assignments import parse_numbers
 
     (name, value), = parse_numbers([example], "--set").items()
     assert getattr(from_dict({"kind": "rbsc", name: value}), name) == value
 
 
 def _transport_options(example: str) -> None:
-    from protocols import transport
-
+    from protocols.runtime import transport
     spec = transport.parse(f"virtual{example}")
     assert (spec.bitrate, spec.fd) == (500000, True)
 

@@ -5,7 +5,7 @@ its interval around the truth, reproduce the held-out tail, and fail that check 
 
 The tests check the 99.9% interval (Z_TEST standard deviations): with some thirty identified
 parameters over the six fits, a 95% check would miss one or two by design. Whether the 95%
-intervals cover 95% of the time is the benchmark's to measure (bench/benchmarks/identify.py)."""
+intervals cover 95% of the time is the benchmark's to measure (bench/tools/measure/identify.py)."""
 
 from __future__ import annotations
 
@@ -17,12 +17,12 @@ import can
 import numpy as np
 import pytest
 
-from bench import plan as plan_mod
-from bench import simulate as sim
 from bench.cli import main
-from bench.identify import fit, truth
-from bench.identify.errors import LogClipped, LogGaps, LogTooShort, MissingFrames
-from bench.identify.logs import SignalMap, read_log
+from bench.nodes import inprocess as sim
+from bench.plans import plan as plan_mod
+from bench.tools.identify import fit, truth
+from bench.tools.identify.errors import LogClipped, LogGaps, LogTooShort, MissingFrames
+from bench.tools.identify.logs import SignalMap, read_log
 from controller_target.config import from_dict as controller_from_dict
 from plant_emulator.node import PlantRates
 from plant_emulator.params import load_preset

@@ -7,7 +7,7 @@ import dataclasses
 
 import pytest
 
-from bench import plan as plan_mod
+from bench.plans import plan as plan_mod
 from bench.session import launch
 from bench.session.bringup import live_parameters
 from controller_target import laws

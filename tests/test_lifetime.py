@@ -1,4 +1,4 @@
-"""Every child dies with its supervisor, even when the supervisor is SIGKILLed (bench/lifetime.py)."""
+"""Every child dies with its supervisor, even when the supervisor is SIGKILLed (bench/core/lifetime.py)."""
 
 from __future__ import annotations
 
@@ -64,7 +64,7 @@ def _children_of_run(runs_dir: Path) -> dict[str, int]:
     for line in out.splitlines():
         if str(runs_dir) in line and "pgrep" not in line:
             pid, cmd = line.split(maxsplit=1)
-            found[next(n for n in ("plant_emulator", "controller_target", "bench.gateway") if n in cmd)] = int(pid)
+            found[next(n for n in ("plant_emulator", "controller_target", "bench.nodes.gateway") if n in cmd)] = int(pid)
     return found
 
 

@@ -9,8 +9,8 @@ import can
 import cantools
 import pytest
 
-from bench import demand
-from bench import plan as plan_mod
+from bench.nodes import demand
+from bench.plans import plan as plan_mod
 from bench.session import Session
 from protocols.codec import DBC_PATH, Codec, Receiver
 from protocols.e2e import MAX_REPEATS, Verdict

@@ -18,7 +18,8 @@ import pytest
 from controller_target.config import from_dict
 from controller_target.node import ControllerNode
 from protocols.errors import MavlinkError
-from protocols.mavlink import (
+from protocols.nodeevents import EventCode, NodeEvent
+from protocols.runtime.mavlink import (
     CONTROLLER_SYSID,
     INT32,
     REAL32,
@@ -30,7 +31,6 @@ from protocols.mavlink import (
     heartbeat_fields,
     mavutil,
 )
-from protocols.nodeevents import EventCode, NodeEvent
 
 os.environ.setdefault("MAVLINK20", "1")
 
@@ -230,8 +230,8 @@ def test_telemetry_goes_several_messages_to_a_datagram_and_pymavlink_parses_ever
     in order, with consecutive MAVLink sequence numbers."""
     import socket
 
-    from protocols.mavlink.component import DATAGRAM_BYTES
-    from protocols.mavlink.link import dialect
+    from protocols.runtime.mavlink.component import DATAGRAM_BYTES
+    from protocols.runtime.mavlink.link import dialect
 
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", 0))
@@ -265,9 +265,9 @@ def test_the_loop_sends_its_own_telemetry_and_the_link_thread_only_what_piles_up
     300-400 us, 54-77 us once the loop sent the rows itself)."""
     import socket
 
-    from protocols.mavlink.component import LINK_FLUSH_ROWS, LINK_FLUSH_S
-    from protocols.mavlink.link import dialect
-    from protocols.noderunner import LOOP_FLUSH_ROWS
+    from protocols.runtime.mavlink.component import LINK_FLUSH_ROWS, LINK_FLUSH_S
+    from protocols.runtime.mavlink.link import dialect
+    from protocols.runtime.runner import LOOP_FLUSH_ROWS
 
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", 0))

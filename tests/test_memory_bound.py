@@ -1,5 +1,5 @@
 """A run of any length is judged in bounded memory: synthetic telemetry through the supervisor's
-store and verdict (bench/benchmarks/memory.py), in a process of its own so its peak is its own."""
+store and verdict (bench/tools/measure/memory.py), in a process of its own so its peak is its own."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def test_half_an_hour_is_judged_in_far_less_memory_than_its_telemetry(tmp_path):
     out = tmp_path / "memory.json"
-    r = subprocess.run([sys.executable, "-m", "bench.benchmarks.memory", "--hours", "0.5", "--dir", str(tmp_path),
+    r = subprocess.run([sys.executable, "-m", "bench.tools.measure.memory", "--hours", "0.5", "--dir", str(tmp_path),
                         "--json", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=240)
     assert r.returncode == 0, r.stderr[-3000:]
     d = json.loads(out.read_text())

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from bench.cli import main
-from bench.metrics import METRICS, compute
+from bench.judging.metrics import METRICS, compute
 from controller_target.config import GAIN_PRESETS, TUNABLE
 from controller_target.references import Reference, reference_table
 from plant_emulator.params import PlantParams, preset_names

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from bench.errors import BenchError
-from bench.metrics import (
+from bench.judging.metrics import (
     EXACT_VALUES,
     NOT_MEASURED_KEY,
     Accumulator,
@@ -29,7 +29,7 @@ RMS_REL = 1e-12  # float64 sums of per-chunk sums against one np.mean: the last 
 
 
 def _steady_before(e, ref):
-    """bench.metrics.steady_state as it was before the Accumulator (commit ecf0661), verbatim."""
+    """bench.judging.metrics.steady_state as it was before the Accumulator (commit ecf0661), verbatim."""
     settled = np.abs(np.gradient(ref)) < 1e-9
     mask = np.zeros_like(settled)
     edges = np.flatnonzero(np.diff(settled.astype(np.int8)) != 0) + 1
@@ -44,7 +44,7 @@ def _steady_before(e, ref):
 
 
 def _before(plant, ctrl, period, transient_s, mode, omega_max, reference_kind, k_start=None):
-    """bench.metrics.compute as it was before the Accumulator (commit ecf0661), verbatim, with the metrics added
+    """bench.judging.metrics.compute as it was before the Accumulator (commit ecf0661), verbatim, with the metrics added
     since (the peak command, the tracking error settled after every reference edge) written out sample by sample."""
     def pct(values, prefix):
         if values.size == 0:

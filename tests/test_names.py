@@ -10,11 +10,11 @@ from pathlib import Path
 
 import pytest
 
-from bench import names
-from bench import plan as plan_mod
 from bench.campaign import spec
 from bench.campaign.errors import CampaignError
+from bench.core import names
 from bench.errors import PlanError
+from bench.plans import plan as plan_mod
 from bench.session import Session
 
 ROOT = Path(__file__).resolve().parent.parent

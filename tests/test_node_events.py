@@ -14,8 +14,8 @@ import xml.etree.ElementTree as ET
 import pytest
 
 from protocols.dialect import XML, generate
-from protocols.mavlink import CONTROLLER_SYSID, ComponentLink, ParamTable, mavutil
 from protocols.nodeevents import MAX_TEXT, N_VALUES, NO_SAMPLE, SPECS, EventCode, NodeEvent
+from protocols.runtime.mavlink import CONTROLLER_SYSID, ComponentLink, ParamTable, mavutil
 
 os.environ.setdefault("MAVLINK20", "1")
 
@@ -103,8 +103,8 @@ def test_the_recording_places_events_by_their_sample_and_levels_them_by_their_co
 
     from rerun.chunk import RrdReader
 
-    from bench.events import RunEvent
-    from bench.rrd.writer import RerunWriter
+    from bench.core.events import RunEvent
+    from bench.rundata.rrd.writer import RerunWriter
 
     trip = NodeEvent(EventCode.WATCHDOG_TRIPPED, "the motor is zeroed", 1234, {"silent_s": 0.06})
     done = NodeEvent(EventCode.COMMAND_DONE, "fault cleared at sample 99", None, {"command": 400})
@@ -132,7 +132,7 @@ def test_a_plain_mavlink_devices_statustext_is_kept_and_a_speakers_is_not_kept_t
     mavutil()
     from pymavlink.dialects.v20 import common
 
-    from protocols.mavlink import PLANT_SYSID, GroundStation, free_udp_port
+    from protocols.runtime.mavlink import PLANT_SYSID, GroundStation, free_udp_port
 
     port = free_udp_port()
     gcs = GroundStation(port, {CONTROLLER_SYSID, PLANT_SYSID})

@@ -47,7 +47,7 @@ def test_pip_install_into_a_fresh_venv_then_run_plans_by_name_from_another_folde
         assert done.returncode in (0, 1), f"{argv}: exit {done.returncode}\n{done.stdout}\n{done.stderr}"
         return done.stdout
 
-    where = run(str(py), "-c", "import bench, bench.resources as r; print(bench.__file__); print(r.plan_dir())")
+    where = run(str(py), "-c", "import bench, bench.core.resources as r; print(bench.__file__); print(r.plan_dir())")
     assert str(ROOT) not in where and str(venv) in where  # the installed copy, its own plans
     assert "seed-sine" in run(str(venv / "bin" / "hil-bench"), "list")
     out = run(str(venv / "bin" / "hil-bench"), "run", "seed-sine", "--duration", "2.2", "--transport", "virtual",

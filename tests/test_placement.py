@@ -1,13 +1,13 @@
-"""CPU placement of the nodes (bench/placement.py, plan key [cpus], the nodes' --cpus)."""
+"""CPU placement of the nodes (bench/plans/placement.py, plan key [cpus], the nodes' --cpus)."""
 
 from __future__ import annotations
 
 import pytest
 
-from bench import placement
-from bench import plan as plan_mod
 from bench.errors import PlanError
-from protocols.realtime import parse_cpus, try_realtime
+from bench.plans import placement
+from bench.plans import plan as plan_mod
+from protocols.runtime.realtime import parse_cpus, try_realtime
 
 TWO = frozenset({0, 1})
 
@@ -77,9 +77,8 @@ def test_a_node_pins_its_loop_thread_and_leaves_the_others_free():
 
 
 def test_the_benchmark_places_its_sessions_nodes_where_asked():
-    from bench.benchmarks import suite
-    from protocols import transport
-
+    from bench.tools.measure import suite
+    from protocols.runtime import transport
     spec = transport.parse("isolated:239.74.163.9:47000")
     plan = suite._session_plan("realtime", 2.0, 1000.0, spec, node_cpus="0")  # hil-bench bench --node-cpus 0
     assert {k: plan.cpus[k] for k in placement.NODES} == dict.fromkeys(placement.NODES, "0")
@@ -90,7 +89,7 @@ def test_the_benchmark_places_its_sessions_nodes_where_asked():
 def test_the_placement_benchmark_writes_both_plans_and_reads_the_stepping_time(tmp_path):
     import json
 
-    from bench.benchmarks import placement as bench_placement
+    from bench.tools.measure import placement as bench_placement
 
     assert plan_mod.load(str(bench_placement._plan(tmp_path, "off"))).cpus == {"placement": "off"}
     assert plan_mod.load(str(bench_placement._plan(tmp_path, "auto"))).cpus == {}  # the default

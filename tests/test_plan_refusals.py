@@ -11,10 +11,10 @@ from pathlib import Path
 
 import pytest
 
-from bench import plan as plan_mod
-from bench import plan_checks
+from bench.core.outcomes import ExitCode
 from bench.errors import PlanError
-from bench.outcomes import ExitCode
+from bench.plans import plan as plan_mod
+from bench.plans import refusals as plan_checks
 from plant_emulator.params import PlantParams
 
 ROOT = Path(__file__).resolve().parent.parent

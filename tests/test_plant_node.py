@@ -22,7 +22,7 @@ from plant_emulator.params import load_preset
 from plant_emulator.runner import PlantRunner, RunOptions
 from protocols.codec import Codec, Receiver
 from protocols.nodeevents import EventCode
-from protocols.transport.nodebus import NodeBus
+from protocols.runtime.transport.nodebus import NodeBus
 
 
 def _node(recovery: str = "auto") -> PlantNode:
@@ -163,7 +163,7 @@ def test_realtime_runner_integrates_a_stall_instead_of_bursting():
 def test_a_stop_while_lockstep_waits_for_an_answer_ends_the_wait_with_its_own_reason():
     """SIGTERM (the stop flag) during a lockstep wait: the plant stops at once with the stop's reason,
     not after its lockstep timeout as a 'controller silent' (exit PEER_SILENT)."""
-    from protocols.realtime import StopFlag
+    from protocols.runtime.realtime import StopFlag
 
     channel = f"plant-ls-{time.monotonic_ns()}"
     node = PlantNode(load_preset("seed-table1"), PlantRates(), watchdog=WatchdogConfig(0.5))

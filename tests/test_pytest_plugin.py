@@ -106,7 +106,7 @@ def test_a_plan_error_is_an_error_with_the_benchs_message_and_no_plugin_tracebac
 @pytest.mark.isolated
 def test_a_devices_fail_is_a_test_failure_with_its_cause_never_an_error(pytester):
     """The reporter's row: an external controller whose every command has a wrong CRC."""
-    from protocols.mavlink import free_udp_port
+    from protocols.runtime.mavlink import free_udp_port
 
     port, group = free_udp_port(), "239.74.163.13"
     _plan(pytester, f"isolated:{group}:{port}", 'external = "controller"\ntimeout_s = 40.0\n')

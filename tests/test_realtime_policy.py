@@ -8,13 +8,13 @@ import os
 
 import pytest
 
-from bench import plan as plan_mod
 from bench.cli import _realtime
+from bench.plans import plan as plan_mod
 from bench.session import Session, launch
 from bench.session.topology import Topology
-from protocols import realtime
-from protocols.realtime import DEFAULT_FIFO, SPIN_US, realtime_permitted, scheduling, spin_permitted
-from protocols.transport import TransportSpec
+from protocols.runtime import realtime
+from protocols.runtime.realtime import DEFAULT_FIFO, SPIN_US, realtime_permitted, scheduling, spin_permitted
+from protocols.runtime.transport import TransportSpec
 from tests.conftest import needs_isolated
 
 

@@ -9,11 +9,11 @@ import socket
 import can
 import pytest
 
-from bench.recording import CanRecorder, socket_drops
-from protocols import transport
+from bench.rundata.recording import CanRecorder, socket_drops
 from protocols.codec import Codec
-from protocols.mavlink import free_udp_port
-from protocols.transport import TransportSpec
+from protocols.runtime import transport
+from protocols.runtime.mavlink import free_udp_port
+from protocols.runtime.transport import TransportSpec
 from tests.conftest import needs_isolated
 
 
@@ -52,8 +52,8 @@ def test_a_device_check_failing_on_a_bus_log_the_recorder_lost_frames_of_is_not_
                                                                                              lost):
     """The bus log's checks found commands echoing samples missing from the log: the device's
     fault when the log is whole, INVALID (the loss named) when the recorder lost frames."""
-    from bench.events import RunEvent
-    from bench.outcomes import RunOutcome
+    from bench.core.events import RunEvent
+    from bench.core.outcomes import RunOutcome
     from bench.session import verdict
     from tests.test_telemetry_loss import _lockstep_run, _plan
 

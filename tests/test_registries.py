@@ -66,8 +66,10 @@ def test_an_unregistered_law_is_refused_with_the_registered_ones_named() -> None
 _NEW_FAULT_PROBE = """
 import json, can
 import registry_example_fault
-from bench import faults, gateway, plan
-from bench.metrics import METRICS
+from bench.judging import reactions as faults
+from bench.nodes import gateway
+from bench.plans import plan
+from bench.judging.metrics import METRICS
 from protocols.schedule import Schedule
 a, b = (can.Bus(interface="virtual", channel=f"registry-{i}") for i in range(2))
 gw = gateway.Gateway(a, b, Schedule([]), seed=1)

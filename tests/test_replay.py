@@ -6,9 +6,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from bench import plan as plan_mod
-from bench import replay as replay_mod
+from bench.plans import plan as plan_mod
 from bench.session import Session
+from bench.tools import replay as replay_mod
 
 
 def test_commands_are_paired_by_unwrapped_sample_over_laps_of_the_16_bit_counter():

@@ -12,12 +12,12 @@ import tracemalloc
 import numpy as np
 import pytest
 
-from bench import telemetry_stream as ts
-from bench import telemetry_tables as tt
 from bench.cli import export
 from bench.report import plots, render_run_report
-from bench.rrd.layout import SERIES, VIEWS
-from bench.telemetry_tables import Tables
+from bench.rundata import stream as ts
+from bench.rundata import tables as tt
+from bench.rundata.rrd.layout import SERIES, VIEWS
+from bench.rundata.tables import Tables
 from protocols.telemetry import CONTROLLER, CONTROLLER_COLUMNS, PLANT, PLANT_COLUMNS
 
 BIG = 2_000_000

@@ -12,12 +12,12 @@ from types import SimpleNamespace
 
 import pytest
 
-from bench.benchmarks.memory import minute
 from bench.errors import BenchError
-from bench.rrd import layout
-from bench.rrd.check import check_runs, one_recording
-from bench.rrd.parts import part_path, parts
-from bench.rrd.writer import RerunWriter
+from bench.rundata.rrd import layout
+from bench.rundata.rrd.check import check_runs, one_recording
+from bench.rundata.rrd.parts import part_path, parts
+from bench.rundata.rrd.writer import RerunWriter
+from bench.tools.measure.memory import minute
 
 ICD = Path("/usr/share/vulkan/icd.d")
 needs_viewer = pytest.mark.skipif(not (ICD.is_dir() and any(ICD.glob("*.json"))) and not os.environ.get("CI"),

@@ -1,5 +1,5 @@
 """The per-run junit.xml, read by junitparser: each criterion's message gives value, limits and units
-as the pytest plugin and `hil-bench show` do (one `bench.criteria.describe`), never a Python None."""
+as the pytest plugin and `hil-bench show` do (one `bench.judging.criteria.describe`), never a Python None."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ from types import SimpleNamespace
 
 import pytest
 
-from bench.criteria import describe
-from bench.outcomes import RunOutcome
+from bench.core.outcomes import RunOutcome
+from bench.judging.criteria import describe
 from bench.session.outputs import write_junit
 
 pytestmark = pytest.mark.timeout(30)

@@ -15,8 +15,8 @@ import can
 import numpy as np
 import pytest
 
-from bench import plan as plan_mod
 from bench.errors import PlanError
+from bench.plans import plan as plan_mod
 from bench.session import Session, forkserver
 from protocols.codec import Codec
 from protocols.telemetry import (
@@ -154,7 +154,7 @@ def test_lockstep_over_isolated_is_deterministic_and_logs_decode(runs_dir, monke
         launched = {e.fields["target"]: e.fields["launch"] for e in rec.events if e.code == "launched"}
         assert launched == {"plant": how, "controller": how}, (rec.run_dir.name, launched)
     cpus = sorted(os.sched_getaffinity(0))
-    for rec, want in ((a, cpus[-1:] if len(cpus) >= 2 else cpus), (b, cpus)):  # bench/placement.py
+    for rec, want in ((a, cpus[-1:] if len(cpus) >= 2 else cpus), (b, cpus)):  # bench/plans/placement.py
         for name in ("plant", "controller"):
             ran = json.loads((rec.run_dir / f"{name}.report.json").read_text())["scheduling"]["cpus"]
             assert ran == want, (rec.run_dir.name, name, ran, want)
@@ -283,7 +283,7 @@ def _wait_until_on_the_bus(device: subprocess.Popen, within_s: float = 90.0) -> 
 @pytest.mark.parametrize("side", ["controller", "plant"])
 def test_external_device_on_one_side_is_recorded_and_judged_from_the_bus(runs_dir, side):
     """The 'real device' is a standalone process the bench did not start (no MAVLink)."""
-    from protocols.mavlink import free_udp_port
+    from protocols.runtime.mavlink import free_udp_port
 
     transport = f"isolated:239.74.163.9:{free_udp_port()}"
     hz = repr(EXTERNAL_HZ)
@@ -352,8 +352,7 @@ def test_sigkill_of_the_supervisor_leaves_readable_logs_and_no_process_behind(ru
     assert n > 2000
     # the recording is built from the tables after the run (unless --live): what a killed run keeps
     # is its telemetry stream, every block the kernel took (hil-bench export reads it)
-    from bench import telemetry_stream
-
+    from bench.rundata import stream as telemetry_stream
     rows = telemetry_stream.read(run_dir / telemetry_stream.FILE_NAME)[0]
     assert rows["plant"].shape[0] > 2000 and rows["controller"].shape[0] > 2000
     record = json.loads((run_dir / "record.json").read_text())
@@ -361,7 +360,7 @@ def test_sigkill_of_the_supervisor_leaves_readable_logs_and_no_process_behind(ru
 
 
 def _gateways() -> list[str]:
-    out = subprocess.run(["pgrep", "-af", "python.*-m bench.gateway"], capture_output=True, text=True)
+    out = subprocess.run(["pgrep", "-af", "python.*-m bench.nodes.gateway"], capture_output=True, text=True)
     return [line for line in out.stdout.splitlines() if "pgrep" not in line]
 
 
@@ -383,8 +382,8 @@ def test_plan_schema_names_paths_rejects_unknown_metrics_and_short_runs(capsys):
 
 
 def test_a_criterion_the_run_did_not_produce_is_not_measured_with_the_reason():
-    from bench.criteria import Criterion, judge_all
-    from bench.outcomes import CriterionOutcome, RunOutcome, run_outcome
+    from bench.core.outcomes import CriterionOutcome, RunOutcome, run_outcome
+    from bench.judging.criteria import Criterion, judge_all
 
     metrics = {"tracking_rms_m": 1e-4, "not_measured": {"tracking_rms_after_transient_m": "no joined sample after"}}
     js = judge_all((Criterion("tracking_rms_m", max=1e-3), Criterion("tracking_rms_after_transient_m", max=1e-3),

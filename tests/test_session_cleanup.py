@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from bench import plan as plan_mod
+from bench.plans import plan as plan_mod
 from bench.session import ACQUISITIONS, Session
 
 
@@ -73,7 +73,7 @@ def test_a_failure_at_each_acquisition_closes_the_logs_and_leaves_the_record_fin
 
 def test_the_failure_test_can_fail_a_session_that_leaks_a_recorder(runs_dir, monkeypatch):
     """Proof the check above bites: a session that forgets to stop its CAN recorder is caught."""
-    from bench.recording import CanRecorder
+    from bench.rundata.recording import CanRecorder
 
     leaked: list[CanRecorder] = []
     real_stop = CanRecorder.stop

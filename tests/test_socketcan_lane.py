@@ -20,13 +20,12 @@ from typing import Any
 import can
 import pytest
 
-from bench import busguard
-from bench import plan as plan_mod
 from bench.errors import BusInUse
-from bench.session import Session, forkserver
-from protocols import transport
+from bench.plans import plan as plan_mod
+from bench.session import Session, busguard, forkserver
 from protocols.codec import Codec
-from protocols.transport import TransportSpec
+from protocols.runtime import transport
+from protocols.runtime.transport import TransportSpec
 from tests.test_protocol import SAMPLE_VALUES
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -325,7 +324,7 @@ def test_figures_vcan_against_udp_multicast(tmp_path):
     the same guest, as ratios (the guest's absolute times mean nothing). Measured, never judged.
     vcan0's side runs in this process (everything is imported already); udp_multicast's in a
     process of its own, in a namespace made for it."""
-    from bench.benchmarks import suite
+    from bench.tools.measure import suite
 
     guest = {"heartbeat_timeout_s": GUEST_HEARTBEAT_S, "stop_grace_s": GUEST_STOP_GRACE_S,
              "mavlink_timeout_s": GUEST_MAVLINK_S}
@@ -334,7 +333,7 @@ def test_figures_vcan_against_udp_multicast(tmp_path):
     ls = suite._session(s, "lockstep", 0.2, extra=guest)
     figs = {"vcan": {"round_trip": suite.bare_pingpong(s), "lockstep_step_us": ls["step_us"],
                      "lockstep_error": ls["error"]}}
-    code = ("import json,sys; from pathlib import Path; from bench.benchmarks import suite; "
+    code = ("import json,sys; from pathlib import Path; from bench.tools.measure import suite; "
             "from protocols import transport; spec = transport.parse(sys.argv[1]); "
             "s = suite.Settings(spec=spec, round_trips=200, runs_dir=Path(sys.argv[2])); "
             "rt = suite.bare_pingpong(s); ls = suite._session(s, 'lockstep', 0.2, extra=json.loads(sys.argv[3])); "

@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from bench import plan as plan_mod
 from bench.errors import PlanError
+from bench.plans import plan as plan_mod
 from controller_target import laws
 from plant_emulator import model, params
 

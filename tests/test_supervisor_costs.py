@@ -1,4 +1,4 @@
-"""`python -m bench.benchmarks.supervisor`: the supervisor's CPU per frame and per row, split by
+"""`python -m bench.tools.measure.supervisor`: the supervisor's CPU per frame and per row, split by
 part, each measured on the real recorder and writer (figures are CPU time, never asserted)."""
 
 from __future__ import annotations
@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 import math
 
-from bench.benchmarks import supervisor
+from bench.tools.measure import supervisor
 
 
 def test_the_split_names_every_part_with_a_cpu_figure(tmp_path, capsys):

@@ -11,16 +11,16 @@ from typing import ClassVar
 import numpy as np
 import pytest
 
-from bench import benchfaults as bf
-from bench import plan as plan_mod
 from bench import session as session_mod
-from bench import telemetry_tables
-from bench.criteria import Criterion
-from bench.outcomes import RunOutcome
-from bench.recording import TelemetryStore
+from bench.core.outcomes import RunOutcome
+from bench.judging import stalls as bf
+from bench.judging.criteria import Criterion
+from bench.plans import plan as plan_mod
+from bench.rundata import tables as telemetry_tables
+from bench.rundata.recording import TelemetryStore
+from bench.rundata.tables import Tables
 from bench.session import Session
 from bench.session.verdict import Evidence, bench_faults_found, judge, not_charged
-from bench.telemetry_tables import Tables
 from protocols.telemetry import CONTROLLER, CONTROLLER_COLUMNS, PLANT, PLANT_COLUMNS
 
 BATCH = 4  # rows a telemetry batch carries (the nodes' EHA_TELEMETRY)

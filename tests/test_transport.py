@@ -9,12 +9,12 @@ import threading
 import can
 import pytest
 
-from protocols import transport
 from protocols.codec import Codec
 from protocols.errors import TransportConfigError, UnsafeNetwork
-from protocols.mavlink import free_udp_port
-from protocols.transport import TransportSpec
-from protocols.transport.nodebus import NodeBus
+from protocols.runtime import transport
+from protocols.runtime.mavlink import free_udp_port
+from protocols.runtime.transport import TransportSpec
+from protocols.runtime.transport.nodebus import NodeBus
 from tests.conftest import needs_isolated
 from tests.test_protocol import SAMPLE_VALUES
 

@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench.rrd import layout
-from bench.rrd.check import check_runs
+from bench.rundata.rrd import layout
+from bench.rundata.rrd.check import check_runs
 from tests.conftest import needs_isolated
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -53,7 +53,7 @@ def test_events_sit_at_their_sample_and_the_file_keeps_its_budget(hil_run, tmp_p
     assert stop and min(stop) >= n // 2, events
     assert any(k == n and t.startswith("verdict PASS") for k, t in events), events
     # 15 MB per minute: the writer fed a minute of this run's own telemetry
-    from bench.rrd.writer import RerunWriter
+    from bench.rundata.rrd.writer import RerunWriter
 
     plant, ctrl = np.load(run.run_dir / "telemetry_plant.npy"), np.load(run.run_dir / "telemetry_controller.npy")
     w = RerunWriter(tmp_path / "minute.rrd", "minute", 1e-3)

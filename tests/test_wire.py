@@ -14,10 +14,10 @@ import time
 import can
 import pytest
 
-from protocols import transport
-from protocols.mavlink import free_udp_port
-from protocols.transport import TransportSpec
-from protocols.transport.wire import WIRES, BusWire, UdpMulticastWire, Wire, wire_for
+from protocols.runtime import transport
+from protocols.runtime.mavlink import free_udp_port
+from protocols.runtime.transport import TransportSpec
+from protocols.runtime.transport.wire import WIRES, BusWire, UdpMulticastWire, Wire, wire_for
 from tests.conftest import needs_isolated
 
 FIELDS = ("arbitration_id", "is_extended_id", "is_remote_frame", "is_error_frame", "dlc", "is_fd",

@@ -14,9 +14,10 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from bench import lifetime
+from bench.core import (
+    lifetime,  # Lockstep over the bus runs the same kernels with the bus's one-sample delay, so the RMS after the
+)
 
-# Lockstep over the bus runs the same kernels with the bus's one-sample delay, so the RMS after the
 # transient differs by a fraction of a percent (docs/measurements/): agreement is the same verdict
 # and the metric within 1%.
 AGREE_REL = 0.01

@@ -14,13 +14,13 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from bench import names
 from bench.campaign import plots, rows, summary, worstplans
 from bench.campaign.engines import Engine
 from bench.campaign.errors import CampaignError
 from bench.campaign.progress import Progress
 from bench.campaign.sampling import expand
 from bench.campaign.spec import Campaign, from_record, parsed
+from bench.core import names
 
 RUNS_CSV = "runs.csv"
 CAMPAIGN_JSON = "campaign.json"

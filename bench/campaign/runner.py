@@ -1,7 +1,7 @@
 """One run of a campaign: a case's plan with the run's values applied, simulated in-process, judged.
 
 This is what the workers execute; it imports nothing of the engines. The metrics are
-`bench.metrics.compute` on the simulation laid out as the nodes' telemetry, so a campaign's
+`bench.judging.metrics.compute` on the simulation laid out as the nodes' telemetry, so a campaign's
 metric means exactly what the same metric of a HIL session means.
 """
 
@@ -13,13 +13,13 @@ from typing import Any
 
 import numpy as np
 
-from bench import metrics as metrics_mod
 from bench.campaign.sampling import RunSpec
 from bench.campaign.spec import Campaign
 from bench.campaign.variables import apply
-from bench.outcomes import CriterionOutcome, RunOutcome, run_outcome
-from bench.plan import Plan
-from bench.simulate import COL, SimResult, simulate
+from bench.core.outcomes import CriterionOutcome, RunOutcome, run_outcome
+from bench.judging import metrics as metrics_mod
+from bench.nodes.inprocess import COL, SimResult, simulate
+from bench.plans.plan import Plan
 from controller_target.config import ControllerConfig
 from controller_target.node import TELEMETRY_COLUMNS as CTRL_COLUMNS
 from plant_emulator.node import TELEMETRY_COLUMNS as PLANT_COLUMNS
@@ -50,7 +50,7 @@ def telemetry(res: SimResult) -> tuple[np.ndarray, np.ndarray]:
 
 
 def judge(case_criteria: tuple[Any, ...], metrics: dict[str, Any]) -> tuple[RunOutcome, list[CriterionOutcome]]:
-    """Per-run verdict in bench.outcomes terms: a metric that diverged (NaN) fails, a missing one is not measured."""
+    """Per-run verdict in bench.core.outcomes terms: a metric that diverged (NaN) fails, a missing one is not measured."""
     outs = []
     for c in case_criteria:
         v = metrics.get(c.metric)

@@ -16,14 +16,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from bench import names as path_names
-from bench import plan as plan_mod
 from bench.campaign.errors import CampaignError
 from bench.campaign.variables import Variable, check_table, check_values, parse_vary
-from bench.criteria import Criterion
+from bench.core import names as path_names
 from bench.errors import PlanError
+from bench.judging.criteria import Criterion
+from bench.plans import plan as plan_mod
 
-# What the compiled in-process path measures (bench.metrics.compute on its telemetry): no bus,
+# What the compiled in-process path measures (bench.judging.metrics.compute on its telemetry): no bus,
 # no events, no streamed demand, so no latency, lateness, frames or fault-reaction metrics.
 INPROCESS_METRICS = {
     "tracking_rms_m": "m", "tracking_max_m": "m", "tracking_rms_after_transient_m": "m",

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from bench.campaign.spec import Campaign
-from bench.outcomes import CriterionOutcome, RunOutcome, run_outcome
+from bench.core.outcomes import CriterionOutcome, RunOutcome, run_outcome
 
 
 def _passed(row: dict[str, Any]) -> bool:

@@ -21,8 +21,7 @@ from controller_target.references import Reference, make_reference
 from plant_emulator.params import PlantParams, SensorParams
 
 if TYPE_CHECKING:
-    from bench import plan as plan_mod
-
+    from bench.plans import plan as plan_mod
 DISTRIBUTIONS = ("uniform", "normal", "log-uniform")
 _PLANT_FIELDS = {f.name for f in fields(PlantParams)} - {"sensors"}
 _SENSOR_FIELDS = {f.name for f in fields(SensorParams)}

@@ -6,8 +6,8 @@ import argparse
 import importlib
 import sys
 
+from bench.core.outcomes import ExitCode
 from bench.errors import BenchError
-from bench.outcomes import ExitCode
 
 SUBCOMMANDS = ("run", "list", "show", "view", "replay", "compare", "export", "reproduce", "bench", "soak", "schema",
                "attach", "campaign", "report", "metrics", "conform", "identify")

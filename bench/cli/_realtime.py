@@ -13,7 +13,7 @@ import argparse
 import os
 from typing import Any
 
-from protocols.realtime import DEFAULT_FIFO, SPIN_MIN_CPUS, default_spin_us, realtime_permitted
+from protocols.runtime.realtime import DEFAULT_FIFO, SPIN_MIN_CPUS, default_spin_us, realtime_permitted
 
 ENV = "HIL_BENCH_REALTIME"
 CHOICES = ("auto", "off")

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from protocols import transport
-from protocols.transport import TransportSpec, netns
+from protocols.runtime import transport
+from protocols.runtime.transport import TransportSpec, netns
 
 
 def enter(text: str) -> tuple[TransportSpec, str]:

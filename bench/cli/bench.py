@@ -17,7 +17,7 @@ from typing import Any
 
 from bench.cli import _realtime
 from bench.errors import BenchError
-from protocols.realtime import DEFAULT_FIFO, SPIN_MIN_CPUS, SPIN_US
+from protocols.runtime.realtime import DEFAULT_FIFO, SPIN_MIN_CPUS, SPIN_US
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -66,8 +66,8 @@ def run(args: argparse.Namespace) -> int:
     if spec.kind == "virtual":
         raise BenchError("transport: expected a bus two processes can share (isolated, socketcan, can:...); "
                          "got virtual, which is in-process only")
-    from bench.benchmarks import suite
-    from bench.benchmarks.rates import sustained
+    from bench.tools.measure import suite
+    from bench.tools.measure.rates import sustained
 
     quick = args.quick
     table, said = _realtime.choose("off" if args.fifo == 0 else args.realtime, {}, args.fifo or DEFAULT_FIFO, args.spin_us)
@@ -139,7 +139,7 @@ def run(args: argparse.Namespace) -> int:
         out["sweep"] = sweep
         sustained = [s["rate_hz"] for s in sweep if s["sustained"]]
         out["highest_rate_sustained_hz"] = max(sustained) if sustained else None
-    if "campaign" not in skip:  # campaign throughput (bench/campaign/benchmark.py), the same figures as campaign --benchmark
+    if "campaign" not in skip:  # campaign throughput (bench/campaign/timing.py), the same figures as campaign --benchmark
         from bench.campaign import benchmark as campaign_benchmark
 
         n = 200 if quick else 1000
@@ -172,7 +172,7 @@ def _polled_rtt(out: dict[str, Any]) -> dict[str, Any]:
 def _parts_us(out: dict[str, Any]) -> float | None:
     """A lockstep step if its parts only added up: the nodes' own code on its critical path, measured
     in one process with no bus, plus a bare round trip (polled where the nodes poll). Not a floor:
-    the nodes' wire is cheaper than the bare programs' python-can calls (bench/benchmarks/wire.py),
+    the nodes' wire is cheaper than the bare programs' python-can calls (bench/tools/measure/wire.py),
     and in situ the code runs from colder caches."""
     rtt = _polled_rtt(out) or out.get("baseline", {}).get("pingpong", {}).get("rtt", {})
     code = out.get("critical_path", {}).get("step_us")

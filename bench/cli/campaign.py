@@ -47,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
     from bench.campaign import folder as folder_mod
     from bench.campaign import spec
     from bench.campaign.engines import get_engine
-    from bench.outcomes import RunOutcome, exit_code
+    from bench.core.outcomes import RunOutcome, exit_code
 
     if args.benchmark:
         from bench.campaign import benchmark

@@ -11,8 +11,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from bench.core.outcomes import ExitCode
 from bench.errors import BenchError
-from bench.outcomes import ExitCode
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -31,9 +31,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def joinable(text: str, allow_lan: bool) -> object:
     """The transport a device outside this process can share, or a BenchError saying why not."""
-    from protocols import transport
     from protocols.errors import ProtocolError
-    from protocols.transport import netns
+    from protocols.runtime import transport
+    from protocols.runtime.transport import netns
 
     try:
         spec = transport.parse(text)
@@ -53,8 +53,8 @@ def joinable(text: str, allow_lan: bool) -> object:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bench import conform
-    from bench.conform import report
+    from bench.tools import conform
+    from bench.tools.conform import report
 
     spec = joinable(args.transport, args.allow_lan)
     print(f"hil-bench conform: probing the {args.external} on {spec} (waiting up to {args.wait_s:g} s for it)",

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from bench.cli.show import resolve_run
-from bench.telemetry_tables import Tables
+from bench.rundata.tables import Tables
 from protocols.telemetry import CONTROLLER_COLUMNS as CTRL
 from protocols.telemetry import PLANT_COLUMNS as PLANT
 

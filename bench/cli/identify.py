@@ -39,9 +39,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bench.identify import fit, output
-    from bench.identify.errors import IdentifyError
-    from bench.identify.logs import SignalMap, read_log
+    from bench.tools.identify import fit, output
+    from bench.tools.identify.errors import IdentifyError
+    from bench.tools.identify.logs import SignalMap, read_log
     from plant_emulator.errors import ParameterError
     from plant_emulator.params import load_preset
 

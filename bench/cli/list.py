@@ -6,8 +6,8 @@ import argparse
 import json
 from pathlib import Path
 
-from bench import plan as plan_mod
 from bench.errors import PlanError
+from bench.plans import plan as plan_mod
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:

@@ -20,7 +20,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bench.metrics import catalog
+    from bench.judging.metrics import catalog
 
     entries = [m for m in catalog() if args.filter in m["name"]]
     if args.json:

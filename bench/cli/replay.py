@@ -21,8 +21,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bench.replay import replay
-    from protocols.assignments import parse_numbers
+    from bench.tools.replay import replay
+    from protocols.runtime.assignments import parse_numbers
 
     try:
         overrides = parse_numbers(args.set, "--set")

@@ -14,7 +14,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from bench import plan as plan_mod
+from bench.plans import plan as plan_mod
 
 CASES = (  # plan, chapter value (m), chapter table
     ("table2-bsc-nominal", 1.878e-3, 2), ("table2-bsc-perturbed", 2.209e-3, 2),
@@ -32,7 +32,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _inprocess(name: str) -> tuple[dict[str, Any], Any]:
-    from bench.simulate import simulate  # numba: here, not when `hil-bench` builds its parser
+    from bench.nodes.inprocess import simulate  # numba: here, not when `hil-bench` builds its parser
 
     plan = plan_mod.load(name)
     cfg = plan.controller_config()
@@ -40,7 +40,7 @@ def _inprocess(name: str) -> tuple[dict[str, Any], Any]:
                    substeps=plan.plant.substeps)
     ref_kind = plan.reference.get("kind")
     if ref_kind == "square":  # Table 3: "at steady state": the settled part of each plateau
-        from bench.metrics import steady_state
+        from bench.judging.metrics import steady_state
 
         rms = steady_state(res.col("t"), res.col("x") - res.col("x_ref"), res.col("x_ref"))["steady_state_rms_m"]
     else:

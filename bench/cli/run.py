@@ -1,6 +1,6 @@
 """hil-bench run PLAN: one HIL session and its verdict table.
 
-Exits as bench/outcomes.py says: 0 PASS or MARGINAL, 1 FAIL, 2 a usage or plan error, 3 INVALID
+Exits as bench/core/outcomes.py says: 0 PASS or MARGINAL, 1 FAIL, 2 a usage or plan error, 3 INVALID
 (the bench itself failed, or a criterion was not measured).
 """
 
@@ -10,12 +10,12 @@ import argparse
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from bench import plan as plan_mod
 from bench.cli import _realtime
 from bench.cli.show import print_summary
+from bench.plans import plan as plan_mod
 
 if TYPE_CHECKING:
-    from protocols.transport import TransportSpec
+    from protocols.runtime.transport import TransportSpec
 
 DEFAULT_RUNS = Path("runs")
 
@@ -38,7 +38,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         "On the isolated transport the bench runs in a private network namespace, so a viewer "
                         "outside it is not reachable at 127.0.0.1: let the bench spawn one")
     _realtime.add_argument(p)
-    from protocols.transport import config
+    from protocols.runtime.transport import config
 
     config.add_bus_arguments(p)
 
@@ -53,7 +53,7 @@ def shown(spec: TransportSpec) -> str:
 
 def run(args: argparse.Namespace) -> int:
     from bench.cli._transport import enter
-    from protocols.transport import config
+    from protocols.runtime.transport import config
 
     plan = plan_mod.load(args.plan)
     # command line > plan > python-can's configuration; the result is frozen into the run's record

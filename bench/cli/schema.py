@@ -22,7 +22,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bench.planschema import json_schema
+    from bench.plans.schema import json_schema
 
     text = json.dumps(json_schema(), indent=2) + "\n"
     if args.output:

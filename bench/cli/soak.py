@@ -7,8 +7,8 @@ import json
 from pathlib import Path
 from typing import Any
 
-from bench import plan as plan_mod
 from bench.cli import _realtime
+from bench.plans import plan as plan_mod
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -22,12 +22,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     _realtime.add_argument(p)
     p.add_argument("--synthetic-hours", type=float, metavar="H",
                    help="no nodes, no bus: feed H hours of synthetic telemetry through the supervisor's store and "
-                        "verdict and report its peak memory (bench/benchmarks/memory.py; needs ~1.5 GB of disk per hour)")
+                        "verdict and report its peak memory (bench/tools/measure/memory.py; needs ~1.5 GB of disk per hour)")
 
 
 def run(args: argparse.Namespace) -> int:
     if args.synthetic_hours is not None:
-        from bench.benchmarks import memory
+        from bench.tools.measure import memory
 
         out = memory.run(args.synthetic_hours, args.runs_dir)
         path = args.out or args.runs_dir / "soak-synthetic.json"

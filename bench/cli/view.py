@@ -1,6 +1,6 @@
 """hil-bench view RUN [RUN2]: open one run's recording, or two side by side as two recordings of
 one viewer; with --check, open them headless, check every view from the viewer's side and save
-a screenshot into each run folder. A recording in parts (bench/rrd/parts.py) opens with all of them."""
+a screenshot into each run folder. A recording in parts (bench/rundata/rrd/parts.py) opens with all of them."""
 
 from __future__ import annotations
 
@@ -37,15 +37,15 @@ def recordings(args: argparse.Namespace) -> list[Path]:
 def run(args: argparse.Namespace) -> int:
     rrds = recordings(args)
     if args.check:
-        from bench.rrd.check import check_runs
+        from bench.rundata.rrd.check import check_runs
 
         bad = 0
         for rrd, report in check_runs(rrds):
             print(f"{rrd.parent.name}: {report.summary()}")
             bad += 0 if report.ok else 1
         return 1 if bad else 0
-    from bench.rrd.parts import parts
-    from bench.rrd.writer import viewer_argv
+    from bench.rundata.rrd.parts import parts
+    from bench.rundata.rrd.writer import viewer_argv
 
     cmd = viewer_argv(*(str(p) for rrd in rrds for p in parts(rrd)))
     print(" ".join(cmd))

@@ -10,7 +10,7 @@ from collections.abc import Iterable, Sequence
 from html import escape
 from typing import Any
 
-from bench.outcomes import CriterionOutcome, RunOutcome
+from bench.core.outcomes import CriterionOutcome, RunOutcome
 
 CSS = """
 body{font-family:system-ui,sans-serif;margin:1.5em auto;max-width:1100px;color:#222}

@@ -2,7 +2,7 @@
 with the plan's scheduled events marked, and the timing histograms.
 
 They are drawn at the end of every run by the supervisor, so they read the run's tables a chunk
-at a time (bench/telemetry_tables.py) and keep only what is drawn: O(MAX_POINTS) per line and
+at a time (bench/rundata/tables.py) and keep only what is drawn: O(MAX_POINTS) per line and
 O(bins) per histogram, whatever the run's length."""
 
 from __future__ import annotations
@@ -13,8 +13,8 @@ from typing import Any
 
 import numpy as np
 
-from bench.rrd.layout import VIEWS
-from bench.telemetry_tables import Tables
+from bench.rundata.rrd.layout import VIEWS
+from bench.rundata.tables import Tables
 from protocols.telemetry import CONTROLLER_COLUMNS as CTRL_COLUMNS
 from protocols.telemetry import PLANT_COLUMNS
 
@@ -117,7 +117,7 @@ def envelopes(tables: Tables, rows: int = READ_ROWS) -> Envelope:
 
 def series_figures(tables: Tables, period: float, events: list[tuple[float, str]]) -> list[Any]:
     """One figure per group of the Rerun layout, one axis per view; events as vertical lines (s)."""
-    from bench.rrd.layout import SERIES
+    from bench.rundata.rrd.layout import SERIES
 
     plt = _plt()
     env = envelopes(tables)

@@ -9,8 +9,8 @@ from typing import Any
 from bench.errors import BenchError
 from bench.report import plots
 from bench.report.html import badge, criterion_outcome, figure_img, fmt, page, pre, run_outcome, section, table
-from bench.telemetry_stream import FILE_NAME as STREAM_FILE
-from bench.telemetry_tables import FILES, Tables
+from bench.rundata.stream import FILE_NAME as STREAM_FILE
+from bench.rundata.tables import FILES, Tables
 
 
 def margin(c: dict[str, Any]) -> tuple[float | None, float | None]:

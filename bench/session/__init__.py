@@ -24,15 +24,17 @@ from typing import Any, TypeVar
 
 import can
 
-from bench import busguard, names, placement, telemetry_stream
-from bench.attach import record_bus
-from bench.benchcommand import BenchCommander
-from bench.events import RunEvent
-from bench.outcomes import RunOutcome
-from bench.plan import Plan
-from bench.recording import STOP_DRAIN_S, Arrivals, CanRecorder, RerunWriter, TelemetryStore
-from bench.session import forkserver, launch
+from bench.core import names
+from bench.core.events import RunEvent
+from bench.core.outcomes import RunOutcome
+from bench.nodes.arming import BenchCommander
+from bench.plans import placement
+from bench.plans.plan import Plan
+from bench.rundata import stream as telemetry_stream
+from bench.rundata.recording import STOP_DRAIN_S, Arrivals, CanRecorder, RerunWriter, TelemetryStore
+from bench.session import busguard, forkserver, launch
 from bench.session import outputs as output_writers
+from bench.session.attach import record_bus
 from bench.session.bringup import bring_up, stop_on_bus
 from bench.session.children import Children
 from bench.session.ending import Ending
@@ -41,10 +43,10 @@ from bench.session.outputs import Writer
 from bench.session.record import RunRecord, atomic_write, machine, recorded_plan, versions
 from bench.session.topology import Topology, plan_buses
 from bench.session.verdict import CAN_LOG_LOST, Evidence, judge
-from protocols import transport
-from protocols.mavlink import CONTROLLER_SYSID, PLANT_SYSID, GroundStation, free_udp_port
-from protocols.mavlink.ground import STOP_DRAIN_S as GCS_STOP_DRAIN_S
-from protocols.realtime import cpu_seconds
+from protocols.runtime import transport
+from protocols.runtime.mavlink import CONTROLLER_SYSID, PLANT_SYSID, GroundStation, free_udp_port
+from protocols.runtime.mavlink.ground import STOP_DRAIN_S as GCS_STOP_DRAIN_S
+from protocols.runtime.realtime import cpu_seconds
 
 __all__ = ["ACQUISITIONS", "RunEvent", "RunRecord", "Session", "machine", "versions"]
 
@@ -82,7 +84,7 @@ class Session:
         top = plan_buses(self.plan)
         if not top.plant_bus.in_process_only:
             forkserver.note_session()  # from a process's second session on, nodes fork from a warm server
-        # a SocketCAN channel is this session's alone while it runs (bench/busguard.py)
+        # a SocketCAN channel is this session's alone while it runs (bench/session/busguard.py)
         claim = busguard.claim({top.plant_bus, top.controller_bus}, busguard.session_ids(self.plan.external))
         try:
             with _signals_stop(self._on_signal):
@@ -227,7 +229,7 @@ class Session:
         plan = self.plan
         if not plan.demand:
             return None
-        from bench.demand import DemandStreamer
+        from bench.nodes.demand import DemandStreamer
 
         streamer = self.acquire("demand_streamer", lambda: DemandStreamer(
             top.controller_bus, plan.demand, round(plan.duration_s * plan.plant.io_hz), 1.0 / plan.plant.io_hz,

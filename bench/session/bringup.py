@@ -10,12 +10,12 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from bench.benchcommand import GAP_S, REPEATS, BenchCommander
-from bench.events import RunEvent
-from bench.plan import Plan
+from bench.core.events import RunEvent
+from bench.nodes.arming import GAP_S, REPEATS, BenchCommander
+from bench.plans.plan import Plan
 from bench.session.children import Children
 from bench.session.ending import Ending
-from protocols.mavlink import CONTROLLER_SYSID, PLANT_SYSID, GroundStation
+from protocols.runtime.mavlink import CONTROLLER_SYSID, PLANT_SYSID, GroundStation
 
 STARTUP_TIMEOUT_ENV = "HIL_BENCH_HEARTBEAT_TIMEOUT_S"  # the SocketCAN QEMU guest (scripts/vcan-guest) sets minutes
 

@@ -2,7 +2,7 @@
 
 Each process runs in its own process group. Nothing is left behind: at the end of the run,
 on Ctrl-C, a timeout or a crash, every child is asked to stop, then terminated, then killed;
-if the supervisor itself is killed, the kernel kills each child (bench/lifetime.py).
+if the supervisor itself is killed, the kernel kills each child (bench/core/lifetime.py).
 """
 
 from __future__ import annotations
@@ -17,8 +17,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from bench import lifetime
-from bench.events import RunEvent
+from bench.core import lifetime
+from bench.core.events import RunEvent
 from bench.session import forkserver
 
 

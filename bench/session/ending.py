@@ -2,7 +2,7 @@
 (INVALID: nothing may be concluded about the device).
 
 A bench ending that only says the run stopped moving (a timeout, no new sample, rows missing)
-is `explicable`: when the bus log shows the device at fault (bench/device_checks.py), the run is
+is `explicable`: when the bus log shows the device at fault (bench/judging/device_checks.py), the run is
 the device's FAIL with that cause. A bench crash, a dead gateway or a signal never is."""
 
 from __future__ import annotations

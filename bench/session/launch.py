@@ -18,27 +18,27 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from bench.errors import BenchError
-from bench.plan import Plan
+from bench.plans.plan import Plan
 from bench.session.bringup import STARTUP_TIMEOUT_ENV
 from bench.session.children import Child, Children
 from bench.session.topology import Topology
-from protocols.mavlink import CONTROLLER_SYSID, PLANT_SYSID
-from protocols.realtime import StopFlag
+from protocols.runtime.mavlink import CONTROLLER_SYSID, PLANT_SYSID
+from protocols.runtime.realtime import StopFlag
 
-GATEWAY_READY_S = 30.0
+READY_S = 30.0  # a node that writes a ready file, the gateway
 
 
 @dataclass(frozen=True)
 class Launch:
     name: str  # plant, controller, gateway
-    module: str  # python -m MODULE
-    args: tuple[str, ...]  # its command line after the module (and `run`)
+    module: str  # python -m MODULE run
+    args: tuple[str, ...]  # its command line after `run`
+    ready: Path | None = None  # a node that says it is up by writing this file (else bring-up hears it)
 
     def argv(self) -> list[str]:
         """-P: the installed packages, whatever folders the current directory holds (a `plant_emulator/`
         there would otherwise come first on the node's sys.path)."""
-        sub = [] if self.module == "bench.gateway" else ["run"]
-        return [sys.executable, "-P", "-m", self.module, *sub, *self.args]
+        return [sys.executable, "-P", "-m", self.module, "run", *self.args]
 
 
 def _events_json(plan: Plan) -> str:
@@ -69,7 +69,7 @@ def _supervisor_flags(plan: Plan) -> list[str]:
 
 
 def _cpus(cpus: str) -> list[str]:
-    """The node pins its loop there once started up (bench/placement.py); a thread of the bench is not pinned."""
+    """The node pins its loop there once started up (bench/plans/placement.py); a thread of the bench is not pinned."""
     return ["--cpus", cpus] if cpus else []
 
 
@@ -126,29 +126,24 @@ def gateway(plan: Plan, top: Topology, run_dir: Path, cpus: str = "") -> Launch:
             "--events", _events_json(plan), "--seed", str(plan.seed),
             "--report", str(run_dir / "gateway.report.json"), "--ready", str(run_dir / "gateway.ready"),
             *_first_sample(plan), *_fifo_flags(plan), *_cpus(cpus)]
-    return Launch("gateway", "bench.gateway", tuple(args))
+    return Launch("gateway", "bench.nodes.gateway", tuple(args), ready=run_dir / "gateway.ready")
 
 
 def start(launch: Launch, children: Children, as_thread: bool) -> Child:
+    """Every node one way: `python -m MODULE run ARGS` as a process, or its own `parse_run`, `launch`
+    and `serve` (MODULE/__main__.py) on the same argv as a thread of the bench."""
     if not as_thread:
         child = children.spawn(launch.name, launch.argv())
-        if launch.name == "gateway":
-            _wait_ready(children, Path(launch.args[launch.args.index("--ready") + 1]))
+        if launch.ready is not None:
+            _wait_ready(children, launch.name, launch.ready)
         return child
-    main = importlib.import_module(f"{launch.module}.__main__" if launch.name != "gateway" else launch.module)
+    main = importlib.import_module(f"{launch.module}.__main__")
     stop = StopFlag()
-    if launch.name == "gateway":
-        args = main.parse_args(list(launch.args))
-        gw = main.launch(args)
-        stop = gw.stop
-        node = gw
-    else:
-        args = main.parse_run(list(launch.args))
-        node = main.launch(args, stop, in_process=True)
+    node = main.launch(main.parse_run(list(launch.args)), stop, in_process=True)
     box: list[Child] = []
 
     def body() -> None:
-        code = main.serve(node, args) if launch.name == "gateway" else main.serve(node)
+        code = main.serve(node)
         while not box:  # the child record is made right after the thread starts
             time.sleep(0.001)
         box[0].exit_code = int(code)
@@ -158,10 +153,10 @@ def start(launch: Launch, children: Children, as_thread: bool) -> Child:
     return child
 
 
-def _wait_ready(children: Children, ready: Path) -> None:
-    wait_s = max(GATEWAY_READY_S, float(os.environ.get(STARTUP_TIMEOUT_ENV) or 0.0))
+def _wait_ready(children: Children, name: str, ready: Path) -> None:
+    wait_s = max(READY_S, float(os.environ.get(STARTUP_TIMEOUT_ENV) or 0.0))
     deadline = time.monotonic() + wait_s
     while not ready.exists():
-        if time.monotonic() > deadline or not children.alive("gateway"):
-            raise BenchError(f"gateway did not come up within {wait_s:g} s; see gateway.log")
+        if time.monotonic() > deadline or not children.alive(name):
+            raise BenchError(f"{name} did not come up within {wait_s:g} s; see {name}.log")
         time.sleep(0.05)

@@ -9,11 +9,11 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from bench import benchfaults as bf
-from bench import faults
-from bench.events import RunEvent
-from bench.plan import Plan
-from bench.recording import Arrivals, RerunWriter, TelemetryStore
+from bench.core.events import RunEvent
+from bench.judging import reactions as faults
+from bench.judging import stalls as bf
+from bench.plans.plan import Plan
+from bench.rundata.recording import Arrivals, RerunWriter, TelemetryStore
 from bench.session.children import Children
 from bench.session.ending import Ending
 from protocols.telemetry import PLANT as PC

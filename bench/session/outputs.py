@@ -11,14 +11,14 @@ from dataclasses import replace
 from typing import Any
 from xml.sax.saxutils import quoteattr
 
-from bench.criteria import describe
-from bench.events import RunEvent
-from bench.outcomes import CriterionOutcome, RunOutcome, junit_kind
-from bench.recording import RerunWriter
+from bench.core.events import RunEvent
+from bench.core.outcomes import CriterionOutcome, RunOutcome, junit_kind
+from bench.judging.criteria import describe
 from bench.report.run import write_report
+from bench.rundata.recording import RerunWriter
+from bench.rundata.tables import Tables
 from bench.session.record import RunRecord, atomic_write
-from bench.telemetry_tables import Tables
-from protocols.realtime import cpu_seconds
+from protocols.runtime.realtime import cpu_seconds
 
 
 def write_record(rec: RunRecord) -> None:

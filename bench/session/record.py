@@ -8,8 +8,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from bench.events import RunEvent
-from bench.outcomes import ExitCode, RunOutcome, exit_code
+from bench.core.events import RunEvent
+from bench.core.outcomes import ExitCode, RunOutcome, exit_code
 
 
 @dataclass(frozen=True)

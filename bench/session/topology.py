@@ -8,11 +8,11 @@ import uuid
 from dataclasses import dataclass
 
 from bench.errors import BenchError
-from bench.plan import Plan
-from protocols import transport
+from bench.plans.plan import Plan
 from protocols.errors import ProtocolError
-from protocols.mavlink import free_udp_port
-from protocols.transport import TransportSpec
+from protocols.runtime import transport
+from protocols.runtime.mavlink import free_udp_port
+from protocols.runtime.transport import TransportSpec
 
 
 @dataclass(frozen=True)

@@ -11,23 +11,25 @@ from typing import Any
 
 import numpy as np
 
-from bench import benchfaults as bf
-from bench import device_checks, faults, telemetry_tables
-from bench import metrics as metrics_mod
-from bench.criteria import Criterion, Judgement, judge_all
-from bench.events import RunEvent
-from bench.outcomes import RunOutcome, run_outcome
-from bench.plan import Plan
-from bench.recording import TelemetryStore, can_log_formats
+from bench.core.events import RunEvent
+from bench.core.outcomes import RunOutcome, run_outcome
+from bench.judging import device_checks
+from bench.judging import metrics as metrics_mod
+from bench.judging import reactions as faults
+from bench.judging import stalls as bf
+from bench.judging.criteria import Criterion, Judgement, judge_all
+from bench.plans.plan import Plan
+from bench.rundata import tables as telemetry_tables
+from bench.rundata.recording import TelemetryStore, can_log_formats
+from bench.rundata.tables import Tables
 from bench.session.ending import Ending
 from bench.session.monitor import may_end_early
-from bench.telemetry_tables import Tables
 from protocols.telemetry import CONTROLLER_COLUMNS, PLANT, PLANT_COLUMNS
 
 NCOLS = {"plant": len(PLANT_COLUMNS), "controller": len(CONTROLLER_COLUMNS)}
 LATENESS = PLANT["lateness_us"]
 # timing percentiles exact up to this many samples (4.4 min at 1 kHz; 2 MB a quantity), then to 0.05 us
-# (bench/metrics.py Distribution): two accumulators of five quantities each stay under 50 MB
+# (bench/judging/metrics.py Distribution): two accumulators of five quantities each stay under 50 MB
 EXACT_PERCENTILES = 2**18
 CAN_LOG_LOST = "can_log_lost"  # the session's event: frames the recorder's socket had no room for
 
@@ -44,13 +46,13 @@ class Evidence:
     frames_recorded: dict[str, int]
     log_write_errors: int
     cpu_share: float
-    supervisor_faults: tuple[bf.Fault, ...] = ()  # the monitor's: it fell behind (bench/benchfaults.py)
+    supervisor_faults: tuple[bf.Fault, ...] = ()  # the monitor's: it fell behind (bench/judging/stalls.py)
 
 
 def telemetry(ev: Evidence, events: list[RunEvent]) -> Tables:
     """The run's tables, sorted by sample, on disk: sorted from the stream file in bounded memory
     (a store without a stream file from memory); an external side rebuilt from the bus log, a
-    chunk at a time (bench/external.py)."""
+    chunk at a time (bench/rundata/external.py)."""
     plan = ev.plan
     if ev.store.stream is not None:
         stats = telemetry_tables.build(ev.store.stream, ev.run_dir, NCOLS)
@@ -63,8 +65,7 @@ def telemetry(ev: Evidence, events: list[RunEvent]) -> Tables:
     else:
         telemetry_tables.write(ev.run_dir, {"plant": ev.store.table("plant"), "controller": ev.store.table("controller")})
     if plan.external:
-        from bench import external
-
+        from bench.rundata import external
         external.replace_side(ev.run_dir, plan)
     return Tables(ev.run_dir)
 
@@ -229,7 +230,7 @@ def window_events(wins: list[bf.Window]) -> list[RunEvent]:
 
 
 def device_metrics(ev: Evidence, tables: Tables, wins: list[bf.Window], events: list[RunEvent]) -> dict[str, Any]:
-    """bench/device_checks.py's counts over the bus log, the bench-fault windows left out; the
+    """bench/judging/device_checks.py's counts over the bus log, the bench-fault windows left out; the
     receiving nodes' own counts beside them (the cross-check)."""
     plan = ev.plan
     if not can_log_formats(ev.run_dir):  # no bus log (a run judged from telemetry alone): nothing to check
@@ -252,7 +253,7 @@ def device_metrics(ev: Evidence, tables: Tables, wins: list[bf.Window], events: 
 
 
 def device_criteria(plan: Plan, m: dict[str, Any]) -> list[Criterion]:
-    """The default device criteria (bench/metrics.py DEVICE_LIMITS) of the judged sides, for the
+    """The default device criteria (bench/judging/metrics.py DEVICE_LIMITS) of the judged sides, for the
     metrics this run produced."""
     sides = device_checks.judged_sides(plan)
     # a rig's overruns: the tolerance the bench grants its own plant's timing faults (bench_faults.max_fraction)

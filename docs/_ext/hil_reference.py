@@ -2,8 +2,8 @@
 
 Directives (each takes no argument unless said):
 
-- ``hil-plan-schema``: every key of a plan, from the plan's JSON Schema (`bench.planschema`);
-- ``hil-metrics``: every declared metric (`bench.metrics.METRICS`);
+- ``hil-plan-schema``: every key of a plan, from the plan's JSON Schema (`bench.plans.schema`);
+- ``hil-metrics``: every declared metric (`bench.judging.metrics.METRICS`);
 - ``hil-commands``: every `hil-bench` subcommand and its options, from the CLI's argparse parsers;
 - ``hil-telemetry-columns``: the columns of the telemetry tables and of signals.csv.
 
@@ -204,18 +204,17 @@ def schema_sections(directive: SphinxDirective, schema: dict[str, Any]) -> list[
 
 class PlanSchema(SphinxDirective):
     def run(self) -> list[nodes.Node]:
-        from bench.planschema import json_schema
+        from bench.plans.schema import json_schema
 
         return schema_sections(self, json_schema())
 
 
 # --- metrics ---
 def metric_catalog() -> list[dict[str, Any]]:
-    """Every declared metric, as `bench.metrics.catalog()` lists it (the fault classes declare theirs
+    """Every declared metric, as `bench.judging.metrics.catalog()` lists it (the fault classes declare theirs
     when the plan module loads them)."""
-    importlib.import_module("bench.plan")
-    from bench import metrics
-
+    importlib.import_module("bench.plans.plan")
+    from bench.judging import metrics
     return metrics.catalog()
 
 
@@ -226,7 +225,7 @@ class Metrics(SphinxDirective):
     option_spec: ClassVar[dict[str, Any]] = {"judgeable": lambda arg: arg.strip() != "no"}
 
     def run(self) -> list[nodes.Node]:
-        from bench.benchfaults import OUTSIDE
+        from bench.judging.stalls import OUTSIDE
 
         catalog = metric_catalog()
         names = {m["name"] for m in catalog}
@@ -243,7 +242,7 @@ class Metrics(SphinxDirective):
             rows.append((para(*name), m["units"] if judgeable else f"{m['units']} ({m['kind']})".lstrip(),
                          produced, m["description"], m["how"]))
         if not rows:
-            raise ExtensionError("no metric to list: bench.metrics declares none of this kind")
+            raise ExtensionError("no metric to list: bench.judging.metrics declares none of this kind")
         return [table(("metric", "unit", "produced in", "what it measures", "how it is computed"), rows,
                       ("hil-metrics",))]
 
@@ -294,7 +293,7 @@ class Commands(SphinxDirective):
 # --- telemetry columns ---
 class TelemetryColumns(SphinxDirective):
     def run(self) -> list[nodes.Node]:
-        from bench.rrd.layout import CTRL, PLANT, SERIES
+        from bench.rundata.rrd.layout import CTRL, PLANT, SERIES
         from protocols.telemetry import CONTROLLER_COLUMNS, PLANT_COLUMNS
 
         rows: list[tuple[Cell, ...]] = []
@@ -305,7 +304,7 @@ class TelemetryColumns(SphinxDirective):
                     rows.append((npy, str(i), literal(c), literal("sample"), "the sample index (both tables)"))
                     continue
                 if c not in SERIES[side]:
-                    raise ExtensionError(f"telemetry column {side}.{c} has no label in bench/rrd/layout.py SERIES")
+                    raise ExtensionError(f"telemetry column {side}.{c} has no label in bench/rundata/rrd/layout.py SERIES")
                 rows.append((npy, str(i), literal(c), literal(prefix + c), SERIES[side][c]))
         return [table(("table", "index", "column", "signals.csv", "meaning [unit]"), rows, ("hil-columns",))]
 

@@ -4,7 +4,7 @@ from pathlib import Path
 
 import pytest
 
-from bench.pytest_plugin import HilRun
+from bench.tools.pytest_plugin import HilRun
 
 PLAN = Path(__file__).with_name("my-square.toml")
 

@@ -2,7 +2,7 @@
 
 `python -m tests.golden.record` (from the repository's root) writes lockstep-metrics.json;
 tests/test_golden.py recomputes the same figures with the current code and compares. Two paths:
-"inprocess" (bench.simulate: plant and controller in one compiled loop, events not applied) for
+"inprocess" (bench.nodes.inprocess: plant and controller in one compiled loop, events not applied) for
 every lockstep plan and campaign base, and "session" (a real lockstep session over the isolated
 bus, events applied) for the plans at 1 kHz or less. Timing columns are left out.
 """
@@ -63,11 +63,11 @@ def deterministic(metrics: dict[str, Any], drop: tuple[str, ...] = ()) -> dict[s
 
 
 def inprocess(path: Path) -> dict[str, Any]:
-    """The campaign runner's path: bench.simulate, its telemetry tables, bench.metrics.compute."""
-    from bench import metrics as metrics_mod
-    from bench import plan as plan_mod
+    """The campaign runner's path: bench.nodes.inprocess, its telemetry tables, bench.judging.metrics.compute."""
     from bench.campaign.runner import telemetry
-    from bench.simulate import simulate
+    from bench.judging import metrics as metrics_mod
+    from bench.nodes.inprocess import simulate
+    from bench.plans import plan as plan_mod
 
     plan = plan_mod.load(path)
     cfg = plan.controller_config()

@@ -14,8 +14,8 @@ import time
 from pathlib import Path
 from types import TracebackType
 
-from bench import lifetime
 from bench.campaign.errors import EngineError
+from bench.core import lifetime
 
 START_TIMEOUT_S = 60.0
 

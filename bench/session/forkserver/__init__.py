@@ -7,7 +7,7 @@ emulation, paid by every node of every session. The fork server is one process p
 child becomes what `python -m MODULE ARGS` is: its own session and process group, its log on
 stdout and stderr, stdin from /dev/null, the caller's directory and environment, SIGKILL when
 the server goes (prctl), then the node's own `main(argv)` and `os._exit` (as
-`protocols.nodecli.leave`); `ps` and `pgrep -f` show it as that command line (setproctitle).
+`protocols.runtime.nodecli.leave`); `ps` and `pgrep -f` show it as that command line (setproctitle).
 The supervisor holds a `ForkedProcess`, the part of `subprocess.Popen` that
 `bench.session.children` uses: the pid (signals and the process group go straight to it) and
 the exit status the server reports. This module is the supervisor's side; `server` the server's.
@@ -276,7 +276,7 @@ def warm() -> None:
 def note_session() -> None:
     """A session with process nodes is starting. The first of a process starts its nodes as new
     interpreters: they import side by side on two cores, where one server importing alone first made
-    a single `hil-bench run` start 1.9 s later (`python -m bench.benchmarks.launch`). A process that
+    a single `hil-bench run` start 1.9 s later (`python -m bench.tools.measure.launch`). A process that
     starts a second session is likely to start more: the server is started then, for the rest."""
     global _sessions
     with _servers_lock:

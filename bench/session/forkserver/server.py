@@ -21,14 +21,15 @@ from collections.abc import Callable, Sequence
 
 import setproctitle
 
-from bench import lifetime
+from bench.core import lifetime
 from bench.session.forkserver import MAX_MESSAGE
 
 # what a plant, a controller and a gateway import on their way to the first sample
 PRELOAD = (
     "plant_emulator.__main__", "plant_emulator.node", "plant_emulator.params", "plant_emulator.runner",
     "controller_target.__main__", "controller_target.node", "controller_target.runner", "controller_target.config",
-    "bench.gateway", "protocols.transport", "protocols.mavlink", "protocols.schedule", "protocols.realtime",
+    "bench.nodes.gateway", "protocols.runtime.transport", "protocols.runtime.mavlink", "protocols.schedule",
+    "protocols.runtime.realtime",
     "can.interfaces.socketcan", "can.interfaces.udp_multicast",
 )  # fmt: skip
 
@@ -120,7 +121,7 @@ def serve(sock: socket.socket) -> int:
     try:
         for name in PRELOAD:
             importlib.import_module(name)
-        from protocols.mavlink.link import dialect
+        from protocols.runtime.mavlink.link import dialect
 
         dialect()  # pymavlink and the generated dialect, loaded lazily by the nodes otherwise
         kernels = load_cached_kernels()

@@ -1,0 +1,1 @@
+"""The bench's foundation: names, events, outcomes, lifetimes, percentiles, shipped resources."""

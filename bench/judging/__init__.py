@@ -1,0 +1,1 @@
+"""Judging a finished run: metrics, criteria, the reactions faults should produce, device checks, stalls."""

@@ -1,0 +1,1 @@
+"""Test plans: schema, fields, refusals, CPU placement."""

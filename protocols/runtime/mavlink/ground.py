@@ -1,0 +1,279 @@
+"""The supervisor's end of the control plane: listens on 127.0.0.1, sends heartbeats, sets and
+fetches parameters, sends commands, decodes telemetry, and keeps everything as a .tlog.
+
+One receive thread dispatches every message type (recv_match would drop the others). A node's
+events arrive as EHA_EVENT (decoded into `node_events`); the STATUSTEXT that follows each is for
+people and is not kept twice. A device that sends STATUSTEXT only (plain MAVLink) lands in `events`.
+"""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from protocols.errors import MavlinkError
+from protocols.nodeevents import NodeEvent, level_of
+from protocols.runtime.mavlink import params as param_codec
+from protocols.runtime.mavlink import stream
+from protocols.runtime.mavlink.link import (
+    COMPID,
+    GCS_COMPID,
+    GCS_SYSID,
+    HEARTBEAT_PERIOD_S,
+    as_float32,
+    commands,
+    connect,
+    dialect,
+)
+from protocols.runtime.mavlink.tlog import TlogWriter
+
+READ_SLICE_S = 0.1  # longest the receive thread reads before it looks at the heartbeat clock again
+STOP_DRAIN_S = 10.0  # what arrived before the stop is read for up to this long (then `cut`)
+TelemetrySink = Callable[[int, str, int, int, np.ndarray], None]  # (sysid, stream, seq, first sample, rows)
+
+
+@dataclass
+class ComponentSeen:
+    sysid: int
+    last_heartbeat: float = 0.0
+    base_mode: int = 0
+    custom_mode: int = 0
+    state: int = 0
+    params: dict[str, float] = field(default_factory=dict)
+    param_types: dict[str, int] = field(default_factory=dict)
+    param_index: dict[int, str] = field(default_factory=dict)  # index -> name, as PARAM_VALUE said
+    param_count: int | None = None  # PARAM_VALUE.param_count
+
+
+class GroundStation:
+    def __init__(self, port: int, expected_sysids: set[int], telemetry_sink: TelemetrySink | None = None,
+                 host: str = "127.0.0.1", tlog: Path | None = None) -> None:
+        self.port = port
+        self.conn = connect(f"udpin:{host}:{port}", GCS_SYSID, GCS_COMPID)
+        self.mav = self.conn.mav
+        try:
+            self.conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 << 20)
+        except OSError:
+            pass
+        self.tlog = TlogWriter(tlog) if tlog is not None else None
+        if self.tlog is not None:
+            self.tlog.attach(self.conn)
+        self.expected = expected_sysids
+        self.components: dict[int, ComponentSeen] = {}
+        self.telemetry_sink = telemetry_sink
+        # STATUSTEXT of a device without EHA_EVENT: (wall time, sysid, text, level of its severity)
+        self.events: list[tuple[float, int, str, str]] = []
+        self.node_events: list[tuple[float, int, NodeEvent]] = []  # EHA_EVENT: (wall time, sysid, event)
+        self.speaks_events: set[int] = set()  # systems whose STATUSTEXT only repeats their EHA_EVENT
+        self.bad_events = 0  # EHA_EVENT with a code not in the table
+        self.ignored_foreign = 0
+        self.acks: dict[tuple[int, int], int] = {}
+        self._cond = threading.Condition()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._serve, name="gcs", daemon=True)
+        self.send_heartbeats = True
+        self.cut = False  # close() left datagrams unread
+        self._hb_now = False
+        self._thread.start()
+
+    def close(self, drain_s: float = STOP_DRAIN_S) -> None:
+        """Stop; what already arrived (queued in the socket while the thread lagged) is still
+        dispatched, until the socket is empty or `drain_s` ran out (then `cut` is True). A starved
+        supervisor falls seconds behind a fast lockstep run: a 2 s bound once lost 3,677 rows."""
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        self.cut = not self._read_waiting(time.monotonic() + drain_s)
+        self.conn.close()
+        if self.tlog is not None:
+            self.tlog.close()
+
+    def _serve(self) -> None:
+        m = dialect()
+        next_hb = 0.0
+        while not self._stop.is_set():
+            now = time.monotonic()
+            if self._hb_now:
+                next_hb = now
+                self._hb_now = False
+            if now >= next_hb and self.send_heartbeats and self.components:
+                try:
+                    self.mav.heartbeat_send(m.MAV_TYPE_GCS, m.MAV_AUTOPILOT_INVALID, 0, 0, m.MAV_STATE_ACTIVE)
+                except OSError:
+                    pass
+                next_hb = now + HEARTBEAT_PERIOD_S
+                if self.tlog is not None:
+                    self.tlog.flush()
+            self.conn.select(0.02)
+            # bounded, so a flood of telemetry never starves our own heartbeat (the components
+            # stop when they miss it for 3 s): seen as a plant lost mid-run on a loaded machine
+            self._read_waiting(time.monotonic() + READ_SLICE_S)
+
+    def _read_waiting(self, deadline: float = float("inf")) -> bool:
+        """Dispatch what is waiting until the deadline; True when the socket was emptied (or failed).
+        Reads at least once, and once more at the deadline: False means a message was still there."""
+        late = False
+        while True:
+            msg = self._read_one()
+            if msg is None:
+                return True
+            self._dispatch(msg)
+            if late:
+                return False
+            late = time.monotonic() >= deadline
+
+    def _read_one(self) -> Any:
+        try:
+            return self.conn.recv_msg()
+        except (OSError, ConnectionError):
+            return None
+
+    def _dispatch(self, msg: Any) -> None:
+        mtype = msg.get_type()
+        if mtype == "BAD_DATA":
+            return
+        if self.tlog is not None:
+            self.tlog.received(msg)
+        sysid = msg.get_srcSystem()
+        if sysid not in self.expected:
+            self.ignored_foreign += 1
+            return
+        with self._cond:
+            if sysid not in self.components:
+                self._hb_now = True  # greet a new component at once
+            comp = self.components.setdefault(sysid, ComponentSeen(sysid))
+            if mtype == "HEARTBEAT":
+                comp.last_heartbeat = time.monotonic()
+                comp.base_mode = msg.base_mode
+                comp.custom_mode = msg.custom_mode
+                comp.state = msg.system_status
+            elif mtype == "PARAM_VALUE":
+                comp.param_types[msg.param_id] = msg.param_type
+                comp.params[msg.param_id] = param_codec.decode(float(msg.param_value), msg.param_type)
+                comp.param_count = msg.param_count
+                if 0 <= msg.param_index < 0xFFFF:
+                    comp.param_index[msg.param_index] = msg.param_id
+            elif mtype == "COMMAND_ACK":
+                self.acks[(sysid, msg.command)] = msg.result
+            elif mtype == "EHA_EVENT":
+                self.speaks_events.add(sysid)
+                try:
+                    ev = NodeEvent.decode(msg.code, msg.sample, list(msg.values), msg.text)
+                except ValueError:
+                    self.bad_events += 1
+                else:
+                    self.node_events.append((time.time(), sysid, ev))
+            elif mtype == "STATUSTEXT" and sysid not in self.speaks_events:
+                self.events.append((time.time(), sysid, msg.text, level_of(msg.severity)))
+            elif mtype == "EHA_TELEMETRY" and self.telemetry_sink is not None:
+                decoded = stream.decode(msg)
+                if decoded is not None:
+                    name, rows = decoded
+                    self.telemetry_sink(sysid, name, msg.seq, int(msg.sample[0]), rows)
+            self._cond.notify_all()
+
+    def armed(self, sysid: int) -> bool:
+        """The armed flag of the component's last HEARTBEAT."""
+        comp = self.components.get(sysid)
+        return comp is not None and bool(comp.base_mode & dialect().MAV_MODE_FLAG_SAFETY_ARMED)
+
+    def wait_for(self, predicate: Callable[[], bool], timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while not predicate():
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self._cond.wait(left)
+        return True
+
+    def wait_heartbeats(self, sysids: set[int], timeout: float) -> set[int]:
+        """The ids still missing after the timeout (empty when all were heard)."""
+        self.wait_for(lambda: sysids <= set(self.components), timeout)
+        return sysids - set(self.components)
+
+    def _comp(self, sysid: int) -> ComponentSeen:
+        with self._cond:
+            return self.components.setdefault(sysid, ComponentSeen(sysid))
+
+    def read_param(self, sysid: int, name: str, timeout: float = 1.0, retries: int = 3) -> float:
+        """PARAM_REQUEST_READ by name; raises MavlinkError without an answer."""
+        comp = self._comp(sysid)
+        for _ in range(retries):
+            with self._cond:
+                comp.params.pop(name, None)
+            self.mav.param_request_read_send(sysid, COMPID, name.encode(), -1)
+            if self.wait_for(lambda: name in comp.params, timeout / retries):
+                return comp.params[name]
+        raise MavlinkError(f"param {name} on system {sysid}: no PARAM_VALUE within {timeout} s")
+
+    def set_param(self, sysid: int, name: str, value: float, timeout: float = 2.0, retries: int = 3) -> float:
+        """Set and read back; raises MavlinkError when the echo differs (in float32).
+
+        The parameter's type comes from the component (read first when not yet known), so an
+        INT32 goes out as one."""
+        comp = self._comp(sysid)
+        if name not in comp.param_types:
+            self.read_param(sysid, name, timeout)
+        kind = comp.param_types[name]
+        want = param_codec.decode(param_codec.encode(value, kind), kind) if kind == param_codec.INT32 else as_float32(value)
+        for _ in range(retries):
+            with self._cond:
+                comp.params.pop(name, None)
+            self.mav.param_set_send(sysid, COMPID, name.encode(), param_codec.encode(value, kind), kind)
+            if self.wait_for(lambda: name in comp.params, timeout / retries):
+                got = comp.params[name]
+                if as_float32(got) != as_float32(want):
+                    raise MavlinkError(f"param {name} on system {sysid}: expected {want}, got {got}")
+                return got
+        raise MavlinkError(f"param {name} on system {sysid}: no PARAM_VALUE within {timeout} s")
+
+    def fetch_params(self, sysid: int, timeout: float = 3.0, quiet_s: float = 0.2) -> dict[str, float]:
+        """The whole table per the parameter protocol: PARAM_REQUEST_LIST, then PARAM_REQUEST_READ
+        by index for every index PARAM_VALUE.param_count says is missing, until complete.
+
+        Raises MavlinkError when the table is still incomplete at the timeout."""
+        comp = self._comp(sysid)
+        with self._cond:
+            comp.param_index.clear()
+            comp.param_count = None
+        self.mav.param_request_list_send(sysid, COMPID)
+        deadline = time.monotonic() + timeout
+
+        def complete() -> bool:
+            return comp.param_count is not None and len(comp.param_index) >= comp.param_count
+
+        while not complete():
+            seen = len(comp.param_index)
+            if self.wait_for(lambda seen=seen: complete() or len(comp.param_index) != seen, quiet_s):
+                continue  # still arriving
+            if time.monotonic() >= deadline:
+                break
+            if comp.param_count is None:
+                self.mav.param_request_list_send(sysid, COMPID)  # nothing at all came: ask again
+                continue
+            for i in sorted(set(range(comp.param_count)) - set(comp.param_index)):
+                self.mav.param_request_read_send(sysid, COMPID, b"", i)
+        if not complete():
+            have = len(comp.param_index)
+            raise MavlinkError(f"params of system {sysid}: expected {comp.param_count} within {timeout} s, got {have}")
+        with self._cond:
+            return {name: comp.params[name] for name in comp.param_index.values()}
+
+    def command(self, sysid: int, name: str, *args: float, timeout: float = 2.0, retries: int = 3) -> bool:
+        """Send COMMAND_LONG; True when ACCEPTED. Raises MavlinkError without an ACK."""
+        cmd = commands()[name]
+        params = [*args, *([0.0] * (7 - len(args)))]
+        for attempt in range(retries):
+            with self._cond:
+                self.acks.pop((sysid, cmd), None)
+            self.mav.command_long_send(sysid, COMPID, cmd, attempt, *params)
+            if self.wait_for(lambda: (sysid, cmd) in self.acks, timeout / retries):
+                return self.acks[(sysid, cmd)] == dialect().MAV_RESULT_ACCEPTED
+        raise MavlinkError(f"command {name} to system {sysid}: no COMMAND_ACK within {timeout} s")
