@@ -21,7 +21,7 @@ from protocols.codec import Codec, Receiver
 from protocols.e2e import SampleClock
 from protocols.nodeevents import EventCode, NodeEvent, scheduled
 from protocols.runtime.mavlink import INT32, REAL32, ParamTable, Safety
-from protocols.schedule import Event, Schedule
+from protocols.schedule import Schedule, ScheduledEvent
 from protocols.telemetry import CONTROLLER_COLUMNS
 
 MODE_IDLE, MODE_RUNNING, MODE_LOCKSTEP, MODE_FAULT = range(4)
@@ -254,7 +254,7 @@ class ControllerNode:
         self.answers_repeated += 1
         return self.codec.encode("EHA_MotorSpeedCmd", self._answer)
 
-    def apply_event(self, ev: Event) -> None:
+    def apply_event(self, ev: ScheduledEvent) -> None:
         """A scheduled parameter change or fault, at the LVDT sample it names."""
         if ev.action == "set_param":
             error = self.params.set(ev.name, ev.value)

@@ -19,7 +19,7 @@ from protocols import faults
 from protocols.codec import Codec, Receiver
 from protocols.nodeevents import EventCode, NodeEvent, scheduled
 from protocols.runtime.mavlink.component import Safety
-from protocols.schedule import Event, Schedule
+from protocols.schedule import Schedule, ScheduledEvent
 from protocols.telemetry import PLANT_COLUMNS
 
 # FaultFlags bits (protocols/eha.dbc)
@@ -198,7 +198,7 @@ class PlantNode:
             for ev in self.schedule.due(n):
                 self.apply_event(ev)
 
-    def apply_event(self, ev: Event) -> None:
+    def apply_event(self, ev: ScheduledEvent) -> None:
         """A scheduled fault takes effect (or clears) at its sample; reported as an event.
         What each fault does is its class's (protocols/faults.py)."""
         fault = faults.lookup("plant", ev.name)

@@ -124,6 +124,6 @@ class NodeEvent:
 
 
 def scheduled(code: EventCode, ev: Any, text: str) -> NodeEvent:
-    """An event about a scheduled event `ev` (protocols.schedule.Event): its target, action, value."""
+    """An event about a scheduled event `ev` (protocols.schedule.ScheduledEvent): its target, action, value."""
     return NodeEvent(code, text[:MAX_TEXT], ev.sample,
                      {"target": TARGETS.index(ev.target), "action": ACTIONS.index(ev.action), "value": ev.value})

@@ -22,7 +22,7 @@ ScheduleError = faults.FaultError  # one error for a bad schedule, whether its f
 
 
 @dataclass(frozen=True)
-class Event:
+class ScheduledEvent:
     sample: int
     target: str  # "plant" or "controller"
     action: str  # fault | clear | set_param | kill
@@ -50,7 +50,7 @@ class Event:
         return f"{self.target}: {what}{tail}{dur} at sample {self.sample}"
 
 
-def validate(ev: Event, where: str = "events") -> Event:
+def validate(ev: ScheduledEvent, where: str = "events") -> ScheduledEvent:
     if ev.target not in TARGETS:
         raise ScheduleError(f"{where}.target: expected one of {list(TARGETS)}, got {ev.target!r}")
     if ev.action not in ACTIONS:
@@ -75,18 +75,18 @@ def validate(ev: Event, where: str = "events") -> Event:
 class Schedule:
     """Events of one target in sample order; `due(k)` pops those whose time has come."""
 
-    def __init__(self, events: list[Event]) -> None:
+    def __init__(self, events: list[ScheduledEvent]) -> None:
         expanded = []
         for ev in events:
             expanded.append(ev)
             if ev.action == "fault" and ev.duration_samples > 0:
-                expanded.append(Event(ev.sample + ev.duration_samples, ev.target, "clear", ev.name,
+                expanded.append(ScheduledEvent(ev.sample + ev.duration_samples, ev.target, "clear", ev.name,
                                       frame=ev.frame, direction=ev.direction))
         self.events = sorted(expanded, key=lambda e: e.sample)
         self._i = 0
         self.next_sample = self.events[0].sample if self.events else -1
 
-    def due(self, k: int) -> list[Event]:
+    def due(self, k: int) -> list[ScheduledEvent]:
         out = []
         while self._i < len(self.events) and self.events[self._i].sample <= k:
             out.append(self.events[self._i])
@@ -105,7 +105,7 @@ class Schedule:
         events = []
         for i, d in enumerate(data):
             try:
-                ev = validate(Event(**d), f"events[{i}]")
+                ev = validate(ScheduledEvent(**d), f"events[{i}]")
             except TypeError as exc:
                 raise ScheduleError(f"events[{i}]: {exc}") from None
             if ev.target == target:

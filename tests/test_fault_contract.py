@@ -13,15 +13,15 @@ from bench.plans import plan as plan_mod
 from plant_emulator.node import F_SENSOR, PlantNode, PlantRates
 from plant_emulator.params import load_preset
 from protocols import faults
-from protocols.schedule import Event, Schedule, ScheduleError, validate
+from protocols.schedule import Schedule, ScheduledEvent, ScheduleError, validate
 
 VALUES = {"delay": 0.01, "flood": 100.0, "fuzz": 100.0, "speed_limit": 5.0, "dead_zone": 50.0, "force": 2000.0,
           "lvdt_offset": 1e-3, "lvdt_drift": 0.01, "lvdt_noise": 1e-4}
 
 
-def _event(cls: type[faults.Fault], action: str = "fault", sample: int = 100) -> Event:
+def _event(cls: type[faults.Fault], action: str = "fault", sample: int = 100) -> ScheduledEvent:
     bus = dict(frame_id=0x7FF, direction="both") if cls.target == "bus" else {}
-    return Event(sample, cls.target, action, cls.name, VALUES.get(cls.name, 1.0), **bus)
+    return ScheduledEvent(sample, cls.target, action, cls.name, VALUES.get(cls.name, 1.0), **bus)
 
 
 ALL = sorted(faults.FAULTS.values(), key=lambda c: (c.target, c.name))
@@ -49,7 +49,7 @@ class TestEveryFault:
     def test_it_is_found_only_where_it_applies(self, cls):
         other = next(t for t in ("plant", "controller", "bus") if t != cls.target and (t, cls.name) not in faults.FAULTS)
         with pytest.raises(ScheduleError, match=r"events\.name: expected a"):
-            validate(Event(0, other, "fault", cls.name))
+            validate(ScheduledEvent(0, other, "fault", cls.name))
 
     def test_its_default_reaction_judges_declared_metrics(self, cls):
         e = {"at_s": 0.5, "target": cls.target, "action": "fault", "name": cls.name,
@@ -64,7 +64,7 @@ class TestEveryFault:
         """Losing a pacing frame (the LVDT or the command echoing it) ends a lockstep run; nothing else does."""
         assert reactions.may_stall_lockstep(_event(cls)) is ((cls.target, cls.name) in STALLS_LOCKSTEP)
         if cls.target == "bus":
-            off_pace = Event(100, "bus", "fault", cls.name, VALUES.get(cls.name, 1.0), frame="EHA_Pressures")
+            off_pace = ScheduledEvent(100, "bus", "fault", cls.name, VALUES.get(cls.name, 1.0), frame="EHA_Pressures")
             assert reactions.may_stall_lockstep(off_pace) is False
 
 

@@ -14,11 +14,11 @@ from plant_emulator.node import F_SENSOR, PlantNode, PlantRates
 from plant_emulator.params import load_preset
 from protocols.codec import Codec
 from protocols.nodeevents import EventCode
-from protocols.schedule import ACTIONS, TARGETS, Event, Schedule
+from protocols.schedule import ACTIONS, TARGETS, Schedule, ScheduledEvent
 from tests.conftest import needs_isolated
 
 
-def _plant(*events: Event) -> PlantNode:
+def _plant(*events: ScheduledEvent) -> PlantNode:
     return PlantNode(load_preset("seed-table1"), PlantRates(), schedule=Schedule(list(events)))
 
 
@@ -37,7 +37,7 @@ def _lvdt(frames: list[dict]) -> np.ndarray:
 
 @pytest.mark.parametrize(("name", "value"), [("lvdt_offset", 1e-3), ("lvdt_drift", 0.01), ("lvdt_noise", 1e-4)])
 def test_lvdt_faults_change_the_reading_not_the_piston(name, value):
-    clean, faulty = _plant(), _plant(Event(100, "plant", "fault", name, value))
+    clean, faulty = _plant(), _plant(ScheduledEvent(100, "plant", "fault", name, value))
     a, b = _lvdt(_run(clean, 300)), _lvdt(_run(faulty, 300))
     assert np.array_equal(a[:100], b[:100])  # applied from the frame of sample 100 on
     assert np.array_equal(clean.state, faulty.state)  # the actuator itself is untouched
@@ -54,7 +54,7 @@ def test_lvdt_faults_change_the_reading_not_the_piston(name, value):
 
 
 def test_lvdt_stuck_freezes_and_clears_after_its_duration():
-    node = _plant(Event(100, "plant", "fault", "lvdt_stuck", duration_samples=50))
+    node = _plant(ScheduledEvent(100, "plant", "fault", "lvdt_stuck", duration_samples=50))
     y = _lvdt(_run(node, 300))
     assert np.all(y[100:150] == y[99]) and y[150] != y[99]  # frozen at the last reading, then live again
     assert [(e.code, e.sample, e.text) for e in node.events] == [
@@ -63,7 +63,7 @@ def test_lvdt_stuck_freezes_and_clears_after_its_duration():
 
 
 def test_failed_sensors_say_so_in_their_frames():
-    node = _plant(Event(10, "plant", "fault", "lvdt_fail"), Event(10, "plant", "fault", "pressure_fail"))
+    node = _plant(ScheduledEvent(10, "plant", "fault", "lvdt_fail"), ScheduledEvent(10, "plant", "fault", "pressure_fail"))
     frames = _run(node, 40)
     assert frames[5]["EHA_LVDT"]["SensorOK"] == 1 and frames[20]["EHA_LVDT"]["SensorOK"] == 0
     assert "EHA_Pressures" in frames[0] and not any("EHA_Pressures" in f for f in frames[11:])
@@ -73,7 +73,7 @@ def test_failed_sensors_say_so_in_their_frames():
 @pytest.mark.parametrize(("name", "value"), [("speed_limit", 5.0), ("dead_zone", 50.0), ("stall", 0.0),
                                              ("force", 2000.0)])
 def test_actuator_faults_change_the_motion(name, value):
-    clean, faulty = _plant(), _plant(Event(100, "plant", "fault", name, value))
+    clean, faulty = _plant(), _plant(ScheduledEvent(100, "plant", "fault", name, value))
     _run(clean, 400, w=20.0)
     _run(faulty, 400, w=20.0)
     x_clean, x_faulty = clean.state[0], faulty.state[0]

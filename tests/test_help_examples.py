@@ -17,7 +17,7 @@ MARKERS = ("e.g.", "such as", "for example")
 
 
 def _parsers() -> dict[str, argparse.ArgumentParser]:
-    """The three command lines as their programs build them (each module's own add_parser/_add_* calls)."""
+    """The four command lines (the bench and its three nodes) as their programs build them (each module's own add_parser/_add_* calls)."""
     from bench.cli import SUBCOMMANDS
 
     out = {}
@@ -26,7 +26,7 @@ def _parsers() -> dict[str, argparse.ArgumentParser]:
     for name in SUBCOMMANDS:
         importlib.import_module(f"bench.cli.{name}").add_parser(sub)
     out["hil-bench"] = bench
-    for prog in ("plant_emulator", "controller_target"):
+    for prog in ("plant_emulator", "controller_target", "bench.nodes.gateway"):
         module = importlib.import_module(f"{prog}.__main__")
         parser = argparse.ArgumentParser(prog=f"python -m {prog}")
         sub = parser.add_subparsers(dest="command")

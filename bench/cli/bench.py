@@ -140,7 +140,7 @@ def run(args: argparse.Namespace) -> int:
         sustained = [s["rate_hz"] for s in sweep if s["sustained"]]
         out["highest_rate_sustained_hz"] = max(sustained) if sustained else None
     if "campaign" not in skip:  # campaign throughput (bench/campaign/timing.py), the same figures as campaign --benchmark
-        from bench.campaign import benchmark as campaign_benchmark
+        from bench.campaign import timing as campaign_benchmark
 
         n = 200 if quick else 1000
         step(f"campaign throughput, {n} in-process runs of the 40 s scenario, 1 and 2 workers, Dask on loopback")

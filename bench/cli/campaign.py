@@ -50,9 +50,9 @@ def run(args: argparse.Namespace) -> int:
     from bench.core.outcomes import RunOutcome, exit_code
 
     if args.benchmark:
-        from bench.campaign import benchmark
+        from bench.campaign import timing
 
-        return benchmark.main(args)
+        return timing.main(args)
     if (args.campaign is None) == (args.resume is None):
         raise PlanError("campaign: expected a campaign file, or --resume DIR (not both)")
     if args.workers < 0 or (args.confirm_worst or 0) < 0:

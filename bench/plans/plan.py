@@ -31,7 +31,7 @@ from plant_emulator.errors import PlantError
 from plant_emulator.params import PlantParams, load_preset
 from protocols.errors import ProtocolError
 from protocols.runtime import transport
-from protocols.schedule import Event, validate
+from protocols.schedule import ScheduledEvent, validate
 
 PLAN_DIR = resources.plan_dir()
 # The children's first HEARTBEAT comes after their imports and numba's cached kernels load:
@@ -83,7 +83,7 @@ class Plan:
     bench_faults: dict[str, Any] = field(default_factory=dict)  # bench/judging/stalls.Tolerance, every key given
     first_sample: int = 0  # the plant's counter starts here; samples in events, metrics and telemetry stay run-relative
 
-    def scheduled_events(self) -> list[Event]:
+    def scheduled_events(self) -> list[ScheduledEvent]:
         return [_event(e, self.plant.io_hz, f"events[{i}]") for i, e in enumerate(self.events)]
 
     @property
@@ -125,11 +125,11 @@ def _frame_names() -> frozenset[str]:
     return frozenset(Codec().frames)
 
 
-def _event(e: dict[str, Any], io_hz: float, where: str) -> Event:
+def _event(e: dict[str, Any], io_hz: float, where: str) -> ScheduledEvent:
     if ("at_s" in e) == ("at_sample" in e):
         raise PlanError(f"{where}: expected exactly one of at_s or at_sample, got {sorted(e)}")
     sample = int(e["at_sample"]) if "at_sample" in e else round(float(e["at_s"]) * io_hz)
-    ev = Event(sample=sample, target=e["target"], action=e["action"], name=e.get("name", ""),
+    ev = ScheduledEvent(sample=sample, target=e["target"], action=e["action"], name=e.get("name", ""),
                value=float(e.get("value", 0.0)), duration_samples=round(float(e.get("duration_s", 0.0)) * io_hz),
                frame=e.get("frame", ""), direction=e.get("direction", "both"), jitter_s=float(e.get("jitter_s", 0.0)),
                burst=int(e.get("burst", 1)), frame_id=int(e.get("frame_id", 0)))

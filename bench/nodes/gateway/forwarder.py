@@ -26,7 +26,7 @@ from protocols import faults
 from protocols.codec import SAMPLE_MAX_GAP, Codec
 from protocols.e2e import ACCEPTED, SampleClock, SequenceChecker, frame_crc
 from protocols.runtime.realtime import StopFlag, set_gil_switch_interval, write_json_atomic
-from protocols.schedule import Event, Schedule
+from protocols.schedule import Schedule, ScheduledEvent
 
 TO_CONTROLLER, TO_PLANT = "to_controller", "to_plant"
 
@@ -93,7 +93,7 @@ class Gateway:
         self.rng = np.random.default_rng(seed)
         self._dbc_ids = np.array(sorted(self.codec.by_id))
         self.lock = threading.Lock()
-        self.active: list[Event] = []
+        self.active: list[ScheduledEvent] = []
         self.applied: list[str] = []
         self.sample = -1
         lvdt = self.codec.spec("EHA_LVDT")
@@ -131,7 +131,7 @@ class Gateway:
                                                                        and a.direction == ev.direction)]
                     self.applied.append(ev.tag())
 
-    def _faults(self, frame: str, direction: str) -> list[Event]:
+    def _faults(self, frame: str, direction: str) -> list[ScheduledEvent]:
         with self.lock:
             return [a for a in self.active if not faults.lookup("bus", a.name).junk and a.matches(frame, direction)]
 
@@ -214,7 +214,7 @@ class Gateway:
                 # (a bus's own state: CAN_ERR_RESTARTED's class bits read as ID 0x100, a motor command)
             self._handle(side, msg)
 
-    def _junk(self, f: Event, rng: np.random.Generator) -> can.Message:
+    def _junk(self, f: ScheduledEvent, rng: np.random.Generator) -> can.Message:
         return faults.lookup("bus", f.name).junk_frame(f, rng, self._dbc_ids)
 
     def _flood(self) -> None:
