@@ -21,7 +21,7 @@ from bench.errors import PlanError
 from bench.judging import stalls as bf
 from bench.judging.metrics import METRICS
 from bench.plans import plan as plan_mod
-from bench.rundata.recording import TelemetryStore
+from bench.rundata.stream import TelemetryStore
 from bench.session.verdict import Evidence, judge
 from protocols.telemetry import CONTROLLER, CONTROLLER_COLUMNS, PLANT, PLANT_COLUMNS
 from tests.conftest import needs_isolated

@@ -17,7 +17,8 @@ MARKERS = ("e.g.", "such as", "for example")
 
 
 def _parsers() -> dict[str, argparse.ArgumentParser]:
-    """The four command lines (the bench and its three nodes) as their programs build them (each module's own add_parser/_add_* calls)."""
+    """The four command lines (the bench and its three nodes) as their programs build them
+    (each module's own add_parser/_add_* calls)."""
     from bench.cli import SUBCOMMANDS
 
     out = {}

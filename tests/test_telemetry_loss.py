@@ -17,7 +17,7 @@ from bench.judging import stalls as bf
 from bench.judging.criteria import Criterion
 from bench.plans import plan as plan_mod
 from bench.rundata import tables as telemetry_tables
-from bench.rundata.recording import TelemetryStore
+from bench.rundata.stream import TelemetryStore
 from bench.rundata.tables import Tables
 from bench.session import Session
 from bench.session.verdict import Evidence, bench_faults_found, judge, not_charged

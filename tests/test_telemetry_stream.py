@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from bench.rundata import stream as telemetry_stream
-from bench.rundata.recording import TelemetryStore
+from bench.rundata.stream import TelemetryStore
 
 ROOT = Path(__file__).resolve().parent.parent
 COLS = 13  # the plant's telemetry: the sample index and 12 values
@@ -50,7 +50,7 @@ WRITER = """
 import sys, time
 import numpy as np
 from pathlib import Path
-from bench.rundata.recording import TelemetryStore
+from bench.rundata.stream import TelemetryStore
 store = TelemetryStore(0, Path(sys.argv[1]))
 k = 0
 while True:

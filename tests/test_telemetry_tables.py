@@ -128,7 +128,7 @@ def _scalars(m: dict) -> dict:
 def test_the_verdict_in_chunks_equals_the_verdict_in_one_piece(tmp_path, monkeypatch, chunk):
     """A stall, its window and the metrics inside and outside it: the same from the stream file read
     a few rows at a time as from a store in memory read in one chunk."""
-    from bench.rundata.recording import TelemetryStore
+    from bench.rundata.stream import TelemetryStore
     from bench.session.verdict import Evidence, judge
     from tests.test_bench_faults import _plan, _synthetic
 

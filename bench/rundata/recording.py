@@ -1,4 +1,4 @@
-"""What a session records while it runs: telemetry, every CAN frame, the Rerun stream.
+"""What a session records of the bus while it runs: every CAN frame, and the logs read back.
 
 All of it happens in the supervisor, off the plant's and controller's loops. The candump .log
 is flushed every few ms and the telemetry stream at every batch, so a killed supervisor leaves them
@@ -17,84 +17,11 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import can
-import numpy as np
 
 from bench.errors import BenchError
-from bench.rundata import stream as telemetry_stream
 from protocols.codec import Codec
 from protocols.runtime.transport.nodebus import enlarge_receive_buffer
 from protocols.runtime.transport.wire import wire_for
-from protocols.telemetry import CONTROLLER_COLUMNS as CTRL_COLUMNS
-from protocols.telemetry import PLANT_COLUMNS
-
-
-class TelemetryStore:
-    """Rows by source ('plant', 'controller'), as they arrive from the ground station's thread.
-
-    Batches arrive 4 rows at a time; each hand-out to Rerun consolidates them into one array, so
-    a long run costs 4 bytes per value, not a numpy object per batch. With a `stream` file every
-    batch goes to disk as it arrives (bench/rundata/stream.py) and memory holds only the rows
-    not yet handed out: the run's length no longer costs memory; `table` reads the file."""
-
-    def __init__(self, first_sample: int = 0, stream: Path | None = None) -> None:
-        self.first_sample = first_sample  # the plant's counter starts here; rows are kept run-relative
-        self.stream = stream
-        self._writer = telemetry_stream.StreamWriter(stream) if stream is not None else None
-        self._lock = threading.Lock()
-        self._fresh: dict[str, list[np.ndarray]] = {"plant": [], "controller": []}
-        self._done: dict[str, list[np.ndarray]] = {"plant": [], "controller": []}
-        self.batches: dict[str, int] = {"plant": 0, "controller": 0}
-        self.batch_gaps: dict[str, int] = {"plant": 0, "controller": 0}
-        self._last_seq: dict[str, int] = {}
-
-    def sink(self, sysid: int, name: str, seq: int, first: int, rows: np.ndarray) -> None:
-        if name not in self._fresh:
-            return
-        with self._lock:
-            last = self._last_seq.get(name)
-            if last is not None and (seq - last) % 65536 != 1:
-                self.batch_gaps[name] += (seq - last - 1) % 65536
-            self._last_seq[name] = seq
-            rows = rows.copy()
-            rows[:, 0] -= self.first_sample  # exact: the index came as uint64, the rows are float64 below 2**53
-            self._fresh[name].append(rows)
-            if self._writer is not None:
-                self._writer.append(name, rows)
-            self.batches[name] += 1
-
-    def new_rows(self, name: str) -> np.ndarray | None:
-        """Rows not yet handed out by this method (for streaming to Rerun)."""
-        with self._lock:
-            fresh = self._fresh[name]
-            if not fresh:
-                return None
-            rows = np.concatenate(fresh)
-            self._fresh[name] = []
-            if self._writer is None:  # on disk already otherwise
-                self._done[name].append(rows)
-        return rows
-
-    def close(self) -> None:
-        """No more batches: the stream file is complete (safe to call twice)."""
-        with self._lock:
-            if self._writer is not None:
-                self._writer.close()
-                self._writer = None
-
-    def table(self, name: str) -> np.ndarray:
-        """All rows, sorted by sample and de-duplicated, as float64."""
-        with self._lock:
-            if self.stream is not None:
-                chunks = [c for c in [telemetry_stream.read(self.stream)[0][name]] if c.size]
-            else:
-                chunks = [*self._done[name], *self._fresh[name]]
-        ncols = len(PLANT_COLUMNS if name == "plant" else CTRL_COLUMNS)
-        if not chunks:
-            return np.zeros((0, ncols))
-        data = np.concatenate(chunks).astype(np.float64)
-        _, idx = np.unique(data[:, 0], return_index=True)
-        return data[idx]
-
 
 DRAIN_S = 0.005
 LOG_FORMATS = ("asc", "blf", "log")  # Vector ASC, Vector BLF, candump -L (read by cantools decode, can-utils)

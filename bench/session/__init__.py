@@ -31,7 +31,8 @@ from bench.nodes.arming import BenchCommander
 from bench.plans import placement
 from bench.plans.plan import Plan
 from bench.rundata import stream as telemetry_stream
-from bench.rundata.recording import STOP_DRAIN_S, Arrivals, CanRecorder, RerunWriter, TelemetryStore
+from bench.rundata.recording import STOP_DRAIN_S, Arrivals, CanRecorder, RerunWriter
+from bench.rundata.stream import TelemetryStore
 from bench.session import busguard, forkserver, launch
 from bench.session import outputs as output_writers
 from bench.session.attach import record_bus
@@ -42,7 +43,7 @@ from bench.session.monitor import Monitor
 from bench.session.outputs import Writer
 from bench.session.record import RunRecord, atomic_write, machine, recorded_plan, versions
 from bench.session.topology import Topology, plan_buses
-from bench.session.verdict import CAN_LOG_LOST, Evidence, judge
+from bench.session.verdict import CAN_LOG_LOST, Evidence, gather, judge
 from protocols.runtime import transport
 from protocols.runtime.mavlink import CONTROLLER_SYSID, PLANT_SYSID, GroundStation, free_udp_port
 from protocols.runtime.mavlink.ground import STOP_DRAIN_S as GCS_STOP_DRAIN_S
@@ -265,8 +266,10 @@ class Session:
         return ending if ending is not None else monitor.run(round(plan.duration_s * plan.plant.io_hz))
 
     def _record(self, ev: Evidence, ending: Ending | None, top: Topology, started: str, t_wall0: float) -> RunRecord:
+        run = None
         try:
-            outcome, judgements, metrics, procs, error = judge(ev, ending, self.events)
+            run = gather(ev, self.events)
+            outcome, judgements, metrics, procs, error = judge(ev, ending, self.events, run)
         except Exception as exc:  # judging failed: the record still ends, INVALID, saying why
             outcome, judgements, metrics, procs = RunOutcome.INVALID, (), {}, {}
             error = (ending.reason + "; " if ending else "") + f"bench error while judging: {type(exc).__name__}: {exc}"
@@ -275,7 +278,7 @@ class Session:
             transport=str(top.plant_bus),
             transport_reason=top.why, started_utc=started, wall_s=time.monotonic() - t_wall0, outcome=outcome,
             judgements=judgements, metrics=metrics, processes=procs,
-            events=tuple(sorted(self.events, key=lambda e: e.t)), error=error,
+            events=tuple(sorted(self.events, key=lambda e: e.t)), error=error, data=run,
         )  # fmt: skip
 
 

@@ -13,7 +13,8 @@ from bench.core.events import RunEvent
 from bench.judging import reactions as faults
 from bench.judging import stalls as bf
 from bench.plans.plan import Plan
-from bench.rundata.recording import Arrivals, RerunWriter, TelemetryStore
+from bench.rundata.recording import Arrivals, RerunWriter
+from bench.rundata.stream import TelemetryStore
 from bench.session.children import Children
 from bench.session.ending import Ending
 from protocols.telemetry import PLANT as PC

@@ -83,7 +83,7 @@ def run(hours: float, work: Path, keep: bool = False, plots: bool = True, rrd: b
     monitor does every 0.2 s (about 11 MB of .rrd per minute); the writer's part processes are
     measured apart (`rrd_writer_rss_*`)."""
     from bench.core.outcomes import RunOutcome
-    from bench.rundata.recording import TelemetryStore
+    from bench.rundata.stream import TelemetryStore
     from bench.session import outputs
     from bench.session.record import RunRecord
     from bench.session.verdict import Evidence, judge
