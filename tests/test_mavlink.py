@@ -92,7 +92,8 @@ def test_telemetry_batches_carry_exact_uint64_samples_and_pymavlink_keeps_one_me
         rows = np.concatenate([r for _, _, r in got])
         assert [int(k) for k in rows[:, 0]] == [k0 + i for i in range(10)]
         assert np.array_equal(rows[:, 1:], np.stack([np.arange(13) + 0.5 * i for i in range(10)]).astype(np.float32))
-        assert [seq for _, seq, _ in got] == [0, 1, 2] and {name for name, _, _ in got} == {"controller"}
+        seqs = np.concatenate([np.broadcast_to(seq, r.shape[:1]) for _, seq, r in got])
+        assert seqs.tolist() == [0, 0, 0, 0, 1, 1, 1, 1, 2, 2] and {name for name, _, _ in got} == {"controller"}
         kept = [k for k in gcs.conn.messages if k.startswith("EHA_TELEMETRY")]
         assert kept == ["EHA_TELEMETRY"]  # no instance field: one entry, not one per batch
 
@@ -307,11 +308,11 @@ def test_the_loop_sends_its_own_telemetry_and_the_link_thread_only_what_piles_up
 
 
 def _backlog(sink_s: float, rows: int) -> tuple[GroundStation, list[int]]:
-    """A ground station whose telemetry sink takes sink_s a batch, sent `rows` rows at once."""
+    """A ground station whose telemetry sink takes sink_s per 4-row batch it is handed, sent `rows` rows at once."""
     got: list[int] = []
 
     def slow_sink(sysid, name, seq, first, batch):
-        time.sleep(sink_s)
+        time.sleep(sink_s * len(np.unique(seq)))
         got.extend(int(k) for k in batch[:, 0])
 
     port = free_udp_port()
@@ -332,16 +333,16 @@ def _backlog(sink_s: float, rows: int) -> tuple[GroundStation, list[int]]:
 def test_at_close_the_ground_station_reads_every_batch_that_arrived_however_far_behind_it_was():
     """A starved supervisor falls seconds behind a fast lockstep run (the nodes poll under SCHED_FIFO):
     what reached its socket before the stop is still read, beyond the old 2 s bound."""
-    gcs, got = _backlog(0.01, 1200)  # 300 batches: 3 s of sink time queued in the socket
+    gcs, got = _backlog(0.001, 12000)  # 3,000 batches: 3 s of sink time queued in the socket
     gcs.close()
-    assert not gcs.cut
-    assert got == list(range(1200))
+    assert not gcs.cut and gcs.kernel_drops == 0
+    assert got == list(range(12000))
 
 
 def test_a_drain_that_runs_out_says_so_and_an_emptied_one_does_not():
-    gcs, got = _backlog(0.01, 400)  # 100 batches: 1 s of sink time
+    gcs, got = _backlog(0.001, 20000)  # 5,000 batches: 5 s of sink time, handed over 1,280 batches at a time
     gcs.close(drain_s=0.05)
-    assert gcs.cut and len(got) < 400
+    assert gcs.cut and len(got) < 20000
     gcs, got = _backlog(0.0, 0)  # nothing sent: even a zero drain empties the socket
     gcs.close(drain_s=0.0)
     assert not gcs.cut and got == []

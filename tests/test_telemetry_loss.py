@@ -32,10 +32,12 @@ class LosingStore(TelemetryStore):
 
     lost: ClassVar[dict[str, tuple[int, int]]] = {}
 
-    def sink(self, sysid: int, name: str, seq: int, first: int, rows: np.ndarray) -> None:
+    def sink(self, sysid: int, name: str, seq: int | np.ndarray, first: int, rows: np.ndarray) -> None:
         lo, hi = self.lost.get(name, (1, 0))
-        if not lo <= seq <= hi:
-            super().sink(sysid, name, seq, first, rows)
+        seq = np.broadcast_to(seq, rows.shape[:1])  # the batch number of each row of the block
+        keep = (seq < lo) | (seq > hi)
+        if keep.any():
+            super().sink(sysid, name, seq[keep], first, rows[keep])
 
 
 def test_gaps_are_found_and_each_lost_sample_counted_once():

@@ -107,3 +107,37 @@ def test_memory_does_not_grow_with_the_run_when_streaming_to_disk(tmp_path):
     assert kept < 5_000_000 < 40_000_000 < in_memory, (kept, in_memory)
     table = on_disk.table("plant")
     assert table.shape == (409_600, COLS) and np.array_equal(table[:, 0], np.arange(409_600))
+
+
+def test_a_block_of_batches_is_stored_as_its_batches_fed_one_by_one(tmp_path):
+    """The ground station hands over one block per stream per drain, the batch number of each row
+    with it: the file, the table, the batch count and the gaps are those of the batches fed singly."""
+    rows = _batch(0, 400)
+    seq = (np.arange(400) // 4 + 65500) % 65536  # the batch numbers wrap
+    drop = (seq == 3) | (seq == 65530) | (seq == 65531)  # three batches lost on the way
+    rows, seq = rows[~drop], seq[~drop]
+    singly = TelemetryStore(0, tmp_path / "singly.stream")
+    for s in np.flatnonzero(np.diff(seq, prepend=-1)):  # each batch's first row, in order
+        singly.sink(2, "plant", int(seq[s]), int(rows[s, 0]), rows[seq == seq[s]])
+    blocks = TelemetryStore(0, tmp_path / "blocks.stream")
+    for part in np.array_split(np.arange(rows.shape[0]), [37, 38, 250]):  # cuts inside a batch, too
+        blocks.sink(2, "plant", seq[part], int(rows[part[0], 0]), rows[part])
+    blocks.sink(2, "plant", seq[-1:], 0, rows[-1:])  # a batch repeated is no gap
+    assert singly.batch_gaps == {"plant": 3, "controller": 0} and blocks.batch_gaps == singly.batch_gaps
+    assert blocks.batches == singly.batches == {"plant": 97, "controller": 0}  # a batch cut across two blocks is one
+    assert blocks._writer is not None and blocks._writer.blocks == 5 < singly._writer.blocks  # type: ignore[union-attr]
+    singly.close()
+    blocks.close()
+    assert np.array_equal(telemetry_stream.read(blocks.stream)[0]["plant"][:-1], telemetry_stream.read(singly.stream)[0]["plant"])
+    assert np.array_equal(blocks.table("plant"), singly.table("plant"))
+
+
+def test_a_block_beyond_the_headers_row_count_is_split_in_one_write(tmp_path):
+    path = tmp_path / telemetry_stream.FILE_NAME
+    w = telemetry_stream.StreamWriter(path)
+    rows = _batch(0, telemetry_stream.MAX_BLOCK_ROWS + 10)
+    w.append("plant", rows)
+    w.close()
+    assert w.blocks == 2
+    got, size = telemetry_stream.read(path)
+    assert size == path.stat().st_size and np.array_equal(got["plant"], rows)

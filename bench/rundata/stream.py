@@ -1,10 +1,12 @@
 """The run's telemetry on disk as it arrives: append-only blocks, readable after a SIGKILL.
 
-One file per run (`telemetry.stream`). Each block is one batch of one stream: a 12-byte
-header (magic `EHT1`, stream id, column count, row count, CRC-32 of the payload), then the
-rows as little-endian float64. A block is written with one unbuffered write, so a killed
-supervisor leaves every block the kernel took, and at most one torn block at the end, which
-the reader drops (short, or its CRC does not match). Nothing is kept in memory by the writer.
+One file per run (`telemetry.stream`). Each block is the rows of one stream that one drain of
+the ground station read (many batches; one batch when fed batch by batch): a 12-byte header
+(magic `EHT1`, stream id, column count, row count, CRC-32 of the payload), then the rows as
+little-endian float64. An append is written with one unbuffered write (several blocks when
+it holds more than MAX_BLOCK_ROWS rows), so a killed supervisor leaves every block the kernel
+took, and at most one torn block at the end, which the reader drops (short, or its CRC does not
+match). Nothing is kept in memory by the writer.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ MAGIC = b"EHT1"
 HEADER = struct.Struct("<4sBBHI")  # magic, stream id, columns, rows, crc32 of the payload
 STREAMS = ("plant", "controller")
 FILE_NAME = "telemetry.stream"
+MAX_BLOCK_ROWS = 0xFFFF  # the header's row count is 16 bits
 
 
 class StreamWriter:
@@ -35,11 +38,22 @@ class StreamWriter:
         self.bytes = 0
 
     def append(self, name: str, rows: np.ndarray) -> None:
-        payload = np.ascontiguousarray(rows, dtype="<f8").tobytes()
-        block = HEADER.pack(MAGIC, STREAMS.index(name), rows.shape[1], rows.shape[0], zlib.crc32(payload)) + payload
-        self._fh.write(block)
-        self.blocks += 1
-        self.bytes += len(block)
+        """All of `rows` in one write: one block, or one per MAX_BLOCK_ROWS rows."""
+        sid, parts = STREAMS.index(name), []
+        for start in range(0, rows.shape[0], MAX_BLOCK_ROWS):
+            chunk = rows[start:start + MAX_BLOCK_ROWS]
+            payload = np.ascontiguousarray(chunk, dtype="<f8").tobytes()
+            parts += [HEADER.pack(MAGIC, sid, chunk.shape[1], chunk.shape[0], zlib.crc32(payload)), payload]
+        if not parts:
+            return
+        view = memoryview(b"".join(parts))
+        self.blocks += len(parts) // 2
+        self.bytes += len(view)
+        while view:  # a regular file takes it all; a short write would tear the block otherwise
+            n = self._fh.write(view)
+            if not n:
+                raise BenchError(f"{self.path}: the write took nothing")
+            view = view[n:]
 
     def close(self) -> None:
         self._fh.close()
@@ -78,10 +92,11 @@ def read(path: Path) -> tuple[dict[str, np.ndarray], int]:
 class TelemetryStore:
     """Rows by source ('plant', 'controller'), as they arrive from the ground station's thread.
 
-    Batches arrive 4 rows at a time; each hand-out to Rerun consolidates them into one array, so
-    a long run costs 4 bytes per value, not a numpy object per batch. With a `stream` file every
-    batch goes to disk as it arrives (StreamWriter above) and memory holds only the rows
-    not yet handed out: the run's length no longer costs memory; `table` reads the file."""
+    The ground station hands over a block per stream per drain (the rows of many 4-row batches,
+    with the batch number of each row); each hand-out to Rerun consolidates them into one array.
+    With a `stream` file every block goes to disk as it arrives (StreamWriter above, one write)
+    and memory holds only the rows not yet handed out: the run's length no longer costs memory;
+    `table` reads the file. `batch_gaps` counts the batch numbers that never came."""
 
     def __init__(self, first_sample: int = 0, stream: Path | None = None) -> None:
         self.first_sample = first_sample  # the plant's counter starts here; rows are kept run-relative
@@ -91,23 +106,31 @@ class TelemetryStore:
         self._fresh: dict[str, list[np.ndarray]] = {"plant": [], "controller": []}
         self._done: dict[str, list[np.ndarray]] = {"plant": [], "controller": []}
         self.batches: dict[str, int] = {"plant": 0, "controller": 0}
+        self.rows: dict[str, int] = {"plant": 0, "controller": 0}  # rows taken (duplicates included)
         self.batch_gaps: dict[str, int] = {"plant": 0, "controller": 0}
         self._last_seq: dict[str, int] = {}
 
-    def sink(self, sysid: int, name: str, seq: int, first: int, rows: np.ndarray) -> None:
-        if name not in self._fresh:
+    def sink(self, sysid: int, name: str, seq: int | np.ndarray, first: int, rows: np.ndarray) -> None:
+        """`rows` of stream `name`; `seq` the batch number of each row (or of all of them: one batch).
+        A batch number repeated is one batch; a jump of k is k - 1 batches lost (16-bit, wrapping)."""
+        if name not in self._fresh or rows.shape[0] == 0:
             return
+        seq = np.asarray(seq, dtype=np.int64).reshape(-1)
+        batch = seq[np.flatnonzero(np.diff(seq, prepend=seq[0] - 1))]  # one entry a batch
         with self._lock:
             last = self._last_seq.get(name)
-            if last is not None and (seq - last) % 65536 != 1:
-                self.batch_gaps[name] += (seq - last - 1) % 65536
-            self._last_seq[name] = seq
+            chain = batch if last is None else np.concatenate(([last], batch))
+            step = np.diff(chain) % 65536
+            self.batch_gaps[name] += int(np.where(step == 0, 0, step - 1).sum())
+            self._last_seq[name] = int(batch[-1])
             rows = rows.copy()
             rows[:, 0] -= self.first_sample  # exact: the index came as uint64, the rows are float64 below 2**53
             self._fresh[name].append(rows)
             if self._writer is not None:
                 self._writer.append(name, rows)
-            self.batches[name] += 1
+            cut = last is not None and batch[0] % 65536 == last % 65536  # a batch two drains share is one
+            self.batches[name] += int(batch.size) - int(cut)
+            self.rows[name] += rows.shape[0]
 
     def new_rows(self, name: str) -> np.ndarray | None:
         """Rows not yet handed out by this method (for streaming to Rerun)."""

@@ -4,11 +4,19 @@ fetches parameters, sends commands, decodes telemetry, and keeps everything as a
 One receive thread dispatches every message type (recv_match would drop the others). A node's
 events arrive as EHA_EVENT (decoded into `node_events`); the STATUSTEXT that follows each is for
 people and is not kept twice. A device that sends STATUSTEXT only (plain MAVLink) lands in `events`.
+
+Telemetry is most of what arrives (two streams of 1,000 rows a second, 8,000 and more in a fast
+lockstep run), so it skips pymavlink's per-message Python: the thread reads raw datagrams, the
+reader (fastpack.TelemetryReader) checks each EHA_TELEMETRY frame's CRC and decodes a whole
+drain's payloads with numpy, and the sink gets one block of rows per stream per drain. Every other
+frame is parsed and posted by pymavlink as before, and the datagram's sender is remembered as
+mavutil's own receive does (heartbeats and commands go to the addresses heard from). The socket's
+buffer is forced large (GCS_RCVBUF) and what the kernel still dropped is read at close
+(`kernel_drops`): telemetry lost on the supervisor's side is the bench's.
 """
 
 from __future__ import annotations
 
-import socket
 import threading
 import time
 from collections.abc import Callable
@@ -21,7 +29,7 @@ import numpy as np
 from protocols.errors import MavlinkError
 from protocols.nodeevents import NodeEvent, level_of
 from protocols.runtime.mavlink import params as param_codec
-from protocols.runtime.mavlink import stream
+from protocols.runtime.mavlink.fastpack import TelemetryReader
 from protocols.runtime.mavlink.link import (
     COMPID,
     GCS_COMPID,
@@ -31,12 +39,20 @@ from protocols.runtime.mavlink.link import (
     commands,
     connect,
     dialect,
+    mavutil,
 )
 from protocols.runtime.mavlink.tlog import TlogWriter
+from protocols.runtime.transport.nodebus import enlarge_receive_buffer, socket_drops
 
 READ_SLICE_S = 0.1  # longest the receive thread reads before it looks at the heartbeat clock again
+DRAIN_PERIOD_S = 0.02  # the receive thread drains the socket this often (a parameter's answer waits up to this)
 STOP_DRAIN_S = 10.0  # what arrived before the stop is read for up to this long (then `cut`)
-TelemetrySink = Callable[[int, str, int, int, np.ndarray], None]  # (sysid, stream, seq, first sample, rows)
+GCS_RCVBUF = 256 << 20  # bytes, forced (SO_RCVBUFFORCE) as for the CAN recorder: taken only as datagrams queue
+UDP_MAX = 65535
+HAND_OVER_DATAGRAMS = 256  # datagrams a drain reads before it hands their rows over (~5,000 rows)
+# (sysid, stream, seq, first sample, rows): `rows` a block of [sample, values...] rows in arrival order;
+# `seq` the EHA_TELEMETRY.seq of the batch each row came in (an array, one entry a row)
+TelemetrySink = Callable[[int, str, np.ndarray, int, np.ndarray], None]
 
 
 @dataclass
@@ -58,10 +74,9 @@ class GroundStation:
         self.port = port
         self.conn = connect(f"udpin:{host}:{port}", GCS_SYSID, GCS_COMPID)
         self.mav = self.conn.mav
-        try:
-            self.conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 << 20)
-        except OSError:
-            pass
+        self.rcvbuf = enlarge_receive_buffer(self.conn.port, GCS_RCVBUF)  # any object with fileno() will do
+        self.reader = TelemetryReader(self.mav, self.conn.last_seq)
+        self.kernel_drops: int | None = None  # datagrams the kernel dropped on our socket (read at close)
         self.tlog = TlogWriter(tlog) if tlog is not None else None
         if self.tlog is not None:
             self.tlog.attach(self.conn)
@@ -76,6 +91,7 @@ class GroundStation:
         self.ignored_foreign = 0
         self.acks: dict[tuple[int, int], int] = {}
         self._cond = threading.Condition()
+        self._reading = threading.Lock()  # close() drains while a lagging thread may still be in a drain
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._serve, name="gcs", daemon=True)
         self.send_heartbeats = True
@@ -90,6 +106,7 @@ class GroundStation:
         self._stop.set()
         self._thread.join(timeout=2.0)
         self.cut = not self._read_waiting(time.monotonic() + drain_s)
+        self.kernel_drops = self.socket_drops()
         self.conn.close()
         if self.tlog is not None:
             self.tlog.close()
@@ -110,36 +127,103 @@ class GroundStation:
                 next_hb = now + HEARTBEAT_PERIOD_S
                 if self.tlog is not None:
                     self.tlog.flush()
-            self.conn.select(0.02)
             # bounded, so a flood of telemetry never starves our own heartbeat (the components
             # stop when they miss it for 3 s): seen as a plant lost mid-run on a loaded machine
-            self._read_waiting(time.monotonic() + READ_SLICE_S)
+            self._read_waiting(now + READ_SLICE_S)
+            # then let DRAIN_PERIOD_S of datagrams gather (the socket's buffer holds seconds of them):
+            # a drain's fixed cost (numpy, the sink's write, the tlog's) is paid 50 times a second,
+            # not once a datagram
+            self._stop.wait(max(0.0, now + DRAIN_PERIOD_S - time.monotonic()))
+
+    def socket_drops(self) -> int | None:
+        """Datagrams the kernel dropped so far on the ground station's socket (None off Linux)."""
+        return socket_drops(self.conn.port)
 
     def _read_waiting(self, deadline: float = float("inf")) -> bool:
         """Dispatch what is waiting until the deadline; True when the socket was emptied (or failed).
-        Reads at least once, and once more at the deadline: False means a message was still there."""
+        Reads at least once, and once more at the deadline: False means a datagram was still there.
+        The telemetry read is handed over at the end (and every HAND_OVER_DATAGRAMS), with the tlog."""
+        with self._reading:
+            try:
+                return self._drain(deadline)
+            finally:
+                self._hand_over()
+
+    def _drain(self, deadline: float) -> bool:
+        conn, sock, reader = self.conn, self.conn.port, self.reader
         late = False
+        count = 0
         while True:
-            msg = self._read_one()
-            if msg is None:
+            try:
+                data, addr = sock.recvfrom(UDP_MAX)
+            except (OSError, ConnectionError):  # empty (non-blocking), or closed
                 return True
-            self._dispatch(msg)
+            conn.clients.add(addr)  # what mavudp.recv does: sends go to every address heard from
+            conn.clients_last_alive[addr] = time.time()
+            if conn.first_byte:
+                conn.auto_mavlink_version(data)
+            kept = reader.split(data, self._parse)
+            if self.tlog is not None:
+                self.tlog.received_frames(kept)
+            count += 1
+            if count % HAND_OVER_DATAGRAMS == 0:
+                self._hand_over()
             if late:
                 return False
             late = time.monotonic() >= deadline
 
-    def _read_one(self) -> Any:
+    def _remember(self, frame: bytes) -> None:
         try:
-            return self.conn.recv_msg()
-        except (OSError, ConnectionError):
-            return None
+            msg = self.mav.decode(bytearray(frame))
+        except Exception:  # pymavlink raises its MAVError and struct errors alike (a signed replay)
+            return
+        msg._timestamp = time.time()
+        msg._posted = True
+        mu = mavutil()
+        state = self.conn.sysid_state.get(frame[5])
+        if state is None:
+            state = self.conn.sysid_state[frame[5]] = mu.mavfile_state()
+        mu.add_message(state.messages, msg.get_type(), msg)
+
+    def _parse(self, frame: bytes) -> bool:
+        """One frame the reader leaves to pymavlink, parsed, posted and dispatched; False when BAD_DATA."""
+        good = False
+        for msg in self.mav.parse_buffer(frame) or ():
+            self.conn.post_message(msg)
+            if msg.get_type() != "BAD_DATA":
+                good = True
+                self._dispatch(msg)
+        return good
+
+    def _hand_over(self) -> None:
+        """The rows read since the last hand-over to the sink, one call per stream; the tlog written.
+        Each system's last EHA_TELEMETRY is decoded by pymavlink into mavutil's last-message table."""
+        for frame in self.reader.last.values():
+            self._remember(frame)
+        blocks = self.reader.take()
+        self.conn.mav_count += self.reader.counted  # mavutil's counters, for the frames it did not see
+        self.conn.mav_loss += self.reader.lost
+        self.reader.counted = self.reader.lost = 0
+        if self.tlog is not None:
+            self.tlog.flush()
+        if not blocks:
+            return
+        with self._cond:
+            for b in blocks:
+                if b.sysid not in self.expected:
+                    self.ignored_foreign += int(np.count_nonzero(np.diff(b.seq.astype(np.int64), prepend=-1)))
+                    continue
+                if b.sysid not in self.components:
+                    self._hb_now = True  # greet a new component at once
+                    self.components[b.sysid] = ComponentSeen(b.sysid)
+                if self.telemetry_sink is not None:
+                    self.telemetry_sink(b.sysid, b.stream, b.seq, int(b.rows[0, 0]), b.rows)
+            self._cond.notify_all()
 
     def _dispatch(self, msg: Any) -> None:
         mtype = msg.get_type()
         if mtype == "BAD_DATA":
             return
-        if self.tlog is not None:
-            self.tlog.received(msg)
         sysid = msg.get_srcSystem()
         if sysid not in self.expected:
             self.ignored_foreign += 1
@@ -171,11 +255,8 @@ class GroundStation:
                     self.node_events.append((time.time(), sysid, ev))
             elif mtype == "STATUSTEXT" and sysid not in self.speaks_events:
                 self.events.append((time.time(), sysid, msg.text, level_of(msg.severity)))
-            elif mtype == "EHA_TELEMETRY" and self.telemetry_sink is not None:
-                decoded = stream.decode(msg)
-                if decoded is not None:
-                    name, rows = decoded
-                    self.telemetry_sink(sysid, name, msg.seq, int(msg.sample[0]), rows)
+            elif mtype == "EHA_TELEMETRY":  # one the reader left to pymavlink (signed, with a key to check)
+                self.reader.keep(bytes(msg.get_msgbuf()))
             self._cond.notify_all()
 
     def armed(self, sysid: int) -> bool:

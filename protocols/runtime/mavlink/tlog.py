@@ -1,9 +1,13 @@
 """The control plane as a .tlog: pymavlink's log format, read by mavutil, MAVProxy and MAVExplorer.
 
 Each record is an 8-byte big-endian timestamp in microseconds (Unix time) followed by the
-raw MAVLink packet. Both directions go in: what the ground station received (`received`, from
-its dispatch; mavutil's own `logfile` hook is not called on UDP links) and what it sent (the
-MAVLink send callback).
+raw MAVLink packet. Both directions go in: what the ground station received (`received_frames`,
+the raw frames of a datagram as its reader split them; mavutil's own `logfile` hook is not called
+on UDP links) and what it sent (the MAVLink send callback).
+
+Records are queued and written by `flush`, which the ground station calls once per drain: one
+unbuffered write for everything a drain read, instead of one per message. Each record is stamped
+as it is queued, under the lock that orders the queue, so the stamps in the file never go back.
 """
 
 from __future__ import annotations
@@ -18,37 +22,56 @@ _STAMP = struct.Struct(">Q")
 
 
 class TlogWriter:
-    """Appends packets, stamped, from any thread."""
+    """Appends packets, stamped, from any thread; `flush` writes what is queued."""
 
     def __init__(self, path: Path) -> None:
         self.path = path
-        self._f = open(path, "wb")  # closed by close(): it lives as long as the link
+        self._f = open(path, "wb", buffering=0)  # closed by close(): it lives as long as the link
         self._lock = threading.Lock()
+        self._queued: list[bytes] = []
         self.records = 0
+        self.writes = 0
 
-    def _write(self, t: float, msg: Any) -> None:
-        record = _STAMP.pack(int(t * 1e6)) + bytes(msg.get_msgbuf())
+    def _queue(self, frames: list[bytes]) -> None:
         with self._lock:
-            if not self._f.closed:
-                self._f.write(record)
-                self.records += 1
+            if self._f.closed:
+                return
+            stamp = _STAMP.pack(int(time.time() * 1e6))
+            self._queued.append(stamp + stamp.join(frames))
+            self.records += len(frames)
 
     def sent(self, msg: Any) -> None:
         """MAVLink send callback: a packet we sent."""
-        self._write(time.time(), msg)
+        self._queue([bytes(msg.get_msgbuf())])
 
     def received(self, msg: Any) -> None:
-        self._write(getattr(msg, "_timestamp", None) or time.time(), msg)
+        """A packet pymavlink parsed."""
+        self._queue([bytes(msg.get_msgbuf())])
+
+    def received_frames(self, frames: list[bytes]) -> None:
+        """The raw frames of one datagram, in order, with one stamp."""
+        if frames:
+            self._queue(frames)
 
     def attach(self, conn: Any) -> None:
-        """Log everything `conn` sends (received packets come through `received`)."""
+        """Log everything `conn` sends (received packets come through `received_frames`)."""
         conn.mav.set_send_callback(self.sent)
 
     def flush(self) -> None:
+        """Write what is queued, in one write."""
         with self._lock:
-            if not self._f.closed:
-                self._f.flush()
+            if self._f.closed or not self._queued:
+                return
+            view = memoryview(b"".join(self._queued))
+            self._queued.clear()
+            while view:
+                n = self._f.write(view)
+                if not n:
+                    raise OSError(f"{self.path}: the write took nothing")
+                view = view[n:]
+            self.writes += 1
 
     def close(self) -> None:
+        self.flush()
         with self._lock:
             self._f.close()

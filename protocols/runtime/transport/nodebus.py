@@ -11,6 +11,8 @@ import os
 import socket
 import time
 from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
 import can
 
@@ -148,3 +150,24 @@ def enlarge_receive_buffer(bus: can.BusABC, nbytes: int) -> int:
         return int(sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF))
     finally:
         sock.close()
+
+
+def socket_drops(bus: can.BusABC | Any) -> int | None:
+    """Datagrams the kernel dropped on the bus's UDP socket (or a plain socket's) for want of room
+    in its receive buffer (the `drops` column of /proc/net/udp and udp6, found by the socket's
+    inode); None when there is no UDP socket (python-can's virtual bus, SocketCAN)."""
+    try:
+        fd = bus.fileno()
+        inode = os.fstat(fd).st_ino if fd is not None and fd >= 0 else None
+    except (NotImplementedError, AttributeError, OSError):
+        return None
+    for table in ("udp", "udp6"):
+        try:
+            lines = Path(f"/proc/self/net/{table}").read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            f = line.split()
+            if len(f) > 12 and f[9] == str(inode):
+                return int(f[12])
+    return None
