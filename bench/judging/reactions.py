@@ -20,6 +20,7 @@ from protocols.telemetry import PLANT as PC
 
 if TYPE_CHECKING:
     from bench.core.events import RunEvent
+    from bench.rundata.run import RunData
     from bench.rundata.tables import Tables
 
 
@@ -57,7 +58,7 @@ def _first_zero_after(tables: Tables, sample: int) -> int | None:
     return None
 
 
-def reaction_metrics(plan: Plan, tables: Tables, processes: dict[str, Any],
+def reaction_metrics(plan: Plan, run: RunData, processes: dict[str, Any],
                      run_events: list[RunEvent]) -> dict[str, Any]:
     events = plan.scheduled_events()
     if not events:
@@ -75,11 +76,11 @@ def reaction_metrics(plan: Plan, tables: Tables, processes: dict[str, Any],
             if plan.mode == "lockstep":
                 m["silent_side_reported"] = 1.0 if plant_exit == NodeExit.PEER_SILENT else 0.0
             else:
-                k = _first_zero_after(tables, e.sample)
+                k = _first_zero_after(run.tables, e.sample)
                 if k is not None:
                     detections.append((k - e.sample) * period)
         if (e.target, e.action, e.name) == LVDT_FAIL:
-            k = _first_zero_after(tables, e.sample)
+            k = _first_zero_after(run.tables, e.sample)
             if k is not None:
                 m["sensor_fault_reaction_s"] = (k - e.sample) * period
     if detections:

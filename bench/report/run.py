@@ -9,8 +9,7 @@ from typing import Any
 from bench.errors import BenchError
 from bench.report import plots
 from bench.report.html import badge, criterion_outcome, figure_img, fmt, page, pre, run_outcome, section, table
-from bench.rundata.stream import FILE_NAME as STREAM_FILE
-from bench.rundata.tables import FILES, Tables
+from bench.rundata.run import RunData
 
 
 def margin(c: dict[str, Any]) -> tuple[float | None, float | None]:
@@ -131,15 +130,15 @@ def _bench_faults(bf: dict[str, Any]) -> str:
                          rows) if rows else "")
 
 
-def _tables(run_dir: Path) -> Tables | None:
-    """The run's telemetry tables, read a chunk at a time (a killed run's stream is sorted into them
-    first); None when the run recorded neither."""
-    if all((run_dir / f).is_file() for f in FILES.values()) or (run_dir / STREAM_FILE).is_file():
-        return Tables.of_run(run_dir)
-    return None
+def _data(run_dir: Path, data: RunData | None) -> RunData | None:
+    """The run's data as the session handed it over, else from its folder (a killed run's stream is
+    sorted into tables first); None when the run recorded neither."""
+    if data is not None:
+        return data
+    return RunData.of_run(run_dir) if RunData.recorded(run_dir) else None
 
 
-def render_run_report(run_dir: Path, with_plots: bool = True) -> Path:
+def render_run_report(run_dir: Path, with_plots: bool = True, data: RunData | None = None) -> Path:
     """Writes run_dir/report.html and returns its path. Without plots it costs milliseconds, not seconds
     (matplotlib draws about 20 axes): `hil-bench report RUN` draws them later."""
     run_dir = Path(run_dir)
@@ -162,7 +161,8 @@ def render_run_report(run_dir: Path, with_plots: bool = True) -> Path:
     if not with_plots:
         body.append(section("Signals", f"<p>not drawn at the end of this run: <code>hil-bench report "
                                        f"{run_dir}</code> draws them</p>"))
-    elif (tables := _tables(run_dir)) is not None and tables.rows("plant") and tables.rows("controller"):
+    elif (run := _data(run_dir, data)) is not None and run.tables.rows("plant") and run.tables.rows("controller"):
+        tables = run.tables
         period = 1.0 / float(plan.get("plant", {}).get("io_hz", 1000.0))
         imgs = [figure_img(fig, title) for title, fig in plots.series_figures(tables, period, marks)]
         body.append(section("Signals (dotted lines: the plan's scheduled events)", *imgs))
@@ -190,7 +190,7 @@ def write_report(record: Any, with_plots: bool = True) -> None:
     """A session output (callback over the run record): report.html beside the other files. A report
     that cannot be drawn never fails the run: the page then says why (`hil-bench report` redraws it)."""
     try:
-        render_run_report(record.run_dir, with_plots)
+        render_run_report(record.run_dir, with_plots, getattr(record, "data", None))
     except Exception as exc:
         from html import escape
 

@@ -273,3 +273,16 @@ class Tables:
                 if common.size:
                     yield common, p[a], c[b]
             ic = jc
+
+    def last_joined(self) -> int | None:
+        """The last sample `joined` yields (None: none), read from the end a chunk at a time: the
+        bench-fault windows end there, and are needed before the joined pass."""
+        for end in range(self.rows("plant"), 0, -CHUNK_ROWS):
+            p = self.read("plant", end - CHUNK_ROWS, end)
+            lo, hi = self.index("controller", float(p[0, 0])), self.index("controller", float(p[-1, 0]), "right")
+            for c_end in range(hi, lo, -CHUNK_ROWS):
+                c = self.read("controller", max(lo, c_end - CHUNK_ROWS), c_end)
+                common = np.intersect1d(p[:, 0], c[:, 0], assume_unique=True)
+                if common.size:
+                    return int(common[-1])
+        return None

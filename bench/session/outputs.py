@@ -16,7 +16,7 @@ from bench.core.outcomes import CriterionOutcome, RunOutcome, junit_kind
 from bench.judging.criteria import describe
 from bench.report.run import write_report
 from bench.rundata.recording import RerunWriter
-from bench.rundata.tables import Tables
+from bench.rundata.run import RunData
 from bench.session.record import RunRecord, atomic_write
 from protocols.runtime.realtime import cpu_seconds
 
@@ -88,7 +88,7 @@ def recording_after_run(rrd: RerunWriter, rec: RunRecord, scheduled: Iterable[An
     event with the seconds this took, the supervisor's CPU seconds and the writer processes'."""
     t0, cpu0, kids0 = time.monotonic(), cpu_seconds(), _children_cpu()
     try:
-        rrd.push_tables(Tables(rec.run_dir))
+        rrd.push_tables((rec.data if rec.data is not None else RunData.open(rec.run_dir)).tables)
         for sample, text in marks:
             rrd.event(sample, text, level="WARN")
         rrd.log_run(rec, scheduled, n_total)

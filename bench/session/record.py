@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import os
 import platform
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from bench.core.events import RunEvent
 from bench.core.outcomes import ExitCode, RunOutcome, exit_code
+from bench.rundata.run import RunData
 
 
 @dataclass(frozen=True)
@@ -27,6 +28,8 @@ class RunRecord:
     processes: dict[str, Any]
     events: tuple[RunEvent, ...]
     error: str = ""
+    # the run's data the verdict read, for the recording and the report (None: judging failed before it was built)
+    data: RunData | None = field(default=None, repr=False, compare=False)
 
     @property
     def verdict(self) -> str:

@@ -1,5 +1,6 @@
-"""The verdict: the run's metrics assembled from telemetry, reports and logs, judged by the
-plan's criteria and the faults' default ones, into one frozen `RunRecord`."""
+"""The verdict: the run's data gathered once (`gather`: the tables, the bench's stalls, the device
+checks' scan of the bus log), then its metrics assembled from that data and the nodes' reports,
+judged by the plan's criteria and the faults' default ones, into one frozen `RunRecord`."""
 
 from __future__ import annotations
 
@@ -20,7 +21,9 @@ from bench.judging import stalls as bf
 from bench.judging.criteria import Criterion, Judgement, judge_all
 from bench.plans.plan import Plan
 from bench.rundata import tables as telemetry_tables
-from bench.rundata.recording import TelemetryStore, can_log_formats
+from bench.rundata.recording import can_log_formats
+from bench.rundata.run import RunData
+from bench.rundata.stream import TelemetryStore
 from bench.rundata.tables import Tables
 from bench.session.ending import Ending
 from bench.session.monitor import may_end_early
@@ -70,6 +73,35 @@ def telemetry(ev: Evidence, events: list[RunEvent]) -> Tables:
     return Tables(ev.run_dir)
 
 
+def gather(ev: Evidence, events: list[RunEvent]) -> RunData:
+    """The run's data, built once: the only place the stream and the bus log are read for judging."""
+    tables = telemetry(ev, events)
+    found = bench_faults_found(ev, tables)
+    wins = bf.windows(found, settle_samples(ev.plan), tables.last_joined())
+    device, error = device_scan(ev, tables, wins)
+    return RunData(tables, tuple(found), tuple(wins), device, error)
+
+
+def settle_samples(plan: Plan) -> int:
+    """How long after a bench fault the loop may still be settling, in samples (bench_faults.settle_s)."""
+    return round(bf.Tolerance.from_dict(plan.bench_faults).settle_s * plan.plant.io_hz)
+
+
+def device_scan(ev: Evidence, tables: Tables, wins: list[bf.Window]) -> tuple[dict[str, Any] | None, str]:
+    """bench/judging/device_checks.py's counts over the bus log, the bench-fault windows left out
+    ((None, "") with no bus log); (None, why) when the log cannot be read."""
+    plan = ev.plan
+    if not can_log_formats(ev.run_dir):  # no bus log (a run judged from telemetry alone): nothing to check
+        return None, ""
+    paced = "controller" if plan.external == "plant" else "plant"
+    k_first = int(tables.read(paced, 0, 1)[0, 0]) if tables.rows(paced) else None
+    rel = [(w.first - k_first, w.last - k_first) for w in wins] if k_first is not None else []
+    try:
+        return device_checks.scan(ev.run_dir, plan, k_first, rel), ""
+    except Exception as exc:  # a log the checks cannot read: the device is not judged on it, said so
+        return None, f"{type(exc).__name__}: {exc}"
+
+
 def processes(ev: Evidence) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for name, (code, sig) in ev.exits.items():
@@ -79,7 +111,7 @@ def processes(ev: Evidence) -> dict[str, Any]:
     return out
 
 
-def assemble(ev: Evidence, tables: Tables, per_sample: dict[str, Any], procs: dict[str, Any],
+def assemble(ev: Evidence, run: RunData, per_sample: dict[str, Any], procs: dict[str, Any],
              events: list[RunEvent]) -> dict[str, Any]:
     plan = ev.plan
     m = dict(per_sample)
@@ -100,7 +132,7 @@ def assemble(ev: Evidence, tables: Tables, per_sample: dict[str, Any], procs: di
     m["frames_sent"] = {name: p["report"].get("tx", {}) for name, p in procs.items()}
     if "gateway" in procs:
         m["gateway"] = procs["gateway"]["report"].get("sides", {})
-    m.update(faults.reaction_metrics(plan, tables, procs, events))
+    m.update(faults.reaction_metrics(plan, run, procs, events))
     m.update(wire_counts(procs))
     if "lvdt_never_sent" in m and "samples_missing" in m:
         lost = m.get("lvdt_lost_on_wire", 0) + 4 * sum(m["telemetry_batch_gaps"].values())  # a batch: <= 4 rows
@@ -162,17 +194,16 @@ def sent_in(tables: Tables, gap: bf.Fault) -> list[bf.Fault]:
     return [bf.Fault(int(run[0]), int(run[-1]) + 1, bf.TELEMETRY_LOST, int(run.size)) for run in np.split(k, cut)]
 
 
-def sample_metrics(ev: Evidence, tables: Tables) -> tuple[dict[str, Any], dict[str, Any], list[bf.Window]]:
+def sample_metrics(ev: Evidence, run: RunData) -> tuple[dict[str, Any], dict[str, Any], list[bf.Window]]:
     """(metrics on all samples, the bench-fault metrics with every per-sample metric again on the
     samples outside the windows (`<metric>_outside_bench_faults`), the windows): one pass over the
     joined tables, a chunk at a time, so a run of any length is judged in bounded memory."""
     plan = ev.plan
     period = 1.0 / plan.plant.io_hz
     tol = bf.Tolerance.from_dict(plan.bench_faults)
-    settle = round(tol.settle_s * plan.plant.io_hz)
-    found = bench_faults_found(ev, tables)
+    tables = run.tables
     # windows not yet clipped at the last joined sample: the same mask on every joined sample
-    reach = bf.windows(found, settle)
+    reach = bf.windows(list(run.stalls), settle_samples(plan))
     args = (period, plan.transient_s, plan.mode, plan.controller_config().model.omega_max,
             (plan.demand or plan.reference).get("kind", "seed"))
     whole = metrics_mod.Accumulator(*args, exact_values=EXACT_PERCENTILES)
@@ -189,7 +220,7 @@ def sample_metrics(ev: Evidence, tables: Tables) -> tuple[dict[str, Any], dict[s
         k_last = int(k[-1])
     m = whole.result(tables.rows("plant"), tables.rows("controller"))
     joined_any = outside is not None
-    wins = bf.windows(found, settle, k_last if joined_any else None)
+    wins = list(run.windows)
     span = k_last - k_first + 1
     excluded = bf.covered(k_first, k_last, wins) if joined_any else 0
     fraction = excluded / span if span > 0 else 0.0
@@ -199,7 +230,7 @@ def sample_metrics(ev: Evidence, tables: Tables) -> tuple[dict[str, Any], dict[s
                          "late_bound_us": tol.late_periods * period * 1e6, "settle_s": tol.settle_s},
         "bench_fault_fraction": fraction, "bench_fault_windows": len(wins)}
     if joined_any:
-        out["bench_faults"]["telemetry_lost_samples"] = bf.telemetry_lost(found, k_first, k_last)
+        out["bench_faults"]["telemetry_lost_samples"] = bf.telemetry_lost(list(run.stalls), k_first, k_last)
     mo = (outside or metrics_mod.Accumulator(*args)).result(0, 0)
     for name in metrics_mod.PER_SAMPLE:
         if name in mo:
@@ -229,21 +260,17 @@ def window_events(wins: list[bf.Window]) -> list[RunEvent]:
     return out
 
 
-def device_metrics(ev: Evidence, tables: Tables, wins: list[bf.Window], events: list[RunEvent]) -> dict[str, Any]:
-    """bench/judging/device_checks.py's counts over the bus log, the bench-fault windows left out; the
+def device_metrics(ev: Evidence, run: RunData, events: list[RunEvent]) -> dict[str, Any]:
+    """The device checks' counts the run's data holds, a rig's overruns read as its own; the
     receiving nodes' own counts beside them (the cross-check)."""
     plan = ev.plan
-    if not can_log_formats(ev.run_dir):  # no bus log (a run judged from telemetry alone): nothing to check
-        return {}
-    paced = "controller" if plan.external == "plant" else "plant"
-    k_first = int(tables.read(paced, 0, 1)[0, 0]) if tables.rows(paced) else None
-    rel = [(w.first - k_first, w.last - k_first) for w in wins] if k_first is not None else []
-    try:
-        m = device_checks.scan(ev.run_dir, plan, k_first, rel)
-    except Exception as exc:  # a log the checks cannot read: the device is not judged on it, said so
+    if run.device_error:
         events.append(RunEvent(time.time(), "bench", "device_checks_failed",
-                               f"device checks: the bus log could not be read: {type(exc).__name__}: {exc}"))
+                               f"device checks: the bus log could not be read: {run.device_error}"))
         return {}
+    if run.device is None:
+        return {}
+    m = dict(run.device)
     if plan.external == "plant" and m.get("plant_frames_sent", {}).get("EHA_PlantStatus") and "plant_overruns_reported" in m:
         m["plant_overrun_fraction"] = m["plant_overruns_reported"] / max(1, round(plan.duration_s * plan.plant.io_hz))
         m["plant_overrun_cycles"] = m["plant_overruns_reported"]  # the rig's own count, as its status frames said
@@ -263,20 +290,21 @@ def device_criteria(plan: Plan, m: dict[str, Any]) -> list[Criterion]:
             if name.split("_")[0] in sides and name in m]
 
 
-def judge(ev: Evidence, ending: Ending | None, events: list[RunEvent]) -> tuple[Any, ...]:
-    """(outcome, judgements as dicts, metrics, processes, error) of the finished run."""
+def judge(ev: Evidence, ending: Ending | None, events: list[RunEvent], run: RunData | None = None) -> tuple[Any, ...]:
+    """(outcome, judgements as dicts, metrics, processes, error) of the finished run, from its data
+    (gathered here when not given)."""
     plan = ev.plan
-    tables = telemetry(ev, events)
+    run = run if run is not None else gather(ev, events)
     procs = processes(ev)
     for tag in procs.get("gateway", {}).get("report", {}).get("applied", []):
         events.append(RunEvent.from_statustext(time.time(), "gateway", tag))
-    per_sample, outside, wins = sample_metrics(ev, tables)
-    m = assemble(ev, tables, per_sample, procs, events)
+    per_sample, outside, wins = sample_metrics(ev, run)
+    m = assemble(ev, run, per_sample, procs, events)
     nm = {**outside.pop(metrics_mod.NOT_MEASURED_KEY), **m.get(metrics_mod.NOT_MEASURED_KEY, {})}
     m.update(outside)
     if nm:
         m[metrics_mod.NOT_MEASURED_KEY] = nm
-    m.update(device_metrics(ev, tables, wins, events))
+    m.update(device_metrics(ev, run, events))
     m["device_receiver_counts"] = receiver_counts(plan, procs)
     events.extend(window_events(wins))
     expected = round(plan.duration_s * plan.plant.io_hz)
