@@ -30,7 +30,7 @@ def checked(run):
     """A finished run whose files exist and whose CAN log decodes with the DBC."""
     assert run.summary["error"] == "", run.summary["error"]
     assert run.returncode == (0 if run.passed else 1), run.output
-    for f in ("record.json", "summary.json", "junit.xml", "report.html", "can.asc", "can.blf", "recording.rrd",
+    for f in ("record.json", "summary.json", "junit.xml", "report.html", "can.blf", "recording.rrd",
               "plant.report.json", "controller.report.json"):
         assert (run.run_dir / f).is_file(), f
     codec = Codec()

@@ -58,7 +58,7 @@ def test_python_can_logger_attached_from_outside_reads_the_sessions_frames(tmp_p
         run_dir = None
         while time.monotonic() < deadline and run_dir is None:
             time.sleep(0.5)
-            run_dir = next((d for d in runs.glob("*") if (d / "can.log").is_file() and (d / "can.log").stat().st_size
+            run_dir = next((d for d in runs.glob("*") if (d / "can.blf").is_file() and (d / "can.blf").stat().st_size
                             > 1000), None)
         assert run_dir is not None, "the session's frames never flowed"
         info = json.loads((run_dir / BUS_FILE).read_text())
@@ -79,11 +79,11 @@ def test_python_can_logger_attached_from_outside_reads_the_sessions_frames(tmp_p
             session.kill()
             session.wait()
     # what the tool read is what the session itself recorded (which frames flow depends on the load)
-    recorded = {(m.arbitration_id, bytes(m.data)) for m in can.CanutilsLogReader(str(run_dir / "can.log"))}
+    recorded = {(m.arbitration_id, bytes(m.data)) for m in can.BLFReader(str(run_dir / "can.blf"))}
     assert {(m.arbitration_id, bytes(m.data)) for m in frames} <= recorded
     # every frame of a real run's log passes the independent AUTOSAR E2E P01 check
     p01 = pytest.importorskip("e2e.p01")
-    codec, logged = Codec(), list(can.CanutilsLogReader(str(run_dir / "can.log")))
+    codec, logged = Codec(), list(can.BLFReader(str(run_dir / "can.blf")))
     failed = [m for m in logged if not p01.e2e_p01_check(bytearray(m.data), codec.by_id[m.arbitration_id].data_id,
                                                            data_id_mode=p01.E2E_P01_DATAID_BOTH, length=8)]
     assert logged and not failed, (len(logged), failed[:3])

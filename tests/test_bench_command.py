@@ -89,13 +89,13 @@ def _bench_frames(run_dir) -> list[tuple[float, dict[str, float]]]:
     """(timestamp, signals) of every EHA_BenchCommand in the run's CAN log, and the first LVDT's time."""
     codec = Codec()
     fid = codec.spec("EHA_BenchCommand").frame_id
-    return [(m.timestamp, codec.decode_raw(fid, m.data)) for m in can.ASCReader(str(run_dir / "can.asc"))
+    return [(m.timestamp, codec.decode_raw(fid, m.data)) for m in can.BLFReader(str(run_dir / "can.blf"))
             if m.arbitration_id == fid]
 
 
 def _first_lvdt(run_dir) -> float:
     fid = Codec().spec("EHA_LVDT").frame_id
-    return next(m.timestamp for m in can.ASCReader(str(run_dir / "can.asc")) if m.arbitration_id == fid)
+    return next(m.timestamp for m in can.BLFReader(str(run_dir / "can.blf")) if m.arbitration_id == fid)
 
 
 def test_the_bench_arms_on_the_bus_before_sample_0_and_disarms_at_a_normal_stop(runs_dir):
@@ -172,7 +172,7 @@ def test_an_external_controller_armed_only_by_the_bus_passes_the_shipped_device_
     assert [int(v["Command"]) for _, v in frames] == [1, 1, 1, 0, 0, 0]
     codec = Codec()
     fid = codec.spec("EHA_MotorSpeedCmd").frame_id
-    first = next(m for m in can.ASCReader(str(rec.run_dir / "can.asc")) if m.arbitration_id == fid)
+    first = next(m for m in can.BLFReader(str(rec.run_dir / "can.blf")) if m.arbitration_id == fid)
     assert codec.decode_raw(fid, first.data)["Enable"] == 1  # sample 0 answered armed
     board = json.loads((runs_dir / "board.json").read_text())
     assert board["armed"] is False and board["reason"] == "disarmed"

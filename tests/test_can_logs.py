@@ -1,12 +1,13 @@
-"""The bench's CAN logs, read by outside tools: python-can's logconvert and cantools decode.
+"""The bench's CAN logs, read by outside tools: python-can's readers and logconvert, cantools decode.
 
-The recorder writes through python-can's Logger family (ASC, BLF, candump .log, rotated for
-long soaks); nothing of the bench reads them back here.
+The recorder writes the BLF through python-can's BLFWriter (checkpointed, rotated for long soaks);
+the ASC and candump .log are made from it by `hil-bench export` (or live, when asked for).
 """
 
 from __future__ import annotations
 
 import re
+import signal
 import subprocess
 import sys
 import time
@@ -15,7 +16,8 @@ from pathlib import Path
 import can
 import pytest
 
-from bench.rundata.recording import CanRecorder, log_parts, read_can_log
+from bench.cli import main
+from bench.rundata.recording import CHECKPOINT_S, CanRecorder, blf_readable_end, log_parts, read_can_log
 from protocols.codec import DBC_PATH, Codec
 from tests.conftest import needs_isolated
 
@@ -59,26 +61,39 @@ def _check_decoded(rows: list[re.Match[str]], sent: list[can.Message]) -> None:
                 else float(text) == pytest.approx(float(v), rel=1e-9), (spec.name, sig, got[sig], v)
 
 
+def _export(run_dir: Path, suffix: str) -> Path:
+    """`hil-bench export RUN --format asc|log`, as a user runs it (on a folder a run's record.json marks)."""
+    if not (run_dir / "record.json").exists():
+        (run_dir / "record.json").write_text("{}")
+    assert main(["export", str(run_dir), "--format", suffix]) == 0
+    return run_dir / f"can.{suffix}"
+
+
+def _logconvert(src: Path, out: Path) -> Path:
+    conv = subprocess.run([sys.executable, "-m", "can.logconvert", str(src), str(out)],
+                          capture_output=True, text=True, timeout=60)
+    assert conv.returncode == 0, conv.stderr
+    return out
+
+
 @pytest.fixture(scope="module")
 def logs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, object]:
-    """One plain and one rotated recording, converted with logconvert, and every candump log
-    decoded by one `cantools decode` (its CLI takes seconds to start on a loaded machine)."""
-    plain, rotated = tmp_path_factory.mktemp("plain"), tmp_path_factory.mktemp("rotated")
+    """One plain and one rotated recording; their ASC and candump logs made by `hil-bench export`,
+    the BLF and ASC converted by python-can's logconvert, and every candump log decoded by one
+    `cantools decode` (its CLI takes seconds to start on a loaded machine)."""
+    plain, rotated, live = (tmp_path_factory.mktemp(n) for n in ("plain", "rotated", "live"))
     sent = _frames(Codec(), 70)
     rec = _record(plain, sent)
-    time.sleep(0.1)  # a few drains: the .log is flushed after each, before any stop (crash-safe)
-    live = plain / "live_copy.log"
-    live.write_bytes((plain / "can.log").read_bytes())
+    assert list(rec.writers) == ["blf"]  # the one capture written while the run goes
+    time.sleep(CHECKPOINT_S + 0.3)  # a checkpoint: the BLF is readable before any stop (crash-safe)
+    (live / "can.blf").write_bytes((plain / "can.blf").read_bytes())  # what a killed supervisor leaves
     rec.stop()
-    sources = {"live": live}
-    for suffix in ("blf", "asc"):
-        out = plain / f"from_{suffix}.log"
-        conv = subprocess.run([sys.executable, "-m", "can.logconvert", str(plain / f"can.{suffix}"), str(out)],
-                              capture_output=True, text=True, timeout=60)
-        assert conv.returncode == 0, conv.stderr
-        sources[suffix] = out
+    assert not (plain / "can.asc").exists() and not (plain / "can.log").exists()  # made on demand only
+    sources = {"live": _export(live, "log"), "log": _export(plain, "log"),
+               "blf": _logconvert(plain / "can.blf", plain / "from_blf.log"),
+               "asc": _logconvert(_export(plain, "asc"), plain / "from_asc.log")}
     sent_rotated = _frames(Codec(), 400)
-    _record(rotated, sent_rotated, rotate_bytes=4096).stop()
+    _record(rotated, sent_rotated, rotate_bytes=4096, formats=("blf", "asc", "log")).stop()
     parts = log_parts(rotated, "can", "log")
     text = "".join(p.read_text() for p in [*sources.values(), *parts])
     out = subprocess.run([sys.executable, "-m", "cantools", "decode", "--single-line", str(DBC_PATH)],
@@ -93,60 +108,128 @@ def logs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, object]:
     return {"plain": plain, "rotated": rotated, "sent": sent, "sent_rotated": sent_rotated, "decoded": decoded}
 
 
-def test_candump_log_is_read_directly_by_cantools_decode_while_recording(logs):
+def test_an_unclosed_blf_exports_to_a_candump_log_cantools_decodes(logs):
     _check_decoded(logs["decoded"]["live"], logs["sent"])
 
 
-@pytest.mark.parametrize("suffix", ["blf", "asc"])
-def test_blf_and_asc_convert_with_logconvert_and_decode_with_cantools(logs, suffix):
+@pytest.mark.parametrize("suffix", ["log", "blf", "asc"])
+def test_the_exported_and_converted_logs_decode_with_cantools(logs, suffix):
     _check_decoded(logs["decoded"][suffix], logs["sent"])
 
 
 @pytest.mark.parametrize("channel", [1, 2])
 def test_the_logs_show_the_channel_they_were_given(tmp_path, channel):
-    """python-can's ASCWriter and BLFWriter add 1 to a message's (0-based) channel."""
-    _record(tmp_path, _frames(Codec(), 7), channel=channel).stop()
-    asc_channels = {line.split()[1] for line in (tmp_path / "can.asc").read_text().splitlines()
-                    if re.match(r"^\s*[0-9.]+ \d+\s+[0-9A-F]+\s+Rx", line)}
-    assert asc_channels == {str(channel)}
-    assert {m.channel for m in can.BLFReader(str(tmp_path / "can.blf"))} == {channel - 1}  # stored as `channel`
-    assert {line.split()[1] for line in (tmp_path / "can.log").read_text().splitlines()} == {f"can{channel - 1}"}
+    """python-can's ASCWriter and BLFWriter add 1 to a message's (0-based) channel; live or exported
+    from the BLF, each log shows the recorder's channel."""
+    live, exported = tmp_path / "live", tmp_path / "exported"
+    for d, formats in ((live, ("blf", "asc", "log")), (exported, ("blf",))):
+        d.mkdir()
+        _record(d, _frames(Codec(), 7), channel=channel, formats=formats).stop()
+        if d is exported:
+            _export(d, "asc"), _export(d, "log")
+        asc_channels = {line.split()[1] for line in (d / "can.asc").read_text().splitlines()
+                        if re.match(r"^\s*[0-9.]+ \d+\s+[0-9A-F]+\s+Rx", line)}
+        assert asc_channels == {str(channel)}, d
+        assert {m.channel for m in can.BLFReader(str(d / "can.blf"))} == {channel - 1}  # stored as `channel`
+        assert {line.split()[1] for line in (d / "can.log").read_text().splitlines()} == {f"can{channel - 1}"}
 
 
-def test_the_asc_is_written_from_the_blf_at_the_stop_frame_for_frame(tmp_path):
-    """No ASC writer per frame while the run goes: at the stop, python-can's BLF reader gives the
-    frames to its ASC writer; both logs then hold the same frames, at the same times."""
+def test_the_export_writes_the_blfs_frames_as_python_cans_readers_give_them_back(tmp_path):
+    """ASC and candump .log made from the BLF after the run: the same frames, channel and times
+    (the ASC's relative to its first frame, to the us; the candump's absolute, to the us)."""
     sent = _frames(Codec(), 50)
-    rec = _record(tmp_path, sent)
-    assert not (tmp_path / "can.asc").exists() and "asc" not in rec.writers
-    rec.stop()
-    blf, asc = list(can.BLFReader(str(tmp_path / "can.blf"))), list(can.ASCReader(str(tmp_path / "can.asc")))
-    assert len(asc) == len(blf) == len(sent) and rec.write_errors == 0
-    assert rec.asc_after_s is not None and min(rec.asc_after_s) >= 0  # what the session reports apart
-    for a, b in zip(asc, blf):
+    _record(tmp_path, sent).stop()
+    blf = list(can.BLFReader(str(tmp_path / "can.blf")))
+    asc = list(can.ASCReader(str(_export(tmp_path, "asc"))))
+    log = list(can.CanutilsLogReader(str(_export(tmp_path, "log"))))
+    assert len(asc) == len(log) == len(blf) == len(sent)
+    for a, c, b, m in zip(asc, log, blf, sent):
+        assert (b.arbitration_id, bytes(b.data)) == (m.arbitration_id, bytes(m.data))
         assert (a.arbitration_id, bytes(a.data), a.channel) == (b.arbitration_id, bytes(b.data), b.channel)
-        assert abs(a.timestamp - (b.timestamp - blf[0].timestamp)) < 2e-6  # ASCReader: times from the first, to the us
-    without_blf = tmp_path / "without_blf"
-    without_blf.mkdir()
-    live = _record(without_blf, sent, write_blf=False)
-    assert "asc" in live.writers  # without a BLF to make it from, the ASC is written as frames come
-    live.stop()
-    assert len(list(can.ASCReader(str(without_blf / "can.asc")))) == len(sent)
+        assert (c.arbitration_id, bytes(c.data)) == (b.arbitration_id, bytes(b.data))
+        assert abs(a.timestamp - (b.timestamp - blf[0].timestamp)) < 2e-6  # ASCReader: times from the first
+        assert abs(c.timestamp - b.timestamp) < 2e-6
 
 
-def test_rotated_logs_are_each_readable_and_together_complete(logs):
+def test_rotated_logs_are_each_readable_and_together_complete(logs, tmp_path):
     rotated = logs["rotated"]
     for suffix in ("log", "asc", "blf"):
         assert len(log_parts(rotated, "can", suffix)) >= 3, suffix  # rotated several times
     _check_decoded(logs["decoded"]["rotated"], logs["sent_rotated"])
     assert len(read_can_log(rotated)) == len(logs["sent_rotated"])  # what replay and export read: every part, in order
+    only_blf = tmp_path / "only_blf"
+    only_blf.mkdir()
+    for p in log_parts(rotated, "can", "blf"):
+        (only_blf / p.name).write_bytes(p.read_bytes())
+    exported = list(can.CanutilsLogReader(str(_export(only_blf, "log"))))  # every BLF part into one file
+    assert [(m.arbitration_id, bytes(m.data)) for m in exported] == [
+        (m.arbitration_id, bytes(m.data)) for m in logs["sent_rotated"]]
+
+
+KILLED = """
+import sys, time, can
+from pathlib import Path
+from bench.rundata.recording import CanRecorder
+tx, rx = can.Bus(interface="virtual", channel="k"), can.Bus(interface="virtual", channel="k")
+rec = CanRecorder(rx, Path(sys.argv[1]))
+rec.start()
+k = 0
+while True:  # a frame every ~100 us until killed: several containers a second, one checkpoint
+    for _ in range(50):
+        tx.send(can.Message(arbitration_id=0x110, data=k.to_bytes(8, "little"), is_extended_id=False))
+        k += 1
+    print(k, flush=True)
+    time.sleep(0.005)
+"""
+
+
+def test_a_sigkilled_recorders_blf_reads_up_to_its_last_whole_container(tmp_path):
+    """SIGKILL mid-run: no stop, no header rewritten at the close, a container maybe half written.
+    What is read is the frames in order from the first, past the last checkpoint, and the same that
+    python-can's BLFReader gives on the file cut after its last whole container; cut anywhere in the
+    last container (a torn write), it reads what comes before it."""
+    proc = subprocess.Popen([sys.executable, "-c", KILLED, str(tmp_path)], stdout=subprocess.PIPE, text=True,
+                            cwd=Path(__file__).resolve().parent.parent)
+    try:
+        sent = 0
+        while sent < 15_000:  # past a checkpoint and several full containers
+            sent = int(proc.stdout.readline())
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+    blf = tmp_path / "can.blf"
+    end = blf_readable_end(blf)
+    assert end is not None and end > 144
+    got = read_can_log(tmp_path)
+    assert len(got) > 10_000
+    assert [int.from_bytes(m.data, "little") for m in got] == list(range(len(got)))  # in order, none missing
+    cut = tmp_path / "cut" / "can.blf"
+    cut.parent.mkdir()
+    cut.write_bytes(blf.read_bytes()[:end])
+    theirs = list(can.BLFReader(str(cut)))
+    assert [(m.timestamp, bytes(m.data)) for m in theirs] == [(m.timestamp, bytes(m.data)) for m in got]
+    assert abs(got[0].timestamp - time.time()) < 60  # the header the first frame's checkpoint wrote: real times
+    last = _last_container(cut)
+    for at in (last + 5, last + 40, end - 1):  # within the last container's header, its data, its last byte
+        cut.write_bytes(blf.read_bytes()[:at])
+        fewer = read_can_log(cut.parent)
+        assert 0 < len(fewer) < len(got) and [bytes(m.data) for m in fewer] == [bytes(m.data) for m in got[:len(fewer)]]
+
+
+def _last_container(path: Path) -> int:
+    """Where the last object of a whole BLF starts (python-can's layout: a 144-byte header, then objects)."""
+    data, pos, last = path.read_bytes(), 144, 144
+    while pos < len(data):
+        size = int.from_bytes(data[pos + 8:pos + 12], "little")
+        last, pos = pos, pos + size + size % 4
+    return last
 
 
 def _queued(run_dir: Path, n: int) -> tuple[can.BusABC, CanRecorder]:
     """A recorder whose bus already holds n frames (python-can's virtual bus queues without bound)."""
     channel = f"queued-{run_dir.name}"
     tx, rx = can.Bus(interface="virtual", channel=channel), can.Bus(interface="virtual", channel=channel)
-    rec = CanRecorder(rx, run_dir, formats=("log",))  # type: ignore[arg-type]
+    rec = CanRecorder(rx, run_dir)  # type: ignore[arg-type]
     msg = can.Message(arbitration_id=0x110, data=bytes(8), is_extended_id=False)
     for _ in range(n):
         tx.send(msg)
@@ -164,7 +247,7 @@ def test_a_stop_under_a_backlog_records_all_of_it_before_the_writers_close(tmp_p
     tx.shutdown()
     assert not rec._thread.is_alive() and not rec.abandoned
     assert rec.frames == 9_000
-    assert sum(1 for _ in open(tmp_path / "can.log")) == 9_000
+    assert sum(1 for _ in can.BLFReader(str(tmp_path / "can.blf"))) == 9_000
 
 
 def test_a_last_drain_that_runs_out_of_time_stops_and_says_so(tmp_path, monkeypatch):
@@ -182,7 +265,7 @@ def test_a_last_drain_that_runs_out_of_time_stops_and_says_so(tmp_path, monkeypa
     assert rec.abandoned and not rec._thread.is_alive()
     assert time.monotonic() - t0 < 2.0
     assert 0 < rec.frames < 2_000
-    assert sum(1 for _ in open(tmp_path / "can.log")) == rec.frames  # what was taken was written, and closed whole
+    assert sum(1 for _ in can.BLFReader(str(tmp_path / "can.blf"))) == rec.frames  # what was taken, closed whole
 
 
 @needs_isolated

@@ -129,7 +129,7 @@ def test_killing_the_controller_in_lockstep_is_reported_as_silence_not_a_hang(ru
     assert crit["silent_side_reported"]["outcome"] == "PASS", summary
     assert summary["processes"]["controller"]["exit_signal"] == "SIGKILL"
     assert "controller silent" in summary["processes"]["plant"]["exit_reason"]
-    assert rec.error == "" and (rec.run_dir / "can.asc").stat().st_size > 0
+    assert rec.error == "" and (rec.run_dir / "can.blf").stat().st_size > 0
 
 
 @needs_isolated
@@ -174,7 +174,7 @@ def test_each_bus_fault_is_injected_detected_and_judged(runs_dir, event, metric)
         assert crit["bus_fuzz_counted"]["outcome"] == "PASS" and rec.metrics["bus_fuzz_injected"] > 1000
     assert crit["events_confirmed"]["outcome"] == "PASS"
     assert rec.error == ""
-    assert (rec.run_dir / "can_controller_side.asc").stat().st_size > 0  # both sides of the gateway logged
+    assert (rec.run_dir / "can_controller_side.blf").stat().st_size > 0  # both sides of the gateway logged
 
 
 def test_delaying_pacing_frames_in_lockstep_changes_no_recorded_value(runs_dir):
@@ -228,7 +228,7 @@ def test_the_shipped_bus_fault_plan_passes_through_a_gateway_process(runs_dir):
     assert summary["processes"]["gateway"]["exit_code"] == 0
     sides = summary["metrics"]["gateway"]
     assert sides["to_plant"]["flooded"] > 100 and sides["to_controller"]["fuzzed"] > 100
-    for name in ("can.asc", "can_controller_side.asc", "can_controller_side.blf"):
+    for name in ("can.blf", "can_controller_side.blf"):
         assert (run_dir / name).stat().st_size > 0
 
 

@@ -36,7 +36,7 @@ def test_frames_the_recorders_socket_dropped_are_counted_and_the_rest_logged(tmp
     rec.stop()  # the last drain takes what the socket held
     assert rec.kernel_drops is not None and rec.kernel_drops > 0
     assert rec.frames + rec.kernel_drops == sent, (rec.frames, rec.kernel_drops)
-    assert len(list(can.CanutilsLogReader(str(tmp_path / "can.log")))) == rec.frames
+    assert len(list(can.BLFReader(str(tmp_path / "can.blf")))) == rec.frames
 
 
 def test_a_bus_without_a_udp_socket_has_no_drop_count():

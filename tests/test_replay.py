@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from bench.plans import plan as plan_mod
+from bench.rundata.recording import write_can_log
 from bench.session import Session
 from bench.tools import replay as replay_mod
 
@@ -36,7 +37,12 @@ def test_replay_of_a_run_across_counter_wraps_is_the_same_with_any_window_and_fr
     monkeypatch.setattr(replay_mod, "WINDOW", 8)  # settled every 8 samples: nothing paired differently
     assert replay_mod.replay(rec.run_dir) == res
     blf = (rec.run_dir / "can.blf").read_bytes()
-    (rec.run_dir / "can.blf").write_bytes(blf[:len(blf) // 2])  # cut, as a killed recorder leaves it: it reads
-    assert replay_mod.replay(rec.run_dir) == res                  # without an error, but the .log has the whole run
+    (rec.run_dir / "can.blf").write_bytes(blf[:len(blf) // 2])  # cut, as a killed recorder leaves it
+    cut = replay_mod.replay(rec.run_dir)  # read to its last whole container
+    assert cut.first_mismatch is None and 0 < cut.commands_compared < res.commands_compared, cut
+    (rec.run_dir / "can.blf").write_bytes(blf)
+    write_can_log(rec.run_dir, "log")  # `hil-bench export RUN --format log`: the candump log of the whole run
+    (rec.run_dir / "can.blf").write_bytes(blf[:len(blf) // 2])
+    assert replay_mod.replay(rec.run_dir) == res  # the cut BLF gives way to the whole .log
     (rec.run_dir / "can.blf").write_bytes(b"LOGG torn")  # an unreadable BLF
     assert replay_mod.replay(rec.run_dir) == res

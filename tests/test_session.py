@@ -17,6 +17,7 @@ import pytest
 
 from bench.errors import PlanError
 from bench.plans import plan as plan_mod
+from bench.rundata.recording import blf_readable_end, read_can_log
 from bench.session import Session, forkserver
 from protocols.codec import Codec
 from protocols.telemetry import (
@@ -98,8 +99,9 @@ def test_missing_plan_file_leaves_no_run_folder(runs_dir):
 
 
 def _check_files(run_dir: Path) -> dict:
-    for f in ("record.json", "summary.json", "junit.xml", "can.asc", "can.blf", "recording.rrd"):
+    for f in ("record.json", "summary.json", "junit.xml", "can.blf", "recording.rrd"):
         assert (run_dir / f).is_file(), f
+    assert not (run_dir / "can.asc").exists() and not (run_dir / "can.log").exists()  # made on demand (export)
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["verdict"] in ("PASS", "MARGINAL", "FAIL", "INVALID")  # INVALID: the bench could not measure
     assert summary["exit_code"] == {"PASS": 0, "MARGINAL": 0, "FAIL": 1, "INVALID": 3}[summary["verdict"]]
@@ -178,6 +180,8 @@ def test_lockstep_over_isolated_is_deterministic_and_logs_decode(runs_dir, monke
     res = json.loads(r.stdout)
     assert r.returncode == 0 and res["first_mismatch"] is None and res["commands_compared"] >= 2999, r.stdout + r.stderr
     codec = Codec()
+    r = hil_bench("export", str(a.run_dir), "--format", "asc")
+    assert r.returncode == 0 and "frames ->" in r.stdout, r.stdout + r.stderr
     for reader in (can.ASCReader(str(a.run_dir / "can.asc")), can.BLFReader(str(a.run_dir / "can.blf"))):
         names = {}
         for msg in reader:
@@ -326,13 +330,13 @@ def test_streamed_position_demand_is_tracked_and_never_late(runs_dir):
 @pytest.mark.isolated
 @pytest.mark.slow
 def test_sigkill_of_the_supervisor_leaves_readable_logs_and_no_process_behind(runs_dir):
-    """The supervisor dies mid-run: candump log and telemetry stay readable up to about the kill; the plant, the
-    controller and the gateway stop by themselves (heartbeat lost, parent gone)."""
+    """The supervisor dies mid-run: the BLF (to its last checkpoint, a second at most) and the telemetry stay
+    readable; the plant, the controller and the gateway stop by themselves (heartbeat lost, parent gone)."""
     plan_file = runs_dir.parent / "kill-me.toml"
     plan_file.write_text("gateway = true\n" + (ROOT / "plans" / "seed-sine.toml").read_text()
                          .replace('mode = "lockstep"', 'mode = "realtime"'))
     proc = _background_run(runs_dir, str(plan_file), 60)
-    run_dir = _wait_run_dir(runs_dir, lambda d: (d / "can.log").is_file() and (d / "can.log").stat().st_size > 200_000)
+    run_dir = _wait_run_dir(runs_dir, lambda d: (d / "can.blf").is_file() and (d / "can.blf").stat().st_size > 50_000)
     assert run_dir is not None, "the run never started"
     time.sleep(2.0)
     os.kill(proc.pid, signal.SIGKILL)
@@ -344,12 +348,18 @@ def test_sigkill_of_the_supervisor_leaves_readable_logs_and_no_process_behind(ru
         left = [ln for ln in _our_children() + _gateways() if str(run_dir) in ln]
     assert left == [], left
     codec = Codec()
+    blf = run_dir / "can.blf"
+    end = blf_readable_end(blf)  # unclosed: read to its last whole container, as python-can reads a file cut there
+    assert end is not None and 144 < end <= blf.stat().st_size
+    cut = runs_dir.parent / "cut" / "can.blf"
+    cut.parent.mkdir()
+    cut.write_bytes(blf.read_bytes()[:end])
     n = 0
-    for msg in can.CanutilsLogReader(str(run_dir / "can.log")):  # the crash-safe log (the ASC is made at the stop)
+    for msg in can.BLFReader(str(cut)):
         if msg.arbitration_id in codec.by_id and len(msg.data) == codec.by_id[msg.arbitration_id].length:
             codec.decode_raw(msg.arbitration_id, msg.data)
             n += 1
-    assert n > 2000
+    assert n > 2000 and n == len(read_can_log(run_dir))  # what replay, identify and export read of it
     # the recording is built from the tables after the run (unless --live): what a killed run keeps
     # is its telemetry stream, every block the kernel took (hil-bench export reads it)
     from bench.rundata import stream as telemetry_stream

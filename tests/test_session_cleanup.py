@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 from bench.plans import plan as plan_mod
+from bench.rundata.recording import blf_readable_end
 from bench.session import ACQUISITIONS, Session
 
 
@@ -59,7 +60,7 @@ def test_a_failure_at_each_acquisition_closes_the_logs_and_leaves_the_record_fin
     assert record["status"] == "finished" and record["verdict"] == "INVALID" and record["exit_code"] == 3
     junit = (rec.run_dir / "junit.xml").read_text()
     assert '<error message="bench error: Injected' in junit and 'errors="1"' in junit
-    assert _open_files_under(rec.run_dir) == []  # .rrd, ASC, BLF, child logs: all closed
+    assert _open_files_under(rec.run_dir) == []  # .rrd, BLF, child logs: all closed
     left = [t.name for t in threading.enumerate() if t.name in ("plant", "controller", "gateway", "can-recorder",
                                                                  "demand", "gw-to_plant", "gw-to_controller")]
     assert left == [], left
@@ -68,7 +69,8 @@ def test_a_failure_at_each_acquisition_closes_the_logs_and_leaves_the_record_fin
 
         assert sum(1 for _ in RrdReader(str(rec.run_dir / "recording.rrd")).stream()) > 0  # a readable file
     if ACQUISITIONS.index(where) > ACQUISITIONS.index("can_recorder"):
-        assert (rec.run_dir / "can.asc").read_text().startswith("date ")  # the ASC writer wrote its header
+        blf = rec.run_dir / "can.blf"  # python-can's BLFWriter wrote its header and closed the file whole
+        assert blf.read_bytes()[:4] == b"LOGG" and blf_readable_end(blf) == blf.stat().st_size
 
 
 def test_the_failure_test_can_fail_a_session_that_leaks_a_recorder(runs_dir, monkeypatch):
@@ -82,7 +84,7 @@ def test_the_failure_test_can_fail_a_session_that_leaks_a_recorder(runs_dir, mon
     session.fail_at = "demand_streamer"
     rec = session.run()
     try:
-        assert any(p.endswith("can.log") for p in _open_files_under(rec.run_dir))  # the ASC is made at the stop
+        assert any(p.endswith("can.blf") for p in _open_files_under(rec.run_dir))
     finally:
         for r in leaked:
             real_stop(r)

@@ -166,11 +166,6 @@ class Session:
                     self.log(RunEvent(time.time(), "bench", CAN_LOG_LOST, f"CAN recorder (channel {r.channel}): "
                                       f"its socket overflowed, {r.kernel_drops} frames are not in the bus log "
                                       f"({r.frames} are)", fields={"frames": r.kernel_drops, "channel": r.channel}))
-                if r.asc_after_s:  # after the run: apart from its CPU share
-                    self.log(RunEvent(time.time(), "bench", "asc_written", f"CAN recorder (channel {r.channel}): "
-                                      f"the ASC written from the BLF at the stop in {r.asc_after_s[0]:.2f} s "
-                                      f"({r.asc_after_s[1]:.2f} CPU s)", fields={"seconds": round(r.asc_after_s[0], 3),
-                                      "cpu_s": round(r.asc_after_s[1], 3), "channel": r.channel}))
             try:
                 store.close()  # the ground station is closed: no batch comes after this
                 if rrd is not None and self.live:
