@@ -14,7 +14,7 @@ import pytest
 from tests.conftest import needs_isolated
 
 ROOT = Path(__file__).resolve().parent.parent
-CHILD_PATTERN = r"python.*-m (plant_emulator|controller_target|bench\.gateway)"
+CHILD_PATTERN = r"python.*-m (plant_emulator|controller_target|bench\.nodes\.gateway)"
 
 
 def _alive(pid: int) -> bool:
@@ -41,7 +41,7 @@ def test_a_child_started_with_the_preexec_dies_when_its_parent_is_sigkilled(tmp_
     pidfile = tmp_path / "child.pid"
     parent_src = (
         "import subprocess, sys, time\n"
-        "from bench import lifetime\n"
+        "from bench.core import lifetime\n"
         "p = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(120)'], start_new_session=True,"
         " preexec_fn=lifetime.preexec())\n"
         f"open({str(pidfile)!r}, 'w').write(str(p.pid))\n"
