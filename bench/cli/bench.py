@@ -11,12 +11,14 @@ import argparse
 import json
 import os
 import time
+from collections.abc import Callable
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
 from bench.cli import _realtime
 from bench.errors import BenchError
+from bench.tools.measure import targets
 from protocols.runtime.realtime import DEFAULT_FIFO, SPIN_MIN_CPUS, SPIN_US
 
 
@@ -24,7 +26,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("bench", help="measure timing, latency, throughput and cost against bare baselines",
                        description=__doc__)
     p.add_argument("--quick", action="store_true",
-                   help="about 2 minutes: 10 s real time, 5 s per sweep rate (1 and 2 kHz), 10 s baselines")
+                   help="a few minutes: 10 s real time, 5 s per sweep rate (1 and 2 kHz), 10 s baselines, 3 overrun "
+                   "pairs and 3 lockstep sessions of 10 s")
     p.add_argument("--out", type=Path, help="JSON file to write (default runs/bench-<UTC stamp>.json)")
     p.add_argument("--transport", default="auto", help="bus to measure on (auto, isolated, socketcan[:CH], can:...)")
     p.add_argument("--duration", type=float, help="seconds of the real-time session (default 60, --quick 10)")
@@ -42,7 +45,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    "CPU list, as a plan's [cpus] puts them (default: the plans' own placement)")
     p.add_argument("--runs-dir", type=Path, default=Path("runs"), help="where the sessions' run folders go")
     p.add_argument("--skip", default="",
-                   help="comma-separated parts to skip: baselines,realtime,lockstep,gateway,fuzz,sweep,inprocess,campaign")
+                   help="comma-separated parts to skip: baselines,realtime,lockstep,gateway,fuzz,sweep,inprocess,"
+                   "campaign,recorder,throughput (realtime skips the overrun pairs and disk, lockstep the "
+                   "consecutive lockstep sessions)")
 
 
 def _ratio(a: float | None, b: float | None) -> float | None:
@@ -87,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
     out: dict[str, Any] = {"started_utc": stamp, "transport": str(spec), "transport_reason": why, "quick": quick,
                            "settings": {k: str(v) for k, v in settings.__dict__.items()},
                            "machine": suite.machine(), "loadavg_start": list(os.getloadavg()), "scheduling": said,
-                           "sched_fifo": fifo}
+                           "sched_fifo": fifo, "skipped": sorted(skip)}
     t0 = time.monotonic()
 
     def step(name: str) -> None:
@@ -139,6 +144,7 @@ def run(args: argparse.Namespace) -> int:
         out["sweep"] = sweep
         sustained = [s["rate_hz"] for s in sweep if s["sustained"]]
         out["highest_rate_sustained_hz"] = max(sustained) if sustained else None
+    _observer(out, settings, skip, quick, step)
     if "campaign" not in skip:  # campaign throughput (bench/campaign/timing.py), the same figures as campaign --benchmark
         from bench.campaign import timing as campaign_benchmark
 
@@ -149,12 +155,36 @@ def run(args: argparse.Namespace) -> int:
     out["loadavg_end"] = list(os.getloadavg())
     out["wall_s"] = time.monotonic() - t0
     out.update(_derived(out))
+    out["targets"] = targets.judge(out)
     path = args.out or args.runs_dir / f"bench-{stamp}.json"
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(out, indent=2, default=str))
     print(format_table(out))
+    print()
+    print(targets.format_block(out["targets"]))
     print(f"saved {path}")
     return 0
+
+
+def _observer(out: dict[str, Any], settings: Any, skip: set[str], quick: bool, step: Callable[[str], None]) -> None:
+    """Issue 31's figures the suite lacks (bench/tools/measure/observer.py)."""
+    from bench.tools.measure import observer
+
+    if "recorder" not in skip:
+        step("the CAN recorder's receive loop against a bare python-can loop, and its writers")
+        out["recorder"] = observer.recorder_costs(settings, 10_000 if quick else 50_000)
+    if "throughput" not in skip:
+        step("the supervisor's telemetry throughput at 30,000 rows/s")
+        out["telemetry_throughput"] = observer.telemetry_throughput(30_000, 2.0 if quick else 5.0)
+    if "realtime" not in skip:
+        step(f"overruns: {settings.repeats} alternated pairs of sleep loop and real-time session, {settings.sweep_s:g} s each")
+        out["overrun_pairs"] = observer.overrun_pairs(settings, settings.repeats, settings.sweep_s)
+        if out.get("realtime", {}).get("run"):
+            out["disk"] = observer.disk_per_hour(out["realtime"]["run"])
+    if "lockstep" not in skip:
+        n, secs = (3, 10.0) if quick else (20, 40.0)
+        step(f"rows lost over {n} consecutive default lockstep sessions of {secs:g} s")
+        out["lockstep_sessions"] = observer.lockstep_sessions(settings, n, secs)
 
 
 def _parts(out: dict[str, Any]) -> tuple[dict[str, Any], ...]:
@@ -186,11 +216,13 @@ def _derived(out: dict[str, Any]) -> dict[str, Any]:
     ratios = {
         "cycle_lateness_p99": _ratio(rt.get("plant_lateness", {}).get("p99_us"), per.get("lateness", {}).get("p99_us")),
         "cycle_lateness_p99_vs_sleep": _ratio(rt.get("plant_lateness", {}).get("p99_us"), slp.get("lateness", {}).get("p99_us")),
+        "overrun_rate_median_of_pairs": out.get("overrun_pairs", {}).get("median_ratio"),
         "overrun_rate": _ratio(rt.get("overrun_rate"), max(slp.get("overrun_rate", 0.0) or 0.0,
                                                           1.0 / max(slp.get("cycles", 1), 1)) if slp else None),
         "latency_p50": _ratio(rt.get("latency", {}).get("p50_us"), rtt.get("p50_us")),
         "latency_p99": _ratio(rt.get("latency", {}).get("p99_us"), rtt.get("p99_us")),
-        "lockstep_step": _ratio(ls.get("step_us"), rtt.get("p50_us")),
+        "lockstep_step": _ratio(ls.get("step_us"), targets.matched_rtt(out)[0].get("p50_us")),  # polled vs polled
+        "lockstep_step_vs_unpolled_rtt": _ratio(ls.get("step_us"), rtt.get("p50_us")),
         "lockstep_step_vs_polled_rtt": _ratio(ls.get("step_us"), _polled_rtt(out).get("p50_us")),
         "lockstep_step_vs_parts": _ratio(ls.get("step_us"), _parts_us(out)),
         "plant_cpu_vs_bare_echo": _ratio(rt.get("cpu_share", {}).get("plant"), echo_cpu),
@@ -236,17 +268,16 @@ def format_table(out: dict[str, Any]) -> str:
              f"{_fmt(rt.get('tracking_rms_after_transient_m_outside_bench_faults'), ' m')}", "", ""),
             ("CPU share plant / controller", f"{_fmt(rt['cpu_share'].get('plant'))} / {_fmt(rt['cpu_share'].get('controller'))}",
              _fmt(per.get("echo", {}).get("cpu_share")) + " bare echo", _fmt(r.get("plant_cpu_vs_bare_echo"))),
-            ("CPU share supervisor (with Rerun)", _fmt(rt.get("supervisor_cpu_share")), "", ""),
+            ("CPU share supervisor, first sample to stop", _fmt(rt.get("supervisor_cpu_share")),
+             _fmt(rt.get("supervisor_cpu", {}).get("after_cpu_s"), " CPU s after the stop"), ""),
             ("plant / controller model share of a core", f"{_fmt(rt.get('plant_model_core_share'))} / "
              f"{_fmt(rt.get('controller_model_core_share'))}", "", ""),
             (".rrd per minute", _fmt(rt.get("rrd_mb_per_min"), " MB"), "", ""),
         ]
     if ls:
-        rows += [("lockstep step period", _fmt(ls.get("step_us"), " us"), us(rtt, "p50_us") + " round trip",
+        matched, how = targets.matched_rtt(out)
+        rows += [("lockstep step period", _fmt(ls.get("step_us"), " us"), us(matched, "p50_us") + f" {how} round trip",
                   _fmt(r.get("lockstep_step")))]
-        if _polled_rtt(out):
-            rows.append(("lockstep step period vs a polling round trip", _fmt(ls.get("step_us"), " us"),
-                         us(_polled_rtt(out), "p50_us") + " polled", _fmt(r.get("lockstep_step_vs_polled_rtt"))))
         cp = out.get("critical_path", {})
         if cp:
             rows.append(("lockstep step period vs its parts (round trip + the nodes' code)", _fmt(ls.get("step_us"), " us"),

@@ -17,7 +17,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import ExitStack, contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, TypeVar
@@ -179,7 +179,7 @@ class Session:
                                     {n: (c.exit_code, c.exit_signal) for n, c in children.by_name.items()},
                                     monitor.rss if monitor else {}, _merged_counts(recorders),
                                     sum(r.write_errors for r in recorders),
-                                    (cpu_seconds() - cpu0) / max(time.monotonic() - t_wall0, 1e-9),
+                                    _in_run_share(monitor, t_wall0, cpu0),
                                     tuple(monitor.supervisor_faults) if monitor else ())
                 record = self._record(evidence, ending, top, started, t_wall0)
             except Exception as exc:  # even gathering the evidence failed: the record still ends, INVALID
@@ -191,6 +191,7 @@ class Session:
             if rrd is not None and not self.live:
                 record = output_writers.recording_after_run(rrd, record, plan.scheduled_events(), round(
                     plan.duration_s * plan.plant.io_hz), monitor.marks if monitor else ())
+            record = _cpu_apart(record, monitor, t_wall0, cpu0)
             for writer in output_writers.WRITERS if self.outputs is None else self.outputs:
                 writer(record)
             if rrd is not None and self.live:
@@ -305,6 +306,31 @@ def _ask_stop(gcs: GroundStation, children: Children) -> None:
             gcs.command(sysid, "stop", timeout=0.6, retries=2)
         except Exception:  # a node already gone: the stop flags and signals follow
             pass
+
+
+def _in_run_share(monitor: Monitor | None, t_wall0: float, cpu0: float) -> float:
+    """The supervisor's share of a core from the first sample to the stop (issue 31's figure); the
+    whole session's when no sample came."""
+    if monitor is None or monitor.first is None or monitor.stop is None:
+        return (cpu_seconds() - cpu0) / max(time.monotonic() - t_wall0, 1e-9)
+    return (monitor.stop[1] - monitor.first[1]) / max(monitor.stop[0] - monitor.first[0], 1e-9)
+
+
+def _cpu_apart(record: RunRecord, monitor: Monitor | None, t_wall0: float, cpu0: float) -> RunRecord:
+    """A `supervisor_cpu` event: its CPU seconds before the first sample, during the run and after
+    the stop (recorder stop and logs, tables, judging, recording.rrd), so the run's share is not
+    charged with the work done around it."""
+    if monitor is None or monitor.first is None or monitor.stop is None:
+        return record
+    (w1, c1), (w2, c2), c3 = monitor.first, monitor.stop, cpu_seconds()
+    f = {"before_cpu_s": round(c1 - cpu0, 3), "before_s": round(w1 - t_wall0, 3), "run_cpu_s": round(c2 - c1, 3),
+         "run_s": round(w2 - w1, 3), "run_cpu_share": round((c2 - c1) / max(w2 - w1, 1e-9), 4),
+         "after_cpu_s": round(c3 - c2, 3), "after_s": round(time.monotonic() - w2, 3)}
+    ev = RunEvent(time.time(), "bench", "supervisor_cpu", f"supervisor: {100 * f['run_cpu_share']:.1f}% of a core "
+                  f"from the first sample to the stop ({f['run_cpu_s']:.2f} CPU s in {f['run_s']:.1f} s); "
+                  f"{f['before_cpu_s']:.2f} CPU s before it, {f['after_cpu_s']:.2f} after the stop (recorder stop "
+                  "and logs, tables, judging, recording.rrd)", fields=f)
+    return replace(record, events=(*record.events, ev))
 
 
 def _merged_counts(recorders: list[CanRecorder]) -> dict[str, int]:

@@ -17,6 +17,7 @@ from bench.rundata.recording import Arrivals, RerunWriter
 from bench.rundata.stream import TelemetryStore
 from bench.session.children import Children
 from bench.session.ending import Ending
+from protocols.runtime.realtime import cpu_seconds
 from protocols.telemetry import PLANT as PC
 
 RSS_EVERY_S = 5.0  # resident memory of every process, sampled for soak runs
@@ -53,6 +54,10 @@ class Monitor:
         self.scanner = bf.LiveScanner(1.0 / plan.plant.io_hz, bf.Tolerance.from_dict(plan.bench_faults))
         self.supervisor_faults: list[bf.Fault] = []  # the monitor's own lateness, judged with the plant's
         self.live_faults = 0  # significant bench faults seen as they happened
+        # the run's own span, the first sample seen to the stop, as (monotonic s, process CPU s): the
+        # supervisor's share is judged over it, its bring-up and post-run seconds apart
+        self.first: tuple[float, float] | None = None
+        self.stop: tuple[float, float] | None = None
 
     def bench_faults(self, plant_rows: object, tick_late_s: float, k_before: int | None) -> None:
         """Bench timing faults as they happen: in the plant's new rows, and this loop's own lateness."""
@@ -87,6 +92,12 @@ class Monitor:
                 self.rss.setdefault(name, []).append((round(t, 1), kib))
 
     def run(self, n_total: int) -> Ending | None:
+        try:
+            return self._watch(n_total)
+        finally:
+            self.stop = (time.monotonic(), cpu_seconds())
+
+    def _watch(self, n_total: int) -> Ending | None:
         plan, ch = self.plan, self.children
         limit = wall_limit(plan)
         period = 1.0 / plan.plant.io_hz
@@ -109,7 +120,8 @@ class Monitor:
             self.bench_faults(plant_rows, time.monotonic() - t_tick, self.scanner.k_last)
             progress_rows = ctrl_rows if plan.external == "plant" else plant_rows
             if progress_rows is not None and progress_rows.size:
-                k_first = k_first if k_first is not None else int(progress_rows[0, 0])
+                if k_first is None:
+                    k_first, self.first = int(progress_rows[0, 0]), (time.monotonic(), cpu_seconds())
                 done_k = int(progress_rows[-1, 0]) - k_first
             now = time.monotonic()
             if self.progress and now - last_draw > (0.5 if sys.stderr.isatty() else 10.0):

@@ -145,7 +145,8 @@ def pingpong(kwargs_json: str, count: int, poll_us: float = 0.0) -> dict[str, ob
 
 
 def periodic(kwargs_json: str, rate_hz: float, seconds: float) -> dict[str, object]:
-    """A ping every period on absolute deadlines, waiting in recv between: the bare plant loop."""
+    """A ping every period on absolute deadlines, waiting in recv between: the bare plant loop.
+    Its lateness cycle by cycle too, which the bench runs its bench-fault detector over."""
     bus = _bus(kwargs_json)
     period = 1.0 / rate_hz
     n = int(seconds * rate_hz)
@@ -175,7 +176,8 @@ def periodic(kwargs_json: str, rate_hz: float, seconds: float) -> dict[str, obje
         bus.shutdown()
     overruns = sum(1 for x in late if x > 0.5 * period)
     return {"rate_hz": rate_hz, "cycles": n, "lateness": stats(late), "rtt": stats(rtt), "lost": len(sent_at),
-            "overruns": overruns, "overrun_rate": overruns / n if n else 0.0, "cpu_share": cpu / wall if wall else 0.0}
+            "overruns": overruns, "overrun_rate": overruns / n if n else 0.0, "cpu_share": cpu / wall if wall else 0.0,
+            "lateness_per_cycle_us": [round(x * 1e6, 1) for x in late]}  # for the bench's stall detector
 
 
 def main(argv: list[str]) -> int:

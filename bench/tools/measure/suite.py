@@ -18,10 +18,12 @@ from typing import Any
 
 import numpy as np
 
+from bench.judging import stalls
 from bench.judging.stalls import OUTSIDE
 from bench.plans import plan as plan_mod
 from bench.rundata.tables import Tables
 from protocols.runtime import transport
+from protocols.runtime.realtime import cpu_seconds
 from protocols.runtime.transport import TransportSpec
 
 RATES_HZ = (1000.0, 2000.0, 3000.0, 5000.0)
@@ -105,8 +107,26 @@ def bare_pingpong(settings: Settings, poll_us: float = 0.0) -> dict[str, Any]:
 
 
 def bare_periodic(settings: Settings, rate_hz: float, seconds: float) -> dict[str, Any]:
-    return _with_echo(settings, seconds + 10,
-                      lambda kw: _bare(settings, "periodic", kw, repr(rate_hz), repr(seconds), timeout=seconds + 60))
+    """The bare plant loop; its per-cycle lateness goes through the sessions' bench-fault detector
+    (the soak's baseline) and is left out of the figures."""
+    out = _with_echo(settings, seconds + 10,
+                     lambda kw: _bare(settings, "periodic", kw, repr(rate_hz), repr(seconds), timeout=seconds + 60))
+    out["bench_faults"] = bench_faults_in(out.pop("lateness_per_cycle_us", []), rate_hz)
+    return out
+
+
+def bench_faults_in(late_us: list[float] | np.ndarray, rate_hz: float) -> dict[str, Any]:
+    """The session's detector (bench/judging/stalls.py: faults, windows widened by settling, the
+    share of samples covered) over a loop's per-cycle lateness, with seed-sine's tolerance: what
+    the bench's sessions would call bench faults on a loop that has no bench code."""
+    tol = stalls.Tolerance.from_dict(plan_mod.load("seed-sine").bench_faults)
+    late = np.asarray(late_us, dtype=np.float64)
+    k = np.arange(late.size)
+    found = stalls.faults_in(k, late, 1.0 / rate_hz, tol.late_periods)
+    wins = stalls.windows(found, round(tol.settle_s * rate_hz), int(late.size) - 1)
+    n = int(late.size)
+    return {"samples": n, "faults": len(found), "windows": len(wins),
+            "fraction": stalls.covered(0, n - 1, wins) / n if n else None}
 
 
 # --- the bench ---
@@ -138,7 +158,12 @@ def _session(settings: Settings, mode: str, duration_s: float, rate_hz: float = 
 
     plan = _session_plan(mode, duration_s, rate_hz, settings.spec, extra, settings.fifo, settings.node_cpus,
                          settings.spin_us)
+    cpu0 = cpu_seconds()
     rec = Session(plan, settings.runs_dir, progress=False).run()
+    # the supervisor's CPU s before the first sample, in the run, after the stop, and in the outputs after those
+    cpu = next((dict(e.fields) for e in rec.events if e.code == "supervisor_cpu"), {})
+    if cpu:
+        cpu["outputs_cpu_s"] = cpu_seconds() - cpu0 - cpu["before_cpu_s"] - cpu["run_cpu_s"] - cpu["after_cpu_s"]
     tables = Tables(rec.run_dir)  # a benchmark session is short: its tables are read whole
     plant_t, ctrl_t = tables.load("plant"), tables.load("controller")
     from bench.judging.metrics import CC, PC
@@ -156,6 +181,7 @@ def _session(settings: Settings, mode: str, duration_s: float, rate_hz: float = 
         "cpu_share": {name: u.get("loop_cpu_share") for name, u in usage.items()},
         "loop_wall_s": {name: u.get("loop_wall_s") for name, u in usage.items()},
         "supervisor_cpu_share": m.get("supervisor_cpu_share"),
+        "supervisor_cpu": cpu,
         "rrd_bytes": sum(p.stat().st_size for p in parts(rrd)),  # every part of the recording
         "frames_lost": {node: {f: s.get("lost", 0) for f, s in frames.items()} for node, frames in m["frames"].items()},
         "frames_rejected": {node: {f: sum(v for k, v in s.items() if k not in ("received", "accepted", "lost"))
@@ -166,7 +192,8 @@ def _session(settings: Settings, mode: str, duration_s: float, rate_hz: float = 
         "bus_faults": {k: v for k, v in m.items() if k.startswith("bus_")},
         **{k: m.get(k) for k in ("lvdt_never_sent", "lvdt_lost_on_wire", "commands_lost_on_wire", "bench_faults",
                                  "bench_fault_fraction", "bench_fault_windows",
-                                 "tracking_rms_after_transient_m" + OUTSIDE)},
+                                 "tracking_rms_after_transient_m" + OUTSIDE, "samples_missing",
+                                 "telemetry_batch_gaps")},
     }
     out["rrd_mb_per_min"] = out["rrd_bytes"] / 1e6 / (duration_s / 60.0)
     period_us = 1e6 / rate_hz
