@@ -166,3 +166,17 @@ def test_the_recording_is_built_from_the_records_data(tmp_path, monkeypatch):
     rrd = Recording()
     out = outputs.recording_after_run(rrd, rec, (), 20, ())  # type: ignore[arg-type]
     assert rrd.pushed == [tables] and out.events[-1].code == "recording_built" and out.data is rec.data
+
+
+def test_the_device_checks_read_the_log_in_stamp_order():
+    """A command the recorder read before the LVDT frame it answers (stamped earlier) is judged
+    after it: the host's queueing is not the device's wrong echo."""
+    import can
+
+    from bench.judging.device_checks import in_time_order
+
+    frames = [can.Message(timestamp=t, arbitration_id=i) for t, i in ((0.000, 1), (0.0015, 3), (0.001, 2), (0.2, 4))]
+    assert [m.arbitration_id for m in in_time_order(frames)] == [1, 2, 3, 4]
+    late = [can.Message(timestamp=t, arbitration_id=i) for t, i in ((0.0, 1), (0.1, 2), (0.01, 3))]
+    # beyond the horizon: after what was already let out, before what is still held
+    assert [m.arbitration_id for m in in_time_order(late, horizon_s=0.05)] == [1, 3, 2]

@@ -12,6 +12,7 @@ there is not held against the device. The receiving node's own counts are report
 
 from __future__ import annotations
 
+import heapq
 import math
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
@@ -188,10 +189,29 @@ class _Scan:
             self.ctrl.silence(self.t_lvdt - self.t_answer, self.unanswered_from)
 
 
+REORDER_S = 0.05  # frames a loaded host queued out of order (per-CPU backlogs) are put back within this
+
+
+def in_time_order(messages: Iterable[can.Message], horizon_s: float = REORDER_S) -> Iterator[can.Message]:
+    """The log's frames by their receive stamps. On loopback multicast each CPU queues its own
+    senders' frames, so the recorder may read a command before the LVDT frame it answers, stamped
+    earlier; judged in read order the device would be blamed for the bench host's queueing."""
+    held: list[tuple[float, int, can.Message]] = []
+    newest = -math.inf
+    for i, msg in enumerate(messages):
+        t = float(msg.timestamp)
+        newest = max(newest, t)
+        heapq.heappush(held, (t, i, msg))
+        while held[0][0] < newest - horizon_s:
+            yield heapq.heappop(held)[2]
+    while held:
+        yield heapq.heappop(held)[2]
+
+
 def _messages(run_dir: Path) -> Iterator[can.Message]:
     formats = can_log_formats(run_dir)
     if formats:
-        yield from formats[0]()
+        yield from in_time_order(formats[0]())
 
 
 def scan(run_dir: Path, plan: Plan, k_first: int | None, bench_windows: Iterable[tuple[int, int]] = ()) -> dict[str, Any]:
