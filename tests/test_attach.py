@@ -15,7 +15,7 @@ from pathlib import Path
 import can
 import pytest
 
-from bench.session.attach import BUS_FILE, record_bus
+from bench.core.attach import BUS_FILE, record_bus
 from protocols.codec import Codec
 from protocols.runtime.transport import netns, parse
 

@@ -22,8 +22,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from bench.core.attach import attach_argv, live_info
 from bench.errors import BenchError
-from bench.session.attach import attach_argv, live_info
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:

@@ -341,8 +341,3 @@ def write_can_log(run_dir: Path, suffix: str, stem: str = "can", out: Path | Non
     writer.stop()
     os.replace(tmp, out)
     return out, frames
-
-
-# the Rerun stream lives in bench/rundata/rrd/ (its layout, writer and the headless viewer); kept importable here
-from bench.rundata.rrd.writer import Arrivals as Arrivals  # noqa: E402
-from bench.rundata.rrd.writer import RerunWriter as RerunWriter  # noqa: E402

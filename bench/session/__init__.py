@@ -25,17 +25,18 @@ from typing import Any, TypeVar
 import can
 
 from bench.core import names
+from bench.core.attach import record_bus
 from bench.core.events import RunEvent
 from bench.core.outcomes import RunOutcome
 from bench.nodes.arming import BenchCommander
 from bench.plans import placement
 from bench.plans.plan import Plan
 from bench.rundata import stream as telemetry_stream
-from bench.rundata.recording import STOP_DRAIN_S, Arrivals, CanRecorder, RerunWriter
+from bench.rundata.recording import STOP_DRAIN_S, CanRecorder
+from bench.rundata.rrd.writer import Arrivals, RerunWriter
 from bench.rundata.stream import TelemetryStore
 from bench.session import busguard, forkserver, launch
 from bench.session import outputs as output_writers
-from bench.session.attach import record_bus
 from bench.session.bringup import bring_up, stop_on_bus
 from bench.session.children import Children
 from bench.session.ending import Ending

@@ -13,7 +13,7 @@ from bench.core.events import RunEvent
 from bench.judging import reactions as faults
 from bench.judging import stalls as bf
 from bench.plans.plan import Plan
-from bench.rundata.recording import Arrivals, RerunWriter
+from bench.rundata.rrd.writer import Arrivals, RerunWriter
 from bench.rundata.stream import TelemetryStore
 from bench.session.children import Children
 from bench.session.ending import Ending

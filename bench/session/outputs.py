@@ -15,7 +15,7 @@ from bench.core.events import RunEvent
 from bench.core.outcomes import CriterionOutcome, RunOutcome, junit_kind
 from bench.judging.criteria import describe
 from bench.report.run import write_report
-from bench.rundata.recording import RerunWriter
+from bench.rundata.rrd.writer import RerunWriter
 from bench.rundata.run import RunData
 from bench.session.record import RunRecord, atomic_write
 from protocols.runtime.realtime import cpu_seconds

@@ -99,7 +99,7 @@ def run(hours: float, work: Path, keep: bool = False, plots: bool = True, rrd: b
     writer, scanner = None, None
     if rrd:
         from bench.judging import stalls as bf
-        from bench.rundata.recording import RerunWriter
+        from bench.rundata.rrd.writer import RerunWriter
 
         writer = RerunWriter(run_dir / "recording.rrd", "synthetic-soak", 1.0 / RATE_HZ)
         scanner = bf.LiveScanner(1.0 / RATE_HZ, bf.Tolerance())
