@@ -17,7 +17,9 @@ import numpy as np
 from controller_target import laws, layout
 from controller_target.config import ControllerConfig
 from controller_target.references import Streamed, make_reference
+from protocols import compiled_frames
 from protocols.codec import Codec, Receiver
+from protocols.compiled_frames import FrameSender
 from protocols.e2e import SampleClock
 from protocols.nodeevents import EventCode, NodeEvent, scheduled
 from protocols.runtime.mavlink import INT32, REAL32, ParamTable, Safety
@@ -67,7 +69,9 @@ class ControllerNode:
         self.codec = Codec()
         listen = ("EHA_LVDT", "EHA_MotorSpeed", "EHA_Pressures", "EHA_PlantStatus", "EHA_PositionDemand",
                   "EHA_BenchCommand")
-        self.receiver = Receiver(self.codec, accept=frozenset(listen))
+        self.receiver = Receiver(self.codec, accept=frozenset(listen),
+                                 decoders=compiled_frames.decoders(self.codec, ("EHA_LVDT",)))
+        self._cmd_tx = FrameSender(self.codec, "EHA_MotorSpeedCmd", ("Enable", "EchoSample", "SpeedCmd"))
         self.own_ids = self.codec.ids_sent_by("Controller")
         self.listen_ids = frozenset(self.codec.spec(n).frame_id for n in listen)
         # default: 50 ms, or 5 periods at a slow rate (50 ms is 2.5 periods at 50 Hz: one late frame trips it)
@@ -91,7 +95,7 @@ class ControllerNode:
         self.clock = SampleClock(origin=first_sample)  # the plant's sample counter, unwrapped
         self.last_cmd = 0.0
         self.last_ref = 0.0
-        self._answer: dict[str, float] | None = None  # the last command's signals (repeated, never recomputed)
+        self._answer: tuple[int, int, float] | None = None  # the last Enable, EchoSample, SpeedCmd (repeated, not recomputed)
         self.answers_repeated = 0
         self.saturated = False
         self.events: list[NodeEvent] = []  # rare: appended off the common path
@@ -218,8 +222,8 @@ class ControllerNode:
             self.out_of_range += 1
             self.last_cmd = 0.0
             self.commands_sent += 1
-            self._answer = {"EchoSample": raw, "SpeedCmd": 0.0, "Enable": 0}
-            return self.codec.encode("EHA_MotorSpeedCmd", self._answer)
+            self._answer = (0, raw, 0.0)
+            return self._cmd_tx.frame(0, raw, 0.0)
         if self.k0 is None:
             self.k0 = self.k
         n = self.k - self.clock.origin  # events are keyed to the run's own samples
@@ -243,8 +247,8 @@ class ControllerNode:
             u = 0.0
         self.last_cmd = u
         self.commands_sent += 1
-        self._answer = {"EchoSample": raw, "SpeedCmd": u, "Enable": 1 if drive else 0}
-        return self.codec.encode("EHA_MotorSpeedCmd", self._answer)
+        self._answer = (1 if drive else 0, raw, u)
+        return self._cmd_tx.frame(*self._answer)
 
     def repeat_answer(self) -> can.Message | None:
         """The command already computed for the last sample, for the plant's re-send of it (a
@@ -252,7 +256,7 @@ class ControllerNode:
         if self._answer is None:
             return None
         self.answers_repeated += 1
-        return self.codec.encode("EHA_MotorSpeedCmd", self._answer)
+        return self._cmd_tx.frame(*self._answer)
 
     def apply_event(self, ev: ScheduledEvent) -> None:
         """A scheduled parameter change or fault, at the LVDT sample it names."""
@@ -267,8 +271,7 @@ class ControllerNode:
 
     def zero_command(self) -> can.Message:
         """Sent after an LVDT timeout: nothing fresh to act on, so the motor is told to stop."""
-        return self.codec.encode("EHA_MotorSpeedCmd", {"EchoSample": (self.clock.last_raw or 0),
-                                                       "SpeedCmd": 0.0, "Enable": 0})
+        return self._cmd_tx.frame(0, self.clock.last_raw or 0, 0.0)
 
     def check_lvdt_timeout(self, now: float) -> bool:
         if self.armed and self.mode == MODE_RUNNING and self.last_lvdt_time is not None:

@@ -15,8 +15,9 @@ import numpy as np
 from plant_emulator import model, sensors
 from plant_emulator.errors import PlantError
 from plant_emulator.params import PlantParams
-from protocols import faults
+from protocols import compiled_frames, faults
 from protocols.codec import Codec, Receiver
+from protocols.compiled_frames import FrameSender
 from protocols.nodeevents import EventCode, NodeEvent, scheduled
 from protocols.runtime.mavlink.component import Safety
 from protocols.schedule import Schedule, ScheduledEvent
@@ -69,7 +70,9 @@ class PlantNode:
         self.p = params.as_array()
         self.rates = rates
         self.codec = Codec()
-        self.receiver = Receiver(self.codec, accept=frozenset({"EHA_MotorSpeedCmd", "EHA_ControllerStatus"}))
+        self.receiver = Receiver(self.codec, accept=frozenset({"EHA_MotorSpeedCmd", "EHA_ControllerStatus"}),
+                                 decoders=compiled_frames.decoders(self.codec, ("EHA_MotorSpeedCmd",)))
+        self._lvdt_tx = FrameSender(self.codec, "EHA_LVDT", ("SensorOK", "Repeat", "Sample", "Position"))
         self.own_ids = self.codec.ids_sent_by("Plant")
         self.listen_ids = frozenset(self.codec.spec(n).frame_id for n in ("EHA_MotorSpeedCmd", "EHA_ControllerStatus"))
         self.watchdog = watchdog or WatchdogConfig()
@@ -97,7 +100,7 @@ class PlantNode:
         self.periods_swallowed = 0  # real time: periods a stall swallowed, integrated but never sent
         self.events: list[NodeEvent] = []  # rare: appended off the common path
         sp = params.sensors
-        self._sp = sensors.sensor_array(sp)
+        self._sp = tuple(sensors.sensor_array(sp).tolist())  # Python floats: the same IEEE arithmetic, no numpy scalars
         self._noise_lvdt = sensors.NoiseSource(seed, sensors.STREAM_LVDT)
         self._noise_pa = sensors.NoiseSource(seed, sensors.STREAM_PA)
         self._noise_pb = sensors.NoiseSource(seed, sensors.STREAM_PB)
@@ -106,7 +109,7 @@ class PlantNode:
         self.lvdt_published = 0
         self.lvdt_repeats = 0  # lockstep re-sends of a sample whose answer did not come in time
         self.recoveries = 0  # samples answered after a re-send
-        self._lvdt_signals: dict[str, float] = {}
+        self._lvdt_values: tuple[int, int, float] = (0, 0, 0)  # the last LVDT frame's SensorOK, Sample, Position
         self.overrides: dict[str, float] = {}  # fault injection: lvdt_stuck, lvdt_offset, speed_limit, ...
         self.schedule = schedule or Schedule([])
         self._noise_fault = sensors.NoiseSource(seed, sensors.STREAM_FAULT)
@@ -214,12 +217,12 @@ class PlantNode:
 
     def _update_flags(self) -> None:
         p = self.params
-        s = self.state
-        if p.stop_x > 0 and abs(s[0]) > p.stop_x:
+        x, _, pa, pb = self.state.tolist()[:4]  # Python floats: the same comparisons, no numpy scalar per test
+        if p.stop_x > 0 and abs(x) > p.stop_x:
             self.fault_flags |= F_END_STOP
-        if p.relief_p > 0 and abs(s[2] - s[3]) > p.relief_p:
+        if p.relief_p > 0 and abs(pa - pb) > p.relief_p:
             self.fault_flags |= F_RELIEF
-        if min(s[2], s[3]) < p.cavitation_p:
+        if min(pa, pb) < p.cavitation_p:
             self.fault_flags |= F_CAVITATION
 
     def motor_speed(self) -> float:
@@ -253,8 +256,10 @@ class PlantNode:
         """The current sample's LVDT frame: the one the controller waits for, so sent first."""
         self.lvdt_published += 1
         lvdt_ok = 0 if "lvdt_fail" in self.overrides else 1
-        self._lvdt_signals = {"Sample": self.sample & 0xFFFF, "SensorOK": lvdt_ok, "Position": self.lvdt()}
-        return self.codec.encode("EHA_LVDT", self._lvdt_signals)
+        sample = self.sample & 0xFFFF
+        y = self.lvdt()
+        self._lvdt_values = (lvdt_ok, sample, y)
+        return self._lvdt_tx.frame(lvdt_ok, 0, sample, y)
 
     def other_frames(self) -> list[can.Message]:
         """The current sample's other frames at their rates (often none); after lvdt_frame."""
@@ -282,7 +287,8 @@ class PlantNode:
         """The current sample's LVDT frame again, marked as a repeat (lockstep recovery): the same
         sample and position (no new noise drawn), the next alive counter."""
         self.lvdt_repeats += 1
-        return self.codec.encode("EHA_LVDT", {**self._lvdt_signals, "Repeat": 1})
+        lvdt_ok, sample, y = self._lvdt_values
+        return self._lvdt_tx.frame(lvdt_ok, 1, sample, y)
 
     def status_frame(self) -> can.Message:
         rejected = self.receiver.rejected()

@@ -34,7 +34,7 @@ def sensor_array(s: SensorParams) -> np.ndarray:
     return out
 
 
-def lvdt(x: float, noise: float, sp: np.ndarray) -> float:
+def lvdt(x: float, noise: float, sp: np.ndarray | tuple[float, ...]) -> float:
     """What the LVDT reports for true position x, given one standard-normal sample."""
     y = x + sp[S_OFFSET] + sp[S_NOISE] * noise
     if sp[S_RESOLUTION] > 0.0:

@@ -153,6 +153,8 @@ class Receiver:
     # (sample, {frame: {counter: value}}) whenever a counter moved: see mark()
     timeline: list[tuple[int, dict[str, dict[str, int]]]] = field(default_factory=list)
     _moved: int = 0
+    # by frame ID: a P01 check and decode in one call, None where P01 rejects (protocols/compiled_frames.py)
+    decoders: dict[int, Callable[[bytes | bytearray], dict[str, Any] | None]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         for spec in self.codec.frames.values():
@@ -183,12 +185,14 @@ class Receiver:
             st.received += 1
             st.bad_length += 1
             return None
-        if not spec.p01.valid(data):  # CRC, counter 0..14, data-ID nibble
+        decode = self.decoders.get(fid)
+        values = decode(data) if decode is not None else None  # a compiled check and decode: None, see below
+        if values is None and not spec.p01.valid(data):  # CRC, counter 0..14, data-ID nibble
             st.received += 1
             st.bad_crc += 1
             return None
         try:
-            values = spec.fast.decode(data)
+            values = spec.fast.decode(data) if values is None else values
         except Exception:
             st.received += 1
             st.decode_error += 1
