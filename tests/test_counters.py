@@ -8,6 +8,7 @@ import pytest
 
 from bench.plans import plan as plan_mod
 from bench.rundata import stream as telemetry_stream
+from bench.rundata.tables import resolver
 from bench.session import Session
 from plant_emulator.node import PlantNode, PlantRates
 from plant_emulator.params import load_preset
@@ -102,7 +103,8 @@ def test_a_lockstep_run_across_2_to_the_32_matches_the_run_from_0(runs_dir):
         assert rec.metrics["samples_missing"] == 0 and rec.metrics["joined_rows"] == 3000, rec.metrics
     a, b = recs
     assert b.plan["first_sample"] == first
-    streamed, _ = telemetry_stream.read(b.run_dir / telemetry_stream.FILE_NAME)  # what a SIGKILL would have left
+    # the stream kept compact beside the tables: its blocks read back through them
+    streamed, _ = telemetry_stream.read(b.run_dir / telemetry_stream.FILE_NAME, resolver(b.run_dir))
     npy = np.load(b.run_dir / "telemetry_plant.npy")
     assert np.array_equal(np.unique(streamed["plant"], axis=0), npy)  # run-relative indices on disk as well
     for key in ("tracking_rms_m", "tracking_max_m", "joined_rows"):

@@ -195,7 +195,7 @@ def test_signed_telemetry_is_checked_by_pymavlink_when_the_ground_station_holds_
         assert np.array_equal(got[0].rows, np.concatenate([mstream.decode(m)[1] for m in want]))
 
 
-def test_the_ground_station_over_udp_stores_every_row_keeps_the_tlog_and_answers_the_sender(tmp_path):
+def test_the_ground_station_over_udp_stores_every_row_keeps_the_control_plane_tlog_and_answers_the_sender(tmp_path):
     dgrams = _datagrams(4)
     want, _, _ = _by_pymavlink(dgrams)
     port = free_udp_port()
@@ -228,7 +228,9 @@ def test_the_ground_station_over_udp_stores_every_row_keeps_the_tlog_and_answers
         types.append(msg.get_type())
         stamps.append(msg._timestamp)
     theirs = [m.get_type() for m in _parsed(dgrams)]  # the corrupted frame BAD_DATA, the cut one nothing
-    assert types.count("EHA_TELEMETRY") == theirs.count("EHA_TELEMETRY") and "BAD_DATA" not in types
+    # the control plane only: the telemetry is the stream's (`hil-bench export --format tlog` packs it back in)
+    assert "EHA_TELEMETRY" not in types and theirs.count("EHA_TELEMETRY") > 60 and "BAD_DATA" not in types
+    assert types.count("EHA_EVENT") == theirs.count("EHA_EVENT") and types.count("STATUSTEXT") == theirs.count("STATUSTEXT")
     assert types.count("HEARTBEAT") >= 6 + 1  # theirs and ours
     assert stamps == sorted(stamps) and abs(stamps[-1] - time.time()) < 60
     assert gcs.tlog is not None and gcs.tlog.writes < len(dgrams)  # written per drain, not per message

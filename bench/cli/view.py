@@ -1,6 +1,7 @@
 """hil-bench view RUN [RUN2]: open one run's recording, or two side by side as two recordings of
 one viewer; with --check, open them headless, check every view from the viewer's side and save
-a screenshot into each run folder. A recording in parts (bench/rundata/rrd/parts.py) opens with all of them."""
+a screenshot into each run folder. A recording in parts (bench/rundata/rrd/parts.py) opens with all of them.
+A run without recording.rrd (a plan with [outputs] rrd = "on_demand") has it built first, from its tables."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ from pathlib import Path
 
 from bench.cli.show import resolve_run
 from bench.errors import BenchError
+from bench.rundata.run import RunData
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -27,9 +29,15 @@ def recordings(args: argparse.Namespace) -> list[Path]:
     for run in (args.run, args.run2):
         if run is None:
             continue
-        rrd = resolve_run(run, args.runs_dir) / "recording.rrd"
+        d = resolve_run(run, args.runs_dir)
+        rrd = d / "recording.rrd"
         if not rrd.is_file():
-            raise BenchError(f"{rrd}: expected a recording in this run, found none")
+            if not RunData.recorded(d):
+                raise BenchError(f"{rrd}: expected a recording in this run, or its tables to build one from; found neither")
+            from bench.session.outputs import build_recording
+
+            built = build_recording(d)
+            print(next((e.text for e in reversed(built.events) if e.code == "recording_built"), f"built {rrd}"))
         out.append(rrd)
     return out
 

@@ -82,6 +82,12 @@ class Plan:
     mavlink_timeout_s: float = planschema.MAVLINK_TIMEOUT_S  # each control-plane answer at bring-up
     bench_faults: dict[str, Any] = field(default_factory=dict)  # bench/judging/stalls.Tolerance, every key given
     first_sample: int = 0  # the plant's counter starts here; samples in events, metrics and telemetry stay run-relative
+    outputs: dict[str, Any] = field(default_factory=dict)  # [outputs]: only what differs from the defaults
+
+    @property
+    def rrd_after(self) -> bool:
+        """recording.rrd is built at the end of the run (else on demand, by `hil-bench view`)."""
+        return self.outputs.get("rrd", "after") == "after"
 
     def scheduled_events(self) -> list[ScheduledEvent]:
         return [_event(e, self.plant.io_hz, f"events[{i}]") for i, e in enumerate(self.events)]
@@ -201,6 +207,7 @@ def from_dict(data: dict[str, Any], source: str = "<plan>") -> Plan:
         heartbeat_timeout_s=float(t.heartbeat_timeout_s), stop_grace_s=float(t.stop_grace_s),
         mavlink_timeout_s=float(t.mavlink_timeout_s), bench_faults=msgspec.structs.asdict(t.bench_faults),
         first_sample=t.first_sample,
+        outputs={k: v for k, v in msgspec.structs.asdict(t.outputs).items() if v != "after"},
     )  # fmt: skip
 
 

@@ -107,6 +107,14 @@ class BenchFaultsTable(msgspec.Struct, forbid_unknown_fields=True, kw_only=True)
                                     "the fault's length, at most this long, s")] = benchfaults.SETTLE_S
 
 
+class OutputsTable(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
+    """What the run folder gets at the end of a run, and what is made when asked for."""
+
+    rrd: Annotated[Literal["after", "on_demand"], Meta(description="after: recording.rrd is built from the tables "
+                   "at the end of the run; on_demand: not built then, `hil-bench view RUN` builds it (an hour "
+                   "at 1 kHz is about 0.7 GB); --live streams and writes it either way")] = "after"
+
+
 class PlanTable(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     name: _text("the plan's name; the run folder is named after it")
     duration_s: Annotated[float, Meta(gt=0.0, le=86400.0, description="run length, s (at most a day)")]
@@ -131,6 +139,7 @@ class PlanTable(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     realtime: RealtimeTable = msgspec.field(default_factory=RealtimeTable)
     cpus: CpusTable = msgspec.field(default_factory=CpusTable)
     bench_faults: BenchFaultsTable = msgspec.field(default_factory=BenchFaultsTable)
+    outputs: OutputsTable = msgspec.field(default_factory=OutputsTable)
     heartbeat_timeout_s: Annotated[float, Meta(gt=0.0, description="wait this long for the children's first "
                                                "HEARTBEAT, s (the SocketCAN QEMU guest needs minutes)")] = HEARTBEAT_TIMEOUT_S
     mavlink_timeout_s: Annotated[float, Meta(gt=0.0, description="wait this long for each control-plane answer at "

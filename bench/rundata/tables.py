@@ -101,27 +101,90 @@ class BuildStats:
     duplicates: dict[str, int]
     dropped_behind: dict[str, int]  # rows that came after their part of the table was written
     stream_bytes: int  # bytes of complete blocks read (a torn last block is left out)
+    stream_rows: dict[str, int] = field(default_factory=dict)  # rows the stream's complete blocks hold
 
 
 def build(stream: Path, run_dir: Path, ncols: dict[str, int]) -> BuildStats:
     """Write each stream's table (FILES) from the stream file, in bounded memory. `ncols`: the
     columns each stream has (protocols/telemetry.py), checked against every block."""
     sorters = {name: _Sorter(_NpyAppender(run_dir / FILES[name], ncols[name])) for name in FILES}
-    nbytes = 0
+    nbytes, taken = 0, dict.fromkeys(FILES, 0)
     try:
-        for name, rows in ts.blocks(stream):
-            if rows.shape[1] != ncols[name]:
-                raise BenchError(f"{stream}: stream {name}: expected {ncols[name]} columns, got {rows.shape[1]}")
-            if rows.size:
-                sorters[name].add(rows)
-            nbytes += ts.HEADER.size + rows.nbytes
+        for b in ts.records(stream):
+            if b.rows is None:
+                raise BenchError(f"{stream}: a compact stream (its rows already in the tables): nothing to build")
+            if b.cols != ncols[b.name]:
+                raise BenchError(f"{stream}: stream {b.name}: expected {ncols[b.name]} columns, got {b.cols}")
+            if b.rows.size:
+                sorters[b.name].add(b.rows)
+            nbytes += b.nbytes
+            taken[b.name] += b.n
         for s in sorters.values():
             s.flush()
     finally:
         for s in sorters.values():
             s.out.close()
     return BuildStats({n: s.out.rows for n, s in sorters.items()}, {n: s.duplicates for n, s in sorters.items()},
-                      {n: s.dropped_behind for n, s in sorters.items()}, nbytes)
+                      {n: s.dropped_behind for n, s in sorters.items()}, nbytes, taken)
+
+
+@dataclass(frozen=True)
+class Kept:
+    """What `keep_tables` left: `compact` True when the stream was rewritten compact, else `why` not."""
+
+    compact: bool
+    why: str
+    bytes_before: int
+    bytes_after: int
+
+
+def resolver(run_dir: Path) -> ts.Resolve:
+    """The tables' rows of `rows` consecutive samples from `first` on (memory-mapped, O(rows)),
+    for reading a compact stream; an empty array when the tables lack them."""
+    maps: dict[str, np.ndarray] = {}
+
+    def rows_of(name: str, first: float, n: int) -> np.ndarray:
+        if name not in maps:
+            maps[name] = np.load(Path(run_dir) / FILES[name], mmap_mode="r")
+        t = maps[name]
+        i = int(np.searchsorted(t[:, 0], first))
+        return np.array(t[i:i + n])
+
+    return rows_of
+
+
+def keep_tables(stream: Path, run_dir: Path, stats: BuildStats) -> Kept:
+    """The stream rewritten compact once the tables are checked against it: every stream's rows
+    are the table's plus the duplicates and the rows left out, and no block is torn (the bytes read
+    are the file's). A block whose rows are the table's rows of consecutive samples, byte for
+    byte, keeps its header (arrival time, batch number) and first sample; any other keeps its rows.
+    On any mismatch nothing is touched (`compact` False, `why` says what)."""
+    size = stream.stat().st_size
+    if stats.stream_bytes != size:
+        return Kept(False, f"{size - stats.stream_bytes} bytes of a torn last block after {stats.stream_bytes}", size, size)
+    for name in FILES:
+        held = stats.rows[name] + stats.duplicates[name] + stats.dropped_behind[name]
+        if held != stats.stream_rows.get(name, 0):
+            return Kept(False, f"{name}: the stream holds {stats.stream_rows.get(name, 0)} rows, the table "
+                               f"{stats.rows[name]} with {stats.duplicates[name]} duplicates and "
+                               f"{stats.dropped_behind[name]} left out", size, size)
+    rows_of = resolver(run_dir)
+    tmp = stream.with_suffix(".compact")
+    out = ts.StreamWriter(tmp, "wb")
+    try:
+        for b in ts.records(stream):
+            k = None if b.rows is None else b.rows[:, 0]
+            if (b.rows is not None and b.n and np.array_equal(k, b.first + np.arange(b.n))
+                    and rows_of(b.name, b.first, b.n).tobytes() == np.ascontiguousarray(b.rows, "<f8").tobytes()):
+                out.append_in_tables(b.name, b.first, b.n, b.cols, b.arrival_us, b.seq)
+            elif b.rows is not None:
+                out.append(b.name, b.rows, b.arrival_us, b.seq)
+            else:
+                out.append_in_tables(b.name, b.first, b.n, b.cols, b.arrival_us, b.seq)
+    finally:
+        out.close()
+    tmp.replace(stream)
+    return Kept(True, "", size, out.bytes)
 
 
 class TableWriter:

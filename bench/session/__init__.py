@@ -126,10 +126,11 @@ class Session:
         with ExitStack() as outer:
             rrd: RerunWriter | None = None
             try:
-                rrd = self.acquire("recording.rrd", lambda: RerunWriter(
-                    self.run_dir / "recording.rrd", self.run_id, 1.0 / plan.plant.io_hz, live=self.live,
-                    arrivals=arrivals))
-                outer.callback(rrd.close)
+                if self.live or plan.rrd_after:  # else `hil-bench view RUN` builds it ([outputs] rrd = "on_demand")
+                    rrd = self.acquire("recording.rrd", lambda: RerunWriter(
+                        self.run_dir / "recording.rrd", self.run_id, 1.0 / plan.plant.io_hz, live=self.live,
+                        arrivals=arrivals))
+                    outer.callback(rrd.close)
                 with ExitStack() as stack:  # unwound in reverse: children first, the ground station last
                     port = free_udp_port()
                     gcs = self.acquire("ground_station", lambda: GroundStation(
@@ -192,6 +193,8 @@ class Session:
             if rrd is not None and not self.live:
                 record = output_writers.recording_after_run(rrd, record, plan.scheduled_events(), round(
                     plan.duration_s * plan.plant.io_hz), monitor.marks if monitor else ())
+            elif not (self.live or plan.rrd_after):
+                record = output_writers.recording_on_demand(record, monitor.marks if monitor else ())
             record = _cpu_apart(record, monitor, t_wall0, cpu0)
             for writer in output_writers.WRITERS if self.outputs is None else self.outputs:
                 writer(record)

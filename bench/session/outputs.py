@@ -8,14 +8,18 @@ import os
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import replace
+from pathlib import Path
 from typing import Any
 from xml.sax.saxutils import quoteattr
 
 from bench.core.events import RunEvent
 from bench.core.outcomes import CriterionOutcome, RunOutcome, junit_kind
+from bench.errors import BenchError
 from bench.judging.criteria import describe
+from bench.plans import plan as plans
 from bench.report.run import write_report
-from bench.rundata.rrd.writer import RerunWriter
+from bench.rundata import stream as ts
+from bench.rundata.rrd.writer import Arrivals, RerunWriter
 from bench.rundata.run import RunData
 from bench.session.record import RunRecord, atomic_write
 from protocols.runtime.realtime import cpu_seconds
@@ -104,6 +108,62 @@ def recording_after_run(rrd: RerunWriter, rec: RunRecord, scheduled: Iterable[An
                   f"(supervisor {fields['supervisor_cpu_s']:.2f} CPU s, its writer processes "
                   f"{fields['writer_cpu_s']:.2f} CPU s over their lifetime)", fields=fields)
     return replace(rec, events=(*rec.events, ev))
+
+
+MARKS = "recording.marks.json"  # an on-demand recording's faults seen as they happened: (sample, text)
+
+
+def recording_on_demand(rec: RunRecord, marks: Iterable[tuple[int, str]]) -> RunRecord:
+    """[outputs] rrd = "on_demand": no recording.rrd at the end; what only the run knew for it
+    (the monitor's marks) kept in MARKS, so `hil-bench view RUN` builds the same recording later."""
+    atomic_write(rec.run_dir / MARKS, json.dumps([[int(k), str(t)] for k, t in marks]))
+    ev = RunEvent(time.time(), "bench", "recording_on_demand", "recording.rrd not built at the end of the run "
+                  "([outputs] rrd = \"on_demand\"): `hil-bench view RUN` builds it from the tables")
+    return replace(rec, events=(*rec.events, ev))
+
+
+def build_recording(run_dir: Path) -> RunRecord:
+    """recording.rrd of a finished run built from its folder (tables, record.json, summary.json,
+    the stream's arrival times, MARKS) as the session builds it after a run; raises BenchError when
+    it could not be. The record returned carries the `recording_built` event."""
+    run_dir = Path(run_dir)
+    try:
+        head = json.loads((run_dir / "record.json").read_text())
+        summary = json.loads((run_dir / "summary.json").read_text())
+    except (OSError, ValueError) as exc:
+        raise BenchError(f"{run_dir}: expected record.json and summary.json to build recording.rrd from: {exc}") from exc
+    plan = dict(head.get("plan", {}))
+    plan.pop("resolved", None)
+    try:
+        scheduled = plans.from_dict(plan, source=str(run_dir / "record.json")).scheduled_events()
+    except Exception:  # a recorded plan this bench no longer reads: the recording without its schedule
+        scheduled = []
+    io_hz = float(plan.get("plant", {}).get("io_hz", 1000.0))
+    events = tuple(RunEvent(e["t"], e["source"], e["code"], e["text"], e.get("sample"), e.get("fields") or {},
+                            e.get("level", "")) for e in summary.get("events", []))
+    rec = RunRecord(head.get("run_id", run_dir.name), run_dir, head.get("plan", {}), head.get("transport", ""),
+                    head.get("transport_reason", ""), head.get("started_utc", ""), float(head.get("wall_s") or 0.0),
+                    RunOutcome(summary.get("verdict", "INVALID")), tuple(summary.get("criteria", [])),
+                    summary.get("metrics", {}), {}, events, summary.get("error") or "", data=RunData.of_run(run_dir))
+    marks = [(int(k), str(t)) for k, t in json.loads((run_dir / MARKS).read_text())] if (run_dir / MARKS).is_file() else []
+    rrd = RerunWriter(run_dir / "recording.rrd", rec.run_id, 1.0 / io_hz, arrivals=stream_arrivals(run_dir))
+    out = recording_after_run(rrd, rec, scheduled, round(float(plan.get("duration_s", 0.0)) * io_hz), marks)
+    failed = [e.text for e in out.events if e.code == "recording_failed"]
+    if failed:
+        raise BenchError(failed[-1])
+    return out
+
+
+def stream_arrivals(run_dir: Path) -> Arrivals:
+    """When telemetry came, from the stream's arrival times (none in an EHT1 stream)."""
+    arrivals = Arrivals()
+    path = Path(run_dir) / ts.FILE_NAME
+    if path.is_file():
+        for b in ts.records(path):
+            if b.arrival_us != ts.NO_ARRIVAL and b.n:
+                last = b.first + b.n - 1 if b.rows is None else float(b.rows[-1, 0])
+                arrivals.add(b.arrival_us / 1e6, int(last))
+    return arrivals
 
 
 def _children_cpu() -> float:

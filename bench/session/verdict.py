@@ -70,6 +70,13 @@ def telemetry(ev: Evidence, events: list[RunEvent]) -> Tables:
     if plan.external:
         from bench.rundata import external
         external.replace_side(ev.run_dir, plan)
+    if ev.store.stream is not None:  # the tables checked against the stream: the stream kept compact, else both
+        kept = telemetry_tables.keep_tables(ev.store.stream, ev.run_dir, stats)
+        events.append(RunEvent(time.time(), "bench", "telemetry_kept" if kept.compact else "telemetry_kept_both",
+                               f"{ev.store.stream.name} compact beside the tables ({kept.bytes_before} -> "
+                               f"{kept.bytes_after} bytes: arrival times, blocks and rows the tables lack)"
+                               if kept.compact else f"the stream and the tables both kept: {kept.why}",
+                               fields={"bytes_before": kept.bytes_before, "bytes_after": kept.bytes_after}))
     return Tables(ev.run_dir)
 
 

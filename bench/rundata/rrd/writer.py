@@ -63,6 +63,12 @@ class Arrivals:
             self._walls.append(time.time())
             self._samples.append(newest)
 
+    def add(self, wall: float, sample: int) -> None:
+        """One hand-over as it was stamped (a recording built later, from the stream's arrival times)."""
+        if not self._samples or sample > self._samples[-1]:
+            self._walls.append(wall)
+            self._samples.append(sample)
+
     def last(self) -> int:
         return self._samples[-1] if self._samples else 0
 

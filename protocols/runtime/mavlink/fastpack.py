@@ -143,9 +143,11 @@ class TelemetryReader:
         self.malformed = 0  # frames whose stream, rows or cols cannot be decoded (stream.decode's None)
         self.lost = 0  # MAVLink sequence numbers skipped by telemetry frames (mavutil's mav_loss)
         self.counted = 0  # telemetry frames in that sequence count (mavutil's mav_count)
+        self.keep_telemetry = True  # `split` lists the telemetry frames among those to keep (a full tlog)
 
     def split(self, data: bytes, other: Callable[[bytes], bool]) -> list[bytes]:
-        """The frames worth keeping in the tlog, in order. Each frame that is not EHA_TELEMETRY
+        """The frames worth keeping in the tlog, in order (the telemetry among them while
+        `keep_telemetry`). Each frame that is not EHA_TELEMETRY
         (or is signed while `mav` has a key) goes to `other` as it comes, which says whether to keep it."""
         kept: list[bytes] = []
         n = len(data)
@@ -184,7 +186,8 @@ class TelemetryReader:
                 self.mav.total_receive_errors += 1
                 continue
             self.keep(frame)
-            kept.append(frame)
+            if self.keep_telemetry:
+                kept.append(frame)
             tele += 1
             src = (frame[5], frame[6])
             last = self.last_seq.get(src)

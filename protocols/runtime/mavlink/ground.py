@@ -1,5 +1,6 @@
 """The supervisor's end of the control plane: listens on 127.0.0.1, sends heartbeats, sets and
-fetches parameters, sends commands, decodes telemetry, and keeps everything as a .tlog.
+fetches parameters, sends commands, decodes telemetry, and keeps the control plane as a .tlog
+(the telemetry goes to its sink, the run's stream; `tlog_telemetry` keeps it in the tlog as well).
 
 One receive thread dispatches every message type (recv_match would drop the others). A node's
 events arrive as EHA_EVENT (decoded into `node_events`); the STATUSTEXT that follows each is for
@@ -70,12 +71,15 @@ class ComponentSeen:
 
 class GroundStation:
     def __init__(self, port: int, expected_sysids: set[int], telemetry_sink: TelemetrySink | None = None,
-                 host: str = "127.0.0.1", tlog: Path | None = None) -> None:
+                 host: str = "127.0.0.1", tlog: Path | None = None, tlog_telemetry: bool = False) -> None:
+        """tlog_telemetry: the tlog keeps EHA_TELEMETRY too; by default it holds the control plane only
+        (the telemetry is in the sink's stream, and `hil-bench export RUN --format tlog` packs it back in)."""
         self.port = port
         self.conn = connect(f"udpin:{host}:{port}", GCS_SYSID, GCS_COMPID)
         self.mav = self.conn.mav
         self.rcvbuf = enlarge_receive_buffer(self.conn.port, GCS_RCVBUF)  # any object with fileno() will do
         self.reader = TelemetryReader(self.mav, self.conn.last_seq)
+        self.reader.keep_telemetry = self.tlog_telemetry = tlog_telemetry
         self.kernel_drops: int | None = None  # datagrams the kernel dropped on our socket (read at close)
         self.tlog = TlogWriter(tlog) if tlog is not None else None
         if self.tlog is not None:
@@ -191,7 +195,7 @@ class GroundStation:
         for msg in self.mav.parse_buffer(frame) or ():
             self.conn.post_message(msg)
             if msg.get_type() != "BAD_DATA":
-                good = True
+                good = good or self.tlog_telemetry or msg.get_type() != "EHA_TELEMETRY"
                 self._dispatch(msg)
         return good
 

@@ -1,4 +1,6 @@
 """The control plane as a .tlog: pymavlink's log format, read by mavutil, MAVProxy and MAVExplorer.
+`records` reads one back and `write_records` writes one (`hil-bench export RUN --format tlog`
+merges the telemetry into the control plane's records with them).
 
 Each record is an 8-byte big-endian timestamp in microseconds (Unix time) followed by the
 raw MAVLink packet. Both directions go in: what the ground station received (`received_frames`,
@@ -15,6 +17,7 @@ from __future__ import annotations
 import struct
 import threading
 import time
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -75,3 +78,37 @@ class TlogWriter:
         self.flush()
         with self._lock:
             self._f.close()
+
+
+def frame_length(buf: bytes, i: int) -> int:
+    """The length of the MAVLink frame starting at `buf[i]` (0 when no frame starts there)."""
+    if i + 3 > len(buf):
+        return 0
+    if buf[i] == 253:
+        return 12 + buf[i + 1] + (13 if buf[i + 2] & 0x01 else 0)
+    if buf[i] == 254:
+        return 8 + buf[i + 1]
+    return 0
+
+
+def records(path: Path) -> Iterator[tuple[int, bytes]]:
+    """(stamp in microseconds, raw packet) of each record of a .tlog, up to the first that is cut
+    short or starts no frame (a killed writer's tail)."""
+    data = Path(path).read_bytes()
+    i = 0
+    while i + _STAMP.size < len(data):
+        n = frame_length(data, i + _STAMP.size)
+        if not n or i + _STAMP.size + n > len(data):
+            return
+        yield _STAMP.unpack_from(data, i)[0], data[i + _STAMP.size:i + _STAMP.size + n]
+        i += _STAMP.size + n
+
+
+def write_records(path: Path, recs: Iterable[tuple[int, bytes]]) -> int:
+    """A .tlog of (stamp in microseconds, raw packet) records, in the order given; the records written."""
+    count = 0
+    with Path(path).open("wb") as fh:
+        for stamp, frame in recs:
+            fh.write(_STAMP.pack(stamp) + frame)
+            count += 1
+    return count
