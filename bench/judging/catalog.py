@@ -104,8 +104,9 @@ for _name, _units, _desc, _how in (
      "count of samples with |u| >= omega_max (within 1e-6 relative) * period, over the whole run"),
     ("samples_missing", "samples", "samples between the first and last joined one that no side recorded",
      "last joined sample - first joined sample + 1 - joined_rows"),
-    ("supervisor_cpu_share", "cores", "CPU time of the supervisor process over wall time",
-     "the supervisor's user+system CPU seconds / the run's wall seconds (1 = one core busy)"),
+    ("supervisor_cpu_share", "cores", "CPU time of the supervisor process over wall time, first sample to the stop",
+     "the supervisor's user+system CPU seconds / the wall seconds from the first sample to the stop (1 = one core "
+     "busy); bring-up and the work after the stop are the supervisor_cpu event's"),
     ("can_log_write_errors", "frames", "frames the CAN log writer could not store", "count over the run"),
 ):
     declare(_name, _units, _desc, how=_how)
