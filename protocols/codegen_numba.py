@@ -118,10 +118,7 @@ def _encoder(spec: Any, table: list[int]) -> list[str]:
             part = f"({part} & {(1 << (hi - lo)) - 1})"
             terms.append(f"({part} << {lo - 8 * b})" if lo > 8 * b else part)
         lines.append(f"    b{b} = {' | '.join(terms) or '0'}")
-    lines.append(f"    crc = {start}")
-    lines += [f"    crc = _CRC[crc ^ b{b}]" for b in range(1, 8)]
-    lines.append("    buf[0] = crc")
-    lines += [f"    buf[{b}] = b{b}" for b in range(1, 8)]
+    lines.append(f"    _store(buf, _crc({start}, b1, b2, b3, b4, b5, b6, b7), b1, b2, b3, b4, b5, b6, b7)")
     lines.append("    return 0")
     return lines
 
@@ -131,9 +128,8 @@ def _checker(spec: Any, table: list[int]) -> list[str]:
     name, (start, nibble) = _name(message), _p01(spec, table)
     lines = ["@njit(cache=True)", f"def _check_{name}(data):  # noqa: ANN001",
              f'    """{message.name}: (P01 holds, then every signal in the DBC\'s order)."""']
-    lines += [f"    b{b} = np.int64(data[{b}])" for b in range(8)]
-    lines.append(f"    crc = {start}")
-    lines += [f"    crc = _CRC[crc ^ b{b}]" for b in range(1, 8)]
+    lines.append("    b0, b1, b2, b3, b4, b5, b6, b7 = _load(data)")
+    lines.append(f"    crc = _crc({start}, b1, b2, b3, b4, b5, b6, b7)")
     ok = "b1 & 15 < 15 and crc == b0" + (f" and b1 >> 4 == {nibble}" if nibble >= 0 else "")
     lines.append(f"    ok = {ok}")
     values = []
@@ -209,7 +205,22 @@ def source(path: Path = DBC_PATH) -> str:
            "",
            "_CRC = np.array([  # CRC-8 SAE J1850, polynomial 0x1D",
            *(f"    {', '.join(map(str, table[i:i + 16]))}," for i in range(0, 256, 16)),
-           "], dtype=np.int64)"]
+           "], dtype=np.int64)",
+           "", "",
+           "@njit(cache=True)",
+           "def _crc(start, b1, b2, b3, b4, b5, b6, b7):  # noqa: ANN001",
+           '    """The P01 CRC register over bytes 1-7 from its data-ID start."""',
+           "    crc = start",
+           *(f"    crc = _CRC[crc ^ b{b}]" for b in range(1, 8)),
+           "    return crc",
+           "", "",
+           "@njit(cache=True)",
+           "def _store(buf, b0, b1, b2, b3, b4, b5, b6, b7):  # noqa: ANN001",
+           *(f"    buf[{b}] = b{b}" for b in range(8)),
+           "", "",
+           "@njit(cache=True)",
+           "def _load(data):  # noqa: ANN001",
+           "    return (" + ", ".join(f"np.int64(data[{b}])" for b in range(8)) + ")"]
     encoders, decoders, examples, skipped = [], [], [], {}
     for spec in codec.frames.values():
         m = spec.message

@@ -33,6 +33,37 @@ _CRC = np.array([  # CRC-8 SAE J1850, polynomial 0x1D
 
 
 @njit(cache=True)
+def _crc(start, b1, b2, b3, b4, b5, b6, b7):  # noqa: ANN001
+    """The P01 CRC register over bytes 1-7 from its data-ID start."""
+    crc = start
+    crc = _CRC[crc ^ b1]
+    crc = _CRC[crc ^ b2]
+    crc = _CRC[crc ^ b3]
+    crc = _CRC[crc ^ b4]
+    crc = _CRC[crc ^ b5]
+    crc = _CRC[crc ^ b6]
+    crc = _CRC[crc ^ b7]
+    return crc
+
+
+@njit(cache=True)
+def _store(buf, b0, b1, b2, b3, b4, b5, b6, b7):  # noqa: ANN001
+    buf[0] = b0
+    buf[1] = b1
+    buf[2] = b2
+    buf[3] = b3
+    buf[4] = b4
+    buf[5] = b5
+    buf[6] = b6
+    buf[7] = b7
+
+
+@njit(cache=True)
+def _load(data):  # noqa: ANN001
+    return (np.int64(data[0]), np.int64(data[1]), np.int64(data[2]), np.int64(data[3]), np.int64(data[4]), np.int64(data[5]), np.int64(data[6]), np.int64(data[7]))
+
+
+@njit(cache=True)
 def _encode_EHA_BenchCommand(buf, counter, Command, Target, Sequence):  # noqa: ANN001
     """EHA_BenchCommand into buf: 0, or 1 where a value is not the kernel's to encode."""
     r_Command = Command
@@ -51,44 +82,15 @@ def _encode_EHA_BenchCommand(buf, counter, Command, Target, Sequence):  # noqa: 
     b5 = 0
     b6 = 0
     b7 = 0
-    crc = 188
-    crc = _CRC[crc ^ b1]
-    crc = _CRC[crc ^ b2]
-    crc = _CRC[crc ^ b3]
-    crc = _CRC[crc ^ b4]
-    crc = _CRC[crc ^ b5]
-    crc = _CRC[crc ^ b6]
-    crc = _CRC[crc ^ b7]
-    buf[0] = crc
-    buf[1] = b1
-    buf[2] = b2
-    buf[3] = b3
-    buf[4] = b4
-    buf[5] = b5
-    buf[6] = b6
-    buf[7] = b7
+    _store(buf, _crc(188, b1, b2, b3, b4, b5, b6, b7), b1, b2, b3, b4, b5, b6, b7)
     return 0
 
 
 @njit(cache=True)
 def _check_EHA_BenchCommand(data):  # noqa: ANN001
     """EHA_BenchCommand: (P01 holds, then every signal in the DBC's order)."""
-    b0 = np.int64(data[0])
-    b1 = np.int64(data[1])
-    b2 = np.int64(data[2])
-    b3 = np.int64(data[3])
-    b4 = np.int64(data[4])
-    b5 = np.int64(data[5])
-    b6 = np.int64(data[6])
-    b7 = np.int64(data[7])
-    crc = 188
-    crc = _CRC[crc ^ b1]
-    crc = _CRC[crc ^ b2]
-    crc = _CRC[crc ^ b3]
-    crc = _CRC[crc ^ b4]
-    crc = _CRC[crc ^ b5]
-    crc = _CRC[crc ^ b6]
-    crc = _CRC[crc ^ b7]
+    b0, b1, b2, b3, b4, b5, b6, b7 = _load(data)
+    crc = _crc(188, b1, b2, b3, b4, b5, b6, b7)
     ok = b1 & 15 < 15 and crc == b0
     r_E2E_CRC = b0
     r_E2E_Counter = (b1 & 15)
@@ -140,44 +142,15 @@ def _encode_EHA_MotorSpeedCmd(buf, counter, Enable, EchoSample, SpeedCmd):  # no
     b5 = (((r_SpeedCmd & 4294967295) >> 8) & 255)
     b6 = (((r_SpeedCmd & 4294967295) >> 16) & 255)
     b7 = (((r_SpeedCmd & 4294967295) >> 24) & 255)
-    crc = 29
-    crc = _CRC[crc ^ b1]
-    crc = _CRC[crc ^ b2]
-    crc = _CRC[crc ^ b3]
-    crc = _CRC[crc ^ b4]
-    crc = _CRC[crc ^ b5]
-    crc = _CRC[crc ^ b6]
-    crc = _CRC[crc ^ b7]
-    buf[0] = crc
-    buf[1] = b1
-    buf[2] = b2
-    buf[3] = b3
-    buf[4] = b4
-    buf[5] = b5
-    buf[6] = b6
-    buf[7] = b7
+    _store(buf, _crc(29, b1, b2, b3, b4, b5, b6, b7), b1, b2, b3, b4, b5, b6, b7)
     return 0
 
 
 @njit(cache=True)
 def _check_EHA_MotorSpeedCmd(data):  # noqa: ANN001
     """EHA_MotorSpeedCmd: (P01 holds, then every signal in the DBC's order)."""
-    b0 = np.int64(data[0])
-    b1 = np.int64(data[1])
-    b2 = np.int64(data[2])
-    b3 = np.int64(data[3])
-    b4 = np.int64(data[4])
-    b5 = np.int64(data[5])
-    b6 = np.int64(data[6])
-    b7 = np.int64(data[7])
-    crc = 29
-    crc = _CRC[crc ^ b1]
-    crc = _CRC[crc ^ b2]
-    crc = _CRC[crc ^ b3]
-    crc = _CRC[crc ^ b4]
-    crc = _CRC[crc ^ b5]
-    crc = _CRC[crc ^ b6]
-    crc = _CRC[crc ^ b7]
+    b0, b1, b2, b3, b4, b5, b6, b7 = _load(data)
+    crc = _crc(29, b1, b2, b3, b4, b5, b6, b7)
     ok = b1 & 15 < 15 and crc == b0
     r_E2E_CRC = b0
     r_E2E_Counter = (b1 & 15)
@@ -233,44 +206,15 @@ def _encode_EHA_LVDT(buf, counter, SensorOK, Repeat, Sample, Position):  # noqa:
     b5 = (((r_Position & 4294967295) >> 8) & 255)
     b6 = (((r_Position & 4294967295) >> 16) & 255)
     b7 = (((r_Position & 4294967295) >> 24) & 255)
-    crc = 169
-    crc = _CRC[crc ^ b1]
-    crc = _CRC[crc ^ b2]
-    crc = _CRC[crc ^ b3]
-    crc = _CRC[crc ^ b4]
-    crc = _CRC[crc ^ b5]
-    crc = _CRC[crc ^ b6]
-    crc = _CRC[crc ^ b7]
-    buf[0] = crc
-    buf[1] = b1
-    buf[2] = b2
-    buf[3] = b3
-    buf[4] = b4
-    buf[5] = b5
-    buf[6] = b6
-    buf[7] = b7
+    _store(buf, _crc(169, b1, b2, b3, b4, b5, b6, b7), b1, b2, b3, b4, b5, b6, b7)
     return 0
 
 
 @njit(cache=True)
 def _check_EHA_LVDT(data):  # noqa: ANN001
     """EHA_LVDT: (P01 holds, then every signal in the DBC's order)."""
-    b0 = np.int64(data[0])
-    b1 = np.int64(data[1])
-    b2 = np.int64(data[2])
-    b3 = np.int64(data[3])
-    b4 = np.int64(data[4])
-    b5 = np.int64(data[5])
-    b6 = np.int64(data[6])
-    b7 = np.int64(data[7])
-    crc = 169
-    crc = _CRC[crc ^ b1]
-    crc = _CRC[crc ^ b2]
-    crc = _CRC[crc ^ b3]
-    crc = _CRC[crc ^ b4]
-    crc = _CRC[crc ^ b5]
-    crc = _CRC[crc ^ b6]
-    crc = _CRC[crc ^ b7]
+    b0, b1, b2, b3, b4, b5, b6, b7 = _load(data)
+    crc = _crc(169, b1, b2, b3, b4, b5, b6, b7)
     ok = b1 & 15 < 15 and crc == b0
     r_E2E_CRC = b0
     r_E2E_Counter = (b1 & 15)
@@ -321,44 +265,15 @@ def _encode_EHA_PositionDemand(buf, counter, Sample, Demand):  # noqa: ANN001
     b5 = (((r_Demand & 4294967295) >> 8) & 255)
     b6 = (((r_Demand & 4294967295) >> 16) & 255)
     b7 = (((r_Demand & 4294967295) >> 24) & 255)
-    crc = 104
-    crc = _CRC[crc ^ b1]
-    crc = _CRC[crc ^ b2]
-    crc = _CRC[crc ^ b3]
-    crc = _CRC[crc ^ b4]
-    crc = _CRC[crc ^ b5]
-    crc = _CRC[crc ^ b6]
-    crc = _CRC[crc ^ b7]
-    buf[0] = crc
-    buf[1] = b1
-    buf[2] = b2
-    buf[3] = b3
-    buf[4] = b4
-    buf[5] = b5
-    buf[6] = b6
-    buf[7] = b7
+    _store(buf, _crc(104, b1, b2, b3, b4, b5, b6, b7), b1, b2, b3, b4, b5, b6, b7)
     return 0
 
 
 @njit(cache=True)
 def _check_EHA_PositionDemand(data):  # noqa: ANN001
     """EHA_PositionDemand: (P01 holds, then every signal in the DBC's order)."""
-    b0 = np.int64(data[0])
-    b1 = np.int64(data[1])
-    b2 = np.int64(data[2])
-    b3 = np.int64(data[3])
-    b4 = np.int64(data[4])
-    b5 = np.int64(data[5])
-    b6 = np.int64(data[6])
-    b7 = np.int64(data[7])
-    crc = 104
-    crc = _CRC[crc ^ b1]
-    crc = _CRC[crc ^ b2]
-    crc = _CRC[crc ^ b3]
-    crc = _CRC[crc ^ b4]
-    crc = _CRC[crc ^ b5]
-    crc = _CRC[crc ^ b6]
-    crc = _CRC[crc ^ b7]
+    b0, b1, b2, b3, b4, b5, b6, b7 = _load(data)
+    crc = _crc(104, b1, b2, b3, b4, b5, b6, b7)
     ok = b1 & 15 < 15 and crc == b0
     r_E2E_CRC = b0
     r_E2E_Counter = (b1 & 15)
@@ -407,44 +322,15 @@ def _encode_EHA_MotorSpeed(buf, counter, Sample, Speed):  # noqa: ANN001
     b5 = (((r_Speed & 4294967295) >> 8) & 255)
     b6 = (((r_Speed & 4294967295) >> 16) & 255)
     b7 = (((r_Speed & 4294967295) >> 24) & 255)
-    crc = 58
-    crc = _CRC[crc ^ b1]
-    crc = _CRC[crc ^ b2]
-    crc = _CRC[crc ^ b3]
-    crc = _CRC[crc ^ b4]
-    crc = _CRC[crc ^ b5]
-    crc = _CRC[crc ^ b6]
-    crc = _CRC[crc ^ b7]
-    buf[0] = crc
-    buf[1] = b1
-    buf[2] = b2
-    buf[3] = b3
-    buf[4] = b4
-    buf[5] = b5
-    buf[6] = b6
-    buf[7] = b7
+    _store(buf, _crc(58, b1, b2, b3, b4, b5, b6, b7), b1, b2, b3, b4, b5, b6, b7)
     return 0
 
 
 @njit(cache=True)
 def _check_EHA_MotorSpeed(data):  # noqa: ANN001
     """EHA_MotorSpeed: (P01 holds, then every signal in the DBC's order)."""
-    b0 = np.int64(data[0])
-    b1 = np.int64(data[1])
-    b2 = np.int64(data[2])
-    b3 = np.int64(data[3])
-    b4 = np.int64(data[4])
-    b5 = np.int64(data[5])
-    b6 = np.int64(data[6])
-    b7 = np.int64(data[7])
-    crc = 58
-    crc = _CRC[crc ^ b1]
-    crc = _CRC[crc ^ b2]
-    crc = _CRC[crc ^ b3]
-    crc = _CRC[crc ^ b4]
-    crc = _CRC[crc ^ b5]
-    crc = _CRC[crc ^ b6]
-    crc = _CRC[crc ^ b7]
+    b0, b1, b2, b3, b4, b5, b6, b7 = _load(data)
+    crc = _crc(58, b1, b2, b3, b4, b5, b6, b7)
     ok = b1 & 15 < 15 and crc == b0
     r_E2E_CRC = b0
     r_E2E_Counter = (b1 & 15)
@@ -499,44 +385,15 @@ def _encode_EHA_PlantStatus(buf, counter, Mode, FaultFlags, WatchdogState, CmdRe
     b5 = (r_CmdRejected & 255)
     b6 = ((r_CmdRejected >> 8) & 255)
     b7 = (r_Overruns & 255)
-    crc = 39
-    crc = _CRC[crc ^ b1]
-    crc = _CRC[crc ^ b2]
-    crc = _CRC[crc ^ b3]
-    crc = _CRC[crc ^ b4]
-    crc = _CRC[crc ^ b5]
-    crc = _CRC[crc ^ b6]
-    crc = _CRC[crc ^ b7]
-    buf[0] = crc
-    buf[1] = b1
-    buf[2] = b2
-    buf[3] = b3
-    buf[4] = b4
-    buf[5] = b5
-    buf[6] = b6
-    buf[7] = b7
+    _store(buf, _crc(39, b1, b2, b3, b4, b5, b6, b7), b1, b2, b3, b4, b5, b6, b7)
     return 0
 
 
 @njit(cache=True)
 def _check_EHA_PlantStatus(data):  # noqa: ANN001
     """EHA_PlantStatus: (P01 holds, then every signal in the DBC's order)."""
-    b0 = np.int64(data[0])
-    b1 = np.int64(data[1])
-    b2 = np.int64(data[2])
-    b3 = np.int64(data[3])
-    b4 = np.int64(data[4])
-    b5 = np.int64(data[5])
-    b6 = np.int64(data[6])
-    b7 = np.int64(data[7])
-    crc = 39
-    crc = _CRC[crc ^ b1]
-    crc = _CRC[crc ^ b2]
-    crc = _CRC[crc ^ b3]
-    crc = _CRC[crc ^ b4]
-    crc = _CRC[crc ^ b5]
-    crc = _CRC[crc ^ b6]
-    crc = _CRC[crc ^ b7]
+    b0, b1, b2, b3, b4, b5, b6, b7 = _load(data)
+    crc = _crc(39, b1, b2, b3, b4, b5, b6, b7)
     ok = b1 & 15 < 15 and crc == b0
     r_E2E_CRC = b0
     r_E2E_Counter = (b1 & 15)
@@ -602,44 +459,15 @@ def _encode_EHA_ControllerStatus(buf, counter, Mode, Armed, Saturated, Estimator
     b5 = ((r_Rejected >> 8) & 255)
     b6 = 0
     b7 = 0
-    crc = 147
-    crc = _CRC[crc ^ b1]
-    crc = _CRC[crc ^ b2]
-    crc = _CRC[crc ^ b3]
-    crc = _CRC[crc ^ b4]
-    crc = _CRC[crc ^ b5]
-    crc = _CRC[crc ^ b6]
-    crc = _CRC[crc ^ b7]
-    buf[0] = crc
-    buf[1] = b1
-    buf[2] = b2
-    buf[3] = b3
-    buf[4] = b4
-    buf[5] = b5
-    buf[6] = b6
-    buf[7] = b7
+    _store(buf, _crc(147, b1, b2, b3, b4, b5, b6, b7), b1, b2, b3, b4, b5, b6, b7)
     return 0
 
 
 @njit(cache=True)
 def _check_EHA_ControllerStatus(data):  # noqa: ANN001
     """EHA_ControllerStatus: (P01 holds, then every signal in the DBC's order)."""
-    b0 = np.int64(data[0])
-    b1 = np.int64(data[1])
-    b2 = np.int64(data[2])
-    b3 = np.int64(data[3])
-    b4 = np.int64(data[4])
-    b5 = np.int64(data[5])
-    b6 = np.int64(data[6])
-    b7 = np.int64(data[7])
-    crc = 147
-    crc = _CRC[crc ^ b1]
-    crc = _CRC[crc ^ b2]
-    crc = _CRC[crc ^ b3]
-    crc = _CRC[crc ^ b4]
-    crc = _CRC[crc ^ b5]
-    crc = _CRC[crc ^ b6]
-    crc = _CRC[crc ^ b7]
+    b0, b1, b2, b3, b4, b5, b6, b7 = _load(data)
+    crc = _crc(147, b1, b2, b3, b4, b5, b6, b7)
     ok = b1 & 15 < 15 and crc == b0
     r_E2E_CRC = b0
     r_E2E_Counter = (b1 & 15)
