@@ -93,7 +93,10 @@ def warm_numba_cache(runs_dir: Path | None = None) -> None:
     assert rec.error == "", rec.error
 
 
-NODE_KERNELS = {"plant_emulator.model._rk4_substeps", "controller_target.laws.step_rbsc"}  # what each node's loop calls
+# what each node's loop calls: the model, the law and the per-step frames (protocols/generated_frames.py)
+NODE_KERNELS = {"plant_emulator.model._rk4_substeps", "controller_target.laws.step_rbsc",
+                *(f"protocols.generated_frames._{op}_{frame}" for op in ("encode", "check")
+                  for frame in ("EHA_LVDT", "EHA_MotorSpeedCmd"))}
 
 
 def test_the_fork_server_loads_every_node_kernel_from_the_cache():

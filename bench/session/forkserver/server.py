@@ -81,7 +81,7 @@ def _become_node(req: dict, log_fd: int, close: Sequence[int], die_with_server: 
             os._exit(code)
 
 
-KERNEL_MODULES = ("plant_emulator.model", "controller_target.laws")
+KERNEL_MODULES = ("plant_emulator.model", "controller_target.laws", "protocols.generated_frames")
 
 
 def load_cached_kernels(modules: Sequence[str] = KERNEL_MODULES) -> list[str]:
