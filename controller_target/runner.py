@@ -17,10 +17,7 @@ from controller_target.node import (
 )
 from controller_target.references import Streamed
 from protocols.e2e import Verdict
-from protocols.runtime.mavlink import ComponentLink
-from protocols.runtime.realtime import StopFlag
 from protocols.runtime.runner import NodeRunner
-from protocols.runtime.transport.nodebus import NodeBus
 
 HOUSEKEEPING_S = 0.01
 STATUS_S = 0.1
@@ -37,15 +34,11 @@ class RunOptions:
     spin_us: float = 0.0  # lockstep: poll the bus this long before sleeping (under SCHED_FIFO only)
 
 
-class ControllerRunner(NodeRunner):
+class ControllerRunner(NodeRunner[ControllerNode, RunOptions]):
     name = "controller"
     columns = TELEMETRY_COLUMNS
-    node: ControllerNode
-    opt: RunOptions
 
-    def __init__(self, node: ControllerNode, bus: NodeBus, options: RunOptions, link: ComponentLink | None = None,
-                 stop: StopFlag | None = None) -> None:
-        super().__init__(node, bus, options, link, stop)
+    def _prepare(self) -> None:
         self._t_first: float | None = None
         self._k_first = 0
         self._next_status = 0.0

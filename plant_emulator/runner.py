@@ -21,10 +21,7 @@ import numpy as np
 from plant_emulator.node import MODE_LOCKSTEP, MODE_REALTIME, TELEMETRY_COLUMNS, PlantNode
 from protocols.e2e import MAX_REPEATS
 from protocols.nodeevents import EventCode, NodeEvent
-from protocols.runtime.mavlink import ComponentLink
-from protocols.runtime.realtime import StopFlag
 from protocols.runtime.runner import NodeRunner
-from protocols.runtime.transport.nodebus import NodeBus
 
 STALL_REPORT_S = 0.01  # a stall this long is reported as it happens (a STALL event); every one is counted
 LATE_READS = 64  # frames a late period still takes off the bus before it steps
@@ -41,16 +38,12 @@ class RunOptions:
     spin_us: float = 0.0  # lockstep: poll the bus this long before sleeping (under SCHED_FIFO only)
 
 
-class PlantRunner(NodeRunner):
+class PlantRunner(NodeRunner[PlantNode, RunOptions]):
     name = "plant"
     columns = TELEMETRY_COLUMNS
-    node: PlantNode
-    opt: RunOptions
 
-    def __init__(self, node: PlantNode, bus: NodeBus, options: RunOptions, link: ComponentLink | None = None,
-                 stop: StopFlag | None = None) -> None:
-        super().__init__(node, bus, options, link, stop)
-        self.period = 1.0 / node.rates.io_hz
+    def _prepare(self) -> None:
+        self.period = 1.0 / self.node.rates.io_hz
         self._publish_time = np.zeros(1024)
         self.lateness: list[float] = []
 

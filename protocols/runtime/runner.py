@@ -10,7 +10,7 @@ from __future__ import annotations
 import sys
 from abc import ABC, abstractmethod
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import ClassVar, Generic, TypeVar
 
 from protocols.nodeevents import EventCode, NodeEvent
 from protocols.runtime.mavlink import ComponentLink, TelemetryRing
@@ -28,12 +28,15 @@ from protocols.runtime.transport.nodebus import NodeBus
 
 LOOP_FLUSH_ROWS = 20  # telemetry rows the loop sends itself, after its frame: five messages, one datagram
 
+NodeT = TypeVar("NodeT")  # the node a runner steps (PlantNode, ControllerNode)
+OptionsT = TypeVar("OptionsT")  # that runner's RunOptions
 
-class NodeRunner(ABC):
+
+class NodeRunner(ABC, Generic[NodeT, OptionsT]):
     name: ClassVar[str]  # "plant" or "controller": in status texts, and its telemetry stream's name on MAVLink
     columns: ClassVar[tuple[str, ...]]
 
-    def __init__(self, node: Any, bus: NodeBus, options: Any, link: ComponentLink | None = None,
+    def __init__(self, node: NodeT, bus: NodeBus, options: OptionsT, link: ComponentLink | None = None,
                  stop: StopFlag | None = None) -> None:
         self.node = node
         self.bus = bus
@@ -45,6 +48,10 @@ class NodeRunner(ABC):
         self.peer_silent = False  # the peer answered nothing through every lockstep re-send (exit PEER_SILENT)
         self.usage = LoopUsage()
         self.spin: dict[str, object] = {"requested_us": 0, "applied_us": 0, "why": "real time: never"}
+        self._prepare()
+
+    def _prepare(self) -> None:
+        """The subclass's own state, set once the shared state above is (so no subclass repeats __init__)."""
 
     def run(self) -> str:
         set_timer_slack_ns(1000)
