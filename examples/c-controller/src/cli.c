@@ -28,6 +28,28 @@ static bool number(const char *text, double *out)
     return true;
 }
 
+struct choice {
+    const char *name;
+    int value;
+};
+
+static const struct choice LAWS[] = {{"bsc", LAW_BSC}, {"pid", LAW_PID}, {NULL, 0}};
+static const struct choice FAULTS[] = {
+    {"none", FAULT_NONE}, {"bad-crc", FAULT_BAD_CRC}, {"wrong-echo", FAULT_WRONG_ECHO}, {NULL, 0}};
+
+/* The value of the entry named `text` in a table that ends with a NULL name: one lookup for every
+ * option that takes a name. */
+static bool choose(const char *text, const struct choice *table, int *out)
+{
+    for (const struct choice *c = table; c->name != NULL; c++) {
+        if (strcmp(text, c->name) == 0) {
+            *out = c->value;
+            return true;
+        }
+    }
+    return false;
+}
+
 int cli_parse(int argc, char **argv, struct cli *out)
 {
     memset(out, 0, sizeof *out);
@@ -75,20 +97,15 @@ int cli_parse(int argc, char **argv, struct cli *out)
                 return bad("--demand-tau-s: expected seconds > 0", v);
             }
         } else if (strcmp(a, "--law") == 0) {
-            if (strcmp(v, "bsc") == 0) {
-                out->board.law = LAW_BSC;
-            } else if (strcmp(v, "pid") == 0) {
-                out->board.law = LAW_PID;
-            } else {
+            int law;
+            if (!choose(v, LAWS, &law)) {
                 return bad("--law: expected bsc or pid", v);
             }
+            out->board.law = (enum law_kind)law;
         } else if (strcmp(a, "--fault") == 0) {
-            if (strcmp(v, "none") == 0) {
-                out->board.fault = FAULT_NONE;
-            } else if (strcmp(v, "bad-crc") == 0) {
-                out->board.fault = FAULT_BAD_CRC;
-            } else if (strcmp(v, "wrong-echo") == 0) {
-                out->board.fault = FAULT_WRONG_ECHO;
+            int fault;
+            if (choose(v, FAULTS, &fault)) {
+                out->board.fault = (enum board_fault)fault;
             } else if (strncmp(v, "silent-after=", 13) == 0 && number(v + 13, &out->board.silent_after_s)
                        && out->board.silent_after_s >= 0) {
                 out->board.fault = FAULT_SILENT_AFTER;
