@@ -138,17 +138,24 @@ class Kept:
     bytes_after: int
 
 
+REMAP_BYTES = 32 << 20  # a memory map's pages count in the process's RSS once read: drop it this often
+
+
 def resolver(run_dir: Path) -> ts.Resolve:
     """The tables' rows of `rows` consecutive samples from `first` on (memory-mapped, O(rows)),
     for reading a compact stream; an empty array when the tables lack them."""
     maps: dict[str, np.ndarray] = {}
+    touched: dict[str, int] = {}
 
     def rows_of(name: str, first: float, n: int) -> np.ndarray:
-        if name not in maps:
+        if name not in maps or touched[name] > REMAP_BYTES:  # a fresh map: the pages read so far leave the RSS
             maps[name] = np.load(Path(run_dir) / FILES[name], mmap_mode="r")
+            touched[name] = 0
         t = maps[name]
         i = int(np.searchsorted(t[:, 0], first))
-        return np.array(t[i:i + n])
+        out = np.array(t[i:i + n])
+        touched[name] += out.nbytes
+        return out
 
     return rows_of
 
