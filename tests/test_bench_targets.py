@@ -106,3 +106,23 @@ def test_telemetry_throughput_counts_the_rows_kept_and_a_late_sender_its_own_sec
     assert rows["supervisor telemetry throughput"]["value"] == 59_679 / 4.0
     assert "behind its schedule" in rows["supervisor telemetry throughput"]["shown"]
     assert rows["supervisor telemetry rows lost at that rate"]["status"] == targets.MISSED
+
+
+def test_disk_per_hour_counts_the_rrd_apart_as_made_again_on_demand(tmp_path):
+    """What a run keeps is judged against the target; the .rrd (rebuilt by `hil-bench view`) is shown apart."""
+    import json
+
+    from bench.tools.measure.disk import disk_per_hour
+
+    (tmp_path / "summary.json").write_text(json.dumps({"metrics": {"duration_recorded_s": 36.0}}))
+    (tmp_path / "can.blf").write_bytes(b"x" * 1_000_000)
+    (tmp_path / "plant.npy").write_bytes(b"x" * 2_000_000)
+    (tmp_path / "recording.rrd").write_bytes(b"x" * 3_000_000)
+    d = disk_per_hour(tmp_path)
+    summary = len((tmp_path / "summary.json").read_bytes())
+    assert d["derived_gb_per_h"] == round(3_000_000 * 100 / 1e9, 3)
+    assert d["kept_gb_per_h"] == round((3_000_000 + summary) * 100 / 1e9, 3)
+    out = canned()
+    out["disk"] = d
+    row = by_figure(targets.judge(out))["disk per hour at 1 kHz"]
+    assert row["status"] == targets.MET and "made again on demand" in row["shown"]

@@ -43,6 +43,11 @@ def recorded_seconds(run_dir: Path) -> float:
         raise ValueError(f"{run_dir}: no duration_recorded_s in summary.json nor duration_s in record.json") from exc
 
 
+# what the run folder holds that is made again from what it keeps: the .rrd (`hil-bench view` builds
+# it from the tables when absent; on demand in plans/soak.toml), the ASC and candump logs (`hil-bench export`)
+DERIVED = ("rrd", "asc", "log")
+
+
 def disk_per_hour(run_dir: Path) -> dict[str, Any]:
     """The folder's bytes by kind over the recorded seconds, scaled to an hour: `mb_per_h` by kind,
     `gb_per_h` in all, with the bytes and seconds they come from."""
@@ -54,9 +59,12 @@ def disk_per_hour(run_dir: Path) -> dict[str, Any]:
             by_kind[kind_of(p)] += p.stat().st_size
     total = sum(by_kind.values())
     scale = 3600.0 / seconds
+    derived = sum(by_kind[k] for k in DERIVED)
     return {"run_dir": str(run_dir), "recorded_s": seconds, "bytes": by_kind, "total_bytes": total,
             "mb_per_h": {k: round(v * scale / MB, 1) for k, v in by_kind.items()},
-            "gb_per_h": round(total * scale / GB, 3)}
+            "gb_per_h": round(total * scale / GB, 3),
+            "kept_gb_per_h": round((total - derived) * scale / GB, 3),
+            "derived_gb_per_h": round(derived * scale / GB, 3)}
 
 
 def format_line(d: dict[str, Any]) -> str:

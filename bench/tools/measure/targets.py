@@ -93,7 +93,9 @@ rows_lost_sessions = _figure("lockstep_sessions", "rows_lost", "lockstep", lambd
     f"{v:g} rows over {s['sessions']} sessions of {s['duration_s']:g} s ({s.get('sessions_losing_rows', 0)} losing any)"))
 overruns = _figure("overrun_pairs", "median_ratio", "realtime", lambda p, v: (
     f"{v:.2f}x the sleep loop (median of {p['pairs']} pairs of {p['seconds']:g} s)"))
-disk = _figure("disk", "gb_per_h", "realtime", lambda d, v: f"{v:.2f} GB/h (from a {d.get('recorded_s', 0):g} s real-time run)")
+disk = _figure("disk", "kept_gb_per_h", "realtime", lambda d, v: (
+    f"{v:.2f} GB/h kept, + {d.get('derived_gb_per_h', 0):.2f} made again on demand (.rrd) "
+    f"(from a {d.get('recorded_s', 0):g} s real-time run)"))
 
 
 def matched_rtt(out: dict[str, Any]) -> tuple[dict[str, Any], str]:
