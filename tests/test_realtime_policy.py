@@ -24,9 +24,9 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-@pytest.mark.parametrize(("cpus", "spin"), [(4, SPIN_US), (2, 0)], ids=["4-cpus", "2-cpus"])
+@pytest.mark.parametrize(("cpus", "spin"), [(4, SPIN_US), (2, SPIN_US), (1, 0)], ids=["4-cpus", "2-cpus", "1-cpu"])
 def test_auto_applies_fifo_and_mlock_where_permitted_and_the_poll_where_there_is_room(monkeypatch, cpus, spin):
-    """The poll only from 4 CPUs: on 2 the polling nodes starved the supervisor (docs/timing.md)."""
+    """The poll from 2 CPUs, one per polling node; on one a peer would wait out each poll (docs/timing.md)."""
     monkeypatch.setattr(_realtime, "realtime_permitted", lambda priority: (True, "CAP_SYS_NICE"))
     monkeypatch.setattr(realtime.os, "cpu_count", lambda: cpus)
     table, said = _realtime.choose("auto", {})

@@ -47,7 +47,7 @@ def set_gil_switch_interval(seconds: float = GIL_SWITCH_S) -> float:
 
 DEFAULT_FIFO = 50  # below the kernel's threaded IRQs (50 too, created first) and far below watchdogs (99)
 SPIN_US = 300  # lockstep under SCHED_FIFO: poll this long before sleeping (docs/timing.md, "Lockstep polls")
-SPIN_MIN_CPUS = 4  # asked for by default only here: two polling nodes, the supervisor and room to spare
+SPIN_MIN_CPUS = 2  # one per polling node; on one CPU a peer of the same priority waits out each poll
 CAP_SYS_NICE = 23
 
 
@@ -75,8 +75,8 @@ def realtime_permitted(priority: int = DEFAULT_FIFO) -> tuple[bool, str]:
 
 def default_spin_us() -> int:
     """The lockstep poll hil-bench asks for with SCHED_FIFO: SPIN_US on SPIN_MIN_CPUS CPUs or more,
-    else none. On this 2-core VM the two polling nodes left the supervisor so little CPU that its
-    telemetry fell seconds behind a 40 s run and its socket dropped 321 rows near the end."""
+    else none. Two cores are enough since the supervisor's telemetry takes a drain's datagrams in
+    one pass: it keeps up with the polled step (docs/timing.md, "Lockstep polls the bus")."""
     return SPIN_US if (os.cpu_count() or 1) >= SPIN_MIN_CPUS else 0
 
 
