@@ -337,7 +337,7 @@ def test_figures_vcan_against_udp_multicast(tmp_path):
     figs = {"vcan": {"round_trip": suite.bare_pingpong(s), "lockstep_step_us": ls["step_us"],
                      "lockstep_error": ls["error"]}}
     code = ("import json,sys; from pathlib import Path; from bench.tools.measure import suite; "
-            "from protocols import transport; spec = transport.parse(sys.argv[1]); "
+            "from protocols.runtime import transport; spec = transport.parse(sys.argv[1]); "
             "s = suite.Settings(spec=spec, round_trips=200, runs_dir=Path(sys.argv[2])); "
             "rt = suite.bare_pingpong(s); ls = suite._session(s, 'lockstep', 0.2, extra=json.loads(sys.argv[3])); "
             "print(json.dumps({'round_trip': rt, 'lockstep_step_us': ls['step_us'], 'lockstep_error': ls['error']}))")
