@@ -34,8 +34,8 @@ def recorder_costs(settings: suite.Settings, frames: int = 20_000, batch: int = 
     """us of CPU per frame: the recorder's receive loop (its bus as a session opens it, read with
     its `wire.recv`) and a bare python-can `bus.recv` loop, both on the session's transport and
     reading the same frames (a third bus sends them in batches; the two drain in turns, the first
-    to drain alternating); then the recorder's writers as a session runs them (the ASC is made
-    after the run)."""
+    to drain alternating); then the recorder's writers as a session runs them (its live formats:
+    the others are made on demand from the BLF)."""
     import can
 
     from bench.rundata.recording import LOG_FORMATS, RECORDER_RCVBUF
@@ -71,7 +71,7 @@ def recorder_costs(settings: suite.Settings, frames: int = 20_000, batch: int = 
     sent = max(1, frames // batch) * batch
     rec_us = ns["recorder"] / max(got["recorder"], 1) / 1000.0
     bare_us = ns["bare"] / max(got["bare"], 1) / 1000.0
-    live = tuple(f for f in LOG_FORMATS if f != "asc")  # the ASC is written from the BLF at the stop
+    live = tuple(LOG_FORMATS)
     return {"transport": str(spec), "frames_sent": sent, "frames_read": got,
             "receive_us_per_frame": rec_us, "bare_python_can_us_per_frame": bare_us,
             "receive_vs_bare": rec_us / bare_us if bare_us else None,
